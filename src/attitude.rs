@@ -1,0 +1,98 @@
+//! Camera attitude conventions: nadir pointing, roll about the boresight and the
+//! off-nadir shift of the target in the image.
+//!
+//! Attitudes are rotations R_BC that take camera-frame vectors into the body frame
+//! (columns: camera X, Y, Z axes in B); the pose output is the same as a unit
+//! quaternion q_BC. The composition used everywhere is
+//! R_BC = R_nadir(r) * Rz(roll) * R_off(shift), so the same three numbers label a
+//! rendered image and rebuild the attitude from network outputs.
+
+use crate::camera::Camera;
+use crate::geometry::GeometryError;
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// Below this |projection of body +Z on the image plane| the nadir attitude uses +X_B
+/// as its "up" reference instead (within about 0.06 deg of a pole).
+pub const POLE_SWITCH: f64 = 1e-3;
+
+/// Pointing of the camera relative to nadir, as the data sets label it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct Pointing {
+    /// Rotation about +Z_C away from the nadir attitude, degrees in [0, 360).
+    pub roll_deg: f64,
+    /// Projection of the body origin minus the image centre, pixels (dx right, dy down).
+    pub shift_px: [f64; 2],
+}
+
+/// The nadir attitude at body-fixed position `r`: boresight towards the body origin,
+/// image up (-Y_C) along the projection of body +Z onto the image plane (near a pole,
+/// of body +X).
+pub fn nadir(r: &Vector3<f64>) -> Result<Rotation3<f64>, GeometryError> {
+    let n = r.norm();
+    if !(n.is_finite() && n > 0.0) {
+        return Err(GeometryError::DegeneratePosition([r.x, r.y, r.z]));
+    }
+    let z_c = -r / n;
+    let mut up = Vector3::z() - z_c * z_c.z;
+    if up.norm() < POLE_SWITCH {
+        up = Vector3::x() - z_c * z_c.x;
+    }
+    let up = up.normalize();
+    let y_c = -up;
+    let x_c = y_c.cross(&z_c);
+    Ok(Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x_c, y_c, z_c])))
+}
+
+/// Rotation about the camera +Z axis by `roll_deg` (camera-to-rolled-camera).
+pub fn roll_rotation(roll_deg: f64) -> Rotation3<f64> {
+    Rotation3::from_axis_angle(&Vector3::z_axis(), roll_deg.to_radians())
+}
+
+/// The off-pointing rotation R_off that makes the body origin project at the given
+/// shift: R_off maps the camera-frame direction of the target to +Z. It is the
+/// minimal rotation between the two, so pitch = atan(dy/f) and yaw = atan(dx/f)
+/// describe it to first order.
+pub fn offpoint_rotation(camera: &Camera, shift_px: [f64; 2]) -> Rotation3<f64> {
+    let d = Vector3::new(shift_px[0] / camera.f_px, shift_px[1] / camera.f_px, 1.0).normalize();
+    Rotation3::rotation_between(&d, &Vector3::z()).unwrap_or_else(Rotation3::identity)
+}
+
+/// Full attitude R_BC from position, roll and shift.
+pub fn attitude(r: &Vector3<f64>, pointing: &Pointing, camera: &Camera) -> Result<Rotation3<f64>, GeometryError> {
+    for (what, v) in [("roll", pointing.roll_deg), ("shift dx", pointing.shift_px[0]), ("shift dy", pointing.shift_px[1])] {
+        if !v.is_finite() {
+            return Err(GeometryError::NotFinite { what, value: v });
+        }
+    }
+    Ok(nadir(r)? * roll_rotation(pointing.roll_deg) * offpoint_rotation(camera, pointing.shift_px))
+}
+
+/// Inverse of [`attitude`]: the roll and shift that label an arbitrary attitude R_BC
+/// at position `r`. Returns None when the body origin is behind the camera.
+pub fn pointing_of(r: &Vector3<f64>, r_bc: &Rotation3<f64>, camera: &Camera) -> Result<Option<Pointing>, GeometryError> {
+    let nad = nadir(r)?;
+    let target_c = r_bc.inverse() * (-r);
+    if target_c.z <= 0.0 {
+        return Ok(None);
+    }
+    let shift = [camera.f_px * target_c.x / target_c.z, camera.f_px * target_c.y / target_c.z];
+    let off = offpoint_rotation(camera, shift);
+    let rolled = r_bc * off.inverse();
+    let r_roll = nad.inverse() * rolled;
+    // r_roll is a rotation about Z: its first column is (cos, sin, 0).
+    let m = r_roll.matrix();
+    let roll = crate::geometry::wrap_lon(m[(1, 0)].atan2(m[(0, 0)]).to_degrees());
+    Ok(Some(Pointing { roll_deg: roll, shift_px: shift }))
+}
+
+/// Pitch and yaw (degrees) of the boresight away from the target for a shift:
+/// yaw = atan(dx/f) (about Y_C), pitch = atan(dy/f) (about X_C).
+pub fn pitch_yaw_deg(camera: &Camera, shift_px: [f64; 2]) -> (f64, f64) {
+    (camera.pixels_to_angle(shift_px[1]).to_degrees(), camera.pixels_to_angle(shift_px[0]).to_degrees())
+}
+
+/// Quaternion q_BC of an attitude.
+pub fn quaternion(r_bc: &Rotation3<f64>) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_rotation_matrix(r_bc)
+}

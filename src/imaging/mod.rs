@@ -1,0 +1,164 @@
+//! Grey images in linear float (1.0 = full scale), PNG input/output, resampling, and
+//! the image-similarity metrics used to validate the renderer.
+
+pub mod metrics;
+
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// Errors of the imaging module.
+#[derive(Debug, Error)]
+pub enum ImagingError {
+    #[error("cannot read image {path}: {source}")]
+    Read { path: PathBuf, source: image::ImageError },
+    #[error("cannot write image {path}: {source}")]
+    Write { path: PathBuf, source: image::ImageError },
+    #[error("cannot create directory for {path}: {source}")]
+    Dir { path: PathBuf, source: std::io::Error },
+    #[error("images differ in size: {a:?} vs {b:?}")]
+    SizeMismatch { a: (u32, u32), b: (u32, u32) },
+    #[error("bit depth {0} is not supported: use 8 or 16")]
+    BitDepth(u32),
+}
+
+/// A grey image, row-major, linear values (0 = black, 1 = full scale).
+#[derive(Debug, Clone, PartialEq)]
+pub struct GrayImage {
+    pub width: u32,
+    pub height: u32,
+    pub data: Vec<f32>,
+}
+
+impl GrayImage {
+    pub fn new(width: u32, height: u32) -> GrayImage {
+        GrayImage { width, height, data: vec![0.0; (width * height) as usize] }
+    }
+
+    #[inline]
+    pub fn get(&self, x: u32, y: u32) -> f32 {
+        self.data[(y * self.width + x) as usize]
+    }
+
+    /// Loads an 8- or 16-bit (grey or colour, converted to luma) image to [0, 1].
+    pub fn load(path: &Path) -> Result<GrayImage, ImagingError> {
+        let img = image::open(path).map_err(|source| ImagingError::Read { path: path.to_path_buf(), source })?;
+        let g = img.to_luma32f();
+        let (width, height) = g.dimensions();
+        Ok(GrayImage { width, height, data: g.into_raw() })
+    }
+
+    /// 8-bit quantization (round to nearest, saturate).
+    pub fn to_u8(&self) -> Vec<u8> {
+        self.data.iter().map(|&v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8).collect()
+    }
+
+    /// 16-bit quantization (round to nearest, saturate).
+    pub fn to_u16(&self) -> Vec<u16> {
+        self.data.iter().map(|&v| (v.clamp(0.0, 1.0) * 65535.0 + 0.5) as u16).collect()
+    }
+
+    /// Writes an 8- or 16-bit grey PNG.
+    pub fn save_png(&self, path: &Path, bits: u32) -> Result<(), ImagingError> {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|source| ImagingError::Dir { path: path.to_path_buf(), source })?;
+        }
+        let werr = |source| ImagingError::Write { path: path.to_path_buf(), source };
+        match bits {
+            8 => image::GrayImage::from_raw(self.width, self.height, self.to_u8())
+                .ok_or(ImagingError::BitDepth(8))?
+                .save_with_format(path, image::ImageFormat::Png)
+                .map_err(werr),
+            16 => image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(self.width, self.height, self.to_u16())
+                .ok_or(ImagingError::BitDepth(16))?
+                .save_with_format(path, image::ImageFormat::Png)
+                .map_err(werr),
+            b => Err(ImagingError::BitDepth(b)),
+        }
+    }
+
+    /// Area-averaging resize to an integer fraction, or bilinear otherwise.
+    pub fn resize(&self, width: u32, height: u32) -> GrayImage {
+        if self.width % width == 0 && self.height % height == 0 && self.width / width == self.height / height {
+            let k = self.width / width;
+            let mut out = GrayImage::new(width, height);
+            let inv = 1.0 / (k * k) as f32;
+            for y in 0..height {
+                for x in 0..width {
+                    let mut acc = 0.0;
+                    for dy in 0..k {
+                        for dx in 0..k {
+                            acc += self.get(x * k + dx, y * k + dy);
+                        }
+                    }
+                    out.data[(y * width + x) as usize] = acc * inv;
+                }
+            }
+            return out;
+        }
+        let mut out = GrayImage::new(width, height);
+        let sx = self.width as f32 / width as f32;
+        let sy = self.height as f32 / height as f32;
+        for y in 0..height {
+            for x in 0..width {
+                let fx = ((x as f32 + 0.5) * sx - 0.5).clamp(0.0, (self.width - 1) as f32);
+                let fy = ((y as f32 + 0.5) * sy - 0.5).clamp(0.0, (self.height - 1) as f32);
+                let (x0, y0) = (fx.floor() as u32, fy.floor() as u32);
+                let (x1, y1) = ((x0 + 1).min(self.width - 1), (y0 + 1).min(self.height - 1));
+                let (tx, ty) = (fx - x0 as f32, fy - y0 as f32);
+                let top = self.get(x0, y0) * (1.0 - tx) + self.get(x1, y0) * tx;
+                let bot = self.get(x0, y1) * (1.0 - tx) + self.get(x1, y1) * tx;
+                out.data[(y * width + x) as usize] = top * (1.0 - ty) + bot * ty;
+            }
+        }
+        out
+    }
+
+    /// Mirror top-bottom.
+    pub fn flip_vertical(&self) -> GrayImage {
+        let mut out = GrayImage::new(self.width, self.height);
+        let w = self.width as usize;
+        for y in 0..self.height as usize {
+            let src = (self.height as usize - 1 - y) * w;
+            out.data[y * w..(y + 1) * w].copy_from_slice(&self.data[src..src + w]);
+        }
+        out
+    }
+
+    /// Mirror left-right.
+    pub fn flip_horizontal(&self) -> GrayImage {
+        let mut out = self.clone();
+        for row in out.data.chunks_mut(self.width as usize) {
+            row.reverse();
+        }
+        out
+    }
+
+    /// Multiplies every value so that the given percentile maps to `level` (for display).
+    pub fn stretched(&self, percentile: f64, level: f32) -> GrayImage {
+        let mut v: Vec<f32> = self.data.iter().copied().filter(|&x| x > 0.0).collect();
+        if v.is_empty() {
+            return self.clone();
+        }
+        v.sort_by(f32::total_cmp);
+        let p = v[((v.len() - 1) as f64 * percentile) as usize].max(1e-12);
+        let k = level / p;
+        GrayImage { width: self.width, height: self.height, data: self.data.iter().map(|&x| x * k).collect() }
+    }
+}
+
+/// Places images side by side (same height) with a gap, for documentation.
+pub fn side_by_side(images: &[&GrayImage], gap: u32) -> GrayImage {
+    let h = images.iter().map(|i| i.height).max().unwrap_or(0);
+    let w: u32 = images.iter().map(|i| i.width).sum::<u32>() + gap * images.len().saturating_sub(1) as u32;
+    let mut out = GrayImage::new(w.max(1), h.max(1));
+    let mut x0 = 0;
+    for img in images {
+        for y in 0..img.height {
+            for x in 0..img.width {
+                out.data[(y * out.width + x0 + x) as usize] = img.get(x, y);
+            }
+        }
+        x0 += img.width + gap;
+    }
+    out
+}

@@ -1,0 +1,25 @@
+//! bennunet: onboard CNN optical navigation around the asteroid Bennu.
+//!
+//! Layers, from data to flight:
+//! - [`geometry`], [`camera`], [`attitude`]: the conventions (docs/conventions.md);
+//! - [`shape`], [`albedo`], [`photometry`], [`render`]: the synthetic image renderer;
+//! - [`imaging`]: images, PNG input/output and similarity metrics;
+//! - [`sumfile`]: SPC SUMFILE geometry of real frames;
+//! - [`config`]: configuration files and the data directory.
+
+pub mod albedo;
+pub mod attitude;
+pub mod augment;
+pub mod camera;
+pub mod config;
+pub mod geometry;
+pub mod imaging;
+pub mod photometry;
+pub mod render;
+pub mod rng;
+pub mod scene;
+pub mod shape;
+pub mod sumfile;
+#[cfg(feature = "ground")]
+pub mod throughput;
+pub mod validate;

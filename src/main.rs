@@ -1,0 +1,458 @@
+//! `bennunet`: the ground tool (render, validate-render, throughput, shape-info).
+
+use anyhow::{Context, Result, bail};
+use bennunet::attitude::{self, Pointing};
+use bennunet::camera::{Camera, CameraPreset};
+use bennunet::config::{PROCEDURAL, ProjectConfig};
+use bennunet::geometry::{LatLon, range_from_altitude_m};
+use bennunet::imaging::{GrayImage, side_by_side};
+use bennunet::render::{RenderSettings, Renderer, View};
+use bennunet::scene::SceneAssets;
+use bennunet::shape::LengthUnit;
+use bennunet::validate::{self, RealFrame};
+use clap::{Args, Parser, Subcommand};
+use nalgebra::Vector3;
+use std::path::{Path, PathBuf};
+
+#[derive(Parser)]
+#[command(name = "bennunet", version, about = "Optical navigation around Bennu: synthetic images, data sets, networks, flight")]
+struct Cli {
+    /// Project config (default: config/bennunet.toml when present, else built-in defaults).
+    #[arg(long, global = true)]
+    config: Option<PathBuf>,
+    /// Data directory (overrides BENNUNET_DATA and the config's data_dir).
+    #[arg(long, global = true)]
+    data_dir: Option<PathBuf>,
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Render one synthetic image (PNG) and its geometry (JSON).
+    Render(RenderArgs),
+    /// Render the real MapCam frame's geometry and compare (NCC, SSIM) with the frame and reference renders.
+    ValidateRender(ValidateArgs),
+    /// Measure renderer throughput (images/s) on all threads.
+    Throughput(ThroughputArgs),
+    /// Print vertex/face counts, volume, centroid and bounds of shape models.
+    ShapeInfo(ShapeInfoArgs),
+}
+
+#[derive(Args, Clone)]
+struct SceneArgs {
+    /// Shape model: 'procedural', an alias from [shapes] in the config, or a path (absolute or under the data directory).
+    #[arg(long, default_value = PROCEDURAL)]
+    shape: String,
+    /// Length unit of the shape file.
+    #[arg(long, default_value = "auto")]
+    units: LengthUnit,
+    /// Plain surface (no albedo map).
+    #[arg(long)]
+    no_albedo: bool,
+    /// Samples per pixel along each axis (1..=4), overriding the config.
+    #[arg(long)]
+    supersample: Option<u32>,
+    /// Disable cast shadows.
+    #[arg(long)]
+    no_shadows: bool,
+    /// Facet normals instead of interpolated vertex normals.
+    #[arg(long)]
+    facet_normals: bool,
+}
+
+#[derive(Args)]
+struct RenderArgs {
+    #[command(flatten)]
+    scene: SceneArgs,
+    /// Camera preset: mapcam (3.97 deg), samcam (20.44 deg), 2xsamcam (40.88 deg).
+    #[arg(long, default_value = "mapcam")]
+    preset: CameraPreset,
+    /// Full field of view in degrees (overrides the preset's).
+    #[arg(long)]
+    fov: Option<f64>,
+    /// Image size in pixels (square).
+    #[arg(long, default_value_t = 224)]
+    size: u32,
+    /// Camera position x,y,z in metres, body frame (instead of --lat/--lon/--altitude).
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true, conflicts_with_all = ["lat", "lon", "altitude"])]
+    position: Option<Vector3<f64>>,
+    #[arg(long, allow_hyphen_values = true)]
+    lat: Option<f64>,
+    #[arg(long, allow_hyphen_values = true)]
+    lon: Option<f64>,
+    /// Altitude above the 245 m mean radius, metres (default: the preset's mid band: 10 km, 2 km, 750 m).
+    #[arg(long)]
+    altitude: Option<f64>,
+    /// Roll about the boresight, degrees.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    roll: f64,
+    /// Target shift dx,dy in pixels (projection of the body origin minus the image centre).
+    #[arg(long, value_parser = parse_vec2, allow_hyphen_values = true, default_value = "0,0")]
+    shift: [f64; 2],
+    /// Direction towards the Sun x,y,z, body frame (default: camera latitude, longitude + 30 deg).
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true, conflicts_with_all = ["sun_lat", "sun_lon"])]
+    sun: Option<Vector3<f64>>,
+    #[arg(long, allow_hyphen_values = true)]
+    sun_lat: Option<f64>,
+    #[arg(long, allow_hyphen_values = true)]
+    sun_lon: Option<f64>,
+    /// Brightness factor (1 + b).
+    #[arg(long, default_value_t = 1.0)]
+    brightness: f64,
+    /// Gaussian sensor noise, standard deviation as a fraction of full scale.
+    #[arg(long, default_value_t = 0.0)]
+    noise_sigma: f64,
+    /// Seed of the noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// PNG bit depth: 8 or 16.
+    #[arg(long, default_value_t = 8)]
+    bits: u32,
+    /// Output PNG.
+    #[arg(long, short)]
+    out: PathBuf,
+    /// Geometry JSON (default: the output path with .json).
+    #[arg(long)]
+    meta: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct ValidateArgs {
+    /// Shape models to compare (default: every alias in [shapes]).
+    #[arg(long = "shape", num_args = 1..)]
+    shapes: Vec<String>,
+    #[arg(long, default_value = "auto")]
+    units: LengthUnit,
+    #[arg(long)]
+    no_albedo: bool,
+    #[arg(long)]
+    supersample: Option<u32>,
+    /// Where to write side-by-side PNGs and the JSON table (nothing written if absent).
+    #[arg(long)]
+    out_dir: Option<PathBuf>,
+    /// Also run the convention checks (image orientation, albedo longitude origin) on the first shape.
+    #[arg(long)]
+    convention_checks: bool,
+}
+
+#[derive(Args)]
+struct ThroughputArgs {
+    #[command(flatten)]
+    scene: SceneArgs,
+    #[arg(long, default_value = "mapcam")]
+    preset: CameraPreset,
+    #[arg(long, default_value_t = 224)]
+    size: u32,
+    /// Altitude band min,max in metres (default: the preset's band).
+    #[arg(long, value_parser = parse_vec2)]
+    altitudes: Option<[f64; 2]>,
+    #[arg(long, default_value_t = 2000)]
+    count: usize,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+#[derive(Args)]
+struct ShapeInfoArgs {
+    /// Shape names (procedural, aliases, paths); default: every alias plus procedural.
+    shapes: Vec<String>,
+    #[arg(long, default_value = "auto")]
+    units: LengthUnit,
+}
+
+fn parse_floats<const N: usize>(s: &str) -> Result<[f64; N], String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if parts.len() != N {
+        return Err(format!("expected {N} comma-separated numbers, got '{s}'"));
+    }
+    let mut out = [0.0f64; N];
+    for (o, p) in out.iter_mut().zip(&parts) {
+        *o = p.parse().map_err(|_| format!("'{p}' is not a number"))?;
+        if !o.is_finite() {
+            return Err(format!("'{p}' is not finite"));
+        }
+    }
+    Ok(out)
+}
+
+fn parse_vec3(s: &str) -> Result<Vector3<f64>, String> {
+    let v = parse_floats::<3>(s)?;
+    Ok(Vector3::new(v[0], v[1], v[2]))
+}
+
+fn parse_vec2(s: &str) -> Result<[f64; 2], String> {
+    parse_floats::<2>(s)
+}
+
+/// Default altitude band of a preset (the paper's): MapCam 6-20 km, SamCam 1-3 km, 2xSamCam 500-1000 m.
+fn preset_band(p: CameraPreset) -> [f64; 2] {
+    match p {
+        CameraPreset::MapCam => [6000.0, 20000.0],
+        CameraPreset::SamCam => [1000.0, 3000.0],
+        CameraPreset::DoubleSamCam => [500.0, 1000.0],
+    }
+}
+
+fn settings_from(cfg: &ProjectConfig, a: &SceneArgs) -> Result<RenderSettings> {
+    let mut s = cfg.render.clone();
+    if let Some(k) = a.supersample {
+        s.supersample = k;
+    }
+    s.shadows &= !a.no_shadows;
+    s.smooth_normals &= !a.facet_normals;
+    s.validate()?;
+    Ok(s)
+}
+
+fn load_assets(cfg: &ProjectConfig, data_dir: Option<&Path>, shape: &str, units: LengthUnit, albedo: bool) -> Result<SceneAssets> {
+    let t = std::time::Instant::now();
+    let a = SceneAssets::load(cfg, data_dir, shape, units, albedo).with_context(|| format!("loading shape '{shape}'"))?;
+    eprintln!(
+        "shape {}: {} vertices, {} faces, volume {:.5} km^3 ({:.2} s){}",
+        a.mesh.name,
+        a.mesh.vertices.len(),
+        a.mesh.faces.len(),
+        a.mesh.volume_m3() * 1e-9,
+        t.elapsed().as_secs_f64(),
+        if a.mesh.notes.is_empty() { String::new() } else { format!("; {}", a.mesh.notes.join("; ")) }
+    );
+    Ok(a)
+}
+
+/// The data directory when a real shape needs it; procedural runs need none.
+fn data_dir_for(cfg: &ProjectConfig, cli: Option<&Path>, shape: &str) -> Result<Option<PathBuf>> {
+    if shape == PROCEDURAL {
+        return Ok(cfg.data_dir(cli).ok());
+    }
+    Ok(Some(cfg.data_dir(cli)?))
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    let cfg = ProjectConfig::load_or_default(cli.config.as_deref())?;
+    match cli.cmd {
+        Cmd::Render(a) => render(&cfg, cli.data_dir.as_deref(), a),
+        Cmd::ValidateRender(a) => validate_render(&cfg, cli.data_dir.as_deref(), a),
+        Cmd::Throughput(a) => throughput(&cfg, cli.data_dir.as_deref(), a),
+        Cmd::ShapeInfo(a) => shape_info(&cfg, cli.data_dir.as_deref(), a),
+    }
+}
+
+fn render(cfg: &ProjectConfig, dd: Option<&Path>, a: RenderArgs) -> Result<()> {
+    if ![8, 16].contains(&a.bits) {
+        bail!("--bits must be 8 or 16, got {}", a.bits);
+    }
+    if !(a.brightness.is_finite() && a.brightness >= 0.0) {
+        bail!("--brightness must be a non-negative factor, got {}", a.brightness);
+    }
+    if !(a.noise_sigma.is_finite() && (0.0..=1.0).contains(&a.noise_sigma)) {
+        bail!("--noise-sigma must be in [0, 1] (fraction of full scale), got {}", a.noise_sigma);
+    }
+    let settings = settings_from(cfg, &a.scene)?;
+    let camera = match a.fov {
+        Some(f) => Camera::new(f, a.size, a.size)?,
+        None => Camera::from_preset(a.preset, a.size)?,
+    };
+    let position = match a.position {
+        Some(p) => p,
+        None => {
+            let lat = a.lat.unwrap_or(0.0);
+            if !(-90.0..=90.0).contains(&lat) {
+                bail!("--lat must be in [-90, 90], got {lat}");
+            }
+            let band = preset_band(a.preset);
+            let alt = a.altitude.unwrap_or(0.5 * (band[0] + band[1]));
+            if !(alt.is_finite() && alt > -245.0) {
+                bail!("--altitude {alt} m puts the camera at or below the body origin");
+            }
+            LatLon { lat_deg: lat, lon_deg: a.lon.unwrap_or(0.0) }.at_range(range_from_altitude_m(alt))
+        }
+    };
+    let ll = LatLon::of(&position)?;
+    let sun = match a.sun {
+        Some(s) => s,
+        None => LatLon { lat_deg: a.sun_lat.unwrap_or(ll.lat_deg), lon_deg: a.sun_lon.unwrap_or(ll.lon_deg + 30.0) }.unit_vector(),
+    };
+    let pointing = Pointing { roll_deg: a.roll, shift_px: a.shift };
+    let att = attitude::attitude(&position, &pointing, &camera)?;
+    let dd = data_dir_for(cfg, dd, &a.scene.shape)?;
+    let assets = load_assets(cfg, dd.as_deref(), &a.scene.shape, a.scene.units, !a.scene.no_albedo)?;
+    let view = View { camera, position_b: position, attitude_bc: att, sun_b: sun, brightness: a.brightness };
+    let t = std::time::Instant::now();
+    let mut out = Renderer::new().render(&assets.scene(), &view, &settings)?;
+    let dt = t.elapsed().as_secs_f64();
+    bennunet::augment::gaussian_noise(&mut out.image, a.noise_sigma, a.seed);
+    out.image.save_png(&a.out, a.bits)?;
+    let meta_path = a.meta.unwrap_or_else(|| a.out.with_extension("json"));
+    let mut meta = serde_json::to_value(&out.meta)?;
+    meta["roll_deg"] = pointing.roll_deg.into();
+    meta["shift_px"] = serde_json::json!(pointing.shift_px);
+    meta["brightness"] = a.brightness.into();
+    meta["noise_sigma"] = a.noise_sigma.into();
+    std::fs::write(&meta_path, serde_json::to_string_pretty(&meta)?).with_context(|| format!("writing {}", meta_path.display()))?;
+    println!(
+        "wrote {} ({}x{}, {} bit) and {}: lat {:.2} lon {:.2} range {:.1} m, phase {:.1} deg, lit {:.1} %, origin at {:?}, {:.1} ms",
+        a.out.display(),
+        camera.width,
+        camera.height,
+        a.bits,
+        meta_path.display(),
+        out.meta.lat_deg,
+        out.meta.lon_deg,
+        out.meta.range_m,
+        out.meta.phase_deg,
+        100.0 * out.meta.lit_fraction,
+        out.meta.origin_px.map(|p| [(p[0] * 100.0).round() / 100.0, (p[1] * 100.0).round() / 100.0]),
+        dt * 1e3
+    );
+    Ok(())
+}
+
+fn validate_render(cfg: &ProjectConfig, dd: Option<&Path>, a: ValidateArgs) -> Result<()> {
+    let dd = cfg.data_dir(dd)?;
+    let real = RealFrame::load_mapcam(&dd)?;
+    let mut settings = cfg.render.clone();
+    if let Some(k) = a.supersample {
+        settings.supersample = k;
+    }
+    settings.validate()?;
+    let shapes: Vec<String> = if a.shapes.is_empty() { cfg.shapes.keys().cloned().collect() } else { a.shapes.clone() };
+    let s = &real.sumfile;
+    println!(
+        "frame {} ({}): {}x{}, range {:.3} km, FOV {:.3} deg, phase {:.1} deg, lit area {:.1} % of the frame",
+        s.name,
+        s.time,
+        s.npx,
+        s.nln,
+        s.scobj_km.norm(),
+        real.view.camera.fov_deg(),
+        s.scobj_km.normalize().dot(&(-s.sz.normalize())).acos().to_degrees(),
+        100.0 * real.mask.iter().filter(|&&m| m).count() as f64 / real.mask.len() as f64
+    );
+    let refs: Vec<&str> = real.references.iter().map(|(l, _)| l.as_str()).collect();
+    println!("\nNCC / SSIM over the real frame's lit area (albedo {}):", if a.no_albedo { "off" } else { "on" });
+    println!("{:<22} {:>9} {:>15} {:>15}", "image", "faces", "vs real", refs.join(" | "));
+    let mut rows = Vec::new();
+    for (label, img) in &real.references {
+        let sim = validate::similarity(img, &real.frame, &real.mask)?;
+        println!("{:<22} {:>9} {:>7.3} / {:.3}   (reference render)", label, "-", sim.ncc, sim.ssim);
+        rows.push(serde_json::json!({"image": label, "vs_real": sim}));
+    }
+    let mut first: Option<(SceneAssets, GrayImage)> = None;
+    for shape in &shapes {
+        let assets = load_assets(cfg, Some(&dd), shape, a.units, !a.no_albedo)?;
+        let t = std::time::Instant::now();
+        let out = real.render(&assets, &settings)?;
+        let dt = t.elapsed().as_secs_f64();
+        let vs_real = validate::similarity(&out.image, &real.frame, &real.mask)?;
+        let mut cells = Vec::new();
+        let mut vs_refs = serde_json::Map::new();
+        for (label, img) in &real.references {
+            let sim = validate::similarity(&out.image, img, &real.mask)?;
+            cells.push(format!("{:.3} / {:.3}", sim.ncc, sim.ssim));
+            vs_refs.insert(label.clone(), serde_json::to_value(sim)?);
+        }
+        println!("{:<22} {:>9} {:>7.3} / {:.3}   {}   ({:.2} s)", shape, assets.model.face_count(), vs_real.ncc, vs_real.ssim, cells.join(" | "), dt);
+        rows.push(serde_json::json!({"image": shape, "faces": assets.model.face_count(), "vs_real": vs_real, "vs_references": vs_refs, "render_s": dt}));
+        if let Some(dir) = &a.out_dir {
+            let ours = validate::display_scaled(&out.image, &real.mask, 0.35).resize(512, 512);
+            let realv = validate::display_scaled(&real.frame, &real.mask, 0.35).resize(512, 512);
+            let refv = validate::display_scaled(&real.references[1].1, &real.mask, 0.35).resize(512, 512);
+            let sbs = side_by_side(&[&realv, &ours, &refv], 8);
+            let p = dir.join(format!("validate_{shape}.png"));
+            sbs.save_png(&p, 8)?;
+        }
+        if first.is_none() {
+            first = Some((assets, out.image));
+        }
+    }
+    if let Some(dir) = &a.out_dir {
+        std::fs::create_dir_all(dir)?;
+        let p = dir.join("validate_render.json");
+        std::fs::write(&p, serde_json::to_string_pretty(&rows)?)?;
+        println!("\nwrote {} and validate_<shape>.png (real | ours | terrasaur-3.24m)", p.display());
+    }
+    if a.convention_checks {
+        if let Some((mut assets, img)) = first {
+            println!("\nconvention checks on {} (NCC vs real over the lit area):", assets.mesh.name);
+            let flips = [("as rendered (lines along +CY)", img.clone()), ("flipped top-bottom (lines along -CY)", img.flip_vertical()), ("flipped left-right", img.flip_horizontal())];
+            for (label, im) in flips {
+                println!("  {:<40} {:.3}", label, bennunet::imaging::metrics::ncc(&im, &real.frame, Some(&real.mask))?);
+            }
+            if let bennunet::albedo::Albedo::Map(m) = assets.albedo.clone() {
+                let base = m.lon_offset_deg;
+                for off in [0.0, 90.0, 180.0, 270.0] {
+                    let mut m2 = m.clone();
+                    m2.lon_offset_deg = base + off;
+                    let saved = std::mem::replace(&mut assets.albedo, bennunet::albedo::Albedo::Map(m2));
+                    let out = real.render(&assets, &settings)?;
+                    assets.albedo = saved;
+                    println!("  albedo longitude offset {:>5.1} deg        {:.3}", base + off, bennunet::imaging::metrics::ncc(&out.image, &real.frame, Some(&real.mask))?);
+                }
+                let out = real.render(&SceneAssets { albedo: bennunet::albedo::Albedo::Uniform, ..assets.clone() }, &settings)?;
+                println!("  no albedo map                            {:.3}", bennunet::imaging::metrics::ncc(&out.image, &real.frame, Some(&real.mask))?);
+            }
+        }
+    }
+    Ok(())
+}
+
+fn throughput(cfg: &ProjectConfig, dd: Option<&Path>, a: ThroughputArgs) -> Result<()> {
+    let settings = settings_from(cfg, &a.scene)?;
+    let dd = data_dir_for(cfg, dd, &a.scene.shape)?;
+    let assets = load_assets(cfg, dd.as_deref(), &a.scene.shape, a.scene.units, !a.scene.no_albedo)?;
+    let camera = Camera::from_preset(a.preset, a.size)?;
+    let band = a.altitudes.unwrap_or(preset_band(a.preset));
+    if a.count == 0 {
+        bail!("--count must be at least 1");
+    }
+    let mut pool = rayon::ThreadPoolBuilder::new();
+    if let Some(t) = a.threads {
+        pool = pool.num_threads(t);
+    }
+    let pool = pool.build()?;
+    let bar = indicatif::ProgressBar::new(a.count as u64);
+    bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} images, {per_sec}, eta {eta}")?);
+    let report = pool.install(|| bennunet::throughput::measure(&assets, &settings, &camera, band, a.count, &|n| bar.inc(n)))?;
+    bar.finish_and_clear();
+    println!(
+        "throughput: {:.1} images/s ({} images of {}x{} {} in {:.2} s, {} threads, {} faces, shadows {}, supersample {}, mean lit fraction {:.3})",
+        report.images_per_s, report.images, report.size, report.size, a.preset, report.seconds, report.threads, report.faces, settings.shadows, settings.supersample, report.mean_lit_fraction
+    );
+    println!("{}", serde_json::to_string(&report)?);
+    Ok(())
+}
+
+fn shape_info(cfg: &ProjectConfig, dd: Option<&Path>, a: ShapeInfoArgs) -> Result<()> {
+    let mut names = a.shapes.clone();
+    if names.is_empty() {
+        names.push(PROCEDURAL.to_string());
+        names.extend(cfg.shapes.keys().cloned());
+    }
+    println!("{:<16} {:>8} {:>8} {:>11} {:>9} {:>24} {:>9}", "shape", "verts", "faces", "vol km^3", "edge m", "centroid m", "bound m");
+    for n in names {
+        let dd = data_dir_for(cfg, dd, &n)?;
+        let path = cfg.resolve_shape(&n, dd.as_deref())?;
+        let mesh = match path {
+            None => bennunet::shape::procedural::generate(&cfg.procedural)?,
+            Some(p) => bennunet::shape::load(&p, a.units)?,
+        };
+        let s = mesh.stats();
+        println!(
+            "{:<16} {:>8} {:>8} {:>11.5} {:>9.2} {:>24} {:>9.1}",
+            n,
+            s.vertices,
+            s.faces,
+            s.volume_m3 * 1e-9,
+            s.mean_edge_m,
+            format!("({:.1}, {:.1}, {:.1})", s.centroid_m[0], s.centroid_m[1], s.centroid_m[2]),
+            s.bounding_radius_m
+        );
+        for note in &mesh.notes {
+            println!("{:<16} note: {note}", "");
+        }
+    }
+    Ok(())
+}
