@@ -29,6 +29,10 @@ pub struct AlbedoMap {
     pub width: u32,
     pub height: u32,
     data: Vec<f32>,
+    /// Mip levels 1.. (each half the size of the one before, 2x2 box filter), so a
+    /// render samples a level whose texels match its ground sample distance: less
+    /// aliasing, and a working set that fits in cache.
+    mips: Vec<MipLevel>,
     /// Longitude (deg) added before looking up the column.
     pub lon_offset_deg: f64,
     pub source: String,
@@ -65,7 +69,9 @@ impl AlbedoMap {
         for v in &mut data {
             *v = (*v as f64 / mean) as f32;
         }
-        Some(AlbedoMap { width, height, data, lon_offset_deg, source })
+        let mut map = AlbedoMap { width, height, data, mips: Vec::new(), lon_offset_deg, source };
+        map.build_mips();
+        Some(map)
     }
 
     /// A seeded procedural map (mottled regolith with dark and bright patches) for the
@@ -98,7 +104,7 @@ impl AlbedoMap {
     }
 
     fn uniform_map() -> AlbedoMap {
-        AlbedoMap { width: 2, height: 1, data: vec![1.0, 1.0], lon_offset_deg: 0.0, source: "uniform".into() }
+        AlbedoMap { width: 2, height: 1, data: vec![1.0, 1.0], mips: Vec::new(), lon_offset_deg: 0.0, source: "uniform".into() }
     }
 
     /// Texture coordinates (fractions of width and height) of a longitude/latitude.
@@ -108,25 +114,67 @@ impl AlbedoMap {
         (u, v)
     }
 
-    /// Bilinear sample at texture coordinates in texels (u wraps, v clamps).
+    /// Number of mip levels including the full-resolution one.
+    pub fn levels(&self) -> usize {
+        1 + self.mips.len()
+    }
+
+    /// The mip level whose texels are no larger than `sample_m` (metres per sample) on a
+    /// body of mean radius `radius_m`.
+    pub fn level_for(&self, sample_m: f64, radius_m: f64) -> usize {
+        let texel0 = std::f64::consts::TAU * radius_m / self.width as f64;
+        let l = (sample_m / texel0).log2().floor();
+        if l.is_finite() && l > 0.0 { (l as usize).min(self.mips.len()) } else { 0 }
+    }
+
+    /// Size (width, height) of a mip level.
+    pub fn level_size(&self, level: usize) -> (u32, u32) {
+        match level {
+            0 => (self.width, self.height),
+            l => {
+                let m = &self.mips[(l - 1).min(self.mips.len() - 1)];
+                (m.width, m.height)
+            }
+        }
+    }
+
+    /// Bilinear sample of a level at texture coordinates in that level's texels
+    /// (u wraps, v clamps).
+    #[inline]
+    pub fn sample_level(&self, level: usize, u: f32, v: f32) -> f32 {
+        match level {
+            0 => bilinear(&self.data, self.width as i32, self.height as i32, u, v),
+            l => {
+                let m = &self.mips[(l - 1).min(self.mips.len() - 1)];
+                bilinear(&m.data, m.width as i32, m.height as i32, u, v)
+            }
+        }
+    }
+
+    /// Bilinear sample of the full-resolution map at texture coordinates in texels.
     #[inline]
     pub fn sample_texels(&self, u: f32, v: f32) -> f32 {
-        let w = self.width as i32;
-        let h = self.height as i32;
-        let x = u - 0.5;
-        let y = (v - 0.5).clamp(0.0, (h - 1) as f32);
-        let x0 = x.floor();
-        let y0 = y.floor();
-        let fx = x - x0;
-        let fy = y - y0;
-        let xi = (x0 as i32).rem_euclid(w);
-        let xi1 = (xi + 1) % w;
-        let yi = (y0 as i32).clamp(0, h - 1);
-        let yi1 = (yi + 1).min(h - 1);
-        let at = |i: i32, j: i32| self.data[(j * w + i) as usize];
-        let top = at(xi, yi) * (1.0 - fx) + at(xi1, yi) * fx;
-        let bot = at(xi, yi1) * (1.0 - fx) + at(xi1, yi1) * fx;
-        top * (1.0 - fy) + bot * fy
+        bilinear(&self.data, self.width as i32, self.height as i32, u, v)
+    }
+
+    fn build_mips(&mut self) {
+        self.mips.clear();
+        let (mut w, mut h) = (self.width, self.height);
+        let mut src = self.data.clone();
+        while w >= 4 && h >= 2 && w % 2 == 0 && h % 2 == 0 {
+            let (nw, nh) = (w / 2, h / 2);
+            let mut d = vec![0f32; (nw * nh) as usize];
+            for j in 0..nh {
+                for i in 0..nw {
+                    let at = |x: u32, y: u32| src[(y * w + x) as usize];
+                    d[(j * nw + i) as usize] = 0.25 * (at(2 * i, 2 * j) + at(2 * i + 1, 2 * j) + at(2 * i, 2 * j + 1) + at(2 * i + 1, 2 * j + 1));
+                }
+            }
+            self.mips.push(MipLevel { width: nw, height: nh, data: d.clone() });
+            src = d;
+            w = nw;
+            h = nh;
+        }
     }
 
     /// Albedo (relative to the mean) at a longitude/latitude.
@@ -134,6 +182,45 @@ impl AlbedoMap {
         let (u, v) = self.uv(lon_deg, lat_deg);
         self.sample_texels((u * self.width as f64) as f32, (v * self.height as f64) as f32)
     }
+}
+
+#[derive(Debug, Clone)]
+struct MipLevel {
+    width: u32,
+    height: u32,
+    data: Vec<f32>,
+}
+
+/// Largest integer not above `x`, without a libm call (x86-64 baseline has no SSE4.1 floor).
+#[inline(always)]
+pub(crate) fn fast_floor(x: f32) -> i32 {
+    let i = x as i32;
+    if (i as f32) > x { i - 1 } else { i }
+}
+
+#[inline(always)]
+fn bilinear(data: &[f32], w: i32, h: i32, u: f32, v: f32) -> f32 {
+    let x = u - 0.5;
+    let y = (v - 0.5).clamp(0.0, (h - 1) as f32);
+    let x0 = fast_floor(x);
+    let y0 = fast_floor(y);
+    let fx = x - x0 as f32;
+    let fy = y - y0 as f32;
+    // u stays within a few turns of [0, w): wrap without an integer division.
+    let mut xi = x0;
+    while xi < 0 {
+        xi += w;
+    }
+    while xi >= w {
+        xi -= w;
+    }
+    let xi1 = if xi + 1 == w { 0 } else { xi + 1 };
+    let yi = y0.clamp(0, h - 1);
+    let yi1 = (yi + 1).min(h - 1);
+    let at = |i: i32, j: i32| data[(j * w + i) as usize];
+    let top = at(xi, yi) * (1.0 - fx) + at(xi1, yi) * fx;
+    let bot = at(xi, yi1) * (1.0 - fx) + at(xi1, yi1) * fx;
+    top * (1.0 - fy) + bot * fy
 }
 
 /// The albedo of a scene.

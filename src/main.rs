@@ -6,7 +6,7 @@ use bennunet::camera::{Camera, CameraPreset};
 use bennunet::config::{PROCEDURAL, ProjectConfig};
 use bennunet::geometry::{LatLon, range_from_altitude_m};
 use bennunet::imaging::{GrayImage, side_by_side};
-use bennunet::render::{RenderSettings, Renderer, View};
+use bennunet::render::{Antialias, RenderSettings, Renderer, View};
 use bennunet::scene::SceneAssets;
 use bennunet::shape::LengthUnit;
 use bennunet::validate::{self, RealFrame};
@@ -53,6 +53,9 @@ struct SceneArgs {
     /// Samples per pixel along each axis (1..=4), overriding the config.
     #[arg(long)]
     supersample: Option<u32>,
+    /// Anti-aliasing: limb (coverage at the limb, one shading sample per interior pixel) or full (every sample shaded).
+    #[arg(long)]
+    antialias: Option<Antialias>,
     /// Disable cast shadows.
     #[arg(long)]
     no_shadows: bool,
@@ -128,6 +131,9 @@ struct ValidateArgs {
     no_albedo: bool,
     #[arg(long)]
     supersample: Option<u32>,
+    /// Anti-aliasing for the comparison (full shades every sample; limb is the data-set default).
+    #[arg(long, default_value = "full")]
+    antialias: Antialias,
     /// Where to write side-by-side PNGs and the JSON table (nothing written if absent).
     #[arg(long)]
     out_dir: Option<PathBuf>,
@@ -199,6 +205,9 @@ fn settings_from(cfg: &ProjectConfig, a: &SceneArgs) -> Result<RenderSettings> {
     let mut s = cfg.render.clone();
     if let Some(k) = a.supersample {
         s.supersample = k;
+    }
+    if let Some(m) = a.antialias {
+        s.antialias = m;
     }
     s.shadows &= !a.no_shadows;
     s.smooth_normals &= !a.facet_normals;
@@ -317,6 +326,7 @@ fn validate_render(cfg: &ProjectConfig, dd: Option<&Path>, a: ValidateArgs) -> R
     if let Some(k) = a.supersample {
         settings.supersample = k;
     }
+    settings.antialias = a.antialias;
     settings.validate()?;
     let shapes: Vec<String> = if a.shapes.is_empty() { cfg.shapes.keys().cloned().collect() } else { a.shapes.clone() };
     let s = &real.sumfile;
@@ -383,7 +393,7 @@ fn validate_render(cfg: &ProjectConfig, dd: Option<&Path>, a: ValidateArgs) -> R
             }
             if let bennunet::albedo::Albedo::Map(m) = assets.albedo.clone() {
                 let base = m.lon_offset_deg;
-                for off in [0.0, 90.0, 180.0, 270.0] {
+                for off in [-6.0, -3.0, -1.0, 0.0, 1.0, 3.0, 6.0, 90.0, 180.0, 270.0] {
                     let mut m2 = m.clone();
                     m2.lon_offset_deg = base + off;
                     let saved = std::mem::replace(&mut assets.albedo, bennunet::albedo::Albedo::Map(m2));

@@ -3,7 +3,7 @@
 
 use crate::albedo::{Albedo, AlbedoError, AlbedoMap};
 use crate::config::{ConfigError, ProjectConfig};
-use crate::photometry::Photometry;
+use crate::photometry::{PhaseTable, Photometry};
 use crate::render::{RenderModel, Scene};
 use crate::shape::{self, LengthUnit, Mesh, ShapeError};
 use std::path::Path;
@@ -27,6 +27,7 @@ pub struct SceneAssets {
     pub model: RenderModel,
     pub albedo: Albedo,
     pub photometry: Photometry,
+    pub phase_table: PhaseTable,
 }
 
 impl SceneAssets {
@@ -56,10 +57,11 @@ impl SceneAssets {
 
     pub fn from_mesh(mesh: Mesh, albedo: Albedo, photometry: Photometry) -> SceneAssets {
         let model = RenderModel::new(&mesh);
-        SceneAssets { mesh, model, albedo, photometry }
+        let phase_table = photometry.table();
+        SceneAssets { mesh, model, albedo, photometry, phase_table }
     }
 
     pub fn scene(&self) -> Scene<'_> {
-        Scene { model: &self.model, albedo: &self.albedo, photometry: &self.photometry }
+        Scene { model: &self.model, albedo: &self.albedo, photometry: &self.photometry, phase_table: &self.phase_table }
     }
 }

@@ -42,13 +42,18 @@ pub enum RenderError {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RenderSettings {
-    /// Samples per pixel along each axis (limb anti-aliasing); 1..=4.
+    /// Samples per pixel along each axis for visibility (limb anti-aliasing); 1..=4.
     pub supersample: u32,
+    /// `limb`: interior pixels are shaded once at their centre and only pixels the limb
+    /// crosses average their samples (coverage anti-aliasing, the fast default);
+    /// `full`: every sample is shaded (supersampling of shading too).
+    pub antialias: Antialias,
     pub shadows: bool,
     /// Interpolated vertex normals (smooth) or facet normals.
     pub smooth_normals: bool,
-    /// Shadow-map texels per camera sample at the nearest surface point.
-    pub shadow_texels_per_sample: f64,
+    /// Shadow-map texels per shading footprint (a pixel with `limb` anti-aliasing, a
+    /// sample with `full`) at the nearest surface point.
+    pub shadow_texels_per_footprint: f64,
     pub shadow_min_texels: u32,
     pub shadow_max_texels: u32,
     /// Normal offset of the shadow lookup, in shadow-map texels (against acne).
@@ -68,9 +73,10 @@ impl Default for RenderSettings {
     fn default() -> Self {
         RenderSettings {
             supersample: 2,
+            antialias: Antialias::Limb,
             shadows: true,
             smooth_normals: true,
-            shadow_texels_per_sample: 1.0,
+            shadow_texels_per_footprint: 1.0,
             shadow_min_texels: 256,
             shadow_max_texels: 4096,
             shadow_normal_offset_texels: 1.0,
@@ -87,7 +93,7 @@ impl RenderSettings {
             return Err(RenderError::BadSupersample(self.supersample));
         }
         let checks: [(&'static str, f64, bool, &'static str); 4] = [
-            ("shadow_texels_per_sample", self.shadow_texels_per_sample, self.shadow_texels_per_sample > 0.0 && self.shadow_texels_per_sample <= 8.0, "use (0, 8]"),
+            ("shadow_texels_per_footprint", self.shadow_texels_per_footprint, self.shadow_texels_per_footprint > 0.0 && self.shadow_texels_per_footprint <= 8.0, "use (0, 8]"),
             ("shadow_min_texels", self.shadow_min_texels as f64, (16..=8192).contains(&self.shadow_min_texels) && self.shadow_min_texels <= self.shadow_max_texels, "use 16..=8192 and <= shadow_max_texels"),
             ("shadow_max_texels", self.shadow_max_texels as f64, (16..=8192).contains(&self.shadow_max_texels), "use 16..=8192"),
             ("reference_level", self.reference_level as f64, self.reference_level > 0.0 && self.reference_level.is_finite(), "use a positive fraction of full scale, e.g. 0.8"),
@@ -101,18 +107,28 @@ impl RenderSettings {
     }
 }
 
+/// Anti-aliasing mode, see [`RenderSettings::antialias`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "ground", derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum Antialias {
+    Limb,
+    Full,
+}
+
 /// A mesh prepared for rendering: f32 positions and normals, and per-corner albedo
 /// texture coordinates with the longitude seam resolved per triangle.
 #[derive(Debug, Clone)]
 pub struct RenderModel {
     pub name: String,
     positions: Vec<[f32; 3]>,
-    normals: Vec<[f32; 3]>,
-    facet_normals: Vec<[f32; 3]>,
     faces: Vec<[u32; 3]>,
-    /// (u, v) per corner as fractions: u = lon/360 + 0.5 (may exceed 1 across the
-    /// seam), v = 0.5 - lat/180.
-    corner_uv: Vec<[[f32; 2]; 3]>,
+    /// Face planes (unit outward normal, offset n.p0): a face is back-facing from a
+    /// point x when n.x <= offset, tested before any vertex is touched.
+    planes: Vec<[f32; 4]>,
+    /// Everything the shader reads about a face, in one record (two cache lines), so
+    /// shading a sample touches one place in memory.
+    shade: Vec<ShadeFace>,
     bounding_centre: Vector3<f64>,
     bounding_radius: f64,
     max_radius: f64,
@@ -127,7 +143,7 @@ impl RenderModel {
             [(lon / 360.0 + 0.5) as f32, (0.5 - lat / 180.0) as f32, (v.x * v.x + v.y * v.y).sqrt() as f32]
         };
         let vuv: Vec<[f32; 3]> = mesh.vertices.iter().map(uv_of).collect();
-        let corner_uv = mesh
+        let corner_uv: Vec<[[f32; 2]; 3]> = mesh
             .faces
             .iter()
             .map(|f| {
@@ -151,13 +167,34 @@ impl RenderModel {
             })
             .collect();
         let (bounding_centre, bounding_radius) = mesh.bounding_sphere();
+        let positions: Vec<[f32; 3]> = mesh.vertices.iter().map(f32v).collect();
+        let normals: Vec<[f32; 3]> = mesh.vertex_normals().iter().map(f32v).collect();
+        let facet: Vec<[f32; 3]> = mesh.facet_normals().iter().map(f32v).collect();
+        let shade = mesh
+            .faces
+            .iter()
+            .zip(corner_uv)
+            .zip(facet)
+            .map(|((f, uv), nf)| {
+                let c = |k: usize| f[k] as usize;
+                ShadeFace { p: [positions[c(0)], positions[c(1)], positions[c(2)]], n: [normals[c(0)], normals[c(1)], normals[c(2)]], nf, uv }
+            })
+            .collect();
+        let planes = mesh
+            .faces
+            .iter()
+            .zip(mesh.facet_normals())
+            .map(|(f, n)| {
+                let p0 = mesh.vertices[f[0] as usize];
+                [n.x as f32, n.y as f32, n.z as f32, n.dot(&p0) as f32]
+            })
+            .collect();
         RenderModel {
             name: mesh.name.clone(),
-            positions: mesh.vertices.iter().map(f32v).collect(),
-            normals: mesh.vertex_normals().iter().map(f32v).collect(),
-            facet_normals: mesh.facet_normals().iter().map(f32v).collect(),
+            planes,
+            positions,
             faces: mesh.faces.clone(),
-            corner_uv,
+            shade,
             bounding_centre,
             bounding_radius,
             max_radius: mesh.max_radius_m(),
@@ -172,12 +209,28 @@ impl RenderModel {
     }
 }
 
+/// Per-face shading data.
+#[derive(Debug, Clone, Copy)]
+struct ShadeFace {
+    /// Corner positions (B, m).
+    p: [[f32; 3]; 3],
+    /// Corner (vertex) normals.
+    n: [[f32; 3]; 3],
+    /// Facet normal.
+    nf: [f32; 3],
+    /// (u, v) per corner as fractions: u = lon/360 + 0.5 (may exceed 1 across the
+    /// seam), v = 0.5 - lat/180.
+    uv: [[f32; 2]; 3],
+}
+
 /// What is rendered: body, surface albedo and photometry.
 #[derive(Debug, Clone, Copy)]
 pub struct Scene<'a> {
     pub model: &'a RenderModel,
     pub albedo: &'a Albedo,
     pub photometry: &'a Photometry,
+    /// `photometry.table()`, built once per scene.
+    pub phase_table: &'a PhaseTable,
 }
 
 /// Where from and under what light.
@@ -234,13 +287,11 @@ pub struct Renderer {
     depth: Vec<f32>,
     ids: Vec<u32>,
     verts: Vec<RasterVertex>,
-    cam_pts: Vec<[f32; 3]>,
-    samples: Vec<f32>,
     shadow: ShadowMap,
 }
 
 /// Near-plane distance (m): triangles with a vertex closer than this are dropped.
-const NEAR_M: f64 = 0.5;
+const NEAR_M: f32 = 0.5;
 
 impl Renderer {
     pub fn new() -> Renderer {
@@ -262,132 +313,137 @@ impl Renderer {
         let n = w * h;
 
         // Shadow map resolution from the ground sample distance at the nearest surface.
+        // Shading happens per pixel in the interior with limb anti-aliasing and per
+        // sample with full supersampling; shadow map and albedo level follow that footprint.
         let nearest = (r.norm() - model.max_radius).max(1.0);
-        let gsd = nearest / cam.f_px;
-        let texels = ((2.0 * model.bounding_radius / gsd * settings.shadow_texels_per_sample).ceil() as u32)
+        let per = if settings.antialias == Antialias::Full { cam.f_px } else { view.camera.f_px };
+        let gsd = nearest / per;
+        let texels = ((2.0 * model.bounding_radius / gsd * settings.shadow_texels_per_footprint).ceil() as u32)
             .clamp(settings.shadow_min_texels, settings.shadow_max_texels);
         if settings.shadows {
             self.shadow.build(model, &sun, texels);
         }
 
-        // Camera-frame vertices and their projections.
-        let r_cb = view.attitude_bc.inverse();
-        let m = r_cb.matrix();
+        // Camera-frame vertices and their projections (f32: differences of metres-scale
+        // positions from a camera within ~100 km keep millimetre precision).
+        let m = view.attitude_bc.inverse().into_inner().cast::<f32>();
+        let rf = [r.x as f32, r.y as f32, r.z as f32];
+        let (f_s, cx_s, cy_s) = (cam.f_px as f32, cam.cx as f32, cam.cy as f32);
         self.verts.clear();
-        self.cam_pts.clear();
-        for p in &model.positions {
-            let d = Vector3::new(p[0] as f64 - r.x, p[1] as f64 - r.y, p[2] as f64 - r.z);
+        self.verts.extend(model.positions.iter().map(|p| {
+            let d = nalgebra::Vector3::new(p[0] - rf[0], p[1] - rf[1], p[2] - rf[2]);
             let c = m * d;
-            self.cam_pts.push([c.x as f32, c.y as f32, c.z as f32]);
-            let valid = c.z > NEAR_M;
             let iz = 1.0 / c.z;
-            let sx = cam.cx + cam.f_px * c.x * iz;
-            let sy = cam.cy + cam.f_px * c.y * iz;
-            self.verts.push(RasterVertex::new(sx as f32, sy as f32, iz as f32, valid));
-        }
+            RasterVertex::new(cx_s + f_s * c.x * iz, cy_s + f_s * c.y * iz, iz, c.z > NEAR_M)
+        }));
         self.depth.clear();
         self.depth.resize(n, 0.0);
         self.ids.clear();
         self.ids.resize(n, NO_ID);
-        for (fi, f) in model.faces.iter().enumerate() {
-            let v = [self.verts[f[0] as usize], self.verts[f[1] as usize], self.verts[f[2] as usize]];
-            raster::triangle::<true>(v, w, h, &mut self.depth, &mut self.ids, fi as u32, true);
-        }
+        self.rasterize(model, w, h, rf);
 
-        // Shading.
-        let table: PhaseTable = scene.photometry.table();
-        let rf = [r.x as f32, r.y as f32, r.z as f32];
-        let s = [sun.x as f32, sun.y as f32, sun.z as f32];
-        let (fx, cx, cy) = (cam.f_px as f32, cam.cx as f32, cam.cy as f32);
+        // Shading and resolve.
         let albedo_map = match scene.albedo {
             Albedo::Uniform => None,
             Albedo::Map(m) => Some(m),
         };
-        let (tex_w, tex_h, tex_off) = albedo_map.map(|m| (m.width as f32, m.height as f32, (m.lon_offset_deg / 360.0) as f32)).unwrap_or((1.0, 1.0, 0.0));
-        let shadows = settings.shadows;
-        let off_m = settings.shadow_normal_offset_texels * self.shadow.texel_m();
-        let bias_m = settings.shadow_depth_bias_texels * self.shadow.texel_m();
-        self.samples.clear();
-        self.samples.resize(n, 0.0);
-        let samples = &mut self.samples;
-        for j in 0..h {
-            for i in 0..w {
-                let idx = j * w + i;
-                let fi = self.ids[idx];
-                if fi == NO_ID {
-                    continue;
-                }
-                let f = model.faces[fi as usize];
-                // Perspective-correct barycentrics from the camera-frame corners.
-                let ray = [(i as f32 + 0.5 - cx) / fx, (j as f32 + 0.5 - cy) / fx, 1.0];
-                let pc = [self.cam_pts[f[0] as usize], self.cam_pts[f[1] as usize], self.cam_pts[f[2] as usize]];
-                let Some(b) = ray_barycentrics(&ray, &pc) else { continue };
-                let vp = [model.positions[f[0] as usize], model.positions[f[1] as usize], model.positions[f[2] as usize]];
-                let p = lerp3(&b, &vp);
-                let nf = model.facet_normals[fi as usize];
-                let nrm = if settings.smooth_normals {
-                    let vn = [model.normals[f[0] as usize], model.normals[f[1] as usize], model.normals[f[2] as usize]];
-                    normalize(lerp3(&b, &vn))
-                } else {
-                    nf
-                };
-                let mu0 = dot(&nrm, &s);
-                if mu0 <= 0.0 {
-                    continue;
-                }
-                let e = normalize([rf[0] - p[0], rf[1] - p[1], rf[2] - p[2]]);
-                let mu = dot(&nrm, &e).max(0.0);
-                let lit = if shadows {
-                    let q = [p[0] + nf[0] * off_m, p[1] + nf[1] * off_m, p[2] + nf[2] * off_m];
-                    self.shadow.lit_fraction(&q, bias_m)
-                } else {
-                    1.0
-                };
-                if lit <= 0.0 {
-                    continue;
-                }
-                let a = match albedo_map {
-                    None => 1.0,
-                    Some(map) => {
-                        let uv = model.corner_uv[fi as usize];
-                        let u = b[0] * uv[0][0] + b[1] * uv[1][0] + b[2] * uv[2][0];
-                        let v = b[0] * uv[0][1] + b[1] * uv[1][1] + b[2] * uv[2][1];
-                        map.sample_texels((u + tex_off) * tex_w, v * tex_h)
-                    }
-                };
-                samples[idx] = a * lit * table.reflectance(mu0, mu, dot(&s, &e));
-            }
-        }
-
-        // Box filter to pixels.
-        let (pw, ph) = (view.camera.width as usize, view.camera.height as usize);
+        // Albedo mip level matched to the sample footprint at the nearest surface.
+        let level = albedo_map.map(|m| m.level_for(gsd, crate::geometry::BENNU_MEAN_RADIUS_M)).unwrap_or(0);
+        let (tex_w, tex_h, tex_off) = albedo_map
+            .map(|m| {
+                let (lw, lh) = m.level_size(level);
+                // The offset keeps u positive (u >= 0 after adding one full turn).
+                (lw as f32, lh as f32, (m.lon_offset_deg / 360.0).rem_euclid(1.0) as f32)
+            })
+            .unwrap_or((1.0, 1.0, 0.0));
+        let rbc = view.attitude_bc.matrix();
+        let col = |k: usize| [rbc[(0, k)] as f32, rbc[(1, k)] as f32, rbc[(2, k)] as f32];
+        let shader = Shader {
+            model,
+            table: scene.phase_table,
+            albedo: albedo_map,
+            level,
+            tex: [tex_w, tex_h, tex_off],
+            shadow: if settings.shadows { Some(&self.shadow) } else { None },
+            off_m: settings.shadow_normal_offset_texels * self.shadow.texel_m(),
+            bias_m: settings.shadow_depth_bias_texels * self.shadow.texel_m(),
+            smooth: settings.smooth_normals,
+            r: rf,
+            s: [sun.x as f32, sun.y as f32, sun.z as f32],
+            axes: [col(0), col(1), col(2)],
+        };
         let phase_deg = r.normalize().dot(&sun).clamp(-1.0, 1.0).acos().to_degrees();
         let exposure = if settings.phase_compensated_exposure { 1.0 / scene.photometry.phase_function(phase_deg.min(170.0)) } else { 1.0 };
-        let gain = settings.reference_level * (view.brightness * exposure) as f32 / (ss * ss) as f32;
+        let gain = settings.reference_level * (view.brightness * exposure) as f32;
+        let (pw, ph) = (view.camera.width as usize, view.camera.height as usize);
         let mut img = GrayImage::new(pw as u32, ph as u32);
-        let mut body_px = 0usize;
-        let mut lit_px = 0usize;
+        let (mut body_px, mut lit_px) = (0usize, 0usize);
         let s2 = ss as usize;
+        let inv_samples = 1.0 / (s2 * s2) as f32;
+        let full = settings.antialias == Antialias::Full;
+        let f_px = view.camera.f_px as f32;
+        let (pcx, pcy) = (view.camera.cx as f32, view.camera.cy as f32);
         for pj in 0..ph {
             for pi in 0..pw {
-                let mut acc = 0.0f32;
-                let mut any = false;
+                let mut covered = 0usize;
+                let mut front = NO_ID;
+                let mut front_depth = 0.0f32;
                 for sj in 0..s2 {
                     let row = (pj * s2 + sj) * w + pi * s2;
                     for si in 0..s2 {
-                        acc += self.samples[row + si];
-                        any |= self.ids[row + si] != NO_ID;
+                        let id = self.ids[row + si];
+                        if id != NO_ID {
+                            covered += 1;
+                            if self.depth[row + si] > front_depth {
+                                front_depth = self.depth[row + si];
+                                front = id;
+                            }
+                        }
                     }
                 }
-                let v = acc * gain;
+                if covered == 0 {
+                    continue;
+                }
+                let v = if covered == s2 * s2 && !full {
+                    // Interior pixel: one shading sample at the pixel centre, on the
+                    // front-most triangle among its samples.
+                    shader.shade(front, (pi as f32 + 0.5 - pcx) / f_px, (pj as f32 + 0.5 - pcy) / f_px)
+                } else {
+                    // Limb pixel (or full supersampling): every covered sample, averaged
+                    // over all samples, so the limb is coverage-weighted.
+                    let mut acc = 0.0f32;
+                    for sj in 0..s2 {
+                        let row = (pj * s2 + sj) * w + pi * s2;
+                        let yc = ((pj * s2 + sj) as f32 + 0.5 - cy_s) / f_s;
+                        for si in 0..s2 {
+                            let id = self.ids[row + si];
+                            if id != NO_ID {
+                                acc += shader.shade(id, ((pi * s2 + si) as f32 + 0.5 - cx_s) / f_s, yc);
+                            }
+                        }
+                    }
+                    acc * inv_samples
+                };
+                let v = v * gain;
                 img.data[pj * pw + pi] = v;
-                body_px += any as usize;
+                body_px += 1;
                 lit_px += (v >= 0.5 / 255.0) as usize;
             }
         }
         let npx = (pw * ph) as f64;
-        let meta = self.meta(scene, view, &sun, body_px as f64 / npx, lit_px as f64 / npx, if shadows { texels } else { 0 });
+        let meta = self.meta(scene, view, &sun, body_px as f64 / npx, lit_px as f64 / npx, if settings.shadows { texels } else { 0 });
         Ok(Rendering { image: img, meta })
+    }
+
+    #[inline(never)]
+    fn rasterize(&mut self, model: &RenderModel, w: usize, h: usize, eye: [f32; 3]) {
+        for (fi, (f, pl)) in model.faces.iter().zip(&model.planes).enumerate() {
+            if pl[0] * eye[0] + pl[1] * eye[1] + pl[2] * eye[2] <= pl[3] {
+                continue;
+            }
+            let v = [self.verts[f[0] as usize], self.verts[f[1] as usize], self.verts[f[2] as usize]];
+            raster::triangle::<true>(v, w, h, &mut self.depth, &mut self.ids, fi as u32, true);
+        }
     }
 
     fn meta(&self, scene: &Scene, view: &View, sun: &Vector3<f64>, body_fraction: f64, lit_fraction: f64, texels: u32) -> RenderMeta {
@@ -419,6 +475,70 @@ impl Renderer {
     }
 }
 
+/// Per-image shading constants.
+struct Shader<'a> {
+    model: &'a RenderModel,
+    table: &'a PhaseTable,
+    albedo: Option<&'a crate::albedo::AlbedoMap>,
+    level: usize,
+    /// Albedo level width, height (texels) and longitude offset (turns).
+    tex: [f32; 3],
+    shadow: Option<&'a ShadowMap>,
+    off_m: f32,
+    bias_m: f32,
+    smooth: bool,
+    /// Camera position and Sun direction in B.
+    r: [f32; 3],
+    s: [f32; 3],
+    /// Camera axes in B (columns of R_BC).
+    axes: [[f32; 3]; 3],
+}
+
+impl Shader<'_> {
+    /// Reflectance (before exposure) of face `fi` along the camera ray through
+    /// normalised image coordinates (xc, yc).
+    #[inline(always)]
+    fn shade(&self, fi: u32, xc: f32, yc: f32) -> f32 {
+        let [ex, ey, ez] = &self.axes;
+        let d = [ex[0] * xc + ey[0] * yc + ez[0], ex[1] * xc + ey[1] * yc + ez[1], ex[2] * xc + ey[2] * yc + ez[2]];
+        let sf = &self.model.shade[fi as usize];
+        let rf = &self.r;
+        let s = &self.s;
+        // Perspective-correct barycentrics: the ray against the corners relative to the camera.
+        let rel = |k: usize| [sf.p[k][0] - rf[0], sf.p[k][1] - rf[1], sf.p[k][2] - rf[2]];
+        let Some(b) = ray_barycentrics(&d, &[rel(0), rel(1), rel(2)]) else { return 0.0 };
+        let p = lerp3(&b, &sf.p);
+        let nf = sf.nf;
+        let nrm = if self.smooth { normalize(lerp3(&b, &sf.n)) } else { nf };
+        let mu0 = dot(&nrm, s);
+        if mu0 <= 0.0 {
+            return 0.0;
+        }
+        let e = normalize([rf[0] - p[0], rf[1] - p[1], rf[2] - p[2]]);
+        let mu = dot(&nrm, &e).max(0.0);
+        let lit = match self.shadow {
+            Some(sm) => {
+                let q = [p[0] + nf[0] * self.off_m, p[1] + nf[1] * self.off_m, p[2] + nf[2] * self.off_m];
+                sm.lit_fraction(&q, self.bias_m)
+            }
+            None => 1.0,
+        };
+        if lit <= 0.0 {
+            return 0.0;
+        }
+        let a = match self.albedo {
+            None => 1.0,
+            Some(map) => {
+                let uv = &sf.uv;
+                let u = b[0] * uv[0][0] + b[1] * uv[1][0] + b[2] * uv[2][0];
+                let v = b[0] * uv[0][1] + b[1] * uv[1][1] + b[2] * uv[2][1];
+                map.sample_level(self.level, (u + self.tex[2]) * self.tex[0], v * self.tex[1])
+            }
+        };
+        a * lit * self.table.reflectance(mu0, mu, dot(s, &e))
+    }
+}
+
 #[inline]
 fn dot(a: &[f32; 3], b: &[f32; 3]) -> f32 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
@@ -426,8 +546,13 @@ fn dot(a: &[f32; 3], b: &[f32; 3]) -> f32 {
 
 #[inline]
 fn normalize(a: [f32; 3]) -> [f32; 3] {
-    let n = dot(&a, &a).sqrt();
-    if n > 0.0 { [a[0] / n, a[1] / n, a[2] / n] } else { [0.0, 0.0, 1.0] }
+    let n2 = dot(&a, &a);
+    if n2 > 0.0 {
+        let k = 1.0 / n2.sqrt();
+        [a[0] * k, a[1] * k, a[2] * k]
+    } else {
+        [0.0, 0.0, 1.0]
+    }
 }
 
 #[inline]
@@ -440,7 +565,8 @@ fn lerp3(b: &[f32; 3], v: &[[f32; 3]; 3]) -> [f32; 3] {
 }
 
 /// Barycentrics of the intersection of a ray from the origin with direction `d` and the
-/// plane of triangle `p` (camera frame), clamped into the triangle; None when parallel.
+/// plane of triangle `p` (camera frame), clamped to be non-negative; None when the ray
+/// is parallel to the plane.
 #[inline]
 fn ray_barycentrics(d: &[f32; 3], p: &[[f32; 3]; 3]) -> Option<[f32; 3]> {
     // Signed volumes of the tetrahedra (origin, d, edge): Cramer's rule on the ray.
@@ -452,7 +578,7 @@ fn ray_barycentrics(d: &[f32; 3], p: &[[f32; 3]; 3]) -> Option<[f32; 3]> {
     if sum == 0.0 || !sum.is_finite() {
         return None;
     }
-    let b = [(w0 / sum).max(0.0), (w1 / sum).max(0.0), (w2 / sum).max(0.0)];
-    let t = b[0] + b[1] + b[2];
-    Some([b[0] / t, b[1] / t, b[2] / t])
+    let inv = 1.0 / sum;
+    // Samples on the triangle's edge can fall a hair outside; clamping is enough there.
+    Some([(w0 * inv).max(0.0), (w1 * inv).max(0.0), (w2 * inv).max(0.0)])
 }

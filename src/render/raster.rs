@@ -9,6 +9,8 @@ pub const SUB: i64 = 1 << SUB_BITS;
 /// Vertices farther than this many samples outside the buffer are not rasterized
 /// (their triangle is dropped); it keeps the integer edge functions well inside i64.
 pub const GUARD_SAMPLES: f32 = 65536.0;
+/// x of a vertex that must not be rasterized (behind the camera or out of the guard band).
+const INVALID: i32 = i32::MIN;
 /// Marks a sample that no triangle covers.
 pub const NO_ID: u32 = u32::MAX;
 
@@ -16,10 +18,9 @@ pub const NO_ID: u32 = u32::MAX;
 /// the largest of (1/z for perspective, height towards the light for orthographic).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct RasterVertex {
-    pub x: i64,
-    pub y: i64,
+    pub x: i32,
+    pub y: i32,
     pub depth: f32,
-    pub valid: bool,
 }
 
 impl RasterVertex {
@@ -27,10 +28,22 @@ impl RasterVertex {
     pub fn new(sx: f32, sy: f32, depth: f32, valid: bool) -> RasterVertex {
         let ok = valid && sx.abs() < GUARD_SAMPLES && sy.abs() < GUARD_SAMPLES && depth.is_finite();
         if !ok {
-            return RasterVertex { x: 0, y: 0, depth: 0.0, valid: false };
+            return RasterVertex { x: INVALID, y: 0, depth: 0.0 };
         }
-        RasterVertex { x: (sx * SUB as f32).round() as i64, y: (sy * SUB as f32).round() as i64, depth, valid: true }
+        RasterVertex { x: crate::albedo::fast_floor(sx * SUB as f32 + 0.5), y: crate::albedo::fast_floor(sy * SUB as f32 + 0.5), depth }
     }
+
+    #[inline]
+    pub fn valid(&self) -> bool {
+        self.x != INVALID
+    }
+}
+
+#[derive(Clone, Copy)]
+struct V {
+    x: i64,
+    y: i64,
+    depth: f32,
 }
 
 /// Whether samples exactly on edge (dx, dy) belong to the triangle. Exactly one of an
@@ -53,10 +66,25 @@ pub fn triangle<const WRITE_ID: bool>(
     id: u32,
     cull_positive: bool,
 ) {
-    if !(v[0].valid && v[1].valid && v[2].valid) {
+    if !(v[0].valid() && v[1].valid() && v[2].valid()) {
         return;
     }
-    let [a, mut b, mut c] = v;
+    let w = |r: RasterVertex| V { x: r.x as i64, y: r.y as i64, depth: r.depth };
+    let (a, mut b, mut c) = (w(v[0]), w(v[1]), w(v[2]));
+    // Bounding box of covered sample indices (sample centres at 16 i + 8); most
+    // triangles of a fine mesh cover no sample centre and leave here.
+    let half = SUB / 2;
+    let min_x = a.x.min(b.x).min(c.x);
+    let max_x = a.x.max(b.x).max(c.x);
+    let min_y = a.y.min(b.y).min(c.y);
+    let max_y = a.y.max(b.y).max(c.y);
+    let i0 = ((min_x - half + SUB - 1) >> SUB_BITS).max(0);
+    let i1 = ((max_x - half) >> SUB_BITS).min(width as i64 - 1);
+    let j0 = ((min_y - half + SUB - 1) >> SUB_BITS).max(0);
+    let j1 = ((max_y - half) >> SUB_BITS).min(height as i64 - 1);
+    if i0 > i1 || j0 > j1 {
+        return;
+    }
     let area = (b.x - a.x) * (c.y - a.y) - (c.x - a.x) * (b.y - a.y);
     if area == 0 || (area > 0) == cull_positive {
         return;
@@ -65,19 +93,6 @@ pub fn triangle<const WRITE_ID: bool>(
         std::mem::swap(&mut b, &mut c);
     }
     let area = area.abs();
-    // Sample centres at (16 i + 8); bounding box of covered sample indices.
-    let half = SUB / 2;
-    let min_x = a.x.min(b.x).min(c.x);
-    let max_x = a.x.max(b.x).max(c.x);
-    let min_y = a.y.min(b.y).min(c.y);
-    let max_y = a.y.max(b.y).max(c.y);
-    let i0 = ((min_x - half + SUB - 1).div_euclid(SUB)).max(0);
-    let i1 = ((max_x - half).div_euclid(SUB)).min(width as i64 - 1);
-    let j0 = ((min_y - half + SUB - 1).div_euclid(SUB)).max(0);
-    let j1 = ((max_y - half).div_euclid(SUB)).min(height as i64 - 1);
-    if i0 > i1 || j0 > j1 {
-        return;
-    }
     // Edge k is opposite vertex k: e0 = b->c, e1 = c->a, e2 = a->b.
     let (p, q, r) = (a, b, c);
     let edges = [(q, r), (r, p), (p, q)];

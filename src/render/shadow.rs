@@ -26,6 +26,7 @@ impl ShadowMap {
         self.texel
     }
 
+    #[inline(never)]
     pub(super) fn build(&mut self, model: &RenderModel, sun: &Vector3<f64>, n: u32) {
         let s = *sun;
         let helper = if s.z.abs() < 0.9 { Vector3::z() } else { Vector3::x() };
@@ -51,7 +52,12 @@ impl ShadowMap {
         }
         self.depth.clear();
         self.depth.resize(n * n, f32::NEG_INFINITY);
-        for f in &model.faces {
+        let sd = self.s;
+        for (f, pl) in model.faces.iter().zip(&model.planes) {
+            // Faces turned away from the Sun cast no shadow the lit side can see.
+            if pl[0] * sd[0] + pl[1] * sd[1] + pl[2] * sd[2] <= 0.0 {
+                continue;
+            }
             let v = [self.verts[f[0] as usize], self.verts[f[1] as usize], self.verts[f[2] as usize]];
             raster::triangle::<false>(v, n, n, &mut self.depth, &mut self.dummy, 0, true);
         }
@@ -65,10 +71,8 @@ impl ShadowMap {
         let x = dot(q, &self.a) * inv + self.off_a - 0.5;
         let y = dot(q, &self.b) * inv + self.off_b - 0.5;
         let d = dot(q, &self.s) + bias;
-        let x0 = x.floor();
-        let y0 = y.floor();
-        let (fx, fy) = (x - x0, y - y0);
-        let (xi, yi) = (x0 as i64, y0 as i64);
+        let (xi, yi) = (crate::albedo::fast_floor(x) as i64, crate::albedo::fast_floor(y) as i64);
+        let (fx, fy) = (x - xi as f32, y - yi as f32);
         let n = self.n as i64;
         let lit = |i: i64, j: i64| -> f32 {
             if i < 0 || j < 0 || i >= n || j >= n {
