@@ -230,3 +230,39 @@ pub enum Albedo {
     Uniform,
     Map(AlbedoMap),
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn map_is_normalised_and_sampled_by_lon_lat() {
+        // Column i holds value i + 1 (a longitude ramp), so lookups reveal the convention.
+        let (w, h) = (360u32, 180u32);
+        let data: Vec<f32> = (0..w * h).map(|k| (k % w + 1) as f32).collect();
+        let m = AlbedoMap::from_values(w, h, data, 0.0, "ramp".into()).unwrap();
+        let mean = (1..=w).sum::<u32>() as f64 / w as f64;
+        // Longitude 0 is the centre column (180), east to the right.
+        let at = |lon: f64| m.sample(lon, 10.0) as f64 * mean;
+        assert!((at(0.5) - 181.0).abs() < 1e-3, "{}", at(0.5));
+        assert!((at(90.5) - 271.0).abs() < 1e-3);
+        assert!((at(-89.5) - 91.0).abs() < 1e-3);
+        assert!((at(270.5) - 91.0).abs() < 1e-3);
+        // Mip levels halve the size and keep the mean.
+        assert_eq!(m.level_size(1), (180, 90));
+        assert_eq!(m.levels(), 3); // 360x180, 180x90, 90x45 (odd sizes stop the pyramid)
+        let l2 = m.level_size(2);
+        let mut s = 0.0;
+        for j in 0..l2.1 {
+            for i in 0..l2.0 {
+                s += m.sample_level(2, i as f32 + 0.5, j as f32 + 0.5) as f64;
+            }
+        }
+        assert!((s / (l2.0 * l2.1) as f64 - 1.0).abs() < 1e-5);
+        // Level choice: texels no larger than the sample footprint.
+        let texel0 = std::f64::consts::TAU * 245.0 / 360.0;
+        assert_eq!(m.level_for(texel0 * 0.9, 245.0), 0);
+        assert_eq!(m.level_for(texel0 * 4.5, 245.0), 2);
+        assert!(AlbedoMap::from_values(4, 2, vec![0.0; 8], 0.0, "black".into()).is_none());
+    }
+}

@@ -367,9 +367,9 @@ fn validate_render(cfg: &ProjectConfig, dd: Option<&Path>, a: ValidateArgs) -> R
         println!("{:<22} {:>9} {:>7.3} / {:.3}   {}   ({:.2} s)", shape, assets.model.face_count(), vs_real.ncc, vs_real.ssim, cells.join(" | "), dt);
         rows.push(serde_json::json!({"image": shape, "faces": assets.model.face_count(), "vs_real": vs_real, "vs_references": vs_refs, "render_s": dt}));
         if let Some(dir) = &a.out_dir {
-            let ours = validate::display_scaled(&out.image, &real.mask, 0.35).resize(512, 512);
-            let realv = validate::display_scaled(&real.frame, &real.mask, 0.35).resize(512, 512);
-            let refv = validate::display_scaled(&real.references[1].1, &real.mask, 0.35).resize(512, 512);
+            let ours = validate::display_scaled(&out.image, &real.mask, 0.35).resize(384, 384);
+            let realv = validate::display_scaled(&real.frame, &real.mask, 0.35).resize(384, 384);
+            let refv = validate::display_scaled(&real.references[1].1, &real.mask, 0.35).resize(384, 384);
             let sbs = side_by_side(&[&realv, &ours, &refv], 8);
             let p = dir.join(format!("validate_{shape}.png"));
             sbs.save_png(&p, 8)?;

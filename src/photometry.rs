@@ -109,3 +109,29 @@ impl PhaseTable {
         ls * mu0 / (mu0 + mu) + lam * mu0
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn laws_reduce_to_their_limits() {
+        let p = Photometry::default();
+        // Normal albedo: i = e = alpha = 0 gives 1.
+        assert!((p.reflectance(1.0, 1.0, 0.0) - 1.0).abs() < 1e-12);
+        // Bennu's phase slope: 0.04 mag/deg -> 0.4 mag, a factor 10^(-0.16), at 10 deg.
+        assert!((p.phase_function(10.0) - 10f64.powf(-0.16)).abs() < 1e-12);
+        let lam = Photometry { model: PhotometricModel::Lambert, ..p.clone() };
+        assert!((lam.reflectance(0.5, 0.9, 0.0) - 0.5).abs() < 1e-12);
+        let ls = Photometry { model: PhotometricModel::LommelSeeliger, ..p.clone() };
+        assert!((ls.reflectance(0.5, 0.5, 0.0) - 1.0).abs() < 1e-12);
+        assert_eq!(p.reflectance(-0.1, 0.5, 10.0), 0.0);
+        // The table agrees with the direct formula.
+        let t = p.table();
+        for (mu0, mu, a) in [(0.9f64, 0.8f64, 5.0f64), (0.3, 0.95, 40.0), (0.7, 0.2, 100.0)] {
+            let direct = p.reflectance(mu0, mu, a);
+            let tab = t.reflectance(mu0 as f32, mu as f32, a.to_radians().cos() as f32) as f64;
+            assert!((direct - tab).abs() < 2e-3 * direct.max(0.01), "{mu0} {mu} {a}: {direct} vs {tab}");
+        }
+    }
+}

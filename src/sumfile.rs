@@ -63,11 +63,10 @@ impl SumFile {
                 .map(|t| t.replace(['D', 'd'], "E").parse::<f64>().map_err(|_| perr(ln + 1, format!("bad number '{t}'"))))
                 .collect()
         };
-        let is_num = |t: &str| t.replace(['D', 'd'], "E").parse::<f64>().is_ok();
         let find = |label: &'static str| -> Result<usize, SumFileError> {
             lines
                 .iter()
-                .position(|l| l.split_whitespace().find(|t| !is_num(t)).map(|t| t.trim_end_matches(",")) == Some(label))
+                .position(|l| l.split_whitespace().any(|t| t.trim_end_matches(',') == label))
                 .ok_or(SumFileError::Missing { path: path.to_path_buf(), field: label })
         };
         if lines.len() < 4 {
@@ -118,5 +117,37 @@ impl SumFile {
     /// R_BC with image lines along +CY (PNG row order).
     pub fn attitude_bc(&self) -> Rotation3<f64> {
         Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[self.cx, self.cy, self.cz]))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SUM: &str = "TEST01\n2019 MAR 14 19:01:23.961\n  1024  1024  3000 65535   NPX, NLN, THRSH\n\
+    1.25D+02 5.13D+02 5.13D+02  MMFL, CTR\n 1.0 2.0 0.5  SCOBJ\n 1 0 0  CX\n 0 1 0  CY\n 0 0 1  CZ\n 0.6 0.8 0  SZ\n\
+    100.0 0.0 0.0 0.0 -100.0 0.0  K-MATRIX\nEND FILE\n";
+
+    #[test]
+    fn parses_fortran_numbers_and_labels() {
+        let s = SumFile::parse(SUM, Path::new("t.SUM")).unwrap();
+        assert_eq!((s.npx, s.nln), (1024, 1024));
+        assert_eq!(s.mmfl, 125.0);
+        assert_eq!(s.position_b(), Vector3::new(-1000.0, -2000.0, -500.0));
+        let cam = s.camera(Path::new("t.SUM")).unwrap();
+        assert_eq!((cam.f_px, cam.cx, cam.cy), (12500.0, 512.5, 512.5));
+        assert_eq!(s.attitude_bc().matrix(), &Matrix3::identity());
+    }
+
+    #[test]
+    fn errors_name_the_record() {
+        let no_cz = SUM.replace(" 0 0 1  CZ\n", "");
+        let e = SumFile::parse(&no_cz, Path::new("t.SUM")).unwrap_err();
+        assert!(e.to_string().contains("missing the CZ record"), "{e}");
+        let skew = SUM.replace(" 0 1 0  CY", " 0.5 1 0  CY");
+        assert!(matches!(SumFile::parse(&skew, Path::new("t.SUM")), Err(SumFileError::NotOrthonormal { .. })));
+        let bad = SUM.replace("1.0 2.0 0.5  SCOBJ", "1.0 x 0.5  SCOBJ");
+        let e = SumFile::parse(&bad, Path::new("t.SUM")).unwrap_err().to_string();
+        assert!(e.contains("t.SUM:5") && e.contains("'x'"), "{e}");
     }
 }

@@ -113,3 +113,47 @@ pub fn ssim(a: &GrayImage, b: &GrayImage, mask: Option<&[bool]>) -> Result<f64, 
     }
     Ok(if n > 0.0 { s / n } else { 0.0 })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::SplitMix64;
+
+    fn noise_image(seed: u64, w: u32, h: u32) -> GrayImage {
+        let mut r = SplitMix64::new(seed);
+        GrayImage { width: w, height: h, data: (0..w * h).map(|_| r.uniform() as f32).collect() }
+    }
+
+    #[test]
+    fn ncc_is_invariant_to_gain_and_offset() {
+        let a = noise_image(1, 32, 32);
+        let b = GrayImage { data: a.data.iter().map(|v| 0.3 * v + 0.1).collect(), ..a.clone() };
+        let c = GrayImage { data: a.data.iter().map(|v| 1.0 - v).collect(), ..a.clone() };
+        assert!((ncc(&a, &b, None).unwrap() - 1.0).abs() < 1e-9);
+        assert!((ncc(&a, &c, None).unwrap() + 1.0).abs() < 1e-9);
+        let d = noise_image(2, 32, 32);
+        assert!(ncc(&a, &d, None).unwrap().abs() < 0.1);
+        assert!(ncc(&a, &noise_image(3, 8, 8), None).is_err());
+        // The mask restricts the pixels: identical where true, anything elsewhere.
+        let mut e = a.clone();
+        let mask: Vec<bool> = (0..a.data.len()).map(|i| i % 2 == 0).collect();
+        for i in (1..e.data.len()).step_by(2) {
+            e.data[i] = 0.5;
+        }
+        assert!((ncc(&a, &e, Some(&mask)).unwrap() - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn ssim_is_one_for_identical_and_falls_with_noise() {
+        let a = noise_image(4, 48, 48);
+        assert!((ssim(&a, &a, None).unwrap() - 1.0).abs() < 1e-9);
+        // Exposure differences are normalised away.
+        let b = GrayImage { data: a.data.iter().map(|v| 0.5 * v).collect(), ..a.clone() };
+        assert!((ssim(&a, &b, None).unwrap() - 1.0).abs() < 1e-9);
+        let mut r = SplitMix64::new(9);
+        let noisy = |s: f64, r: &mut SplitMix64| GrayImage { data: a.data.iter().map(|v| (*v as f64 + s * r.normal()) as f32).collect(), ..a.clone() };
+        let s1 = ssim(&a, &noisy(0.05, &mut r), None).unwrap();
+        let s2 = ssim(&a, &noisy(0.2, &mut r), None).unwrap();
+        assert!(1.0 > s1 && s1 > s2, "{s1} {s2}");
+    }
+}

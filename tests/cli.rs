@@ -1,0 +1,69 @@
+//! The `bennunet` binary: renders from the embedded asteroid, and answers bad
+//! arguments with an error that names them (never a panic).
+
+mod common;
+
+use std::process::Command;
+
+fn bennunet() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_bennunet"));
+    c.current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+#[test]
+fn render_writes_png_and_geometry() {
+    let d = common::temp_dir("cli");
+    let out = d.join("img.png");
+    let st = bennunet()
+        .args(["render", "--preset", "samcam", "--size", "96", "--lat", "-20", "--lon", "300", "--roll", "45", "--shift", "10,-5", "--bits", "16", "--noise-sigma", "0.01", "--seed", "3", "-o"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let img = image::open(&out).unwrap();
+    assert_eq!((img.width(), img.height()), (96, 96));
+    assert!(matches!(img, image::DynamicImage::ImageLuma16(_)));
+    let meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("img.json")).unwrap()).unwrap();
+    assert!((meta["lat_deg"].as_f64().unwrap() + 20.0).abs() < 1e-9);
+    assert_eq!(meta["roll_deg"].as_f64(), Some(45.0));
+    let o = meta["origin_px"].as_array().unwrap();
+    assert!((o[0].as_f64().unwrap() - 58.0).abs() < 1e-6 && (o[1].as_f64().unwrap() - 43.0).abs() < 1e-6);
+    assert!(meta["lit_fraction"].as_f64().unwrap() > 0.02);
+    // Same arguments, same bytes.
+    let out2 = d.join("img2.png");
+    let st = bennunet()
+        .args(["render", "--preset", "samcam", "--size", "96", "--lat", "-20", "--lon", "300", "--roll", "45", "--shift", "10,-5", "--bits", "16", "--noise-sigma", "0.01", "--seed", "3", "-o"])
+        .arg(&out2)
+        .output()
+        .unwrap();
+    assert!(st.status.success());
+    assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&out2).unwrap());
+}
+
+#[test]
+fn bad_arguments_are_named() {
+    let d = common::temp_dir("cli-bad");
+    let o = d.join("x.png");
+    let o = o.to_str().unwrap();
+    let cases: &[(&[&str], &str)] = &[
+        (&["render", "--lat", "100", "-o", o], "--lat must be in [-90, 90]"),
+        (&["render", "--bits", "12", "-o", o], "--bits must be 8 or 16"),
+        (&["render", "--preset", "polycam", "-o", o], "polycam"),
+        (&["render", "--shift", "1,2,3", "-o", o], "expected 2 comma-separated numbers"),
+        (&["render", "--position", "0,0,0", "-o", o], "zero or not finite"),
+        (&["render", "--sun", "0,0,0", "-o", o], "Sun direction"),
+        (&["render", "--size", "3", "-o", o], "image size 3x3"),
+        (&["render", "--supersample", "7", "-o", o], "supersample factor 7"),
+        (&["render", "--shape", "no-such", "-o", o], "shape 'no-such'"),
+        (&["render", "--fov", "200", "-o", o], "field of view 200"),
+        (&["throughput", "--count", "0"], "--count must be at least 1"),
+    ];
+    for (args, want) in cases {
+        let out = bennunet().args(*args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        assert!(err.contains(want), "{args:?}: stderr does not mention '{want}':\n{err}");
+        assert!(!err.contains("panicked"), "{args:?} panicked:\n{err}");
+    }
+}
