@@ -48,6 +48,16 @@ impl CameraPreset {
         }
     }
 
+    /// The paper's altitude band for this camera (m above the 245 m mean radius):
+    /// MapCam 6-20 km, SamCam 1-3 km, 2xSamCam 500-1000 m.
+    pub fn altitude_band_m(self) -> [f64; 2] {
+        match self {
+            CameraPreset::MapCam => [6000.0, 20000.0],
+            CameraPreset::SamCam => [1000.0, 3000.0],
+            CameraPreset::DoubleSamCam => [500.0, 1000.0],
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             CameraPreset::MapCam => "mapcam",

@@ -12,6 +12,7 @@ pub mod attitude;
 pub mod augment;
 pub mod camera;
 pub mod config;
+pub mod dataset;
 pub mod geometry;
 pub mod imaging;
 pub mod photometry;

@@ -37,6 +37,50 @@ enum Cmd {
     Throughput(ThroughputArgs),
     /// Print vertex/face counts, volume, centroid and bounds of shape models.
     ShapeInfo(ShapeInfoArgs),
+    /// Generate (or --resume, --verify, --preview) data sets from specs in config/datasets/.
+    Dataset(DatasetArgs),
+}
+
+#[derive(Args)]
+struct DatasetArgs {
+    /// Spec files or directories of specs (e.g. config/datasets/sr.toml, config/datasets).
+    #[arg(required = true)]
+    specs: Vec<PathBuf>,
+    /// Where the sets go (one directory per set).
+    #[arg(long, default_value = "data/datasets")]
+    out: PathBuf,
+    /// Override the number of train + validation images (sequences).
+    #[arg(long)]
+    count: Option<usize>,
+    /// Override the number of held-out test images (sequences).
+    #[arg(long)]
+    test_count: Option<usize>,
+    /// Override the shape model.
+    #[arg(long)]
+    shape: Option<String>,
+    /// Override the image size.
+    #[arg(long)]
+    size: Option<u32>,
+    /// Override the camera preset (its altitude band comes along unless the spec sets one).
+    #[arg(long)]
+    preset: Option<CameraPreset>,
+    /// Override: no albedo map.
+    #[arg(long)]
+    no_albedo: bool,
+    /// Only these sectors of regional specs.
+    #[arg(long, value_delimiter = ',')]
+    sectors: Option<Vec<u32>>,
+    /// Complete an interrupted set.
+    #[arg(long)]
+    resume: bool,
+    /// Re-check counts and checksums of existing sets (no rendering).
+    #[arg(long)]
+    verify: bool,
+    /// Write a contact sheet preview.png per set (after generating, or of existing sets with --verify).
+    #[arg(long)]
+    preview: bool,
+    #[arg(long)]
+    threads: Option<usize>,
 }
 
 #[derive(Args, Clone)]
@@ -192,13 +236,8 @@ fn parse_vec2(s: &str) -> Result<[f64; 2], String> {
     parse_floats::<2>(s)
 }
 
-/// Default altitude band of a preset (the paper's): MapCam 6-20 km, SamCam 1-3 km, 2xSamCam 500-1000 m.
 fn preset_band(p: CameraPreset) -> [f64; 2] {
-    match p {
-        CameraPreset::MapCam => [6000.0, 20000.0],
-        CameraPreset::SamCam => [1000.0, 3000.0],
-        CameraPreset::DoubleSamCam => [500.0, 1000.0],
-    }
+    p.altitude_band_m()
 }
 
 fn settings_from(cfg: &ProjectConfig, a: &SceneArgs) -> Result<RenderSettings> {
@@ -246,6 +285,7 @@ fn main() -> Result<()> {
         Cmd::ValidateRender(a) => validate_render(&cfg, cli.data_dir.as_deref(), a),
         Cmd::Throughput(a) => throughput(&cfg, cli.data_dir.as_deref(), a),
         Cmd::ShapeInfo(a) => shape_info(&cfg, cli.data_dir.as_deref(), a),
+        Cmd::Dataset(a) => dataset(&cfg, cli.data_dir.as_deref(), a),
     }
 }
 
@@ -462,6 +502,104 @@ fn shape_info(cfg: &ProjectConfig, dd: Option<&Path>, a: ShapeInfoArgs) -> Resul
         );
         for note in &mesh.notes {
             println!("{:<16} note: {note}", "");
+        }
+    }
+    Ok(())
+}
+
+fn dataset(cfg: &ProjectConfig, dd: Option<&Path>, a: DatasetArgs) -> Result<()> {
+    use bennunet::dataset::{self, spec::DatasetSpec};
+    use std::sync::atomic::{AtomicBool, Ordering};
+    // Load, override and validate every spec before rendering anything.
+    let mut specs: Vec<(PathBuf, DatasetSpec)> = Vec::new();
+    for p in &a.specs {
+        for (path, mut s) in DatasetSpec::load_all(p)? {
+            if let Some(c) = a.count {
+                s.count = c;
+            }
+            if let Some(c) = a.test_count {
+                s.test_count = c;
+            }
+            if let Some(sh) = &a.shape {
+                s.scene.shape = sh.clone();
+            }
+            if let Some(z) = a.size {
+                s.camera.size = z;
+            }
+            if let Some(pr) = a.preset {
+                s.camera.preset = pr;
+            }
+            if a.no_albedo {
+                s.scene.albedo = false;
+            }
+            if let (Some(secs), Some(r)) = (&a.sectors, s.regional.as_mut()) {
+                r.sectors = secs.clone();
+            }
+            s.validate(&path)?;
+            for e in s.expand() {
+                specs.push((path.clone(), e));
+            }
+        }
+    }
+    if a.verify {
+        for (_, s) in &specs {
+            let dir = a.out.join(&s.name);
+            let m = dataset::verify(&dir)?;
+            println!("{}: ok ({} train, {} val, {} test images; labels sha256 {})", dir.display(), m.counts.train, m.counts.val, m.counts.test, &m.labels_sha256[..16]);
+            if a.preview {
+                println!("  preview {}", dataset::preview::contact_sheet(&dir, 8, 8, 112)?.display());
+            }
+        }
+        return Ok(());
+    }
+    let stop: &'static AtomicBool = Box::leak(Box::new(AtomicBool::new(false)));
+    ctrlc::set_handler(move || {
+        if stop.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+        eprintln!("\ninterrupt: finishing the current chunk (Ctrl-C again to quit now; --resume completes the set)");
+    })?;
+    let mut pool = rayon::ThreadPoolBuilder::new();
+    if let Some(t) = a.threads {
+        pool = pool.num_threads(t);
+    }
+    let pool = pool.build()?;
+    // Scenes are loaded once per (shape, albedo).
+    let mut cache: Vec<((String, bool), SceneAssets)> = Vec::new();
+    let total: usize = specs.len();
+    for (k, (path, s)) in specs.iter().enumerate() {
+        let key = (s.scene.shape.clone(), s.scene.albedo);
+        if !cache.iter().any(|(c, _)| *c == key) {
+            let dd = data_dir_for(cfg, dd, &s.scene.shape)?;
+            let assets = load_assets(cfg, dd.as_deref(), &s.scene.shape, LengthUnit::Auto, s.scene.albedo).with_context(|| format!("spec {}", path.display()))?;
+            cache.push((key.clone(), assets));
+        }
+        let assets = &cache.iter().find(|(c, _)| *c == key).map(|(_, a)| a).context("scene cache")?;
+        let images = (s.count + s.test_count) * s.frames() as usize;
+        let bar = indicatif::ProgressBar::new(images as u64);
+        bar.set_style(indicatif::ProgressStyle::with_template(&format!("[{}/{}] {{prefix}} {{bar:30}} {{pos}}/{{len}} {{per_sec}} eta {{eta}}", k + 1, total))?);
+        bar.set_prefix(s.name.clone());
+        let opts = dataset::GenerateOptions { resume: a.resume, stop, progress: &|n| bar.inc(n), chunk_items: dataset::CHUNK_ITEMS };
+        let report = pool.install(|| dataset::generate(s, assets, &cfg.render, &assets.photometry, &a.out, &opts));
+        bar.finish_and_clear();
+        let report = report?;
+        if report.already_complete {
+            println!("{}: already complete ({} images); --verify re-checks it", report.dir.display(), report.counts.images);
+        } else {
+            println!(
+                "{}: {} images ({} train, {} val, {} test), rendered {} in {:.1} s = {:.1} images/s",
+                report.dir.display(),
+                report.counts.images,
+                report.counts.train,
+                report.counts.val,
+                report.counts.test,
+                report.rendered,
+                report.seconds,
+                report.rendered as f64 / report.seconds.max(1e-9)
+            );
+        }
+        if a.preview {
+            println!("  preview {}", dataset::preview::contact_sheet(&report.dir, 8, 8, 112)?.display());
         }
     }
     Ok(())

@@ -1,0 +1,304 @@
+//! Data-set specifications (`config/datasets/*.toml`), validated before any image is
+//! rendered.
+
+use crate::camera::{Camera, CameraPreset};
+use crate::geometry::{SECTOR_COUNT, SectorId};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+use super::DatasetError;
+
+/// Which family of set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SetKind {
+    /// Camera positions over the whole sphere.
+    Global,
+    /// Camera positions inside one extended sector (+20 %); one set per sector.
+    Regional,
+    /// Sequences of frames: the first as in a global set, the next ones perturbed.
+    Sequence,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraSpec {
+    pub preset: CameraPreset,
+    /// Image size (square), e.g. 224 or 480.
+    pub size: u32,
+    /// Field of view override (deg); default the preset's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fov_deg: Option<f64>,
+    /// Altitude band (m above 245 m); default the preset's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub altitude_m: Option<[f64; 2]>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SceneSpec {
+    /// Shape model: `procedural`, an alias of config/bennunet.toml or a path.
+    pub shape: String,
+    pub albedo: bool,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SunSpec {
+    /// Sun directions are uniform on the sphere, rejected above this phase angle at the
+    /// body origin (180 keeps every direction; the default 140 drops nearly black frames).
+    pub max_phase_deg: f64,
+}
+
+impl Default for SunSpec {
+    fn default() -> Self {
+        SunSpec { max_phase_deg: 140.0 }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EraserSpec {
+    /// Fraction of images that get an eraser.
+    pub probability: f64,
+    /// Largest cut per side, as a fraction of the image size (the paper: 0.5).
+    pub max_fraction: f64,
+}
+
+/// Per-image random effects. A missing key means the effect is off.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct AugmentSpec {
+    /// Boresight rotation range (deg), e.g. [0, 360].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub roll_deg: Option<[f64; 2]>,
+    /// Brightness offset b range; the factor is 1 + b (the paper: [-0.98, 2.60]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub brightness: Option<[f64; 2]>,
+    /// Largest target shift per axis at 224 px (scaled with the image size); 0 = centred.
+    pub max_shift_px_at_224: f64,
+    /// Gaussian noise sigma range (fraction of full scale).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub noise_sigma: Option<[f64; 2]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub eraser: Option<EraserSpec>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RegionalSpec {
+    /// Sectors to build (one set each); default all 32.
+    pub sectors: Vec<u32>,
+}
+
+impl Default for RegionalSpec {
+    fn default() -> Self {
+        RegionalSpec { sectors: (0..SECTOR_COUNT as u32).collect() }
+    }
+}
+
+/// Frame-to-frame perturbations of a sequence (standard deviations of Gaussian steps).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SequenceSpec {
+    pub frames: u32,
+    pub dlat_deg: f64,
+    pub dlon_deg: f64,
+    /// Relative altitude step.
+    pub dalt_fraction: f64,
+    pub droll_deg: f64,
+    /// Target-shift step (px at 224, scaled with size).
+    pub dshift_px_at_224: f64,
+}
+
+impl Default for SequenceSpec {
+    fn default() -> Self {
+        SequenceSpec { frames: 4, dlat_deg: 1.0, dlon_deg: 1.0, dalt_fraction: 0.02, droll_deg: 2.0, dshift_px_at_224: 3.0 }
+    }
+}
+
+fn default_count() -> usize {
+    40_000
+}
+fn default_val() -> f64 {
+    0.2
+}
+fn default_test() -> usize {
+    2_000
+}
+
+/// One data-set specification.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DatasetSpec {
+    pub name: String,
+    pub kind: SetKind,
+    pub seed: u64,
+    /// Images (global, regional) or sequences (sequence) in train + validation.
+    #[serde(default = "default_count")]
+    pub count: usize,
+    #[serde(default = "default_val")]
+    pub val_fraction: f64,
+    /// Held-out test images (or sequences), drawn from `test_seed`; training never reads them.
+    #[serde(default = "default_test")]
+    pub test_count: usize,
+    /// Seed of the test split; default `seed + 1_000_003`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub test_seed: Option<u64>,
+    pub camera: CameraSpec,
+    pub scene: SceneSpec,
+    #[serde(default)]
+    pub sun: SunSpec,
+    #[serde(default)]
+    pub augment: AugmentSpec,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub regional: Option<RegionalSpec>,
+    /// The one sector of an expanded regional set (set by [`DatasetSpec::expand`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sector: Option<u32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sequence: Option<SequenceSpec>,
+}
+
+impl DatasetSpec {
+    pub fn load(path: &Path) -> Result<DatasetSpec, DatasetError> {
+        let text = std::fs::read_to_string(path).map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
+        let spec: DatasetSpec = toml::from_str(&text).map_err(|e| DatasetError::Spec { path: path.to_path_buf(), message: e.to_string() })?;
+        spec.validate(path)?;
+        Ok(spec)
+    }
+
+    /// Every spec file of a directory (sorted), or the one file.
+    pub fn load_all(path: &Path) -> Result<Vec<(PathBuf, DatasetSpec)>, DatasetError> {
+        if path.is_dir() {
+            let rd = std::fs::read_dir(path).map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
+            let mut files: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|e| e == "toml")).collect();
+            files.sort();
+            files.into_iter().map(|f| DatasetSpec::load(&f).map(|s| (f, s))).collect()
+        } else {
+            Ok(vec![(path.to_path_buf(), DatasetSpec::load(path)?)])
+        }
+    }
+
+    pub fn test_seed(&self) -> u64 {
+        self.test_seed.unwrap_or(self.seed.wrapping_add(1_000_003))
+    }
+
+    pub fn camera(&self) -> Result<Camera, crate::camera::CameraError> {
+        match self.camera.fov_deg {
+            Some(f) => Camera::new(f, self.camera.size, self.camera.size),
+            None => Camera::from_preset(self.camera.preset, self.camera.size),
+        }
+    }
+
+    pub fn altitude_band(&self) -> [f64; 2] {
+        self.camera.altitude_m.unwrap_or(self.camera.preset.altitude_band_m())
+    }
+
+    pub fn frames(&self) -> u32 {
+        match self.kind {
+            SetKind::Sequence => self.sequence.clone().unwrap_or_default().frames,
+            _ => 1,
+        }
+    }
+
+    /// Regional specs become one spec per sector (name suffix `_sNN`); others are kept.
+    pub fn expand(&self) -> Vec<DatasetSpec> {
+        if self.kind != SetKind::Regional || self.sector.is_some() {
+            return vec![self.clone()];
+        }
+        let r = self.regional.clone().unwrap_or_default();
+        r.sectors
+            .iter()
+            .map(|&s| DatasetSpec {
+                name: format!("{}_s{:02}", self.name, s),
+                seed: self.seed.wrapping_add(7919 * s as u64),
+                test_seed: Some(self.test_seed().wrapping_add(7919 * s as u64)),
+                sector: Some(s),
+                regional: None,
+                ..self.clone()
+            })
+            .collect()
+    }
+
+    pub fn sector_id(&self) -> Option<SectorId> {
+        self.sector.and_then(|s| SectorId::new(s).ok())
+    }
+
+    /// Checks every value; the error names the key.
+    pub fn validate(&self, path: &Path) -> Result<(), DatasetError> {
+        let key = |key: &str, message: String| Err(DatasetError::Key { path: path.to_path_buf(), key: key.to_string(), message });
+        if self.name.is_empty() || !self.name.chars().all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c)) {
+            return key("name", format!("'{}' must be non-empty letters, digits, '_', '-' or '.'", self.name));
+        }
+        if self.count == 0 {
+            return key("count", "must be at least 1".into());
+        }
+        if !(0.0..1.0).contains(&self.val_fraction) {
+            return key("val_fraction", format!("{} is not in [0, 1)", self.val_fraction));
+        }
+        if let Err(e) = self.camera() {
+            return key("camera", e.to_string());
+        }
+        let band = self.altitude_band();
+        if !(band[0].is_finite() && band[1].is_finite() && band[0] > 0.0 && band[0] <= band[1]) {
+            return key("camera.altitude_m", format!("{band:?} must be [min, max] with 0 < min <= max"));
+        }
+        if !(0.0..=180.0).contains(&self.sun.max_phase_deg) || self.sun.max_phase_deg < 10.0 {
+            return key("sun.max_phase_deg", format!("{} is not in [10, 180]", self.sun.max_phase_deg));
+        }
+        let a = &self.augment;
+        let range = |k: &str, r: Option<[f64; 2]>, lo: f64, hi: f64| -> Result<(), DatasetError> {
+            if let Some([a, b]) = r
+                && !(a.is_finite() && b.is_finite() && lo <= a && a <= b && b <= hi)
+            {
+                return Err(DatasetError::Key { path: path.to_path_buf(), key: k.to_string(), message: format!("[{a}, {b}] must be an ordered range inside [{lo}, {hi}]") });
+            }
+            Ok(())
+        };
+        range("augment.roll_deg", a.roll_deg, 0.0, 360.0)?;
+        range("augment.brightness", a.brightness, -0.999, 100.0)?;
+        range("augment.noise_sigma", a.noise_sigma, 0.0, 0.5)?;
+        if !(a.max_shift_px_at_224.is_finite() && (0.0..=224.0).contains(&a.max_shift_px_at_224)) {
+            return key("augment.max_shift_px_at_224", format!("{} is not in [0, 224]", a.max_shift_px_at_224));
+        }
+        if let Some(e) = &a.eraser {
+            if !(0.0..=1.0).contains(&e.probability) {
+                return key("augment.eraser.probability", format!("{} is not in [0, 1]", e.probability));
+            }
+            if !(e.max_fraction > 0.0 && e.max_fraction <= 0.5) {
+                return key("augment.eraser.max_fraction", format!("{} is not in (0, 0.5]", e.max_fraction));
+            }
+        }
+        match self.kind {
+            SetKind::Regional => {
+                let sectors = self.sector.map(|s| vec![s]).unwrap_or_else(|| self.regional.clone().unwrap_or_default().sectors);
+                if sectors.is_empty() {
+                    return key("regional.sectors", "is empty".into());
+                }
+                if let Some(s) = sectors.iter().find(|&&s| s as usize >= SECTOR_COUNT) {
+                    return key("regional.sectors", format!("sector {s} is not in 0..=31"));
+                }
+            }
+            SetKind::Sequence => {
+                let q = self.sequence.clone().unwrap_or_default();
+                if !(2..=64).contains(&q.frames) {
+                    return key("sequence.frames", format!("{} is not in 2..=64", q.frames));
+                }
+                for (k, v) in [("sequence.dlat_deg", q.dlat_deg), ("sequence.dlon_deg", q.dlon_deg), ("sequence.dalt_fraction", q.dalt_fraction), ("sequence.droll_deg", q.droll_deg), ("sequence.dshift_px_at_224", q.dshift_px_at_224)] {
+                    if !(v.is_finite() && v >= 0.0) {
+                        return key(k, format!("{v} must be a non-negative step size"));
+                    }
+                }
+            }
+            SetKind::Global => {}
+        }
+        if self.kind != SetKind::Regional && (self.regional.is_some() || self.sector.is_some()) {
+            return key("regional", "only a regional set takes [regional] or sector".into());
+        }
+        if self.kind != SetKind::Sequence && self.sequence.is_some() {
+            return key("sequence", "only a sequence set takes [sequence]".into());
+        }
+        Ok(())
+    }
+}
