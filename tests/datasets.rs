@@ -1,0 +1,233 @@
+//! Data sets: reproducible bytes, resume after interruption, verification, labels that
+//! agree with the geometry, and specs that fail before rendering.
+
+mod common;
+
+use bennunet::attitude::{self, Pointing};
+use bennunet::config::ProjectConfig;
+use bennunet::dataset::labels::{self, LabelRow, Split};
+use bennunet::dataset::spec::DatasetSpec;
+use bennunet::dataset::{self, DatasetError, GenerateOptions};
+use bennunet::geometry::{LatLon, SectorId};
+use bennunet::scene::SceneAssets;
+use nalgebra::{UnitQuaternion, Vector3};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+fn spec_file(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("config/datasets").join(name)
+}
+
+/// A committed spec made small and procedural.
+fn small(name: &str, count: usize, test: usize) -> DatasetSpec {
+    let mut s = DatasetSpec::load(&spec_file(name)).unwrap();
+    s.count = count;
+    s.test_count = test;
+    s.scene.shape = "procedural".into();
+    s.camera.size = 64;
+    s
+}
+
+fn assets() -> SceneAssets {
+    let cfg = ProjectConfig::default();
+    let mut spec = cfg.procedural.clone();
+    spec.subdivisions = 4;
+    let mesh = bennunet::shape::procedural::generate(&spec).unwrap();
+    let alb = bennunet::albedo::Albedo::Map(bennunet::albedo::AlbedoMap::procedural(1, 256));
+    SceneAssets::from_mesh(mesh, alb, cfg.photometry.clone())
+}
+
+fn run(spec: &DatasetSpec, a: &SceneAssets, out: &Path, resume: bool, stop_after: Option<usize>, threads: usize) -> Result<dataset::GenerateReport, DatasetError> {
+    let cfg = ProjectConfig::default();
+    let stop = AtomicBool::new(false);
+    let seen = AtomicUsize::new(0);
+    let progress = |n: u64| {
+        if let Some(k) = stop_after
+            && seen.fetch_add(n as usize, Ordering::SeqCst) + n as usize >= k
+        {
+            stop.store(true, Ordering::SeqCst);
+        }
+    };
+    let opts = GenerateOptions { resume, stop: &stop, progress: &progress, chunk_items: 8 };
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    pool.install(|| dataset::generate(spec, a, &cfg.render, &cfg.photometry, out, &opts))
+}
+
+fn read(dir: &Path) -> (Vec<LabelRow>, String) {
+    let m = dataset::verify(dir).unwrap();
+    (labels::read(&dir.join("labels.csv")).unwrap(), m.images_sha256)
+}
+
+#[test]
+fn same_spec_same_bytes_whatever_threads_or_interruptions() {
+    let a = assets();
+    let spec = small("sr_rr_br_o10_se_ng.toml", 40, 6);
+    let (d1, d2) = (common::temp_dir("ds-a"), common::temp_dir("ds-b"));
+    let r1 = run(&spec, &a, &d1, false, None, 2).unwrap();
+    assert_eq!((r1.counts.train, r1.counts.val, r1.counts.test, r1.counts.images), (32, 8, 6, 46));
+    // Interrupt after ~20 images, refuse to continue without --resume, then resume, on 1 thread.
+    match run(&spec, &a, &d2, false, Some(20), 1) {
+        Err(DatasetError::Interrupted { done, total, .. }) => assert!(done < total && done >= 16, "{done}/{total}"),
+        other => panic!("expected an interruption, got {other:?}"),
+    }
+    assert!(matches!(dataset::verify(&d2.join(&spec.name)), Err(DatasetError::Incomplete { .. })));
+    assert!(matches!(run(&spec, &a, &d2, false, None, 1), Err(DatasetError::Unfinished { .. })));
+    let r2 = run(&spec, &a, &d2, true, None, 1).unwrap();
+    assert!(r2.rendered < 46, "resume re-rendered everything ({})", r2.rendered);
+    let (l1, i1) = (std::fs::read(d1.join(&spec.name).join("labels.csv")).unwrap(), read(&d1.join(&spec.name)).1);
+    let (l2, i2) = (std::fs::read(d2.join(&spec.name).join("labels.csv")).unwrap(), read(&d2.join(&spec.name)).1);
+    assert_eq!(l1, l2, "labels differ");
+    assert_eq!(i1, i2, "images differ");
+    assert_eq!(std::fs::read(d1.join(&spec.name).join("manifest.json")).unwrap(), std::fs::read(d2.join(&spec.name).join("manifest.json")).unwrap());
+    // A finished set is left alone; a different spec in the same place is refused.
+    assert!(run(&spec, &a, &d1, false, None, 2).unwrap().already_complete);
+    let other = DatasetSpec { seed: 99, ..spec.clone() };
+    assert!(matches!(run(&other, &a, &d1, false, None, 2), Err(DatasetError::SpecMismatch { .. })));
+}
+
+#[test]
+fn verify_catches_changed_and_missing_files() {
+    let a = assets();
+    let spec = small("sr_rr.toml", 12, 2);
+    let d = common::temp_dir("ds-verify");
+    run(&spec, &a, &d, false, None, 2).unwrap();
+    let dir = d.join(&spec.name);
+    dataset::verify(&dir).unwrap();
+    let img = dir.join("images/000003.png");
+    let orig = std::fs::read(&img).unwrap();
+    let mut bad = image::open(&img).unwrap().to_luma8();
+    bad.put_pixel(1, 1, image::Luma([bad.get_pixel(1, 1)[0].wrapping_add(1)]));
+    bad.save(&img).unwrap();
+    let e = dataset::verify(&dir).unwrap_err().to_string();
+    assert!(e.contains("an image was changed"), "{e}");
+    std::fs::remove_file(&img).unwrap();
+    assert!(dataset::verify(&dir).unwrap_err().to_string().contains("000003.png"));
+    std::fs::write(&img, orig).unwrap();
+    dataset::verify(&dir).unwrap();
+    let labels_path = dir.join("labels.csv");
+    let text = std::fs::read_to_string(&labels_path).unwrap();
+    std::fs::write(&labels_path, text.replacen(",train,", ",val,", 1)).unwrap();
+    assert!(dataset::verify(&dir).unwrap_err().to_string().contains("sha256"));
+}
+
+fn check_rows(spec: &DatasetSpec, rows: &[LabelRow]) {
+    let cam = spec.camera().unwrap();
+    for r in rows {
+        let p = Vector3::from(r.position_m);
+        let ll = LatLon::of(&p).unwrap();
+        assert!((ll.lat_deg - r.lat_deg).abs() < 1e-5 && (ll.lon_deg - r.lon_deg).abs() < 1e-5, "{}", r.file);
+        assert_eq!(r.sector, u32::from(SectorId::from_lat_lon(ll)), "{}", r.file);
+        assert!(r.ext_sector_mask & (1 << r.sector) != 0);
+        let band = spec.altitude_band();
+        assert!(r.altitude_m >= band[0] - 1e-3 && r.altitude_m <= band[1] + 1e-3);
+        // The attitude label is the composition of nadir, roll and shift.
+        let att = attitude::attitude(&p, &Pointing { roll_deg: r.roll_deg, shift_px: r.shift_px }, &cam).unwrap();
+        let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(r.q_bc[0], r.q_bc[1], r.q_bc[2], r.q_bc[3]));
+        assert!(q.angle_to(&UnitQuaternion::from_rotation_matrix(&att)) < 1e-6, "{}: q_BC disagrees with roll/shift", r.file);
+        let smax = dataset::max_shift_px(spec);
+        assert!(r.shift_px[0].abs() <= smax + 1e-9 && r.shift_px[1].abs() <= smax + 1e-9);
+        if let Some([lo, hi]) = spec.augment.brightness {
+            assert!(r.brightness >= 1.0 + lo - 1e-9 && r.brightness <= 1.0 + hi + 1e-9);
+        } else {
+            assert_eq!(r.brightness, 1.0);
+        }
+        if spec.augment.roll_deg.is_none() {
+            assert_eq!(r.roll_deg, 0.0);
+        }
+        assert!(r.phase_deg <= spec.sun.max_phase_deg + 1e-6);
+    }
+}
+
+#[test]
+fn global_regional_and_sequence_labels_agree_with_geometry() {
+    let a = assets();
+    let d = common::temp_dir("ds-kinds");
+    for name in ["sr.toml", "sr_rr_br_o10_ng.toml"] {
+        let spec = small(name, 30, 5);
+        run(&spec, &a, &d, false, None, 2).unwrap();
+        let (rows, _) = read(&d.join(&spec.name));
+        check_rows(&spec, &rows);
+        assert_eq!(rows.iter().filter(|r| r.split == Split::Val).count(), 6);
+        // Test rows come from their own seed: no position repeats a training one.
+        let train: Vec<[f64; 3]> = rows.iter().filter(|r| r.split != Split::Test).map(|r| r.position_m).collect();
+        assert!(rows.iter().filter(|r| r.split == Split::Test).all(|r| !train.contains(&r.position_m)));
+        if name == "sr.toml" {
+            assert!(rows.iter().all(|r| r.shift_px == [0.0, 0.0] && r.roll_deg == 0.0 && r.eraser_sides.is_empty() && r.noise_sigma == 0.0));
+        } else {
+            assert!(rows.iter().any(|r| r.shift_px[0].abs() > 20.0) && rows.iter().any(|r| r.noise_sigma > 0.0));
+        }
+    }
+    // Regional: positions inside the extended sector, both sides of its borders.
+    let mut spec = small("regional.toml", 40, 4);
+    spec.regional.as_mut().unwrap().sectors = vec![8, 31];
+    for s in spec.expand() {
+        run(&s, &a, &d, false, None, 2).unwrap();
+        let (rows, _) = read(&d.join(&s.name));
+        check_rows(&s, &rows);
+        let id = s.sector_id().unwrap();
+        let b = id.extended_bounds();
+        assert!(rows.iter().all(|r| b.contains(LatLon { lat_deg: r.lat_deg, lon_deg: r.lon_deg })));
+        assert!(rows.iter().any(|r| r.sector != u32::from(id)), "extension never used in {}", s.name);
+        assert!(rows.iter().filter(|r| r.sector == u32::from(id)).count() > rows.len() / 3);
+    }
+    // Sequence: 4 frames per sequence, small steps, one Sun.
+    let spec = small("sequence.toml", 10, 2);
+    run(&spec, &a, &d, false, None, 2).unwrap();
+    let (rows, _) = read(&d.join(&spec.name));
+    check_rows(&spec, &rows);
+    assert_eq!(rows.len(), 48);
+    for seq in rows.chunks(4) {
+        assert!(seq.iter().enumerate().all(|(k, r)| r.frame_index == k as u32 && r.sequence_id == seq[0].sequence_id));
+        for w in seq.windows(2) {
+            let (p, q) = (Vector3::from(w[0].position_m).normalize(), Vector3::from(w[1].position_m).normalize());
+            assert!(p.dot(&q).acos().to_degrees() < 8.0, "sequence step too large");
+            assert_eq!(w[0].sun_dir, w[1].sun_dir);
+        }
+    }
+}
+
+#[test]
+fn bad_specs_fail_before_rendering_and_name_the_key() {
+    let d = common::temp_dir("ds-bad");
+    let base = std::fs::read_to_string(spec_file("sr_rr_br_o10_se_ng.toml")).unwrap();
+    let cases = [
+        (base.replace("preset = \"mapcam\"", "preset = \"polycam\""), "polycam"),
+        (base.replace("roll_deg = [0.0, 360.0]", "roll_deg = [300.0, 10.0]"), "augment.roll_deg"),
+        (base.replace("count = 40000", "count = 0"), "count"),
+        (base.replace("max_fraction = 0.5", "max_fraction = 0.9"), "augment.eraser.max_fraction"),
+        (base.replace("size = 224 ", "size = 2 "), "camera"),
+        (base.replace("[sun]", "[sun]\nmax_phase = 3"), "max_phase"),
+        (base.replace("kind = \"global\"", "kind = \"regional\"\nsector = 40"), "regional.sectors"),
+    ];
+    for (k, (text, key)) in cases.iter().enumerate() {
+        let p = d.join(format!("bad{k}.toml"));
+        std::fs::write(&p, text).unwrap();
+        let e = DatasetSpec::load(&p).unwrap_err().to_string();
+        assert!(e.contains(&format!("bad{k}.toml")) && e.contains(key), "case {k}: {e}");
+    }
+    // A missing shape model stops the CLI before any directory is created.
+    let out = d.join("out");
+    let st = std::process::Command::new(env!("CARGO_BIN_EXE_bennunet"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["dataset", spec_file("sr.toml").to_str().unwrap(), "--shape", "no-such-model.obj", "--count", "4", "--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert!(!st.status.success() && err.contains("no-such-model.obj"), "{err}");
+    assert!(!out.exists());
+}
+
+#[test]
+fn labels_csv_round_trips() {
+    let a = assets();
+    let spec = small("sr_rr_br_o10_se_ng.toml", 10, 0);
+    let d = common::temp_dir("ds-csv");
+    run(&spec, &a, &d, false, None, 2).unwrap();
+    let (rows, _) = read(&d.join(&spec.name));
+    assert_eq!(labels::HEADER.split(',').count(), 38);
+    for r in &rows {
+        let again = LabelRow::from_csv(&r.to_csv()).unwrap();
+        assert_eq!(again.to_csv(), r.to_csv());
+    }
+    assert!(LabelRow::from_csv("a,b").is_err());
+}
