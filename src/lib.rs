@@ -15,6 +15,7 @@ pub mod config;
 pub mod dataset;
 pub mod geometry;
 pub mod imaging;
+pub mod nn;
 pub mod photometry;
 pub mod render;
 pub mod rng;

@@ -39,6 +39,22 @@ enum Cmd {
     ShapeInfo(ShapeInfoArgs),
     /// Generate (or --resume, --verify, --preview) data sets from specs in config/datasets/.
     Dataset(DatasetArgs),
+    /// Load an ONNX model in tract, run it, compare with expected outputs, list its kernels.
+    NnCheck(NnCheckArgs),
+}
+
+#[derive(Args)]
+struct NnCheckArgs {
+    model: PathBuf,
+    /// Input shape(s), e.g. 1,1,112,112 (one per input, in order).
+    #[arg(long = "shape", required = true, value_delimiter = ';')]
+    shapes: Vec<String>,
+    /// JSON with "inputs" (flat f32 arrays) and "outputs" (expected flat arrays) to compare against.
+    #[arg(long)]
+    io: Option<PathBuf>,
+    /// Timed runs for the latency figure.
+    #[arg(long, default_value_t = 20)]
+    runs: usize,
 }
 
 #[derive(Args)]
@@ -286,6 +302,7 @@ fn main() -> Result<()> {
         Cmd::Throughput(a) => throughput(&cfg, cli.data_dir.as_deref(), a),
         Cmd::ShapeInfo(a) => shape_info(&cfg, cli.data_dir.as_deref(), a),
         Cmd::Dataset(a) => dataset(&cfg, cli.data_dir.as_deref(), a),
+        Cmd::NnCheck(a) => nn_check(a),
     }
 }
 
@@ -602,5 +619,49 @@ fn dataset(cfg: &ProjectConfig, dd: Option<&Path>, a: DatasetArgs) -> Result<()>
             println!("  preview {}", dataset::preview::contact_sheet(&report.dir, 8, 8, 112)?.display());
         }
     }
+    Ok(())
+}
+
+fn nn_check(a: NnCheckArgs) -> Result<()> {
+    use bennunet::nn::Net;
+    let shapes: Vec<Vec<usize>> = a
+        .shapes
+        .iter()
+        .map(|s| s.split(',').map(|d| d.trim().parse::<usize>().with_context(|| format!("bad dimension '{d}' in --shape {s}"))).collect())
+        .collect::<Result<_>>()?;
+    let net = Net::load(&a.model, &shapes)?;
+    let (inputs, expected): (Vec<Vec<f32>>, Option<Vec<Vec<f32>>>) = match &a.io {
+        Some(p) => {
+            let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?)?;
+            let arr = |k: &str| -> Result<Vec<Vec<f32>>> {
+                v[k].as_array()
+                    .with_context(|| format!("{}: no '{k}' array", p.display()))?
+                    .iter()
+                    .map(|x| x.as_array().map(|a| a.iter().map(|f| f.as_f64().unwrap_or(f64::NAN) as f32).collect()).with_context(|| format!("{}: '{k}' holds a non-array", p.display())))
+                    .collect()
+            };
+            (arr("inputs")?, v.get("outputs").map(|_| arr("outputs")).transpose()?)
+        }
+        None => (shapes.iter().map(|s| vec![0.5f32; s.iter().product()]).collect(), None),
+    };
+    let refs: Vec<&[f32]> = inputs.iter().map(|v| v.as_slice()).collect();
+    let out = net.run(&refs)?;
+    let t = std::time::Instant::now();
+    for _ in 0..a.runs {
+        std::hint::black_box(net.run(&refs)?);
+    }
+    let latency_ms = t.elapsed().as_secs_f64() * 1e3 / a.runs.max(1) as f64;
+    let max_abs_diff = expected.as_ref().map(|e| {
+        out.iter().zip(e).flat_map(|(o, w)| o.iter().zip(w).map(|(a, b)| (a - b).abs())).fold(0.0f32, f32::max)
+    });
+    if let Some(e) = &expected {
+        for (k, (o, w)) in out.iter().zip(e).enumerate() {
+            if o.len() != w.len() {
+                bail!("output {k} has {} values, expected {}", o.len(), w.len());
+            }
+        }
+    }
+    let census = net.kernel_census();
+    println!("{}", serde_json::json!({"model": a.model, "outputs": out, "max_abs_diff": max_abs_diff, "latency_ms": latency_ms, "integer_kernels": census.integer, "float_kernels": census.float, "kernels": census.nodes, "ops": net.op_names()}));
     Ok(())
 }

@@ -1,0 +1,78 @@
+"""Network configs (config/training/*.toml)."""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from pathlib import Path
+
+ROLES = ("shift", "sector", "sector_td", "position", "roll")
+ARCHS = ("base", "compact")
+
+
+class ConfigError(ValueError):
+    """A bad training config; the message names the file and the key."""
+
+
+@dataclasses.dataclass
+class NetConfig:
+    name: str
+    role: str
+    dataset: str
+    arch: str = "compact"
+    input_size: int = 112
+    epochs: int = 30
+    batch_size: int = 32
+    lr: float = 0.02
+    momentum: float = 0.9
+    weight_decay: float = 1e-4
+    schedule: str = "cosine"  # cosine | step | constant
+    patience: int = 8
+    seed: int = 1
+    width: int = 16  # channels of the first conv of the compact net
+    online_brightness: tuple[float, float] | None = None
+    online_noise: float = 0.0
+    max_train: int | None = None  # cap on training images (quick runs)
+    sector: int | None = None
+    num_workers: int = 0
+
+    @staticmethod
+    def load(path: Path, **overrides) -> "NetConfig":
+        try:
+            raw = tomllib.loads(Path(path).read_text())
+        except (OSError, tomllib.TOMLDecodeError) as e:
+            raise ConfigError(f"{path}: {e}") from e
+        raw.update({k: v for k, v in overrides.items() if v is not None})
+        fields = {f.name for f in dataclasses.fields(NetConfig)}
+        unknown = sorted(set(raw) - fields)
+        if unknown:
+            raise ConfigError(f"{path}: unknown key(s) {unknown}; known: {sorted(fields)}")
+        raw.setdefault("name", Path(path).stem)
+        if isinstance(raw.get("online_brightness"), list):
+            raw["online_brightness"] = tuple(raw["online_brightness"])
+        cfg = NetConfig(**raw)
+        cfg.validate(path)
+        return cfg
+
+    def validate(self, path) -> None:
+        def bad(key, msg):
+            raise ConfigError(f"{path}: key '{key}': {msg}")
+
+        if self.role not in ROLES:
+            bad("role", f"'{self.role}' is not one of {ROLES}")
+        if self.arch not in ARCHS:
+            bad("arch", f"'{self.arch}' is not one of {ARCHS}")
+        if self.input_size < 16 or self.input_size % 16:
+            bad("input_size", f"{self.input_size} must be a multiple of 16, at least 16")
+        for k in ("epochs", "batch_size", "patience", "width"):
+            if getattr(self, k) < 1:
+                bad(k, "must be at least 1")
+        if not self.lr > 0:
+            bad("lr", "must be positive")
+        if self.schedule not in ("cosine", "step", "constant"):
+            bad("schedule", f"'{self.schedule}' is not cosine, step or constant")
+        if self.role in ("position", "roll") and self.sector is None and "{sector" not in self.dataset:
+            bad("sector", "per-sector nets need a sector (or a dataset name with {sector:02})")
+
+    def dataset_name(self) -> str:
+        return self.dataset.format(sector=self.sector if self.sector is not None else 0)

@@ -1,0 +1,141 @@
+"""Data sets written by `bennunet dataset`: labels.csv + PNGs + manifest.json.
+
+Label geometry is never recomputed here: targets come from the labels. Images are
+reduced to the net's input size by an integer box filter, the same one the flight side
+applies (`GrayImage::resize` in the Rust crate).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+from PIL import Image
+
+HEADER_FIRST = "file,split,x_m,y_m,z_m"
+
+
+class DataError(ValueError):
+    """A data set that cannot be used; the message names the file."""
+
+
+def read_manifest(set_dir: Path) -> dict:
+    p = Path(set_dir) / "manifest.json"
+    if not p.exists():
+        raise DataError(f"{set_dir}: no manifest.json; generate it with `bennunet dataset`")
+    m = json.loads(p.read_text())
+    if m.get("status") != "complete":
+        raise DataError(f"{set_dir}: the set is not complete; run `bennunet dataset ... --resume`")
+    return m
+
+
+def read_labels(set_dir: Path) -> list[dict]:
+    p = Path(set_dir) / "labels.csv"
+    with open(p, newline="") as f:
+        text = f.read()
+    if not text.startswith(HEADER_FIRST):
+        raise DataError(f"{p}: not a bennunet labels file")
+    rows = list(csv.DictReader(text.splitlines()))
+    return rows
+
+
+def box_downscale(img: np.ndarray, size: int) -> np.ndarray:
+    h, w = img.shape
+    if h % size or w % size or h // size != w // size:
+        raise DataError(f"image of {w}x{h} cannot be box-filtered to {size}x{size} (integer factor needed)")
+    k = h // size
+    return img.reshape(size, k, size, k).mean(axis=(1, 3))
+
+
+def load_image(path: Path, size: int) -> np.ndarray:
+    """8-bit PNG -> float32 in [0, 1] at `size` (box filter)."""
+    a = np.asarray(Image.open(path).convert("L"), dtype=np.float32) / 255.0
+    return box_downscale(a, size).astype(np.float32)
+
+
+def position_scaling(rows: list[dict]) -> tuple[list[float], float]:
+    """Per-axis offset and one isotropic scale (so the translation loss stays a Euclidean norm)."""
+    p = np.array([[float(r["x_m"]), float(r["y_m"]), float(r["z_m"])] for r in rows])
+    off = p.mean(axis=0)
+    scale = float(np.sqrt(((p - off) ** 2).sum(axis=1).mean())) or 1.0
+    return off.tolist(), scale
+
+
+class LabelledImages(torch.utils.data.Dataset):
+    """Images of one or more splits with role-specific targets, cached in memory (uint8)."""
+
+    def __init__(self, set_dir: Path, splits: tuple[str, ...], role: str, input_size: int,
+                 max_items: int | None = None, scaling: dict | None = None,
+                 online_brightness=None, online_noise: float = 0.0, seed: int = 0):
+        self.dir = Path(set_dir)
+        self.manifest = read_manifest(self.dir)
+        rows = [r for r in read_labels(self.dir) if r["split"] in splits]
+        if "test" in splits and len(splits) > 1:
+            raise DataError("the test split is held out: never mix it with train/val")
+        self.role = role
+        self.size = input_size
+        self.seq = role == "sector_td"
+        if self.seq:
+            groups: dict[int, list[dict]] = {}
+            for r in rows:
+                groups.setdefault(int(r["sequence_id"]), []).append(r)
+            items = [sorted(g, key=lambda r: int(r["frame_index"])) for _, g in sorted(groups.items())]
+            if not items or int(items[0][0]["sequence_id"]) < 0:
+                raise DataError(f"{self.dir}: sector_td needs a sequence set")
+        else:
+            items = [[r] for r in rows]
+        if max_items:
+            items = items[:max_items]
+        if not items:
+            raise DataError(f"{self.dir}: no rows in splits {splits}")
+        self.items = items
+        flat = [r for it in items for r in it]
+        self.image_size = int(flat[0]["size"])
+        self.fov_deg = float(flat[0]["fov_deg"])
+        self.images = np.stack([(load_image(self.dir / r["file"], input_size) * 255.0 + 0.5).astype(np.uint8) for r in flat])
+        self.scaling = scaling or self.default_scaling(flat)
+        self.targets = np.stack([self.target(it[-1] if self.seq else it[0]) for it in items]).astype(np.float32 if role != "sector" and role != "sector_td" else np.int64)
+        self.frames = len(items[0])
+        self.online_brightness = online_brightness
+        self.online_noise = online_noise
+        self.rng = np.random.default_rng(seed)
+
+    def default_scaling(self, rows):
+        if self.role == "shift":
+            return {"output_scale": [self.image_size / 2.0, self.image_size / 2.0], "output_offset": [0.0, 0.0]}
+        if self.role == "position":
+            off, scale = position_scaling(rows)
+            return {"output_scale": [scale] * 3, "output_offset": off}
+        return {"output_scale": [], "output_offset": []}
+
+    def target(self, r: dict):
+        if self.role == "shift":
+            s = self.scaling["output_scale"]
+            return np.array([float(r["shift_dx_px"]) / s[0], float(r["shift_dy_px"]) / s[1]])
+        if self.role in ("sector", "sector_td"):
+            return np.int64(int(r["sector"]))
+        if self.role == "position":
+            off, s = self.scaling["output_offset"], self.scaling["output_scale"]
+            return np.array([(float(r[k]) - off[i]) / s[i] for i, k in enumerate(("x_m", "y_m", "z_m"))])
+        if self.role == "roll":
+            a = math.radians(float(r["roll_deg"]))
+            return np.array([math.sin(a), math.cos(a)])
+        raise DataError(f"unknown role {self.role}")
+
+    def __len__(self):
+        return len(self.items)
+
+    def __getitem__(self, i):
+        if self.seq:
+            x = self.images[i * self.frames:(i + 1) * self.frames].astype(np.float32)[:, None] / 255.0
+        else:
+            x = self.images[i].astype(np.float32)[None] / 255.0
+        if self.online_brightness is not None:
+            x = np.minimum(x * (1.0 + self.rng.uniform(*self.online_brightness)), 1.0)
+        if self.online_noise > 0:
+            x = np.clip(x + self.rng.normal(0, self.rng.uniform(0, self.online_noise), x.shape), 0, 1)
+        return torch.from_numpy(x.astype(np.float32)), torch.from_numpy(np.asarray(self.targets[i]))
