@@ -5,7 +5,8 @@
 # requirements: BENNUNET_VENV overrides the location.
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
-key="$(sha256sum "$here/pyproject.toml" | cut -c1-12)"
+# Keyed by the dependency pins only (other pyproject edits keep the environment).
+key="$(sed -n '/^dependencies = \[/,/^\]/p; /^test = /p' "$here/pyproject.toml" | sha256sum | cut -c1-12)"
 venv="${BENNUNET_VENV:-${XDG_CACHE_HOME:-$HOME/.cache}/bennunet/venv-$key}"
 py="${PYTHON:-python3}"
 if [ ! -x "$venv/bin/python" ] || [ ! -f "$venv/.complete" ]; then
