@@ -10,6 +10,7 @@
 pub mod albedo;
 pub mod attitude;
 pub mod augment;
+pub mod bundle;
 pub mod camera;
 pub mod config;
 pub mod dataset;

@@ -1,0 +1,185 @@
+//! The model bundle: `models/manifest.toml` and the ONNX files it lists (contract in
+//! docs/models.md). Loading checks every file's sha256 and that the roles make a
+//! complete estimator, and errors name the file and what is wrong.
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+pub const FORMAT: u32 = 1;
+
+/// Errors of the bundle module.
+#[derive(Debug, Error)]
+pub enum BundleError {
+    #[error("cannot read {path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("{path}: format {got}, this build reads format {FORMAT}")]
+    Format { path: PathBuf, got: u32 },
+    #[error("{file}: sha256 {got} does not match the manifest's {want}; the file is corrupted or from another bundle")]
+    Checksum { file: PathBuf, got: String, want: String },
+    #[error("{path}: net '{name}': {message}")]
+    Net { path: PathBuf, name: String, message: String },
+    #[error("{path}: incomplete bundle: {message}")]
+    Incomplete { path: PathBuf, message: String },
+}
+
+/// What a network does in the estimator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    Shift,
+    Sector,
+    SectorTdCnn,
+    SectorTdGru,
+    Position,
+    Roll,
+}
+
+/// How a network's weights are stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Quantization {
+    #[serde(rename = "int8-qoperator")]
+    Int8QOperator,
+    #[serde(rename = "float32")]
+    Float32,
+}
+
+/// One `[[net]]` entry.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NetEntry {
+    pub name: String,
+    pub role: Role,
+    pub file: String,
+    pub sha256: String,
+    #[serde(default)]
+    pub float_file: Option<String>,
+    #[serde(default)]
+    pub float_sha256: Option<String>,
+    pub sector: i32,
+    pub input_size: u32,
+    pub source_size: u32,
+    pub normalisation: String,
+    pub inputs: Vec<String>,
+    pub outputs: Vec<String>,
+    pub output_scale: Vec<f64>,
+    pub output_offset: Vec<f64>,
+    pub quantization: Quantization,
+    pub arch: String,
+    pub macs: u64,
+    pub params: u64,
+    pub dataset: String,
+    pub dataset_seed: u64,
+    pub seed: u64,
+    #[serde(default = "one")]
+    pub frames: u32,
+    #[serde(default)]
+    pub metrics: BTreeMap<String, f64>,
+}
+
+fn one() -> u32 {
+    1
+}
+
+#[derive(Debug, Clone, Deserialize)]
+struct RawManifest {
+    format: u32,
+    #[serde(default)]
+    net: Vec<NetEntry>,
+}
+
+/// A checked bundle.
+#[derive(Debug, Clone)]
+pub struct Bundle {
+    pub dir: PathBuf,
+    pub nets: Vec<NetEntry>,
+}
+
+pub fn sha256_file(path: &Path) -> Result<String, BundleError> {
+    let bytes = std::fs::read(path).map_err(|source| BundleError::Io { path: path.to_path_buf(), source })?;
+    Ok(Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect())
+}
+
+impl Bundle {
+    /// Reads `<dir>/manifest.toml`, checks format, entries and checksums.
+    pub fn load(dir: &Path) -> Result<Bundle, BundleError> {
+        let path = dir.join("manifest.toml");
+        let text = std::fs::read_to_string(&path).map_err(|source| BundleError::Io { path: path.clone(), source })?;
+        let raw: RawManifest = toml::from_str(&text).map_err(|e| BundleError::Parse { path: path.clone(), message: e.to_string() })?;
+        if raw.format != FORMAT {
+            return Err(BundleError::Format { path, got: raw.format });
+        }
+        for n in &raw.net {
+            let bad = |message: String| BundleError::Net { path: path.clone(), name: n.name.clone(), message };
+            let per_sector = matches!(n.role, Role::Position | Role::Roll);
+            if per_sector && !(0..32).contains(&n.sector) {
+                return Err(bad(format!("a {:?} net needs a sector in 0..=31, got {}", n.role, n.sector)));
+            }
+            if n.input_size == 0 || n.source_size == 0 || n.source_size % n.input_size != 0 {
+                return Err(bad(format!("input_size {} must divide source_size {}", n.input_size, n.source_size)));
+            }
+            let want_out = match n.role {
+                Role::Shift => 2,
+                Role::Position => 3,
+                _ => 0,
+            };
+            if want_out > 0 && (n.output_scale.len() != want_out || n.output_offset.len() != want_out) {
+                return Err(bad(format!("output_scale and output_offset need {want_out} values")));
+            }
+            for (file, sum) in [(Some(&n.file), Some(&n.sha256)), (n.float_file.as_ref(), n.float_sha256.as_ref())] {
+                if let (Some(f), Some(want)) = (file, sum) {
+                    let fp = dir.join(f);
+                    let got = sha256_file(&fp)?;
+                    if &got != want {
+                        return Err(BundleError::Checksum { file: fp, got, want: want.clone() });
+                    }
+                }
+            }
+        }
+        let bundle = Bundle { dir: dir.to_path_buf(), nets: raw.net };
+        bundle.check_complete(&path)?;
+        Ok(bundle)
+    }
+
+    fn check_complete(&self, path: &Path) -> Result<(), BundleError> {
+        let inc = |message: String| Err(BundleError::Incomplete { path: path.to_path_buf(), message });
+        let count = |r: Role| self.nets.iter().filter(|n| n.role == r).count();
+        if count(Role::Shift) != 1 {
+            return inc(format!("{} shift nets, need exactly 1", count(Role::Shift)));
+        }
+        if count(Role::Sector) == 0 && count(Role::SectorTdCnn) == 0 {
+            return inc("no sector classifier (sector or sector_td_cnn + sector_td_gru)".into());
+        }
+        if count(Role::SectorTdCnn) != count(Role::SectorTdGru) {
+            return inc("sector_td_cnn and sector_td_gru come in pairs".into());
+        }
+        for role in [Role::Position, Role::Roll] {
+            let mut seen = [0usize; 32];
+            for n in self.nets.iter().filter(|n| n.role == role) {
+                seen[n.sector as usize] += 1;
+            }
+            let missing: Vec<usize> = (0..32).filter(|&s| seen[s] == 0).collect();
+            let dup: Vec<usize> = (0..32).filter(|&s| seen[s] > 1).collect();
+            if !missing.is_empty() {
+                return inc(format!("{role:?} nets missing for sectors {missing:?}"));
+            }
+            if !dup.is_empty() {
+                return inc(format!("more than one {role:?} net for sectors {dup:?}"));
+            }
+        }
+        Ok(())
+    }
+
+    /// The net of a role (and sector, for per-sector roles).
+    pub fn net(&self, role: Role, sector: Option<u32>) -> Option<&NetEntry> {
+        self.nets.iter().find(|n| n.role == role && sector.is_none_or(|s| n.sector == s as i32))
+    }
+
+    /// Total size of the bundle's (quantized) model files, bytes.
+    pub fn size_bytes(&self) -> u64 {
+        self.nets.iter().filter_map(|n| std::fs::metadata(self.dir.join(&n.file)).ok()).map(|m| m.len()).sum()
+    }
+}
