@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# The first complete bundle in models/: reduced data sets (8,000 global images, 2,000
-# sequences, 1,200 images per sector) and 10 epochs per net, on the SPOv54 49k model with
+# The first complete bundle in models/: reduced data sets (6,000 global images, 1,500
+# sequences, 1,000 images per sector) and 8 epochs per net, on the SPOv54 49k model with
 # albedo, MapCam 224 px, nets at 112 px. Every step resumes where it stopped; logs go to
-# data/first_bundle.log. About an hour on a 2-core machine; the same command runs on a
+# data/first_bundle.log. About 45 minutes on a 2-core machine; the same command runs on a
 # CUDA machine.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -11,9 +11,9 @@ exec > >(tee -a data/first_bundle.log) 2>&1
 venv="$(training/setup_venv.sh)"
 b=target/release/bennunet
 cargo build --release
-$b dataset config/datasets/sr_rr_br_o10_se_ng.toml config/datasets/sr_rr_br.toml --count 8000 --test-count 500 --resume
-$b dataset config/datasets/sequence.toml --count 2000 --test-count 200 --resume
-$b dataset config/datasets/regional.toml --count 1200 --test-count 100 --resume
+$b dataset config/datasets/sr_rr_br_o10_se_ng.toml config/datasets/sr_rr_br.toml --count 6000 --test-count 500 --resume
+$b dataset config/datasets/sequence.toml --count 1500 --test-count 200 --resume
+$b dataset config/datasets/regional.toml --count 1000 --test-count 100 --resume
 cd training
 PYTHONPATH=. "$venv/bin/python" -m bennunet_train.suite_cli ../config/training/suite.toml \
-    --data ../data/datasets --runs ../data/training --bundle ../models --epochs 10
+    --data ../data/datasets --runs ../data/training --bundle ../models --epochs 8
