@@ -9,6 +9,15 @@ here="$(cd "$(dirname "$0")" && pwd)"
 key="$(sed -n '/^dependencies = \[/,/^\]/p; /^test = /p' "$here/pyproject.toml" | sha256sum | cut -c1-12)"
 venv="${BENNUNET_VENV:-${XDG_CACHE_HOME:-$HOME/.cache}/bennunet/venv-$key}"
 py="${PYTHON:-python3}"
+# An environment named by BENNUNET_VENV that already has Python is used as it is.
+if [ -n "${BENNUNET_VENV:-}" ] && [ -x "$venv/bin/python" ]; then
+    echo "$venv"
+    exit 0
+fi
+mkdir -p "$(dirname "$venv")"
+# One creator at a time (CI and a training run may start together).
+exec 9>"$venv.lock"
+flock 9
 if [ ! -x "$venv/bin/python" ] || [ ! -f "$venv/.complete" ]; then
     echo "creating $venv (PyTorch and friends, a few minutes)" >&2
     rm -rf "$venv"
