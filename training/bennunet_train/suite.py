@@ -111,3 +111,17 @@ def main_export(argv=None):
     a = p.parse_args(argv)
     entries = [e for r in a.runs for e in export_net(r, a.data, a.bundle)]
     print(bundle.write_manifest(a.bundle, entries))
+
+
+def main_quantize(argv=None):
+    p = argparse.ArgumentParser(prog="bennunet-quantize", description="Quantize a float single-frame ONNX net to int8 (QOperator Conv/MatMul), calibrated on a data set's training split.")
+    p.add_argument("model", type=Path)
+    p.add_argument("--data", type=Path, required=True, help="data set directory (data/datasets/<name>)")
+    p.add_argument("--input-size", type=int, required=True)
+    p.add_argument("--out", type=Path, help="default: <model>.int8.onnx")
+    p.add_argument("--calibration", type=int, default=64)
+    a = p.parse_args(argv)
+    ds = LabelledImages(a.data, ("train",), "sector", a.input_size, max_items=a.calibration)
+    out = a.out or a.model.with_suffix(".int8.onnx")
+    quantize(a.model, out, ds.images[:, None].astype(np.float32) / 255.0)
+    print(out)
