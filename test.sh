@@ -6,7 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")"
 
 cargo test --release
-cargo build --release --no-default-features --lib
+cargo check --release --no-default-features --lib
 cargo bench --no-run
 
 rm -rf target/ci-datasets
