@@ -129,7 +129,10 @@ impl Bundle {
             if want_out > 0 && (n.output_scale.len() != want_out || n.output_offset.len() != want_out) {
                 return Err(bad(format!("output_scale and output_offset need {want_out} values")));
             }
-            for (file, sum) in [(Some(&n.file), Some(&n.sha256)), (n.float_file.as_ref(), n.float_sha256.as_ref())] {
+            // The flown file must be there; the float twin (ground evaluation only) is
+            // checked when present, since bundles may ship without it.
+            let float = n.float_file.as_ref().filter(|f| dir.join(f).exists());
+            for (file, sum) in [(Some(&n.file), Some(&n.sha256)), (float, n.float_sha256.as_ref())] {
                 if let (Some(f), Some(want)) = (file, sum) {
                     let fp = dir.join(f);
                     let got = sha256_file(&fp)?;
