@@ -11,15 +11,14 @@ fn bennunet() -> Command {
     c
 }
 
+const RENDER: &[&str] = &["render", "--preset", "samcam", "--size", "96", "--lat", "-20", "--lon", "300", "--roll", "45", "--shift", "10,-5", "--bits", "16", "--noise-sigma", "0.01", "--seed", "3", "-o"];
+
 #[test]
 fn render_writes_png_and_geometry() {
     let d = common::temp_dir("cli");
     let out = d.join("img.png");
-    let st = bennunet()
-        .args(["render", "--preset", "samcam", "--size", "96", "--lat", "-20", "--lon", "300", "--roll", "45", "--shift", "10,-5", "--bits", "16", "--noise-sigma", "0.01", "--seed", "3", "-o"])
-        .arg(&out)
-        .output()
-        .unwrap();
+    let render = |out: &std::path::Path| bennunet().args(RENDER).arg(out).output().unwrap();
+    let st = render(&out);
     assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
     let img = image::open(&out).unwrap();
     assert_eq!((img.width(), img.height()), (96, 96));
@@ -32,12 +31,7 @@ fn render_writes_png_and_geometry() {
     assert!(meta["lit_fraction"].as_f64().unwrap() > 0.02);
     // Same arguments, same bytes.
     let out2 = d.join("img2.png");
-    let st = bennunet()
-        .args(["render", "--preset", "samcam", "--size", "96", "--lat", "-20", "--lon", "300", "--roll", "45", "--shift", "10,-5", "--bits", "16", "--noise-sigma", "0.01", "--seed", "3", "-o"])
-        .arg(&out2)
-        .output()
-        .unwrap();
-    assert!(st.status.success());
+    assert!(render(&out2).status.success());
     assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&out2).unwrap());
 }
 
