@@ -108,9 +108,15 @@ def main_export(argv=None):
     p.add_argument("runs", type=Path, nargs="+", help="run directories (data/training/<name>)")
     p.add_argument("--data", type=Path, default=Path("data/datasets"))
     p.add_argument("--bundle", type=Path, default=Path("models"))
+    p.add_argument("--replace", action="store_true", help="start a new manifest instead of replacing these nets in the existing one")
     a = p.parse_args(argv)
-    entries = [e for r in a.runs for e in export_net(r, a.data, a.bundle)]
-    print(bundle.write_manifest(a.bundle, entries))
+    new = [e for r in a.runs for e in export_net(r, a.data, a.bundle)]
+    old = []
+    mpath = a.bundle / "manifest.toml"
+    if mpath.exists() and not a.replace:
+        names = {e["name"] for e in new}
+        old = [n for n in tomllib.loads(mpath.read_text()).get("net", []) if n["name"] not in names]
+    print(bundle.write_manifest(a.bundle, old + new))
 
 
 def main_quantize(argv=None):
