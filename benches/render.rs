@@ -32,7 +32,11 @@ fn bench(c: &mut Criterion) {
             }
         };
         let scene = assets.scene();
-        for (preset, size, band) in [(CameraPreset::MapCam, 224, [6000.0, 20000.0]), (CameraPreset::MapCam, 480, [6000.0, 20000.0]), (CameraPreset::DoubleSamCam, 224, [500.0, 1000.0])] {
+        for (preset, size, band) in [
+            (CameraPreset::MapCam, 224, [6000.0, 20000.0]),
+            (CameraPreset::MapCam, 480, [6000.0, 20000.0]),
+            (CameraPreset::DoubleSamCam, 224, [500.0, 1000.0]),
+        ] {
             let cam = Camera::from_preset(preset, size).expect("preset camera");
             let mut round = 0u64;
             group.bench_function(format!("{shape}/{preset}/{size}"), |b| {

@@ -80,9 +80,7 @@ impl AlbedoMap {
         let w = width.max(16) & !1;
         let h = w / 2;
         let mut rng = SplitMix64::new(seed ^ 0xA1BE_D0);
-        let blobs: Vec<([f64; 3], f64, f64)> = (0..180)
-            .map(|_| (rng.unit_vector(), rng.range(0.03, 0.35), rng.range(-0.25, 0.25)))
-            .collect();
+        let blobs: Vec<([f64; 3], f64, f64)> = (0..180).map(|_| (rng.unit_vector(), rng.range(0.03, 0.35), rng.range(-0.25, 0.25))).collect();
         let mut data = vec![0f32; (w * h) as usize];
         for j in 0..h {
             let lat = (0.5 - (j as f64 + 0.5) / h as f64) * std::f64::consts::PI;

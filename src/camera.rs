@@ -164,9 +164,5 @@ impl Camera {
 }
 
 fn check_size(width: u32, height: u32) -> Result<(), CameraError> {
-    if (8..=4096).contains(&width) && (8..=4096).contains(&height) {
-        Ok(())
-    } else {
-        Err(CameraError::BadSize { width, height })
-    }
+    if (8..=4096).contains(&width) && (8..=4096).contains(&height) { Ok(()) } else { Err(CameraError::BadSize { width, height }) }
 }

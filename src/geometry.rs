@@ -100,8 +100,7 @@ impl SectorBounds {
     /// Whether a direction lies inside these bounds (lower bounds inclusive, upper
     /// bounds exclusive except latitude +90).
     pub fn contains(&self, ll: LatLon) -> bool {
-        let lat_ok = ll.lat_deg >= self.lat_lo_deg
-            && (ll.lat_deg < self.lat_hi_deg || (self.lat_hi_deg >= 90.0 && ll.lat_deg <= 90.0));
+        let lat_ok = ll.lat_deg >= self.lat_lo_deg && (ll.lat_deg < self.lat_hi_deg || (self.lat_hi_deg >= 90.0 && ll.lat_deg <= 90.0));
         if !lat_ok {
             return false;
         }
@@ -142,11 +141,7 @@ impl std::fmt::Display for SectorId {
 
 impl SectorId {
     pub fn new(id: u32) -> Result<SectorId, GeometryError> {
-        if (id as usize) < SECTOR_COUNT {
-            Ok(SectorId(id as u8))
-        } else {
-            Err(GeometryError::SectorOutOfRange(id))
-        }
+        if (id as usize) < SECTOR_COUNT { Ok(SectorId(id as u8)) } else { Err(GeometryError::SectorOutOfRange(id)) }
     }
 
     /// The sector of a direction.
@@ -180,12 +175,7 @@ impl SectorId {
     pub fn bounds(self) -> SectorBounds {
         let lat_lo = -90.0 + SECTOR_WIDTH_DEG * self.lat_bin() as f64;
         let lon_lo = SECTOR_WIDTH_DEG * self.lon_bin() as f64;
-        SectorBounds {
-            lat_lo_deg: lat_lo,
-            lat_hi_deg: lat_lo + SECTOR_WIDTH_DEG,
-            lon_lo_deg: lon_lo,
-            lon_hi_deg: lon_lo + SECTOR_WIDTH_DEG,
-        }
+        SectorBounds { lat_lo_deg: lat_lo, lat_hi_deg: lat_lo + SECTOR_WIDTH_DEG, lon_lo_deg: lon_lo, lon_hi_deg: lon_lo + SECTOR_WIDTH_DEG }
     }
 
     /// The extended sector: every bound widened by 20 % of the bin width (9 deg);
@@ -204,16 +194,11 @@ impl SectorId {
     /// Centre direction of the sector.
     pub fn centre(self) -> LatLon {
         let b = self.bounds();
-        LatLon {
-            lat_deg: 0.5 * (b.lat_lo_deg + b.lat_hi_deg),
-            lon_deg: 0.5 * (b.lon_lo_deg + b.lon_hi_deg),
-        }
+        LatLon { lat_deg: 0.5 * (b.lat_lo_deg + b.lat_hi_deg), lon_deg: 0.5 * (b.lon_lo_deg + b.lon_hi_deg) }
     }
 }
 
 /// Bit mask of the extended sectors (bit k = sector k) that contain a direction.
 pub fn extended_sector_mask(ll: LatLon) -> u32 {
-    SectorId::all()
-        .filter(|s| s.extended_bounds().contains(ll))
-        .fold(0u32, |m, s| m | (1 << s.0))
+    SectorId::all().filter(|s| s.extended_bounds().contains(ll)).fold(0u32, |m, s| m | (1 << s.0))
 }

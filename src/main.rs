@@ -422,7 +422,9 @@ fn validate_render(cfg: &ProjectConfig, dd: Option<&Path>, a: ValidateArgs) -> R
             vs_refs.insert(label.clone(), serde_json::to_value(sim)?);
         }
         println!("{:<22} {:>9} {:>7.3} / {:.3}   {}   ({:.2} s)", shape, assets.model.face_count(), vs_real.ncc, vs_real.ssim, cells.join(" | "), dt);
-        rows.push(serde_json::json!({"image": shape, "faces": assets.model.face_count(), "vs_real": vs_real, "vs_references": vs_refs, "render_s": dt}));
+        rows.push(
+            serde_json::json!({"image": shape, "faces": assets.model.face_count(), "vs_real": vs_real, "vs_references": vs_refs, "render_s": dt}),
+        );
         if let Some(dir) = &a.out_dir {
             let ours = validate::display_scaled(&out.image, &real.mask, 0.35).resize(384, 384);
             let realv = validate::display_scaled(&real.frame, &real.mask, 0.35).resize(384, 384);
@@ -444,7 +446,11 @@ fn validate_render(cfg: &ProjectConfig, dd: Option<&Path>, a: ValidateArgs) -> R
     if a.convention_checks {
         if let Some((mut assets, img)) = first {
             println!("\nconvention checks on {} (NCC vs real over the lit area):", assets.mesh.name);
-            let flips = [("as rendered (lines along +CY)", img.clone()), ("flipped top-bottom (lines along -CY)", img.flip_vertical()), ("flipped left-right", img.flip_horizontal())];
+            let flips = [
+                ("as rendered (lines along +CY)", img.clone()),
+                ("flipped top-bottom (lines along -CY)", img.flip_vertical()),
+                ("flipped left-right", img.flip_horizontal()),
+            ];
             for (label, im) in flips {
                 println!("  {:<40} {:.3}", label, bennunet::imaging::metrics::ncc(&im, &real.frame, Some(&real.mask))?);
             }
@@ -456,10 +462,17 @@ fn validate_render(cfg: &ProjectConfig, dd: Option<&Path>, a: ValidateArgs) -> R
                     let saved = std::mem::replace(&mut assets.albedo, bennunet::albedo::Albedo::Map(m2));
                     let out = real.render(&assets, &settings)?;
                     assets.albedo = saved;
-                    println!("  albedo longitude offset {:>5.1} deg        {:.3}", base + off, bennunet::imaging::metrics::ncc(&out.image, &real.frame, Some(&real.mask))?);
+                    println!(
+                        "  albedo longitude offset {:>5.1} deg        {:.3}",
+                        base + off,
+                        bennunet::imaging::metrics::ncc(&out.image, &real.frame, Some(&real.mask))?
+                    );
                 }
                 let out = real.render(&SceneAssets { albedo: bennunet::albedo::Albedo::Uniform, ..assets.clone() }, &settings)?;
-                println!("  no albedo map                            {:.3}", bennunet::imaging::metrics::ncc(&out.image, &real.frame, Some(&real.mask))?);
+                println!(
+                    "  no albedo map                            {:.3}",
+                    bennunet::imaging::metrics::ncc(&out.image, &real.frame, Some(&real.mask))?
+                );
             }
         }
     }
@@ -486,7 +499,17 @@ fn throughput(cfg: &ProjectConfig, dd: Option<&Path>, a: ThroughputArgs) -> Resu
     bar.finish_and_clear();
     println!(
         "throughput: {:.1} images/s ({} images of {}x{} {} in {:.2} s, {} threads, {} faces, shadows {}, supersample {}, mean lit fraction {:.3})",
-        report.images_per_s, report.images, report.size, report.size, a.preset, report.seconds, report.threads, report.faces, settings.shadows, settings.supersample, report.mean_lit_fraction
+        report.images_per_s,
+        report.images,
+        report.size,
+        report.size,
+        a.preset,
+        report.seconds,
+        report.threads,
+        report.faces,
+        settings.shadows,
+        settings.supersample,
+        report.mean_lit_fraction
     );
     println!("{}", serde_json::to_string(&report)?);
     Ok(())
@@ -562,7 +585,14 @@ fn dataset(cfg: &ProjectConfig, dd: Option<&Path>, a: DatasetArgs) -> Result<()>
         for (_, s) in &specs {
             let dir = a.out.join(&s.name);
             let m = dataset::verify(&dir)?;
-            println!("{}: ok ({} train, {} val, {} test images; labels sha256 {})", dir.display(), m.counts.train, m.counts.val, m.counts.test, &m.labels_sha256[..16]);
+            println!(
+                "{}: ok ({} train, {} val, {} test images; labels sha256 {})",
+                dir.display(),
+                m.counts.train,
+                m.counts.val,
+                m.counts.test,
+                &m.labels_sha256[..16]
+            );
             if a.preview {
                 println!("  preview {}", dataset::preview::contact_sheet(&dir, 8, 8, 112)?.display());
             }
@@ -588,13 +618,18 @@ fn dataset(cfg: &ProjectConfig, dd: Option<&Path>, a: DatasetArgs) -> Result<()>
         let key = (s.scene.shape.clone(), s.scene.albedo);
         if !cache.iter().any(|(c, _)| *c == key) {
             let dd = data_dir_for(cfg, dd, &s.scene.shape)?;
-            let assets = load_assets(cfg, dd.as_deref(), &s.scene.shape, LengthUnit::Auto, s.scene.albedo).with_context(|| format!("spec {}", path.display()))?;
+            let assets = load_assets(cfg, dd.as_deref(), &s.scene.shape, LengthUnit::Auto, s.scene.albedo)
+                .with_context(|| format!("spec {}", path.display()))?;
             cache.push((key.clone(), assets));
         }
         let assets = &cache.iter().find(|(c, _)| *c == key).map(|(_, a)| a).context("scene cache")?;
         let images = (s.count + s.test_count) * s.frames() as usize;
         let bar = indicatif::ProgressBar::new(images as u64);
-        bar.set_style(indicatif::ProgressStyle::with_template(&format!("[{}/{}] {{prefix}} {{bar:30}} {{pos}}/{{len}} {{per_sec}} eta {{eta}}", k + 1, total))?);
+        bar.set_style(indicatif::ProgressStyle::with_template(&format!(
+            "[{}/{}] {{prefix}} {{bar:30}} {{pos}}/{{len}} {{per_sec}} eta {{eta}}",
+            k + 1,
+            total
+        ))?);
         bar.set_prefix(s.name.clone());
         let opts = dataset::GenerateOptions { resume: a.resume, stop, progress: &|n| bar.inc(n), chunk_items: dataset::CHUNK_ITEMS };
         let report = pool.install(|| dataset::generate(s, assets, &cfg.render, &assets.photometry, &a.out, &opts));
@@ -637,7 +672,11 @@ fn nn_check(a: NnCheckArgs) -> Result<()> {
                 v[k].as_array()
                     .with_context(|| format!("{}: no '{k}' array", p.display()))?
                     .iter()
-                    .map(|x| x.as_array().map(|a| a.iter().map(|f| f.as_f64().unwrap_or(f64::NAN) as f32).collect()).with_context(|| format!("{}: '{k}' holds a non-array", p.display())))
+                    .map(|x| {
+                        x.as_array()
+                            .map(|a| a.iter().map(|f| f.as_f64().unwrap_or(f64::NAN) as f32).collect())
+                            .with_context(|| format!("{}: '{k}' holds a non-array", p.display()))
+                    })
                     .collect()
             };
             (arr("inputs")?, v.get("outputs").map(|_| arr("outputs")).transpose()?)
@@ -651,9 +690,8 @@ fn nn_check(a: NnCheckArgs) -> Result<()> {
         std::hint::black_box(net.run(&refs)?);
     }
     let latency_ms = t.elapsed().as_secs_f64() * 1e3 / a.runs.max(1) as f64;
-    let max_abs_diff = expected.as_ref().map(|e| {
-        out.iter().zip(e).flat_map(|(o, w)| o.iter().zip(w).map(|(a, b)| (a - b).abs())).fold(0.0f32, f32::max)
-    });
+    let max_abs_diff =
+        expected.as_ref().map(|e| out.iter().zip(e).flat_map(|(o, w)| o.iter().zip(w).map(|(a, b)| (a - b).abs())).fold(0.0f32, f32::max));
     if let Some(e) = &expected {
         for (k, (o, w)) in out.iter().zip(e).enumerate() {
             if o.len() != w.len() {
@@ -662,6 +700,9 @@ fn nn_check(a: NnCheckArgs) -> Result<()> {
         }
     }
     let census = net.kernel_census();
-    println!("{}", serde_json::json!({"model": a.model, "outputs": out, "max_abs_diff": max_abs_diff, "latency_ms": latency_ms, "integer_kernels": census.integer, "float_kernels": census.float, "kernels": census.nodes, "ops": net.op_names()}));
+    println!(
+        "{}",
+        serde_json::json!({"model": a.model, "outputs": out, "max_abs_diff": max_abs_diff, "latency_ms": latency_ms, "integer_kernels": census.integer, "float_kernels": census.float, "kernels": census.nodes, "ops": net.op_names()})
+    );
     Ok(())
 }

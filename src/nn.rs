@@ -60,7 +60,8 @@ impl Net {
             if data.len() != want {
                 return Err(NnError::InputSize { path: self.path.clone(), index, got: data.len(), want, shape: shape.clone() });
             }
-            let t = tract_ndarray::ArrayD::from_shape_vec(shape.as_slice(), data.to_vec()).map_err(|e| NnError::Run { path: self.path.clone(), message: e.to_string() })?;
+            let t = tract_ndarray::ArrayD::from_shape_vec(shape.as_slice(), data.to_vec())
+                .map_err(|e| NnError::Run { path: self.path.clone(), message: e.to_string() })?;
             tv.push(Tensor::from(t).into());
         }
         let out = self.plan.run(tv).map_err(|e| NnError::Run { path: self.path.clone(), message: format!("{e:#}") })?;
@@ -105,6 +106,11 @@ impl Net {
 
     /// One line per node: name, operator and output fact (for inspection).
     pub fn describe(&self) -> Vec<String> {
-        self.plan.model().nodes().iter().map(|n| format!("{} {} -> {:?}", n.name, n.op().name(), n.outputs.first().map(|o| format!("{:?}", o.fact)))).collect()
+        self.plan
+            .model()
+            .nodes()
+            .iter()
+            .map(|n| format!("{} {} -> {:?}", n.name, n.op().name(), n.outputs.first().map(|o| format!("{:?}", o.fact))))
+            .collect()
     }
 }

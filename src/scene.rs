@@ -34,12 +34,19 @@ impl SceneAssets {
     /// Loads the named shape (`procedural`, an alias or a path) with the albedo map of
     /// the config when `albedo` is true. The procedural asteroid gets its procedural map;
     /// real shapes need the data directory.
-    pub fn load(config: &ProjectConfig, data_dir: Option<&Path>, shape_name: &str, unit: LengthUnit, albedo: bool) -> Result<SceneAssets, SceneError> {
+    pub fn load(
+        config: &ProjectConfig,
+        data_dir: Option<&Path>,
+        shape_name: &str,
+        unit: LengthUnit,
+        albedo: bool,
+    ) -> Result<SceneAssets, SceneError> {
         let path = config.resolve_shape(shape_name, data_dir)?;
         let (mesh, albedo) = match path {
             None => {
                 let mesh = shape::procedural::generate(&config.procedural)?;
-                let a = if albedo { Albedo::Map(AlbedoMap::procedural(config.procedural.seed, config.albedo.procedural_width)) } else { Albedo::Uniform };
+                let a =
+                    if albedo { Albedo::Map(AlbedoMap::procedural(config.procedural.seed, config.albedo.procedural_width)) } else { Albedo::Uniform };
                 (mesh, a)
             }
             Some(p) => {

@@ -58,10 +58,7 @@ impl SumFile {
             if toks.len() < n {
                 return Err(perr(ln + 1, format!("expected {n} numbers, found {}", toks.len())));
             }
-            toks[..n]
-                .iter()
-                .map(|t| t.replace(['D', 'd'], "E").parse::<f64>().map_err(|_| perr(ln + 1, format!("bad number '{t}'"))))
-                .collect()
+            toks[..n].iter().map(|t| t.replace(['D', 'd'], "E").parse::<f64>().map_err(|_| perr(ln + 1, format!("bad number '{t}'")))).collect()
         };
         let find = |label: &'static str| -> Result<usize, SumFileError> {
             lines

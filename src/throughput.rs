@@ -45,7 +45,14 @@ pub struct ThroughputReport {
 }
 
 /// Renders `count` random views on the current rayon pool and times them.
-pub fn measure(assets: &SceneAssets, settings: &RenderSettings, camera: &Camera, altitude_m: [f64; 2], count: usize, progress: &(dyn Fn(u64) + Sync)) -> Result<ThroughputReport, RenderError> {
+pub fn measure(
+    assets: &SceneAssets,
+    settings: &RenderSettings,
+    camera: &Camera,
+    altitude_m: [f64; 2],
+    count: usize,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<ThroughputReport, RenderError> {
     let scene = assets.scene();
     let t0 = Instant::now();
     let lit: Result<Vec<f64>, RenderError> = (0..count)

@@ -59,14 +59,19 @@ fn rotation_matches_a_rerendered_roll() {
         let rotated = augment::rotate(&img, angle, &mut label);
         let truth = render(&a, cam, Pointing { roll_deg: label.roll_deg, shift_px: label.shift_px });
         let e = mae(&rotated, &truth, 2);
-        eprintln!("rotation {angle}: MAE {e:.5}, mean {:.5}, MAE without the label update {:.5}", mean(&truth), mae(&rotated, &render(&a, cam, base), 2));
+        eprintln!(
+            "rotation {angle}: MAE {e:.5}, mean {:.5}, MAE without the label update {:.5}",
+            mean(&truth),
+            mae(&rotated, &render(&a, cam, base), 2)
+        );
         // Interpolation of a rendered image against a fresh render: a few % of the mean level.
         // Measured 0.003 (bilinear resampling); without the label update 0.09-0.28.
         assert!(e < 0.02, "angle {angle}: MAE {e}");
         // The label update is the exact geometry: the rolled attitude puts the origin at the new shift.
         let r = LatLon { lat_deg: 25.0, lon_deg: 130.0 }.at_range(1800.0);
         let att = attitude::attitude(&r, &Pointing { roll_deg: label.roll_deg, shift_px: label.shift_px }, &cam).unwrap();
-        let want = attitude::attitude(&r, &base, &cam).unwrap() * nalgebra::Rotation3::from_axis_angle(&nalgebra::Vector3::z_axis(), f64::to_radians(angle));
+        let want =
+            attitude::attitude(&r, &base, &cam).unwrap() * nalgebra::Rotation3::from_axis_angle(&nalgebra::Vector3::z_axis(), f64::to_radians(angle));
         assert!((att.matrix() - want.matrix()).norm() < 1e-9, "label update is not a roll about the boresight");
     }
 }

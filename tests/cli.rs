@@ -11,7 +11,28 @@ fn bennunet() -> Command {
     c
 }
 
-const RENDER: &[&str] = &["render", "--preset", "samcam", "--size", "96", "--lat", "-20", "--lon", "300", "--roll", "45", "--shift", "10,-5", "--bits", "16", "--noise-sigma", "0.01", "--seed", "3", "-o"];
+const RENDER: &[&str] = &[
+    "render",
+    "--preset",
+    "samcam",
+    "--size",
+    "96",
+    "--lat",
+    "-20",
+    "--lon",
+    "300",
+    "--roll",
+    "45",
+    "--shift",
+    "10,-5",
+    "--bits",
+    "16",
+    "--noise-sigma",
+    "0.01",
+    "--seed",
+    "3",
+    "-o",
+];
 
 #[test]
 fn render_writes_png_and_geometry() {

@@ -37,7 +37,14 @@ fn assets() -> SceneAssets {
     SceneAssets::from_mesh(mesh, alb, cfg.photometry.clone())
 }
 
-fn run(spec: &DatasetSpec, a: &SceneAssets, out: &Path, resume: bool, stop_after: Option<usize>, threads: usize) -> Result<dataset::GenerateReport, DatasetError> {
+fn run(
+    spec: &DatasetSpec,
+    a: &SceneAssets,
+    out: &Path,
+    resume: bool,
+    stop_after: Option<usize>,
+    threads: usize,
+) -> Result<dataset::GenerateReport, DatasetError> {
     let cfg = ProjectConfig::default();
     let stop = AtomicBool::new(false);
     let seen = AtomicUsize::new(0);

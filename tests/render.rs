@@ -224,7 +224,8 @@ fn bad_views_are_errors_not_panics() {
     assert!(matches!(r.render(&assets.scene(), &nan, &RenderSettings::default()), Err(RenderError::BadPosition(_))));
     assert!(matches!(r.render(&assets.scene(), &good, &settings(9, Antialias::Limb, true)), Err(RenderError::BadSupersample(9))));
     // A camera inside the body or looking away renders black, without error.
-    let away = View { attitude_bc: good.attitude_bc * nalgebra::Rotation3::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI), ..good.clone() };
+    let away =
+        View { attitude_bc: good.attitude_bc * nalgebra::Rotation3::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI), ..good.clone() };
     let out = r.render(&assets.scene(), &away, &RenderSettings::default()).unwrap();
     assert_eq!(out.meta.body_fraction, 0.0);
     assert!(out.meta.origin_px.is_none());

@@ -67,7 +67,8 @@ struct Item {
 }
 
 fn items(spec: &DatasetSpec) -> Vec<Item> {
-    let mut v: Vec<Item> = (0..spec.count).map(|i| Item { split: if is_val(i, spec.val_fraction) { Split::Val } else { Split::Train }, index: i }).collect();
+    let mut v: Vec<Item> =
+        (0..spec.count).map(|i| Item { split: if is_val(i, spec.val_fraction) { Split::Val } else { Split::Train }, index: i }).collect();
     v.extend((0..spec.test_count).map(|i| Item { split: Split::Test, index: i }));
     v
 }
@@ -93,9 +94,11 @@ fn render_item(ctx: &Ctx, r: &mut Renderer, item: Item) -> Result<Vec<(String, L
     let mut out = Vec::with_capacity(frames.len());
     for (f, s) in frames.iter().enumerate() {
         let file = file_name(spec, item, f as u32);
-        let att = attitude::attitude(&s.position_b, &s.pointing, &ctx.camera).map_err(|e| DatasetError::Spec { path: ctx.dir.to_path_buf(), message: format!("{file}: {e}") })?;
+        let att = attitude::attitude(&s.position_b, &s.pointing, &ctx.camera)
+            .map_err(|e| DatasetError::Spec { path: ctx.dir.to_path_buf(), message: format!("{file}: {e}") })?;
         let view = View { camera: ctx.camera, position_b: s.position_b, attitude_bc: att, sun_b: s.sun_b, brightness: 1.0 };
-        let mut rendering = r.render(&ctx.assets.scene(), &view, ctx.settings).map_err(|source| DatasetError::Render { file: file.clone(), source })?;
+        let mut rendering =
+            r.render(&ctx.assets.scene(), &view, ctx.settings).map_err(|source| DatasetError::Render { file: file.clone(), source })?;
         let img = &mut rendering.image;
         let mut label = AugmentLabel::new(s.pointing.roll_deg, s.pointing.shift_px);
         augment::brightness(img, s.brightness, &mut label);
@@ -155,7 +158,14 @@ fn write_manifest(path: &Path, m: &Manifest) -> Result<(), DatasetError> {
 }
 
 /// Renders a data set into `out/<spec.name>/` (a regional spec must be expanded first).
-pub fn generate(spec: &DatasetSpec, assets: &SceneAssets, settings: &RenderSettings, photometry: &Photometry, out: &Path, opts: &GenerateOptions) -> Result<GenerateReport, DatasetError> {
+pub fn generate(
+    spec: &DatasetSpec,
+    assets: &SceneAssets,
+    settings: &RenderSettings,
+    photometry: &Photometry,
+    out: &Path,
+    opts: &GenerateOptions,
+) -> Result<GenerateReport, DatasetError> {
     let t0 = std::time::Instant::now();
     let dir = out.join(&spec.name);
     let manifest_path = dir.join("manifest.json");
@@ -185,7 +195,12 @@ pub fn generate(spec: &DatasetSpec, assets: &SceneAssets, settings: &RenderSetti
     };
     if manifest_path.exists() {
         let old = read_manifest(&manifest_path)?;
-        let same = Manifest { status: old.status.clone(), labels_sha256: old.labels_sha256.clone(), images_sha256: old.images_sha256.clone(), ..manifest.clone() } == old;
+        let same = Manifest {
+            status: old.status.clone(),
+            labels_sha256: old.labels_sha256.clone(),
+            images_sha256: old.images_sha256.clone(),
+            ..manifest.clone()
+        } == old;
         if !same {
             return Err(DatasetError::SpecMismatch { path: dir });
         }

@@ -176,7 +176,11 @@ pub fn read(path: &Path) -> Result<Vec<LabelRow>, DatasetError> {
     let text = std::fs::read_to_string(path).map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
     let mut lines = text.lines();
     if lines.next() != Some(HEADER) {
-        return Err(DatasetError::Labels { path: path.to_path_buf(), line: 1, message: "header differs from the documented one (docs/datasets.md)".into() });
+        return Err(DatasetError::Labels {
+            path: path.to_path_buf(),
+            line: 1,
+            message: "header differs from the documented one (docs/datasets.md)".into(),
+        });
     }
     lines
         .enumerate()

@@ -8,12 +8,12 @@
 //! completes; each image draws from its own random stream, so the result is the same
 //! bytes whatever the interruption, thread count or order.
 
-pub mod labels;
-pub mod spec;
 #[cfg(feature = "ground")]
 mod generate;
+pub mod labels;
 #[cfg(feature = "ground")]
 pub mod preview;
+pub mod spec;
 
 #[cfg(feature = "ground")]
 pub use generate::{CHUNK_ITEMS, GenerateOptions, GenerateReport, generate, verify};
@@ -133,7 +133,15 @@ pub fn sample_item(spec: &DatasetSpec, camera: &Camera, stream_seed: u64, index:
         Some(e) if rng.uniform() < e.probability => Eraser::random(&mut rng, camera.width, camera.height, e.max_fraction),
         _ => Eraser::default(),
     };
-    Sample { position_b: r, pointing: Pointing { roll_deg: wrap_lon(roll), shift_px: shift }, sun_b: sun, brightness, noise_sigma, noise_seed, eraser }
+    Sample {
+        position_b: r,
+        pointing: Pointing { roll_deg: wrap_lon(roll), shift_px: shift },
+        sun_b: sun,
+        brightness,
+        noise_sigma,
+        noise_seed,
+        eraser,
+    }
 }
 
 /// All frames of item `index`: one for global and regional sets; for sequences the first

@@ -2,8 +2,8 @@
 //! body origin (the shift label), a tick along image "north" of the roll label, and a
 //! caption with sector, roll and brightness.
 
-use super::labels::{self, LabelRow};
 use super::DatasetError;
+use super::labels::{self, LabelRow};
 use crate::imaging::GrayImage;
 use std::path::{Path, PathBuf};
 

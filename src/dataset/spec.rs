@@ -172,7 +172,8 @@ impl DatasetSpec {
     pub fn load_all(path: &Path) -> Result<Vec<(PathBuf, DatasetSpec)>, DatasetError> {
         if path.is_dir() {
             let rd = std::fs::read_dir(path).map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
-            let mut files: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|e| e == "toml")).collect();
+            let mut files: Vec<PathBuf> =
+                rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|e| e == "toml")).collect();
             files.sort();
             files.into_iter().map(|f| DatasetSpec::load(&f).map(|s| (f, s))).collect()
         } else {
@@ -252,7 +253,11 @@ impl DatasetSpec {
             if let Some([a, b]) = r
                 && !(a.is_finite() && b.is_finite() && lo <= a && a <= b && b <= hi)
             {
-                return Err(DatasetError::Key { path: path.to_path_buf(), key: k.to_string(), message: format!("[{a}, {b}] must be an ordered range inside [{lo}, {hi}]") });
+                return Err(DatasetError::Key {
+                    path: path.to_path_buf(),
+                    key: k.to_string(),
+                    message: format!("[{a}, {b}] must be an ordered range inside [{lo}, {hi}]"),
+                });
             }
             Ok(())
         };
@@ -285,7 +290,13 @@ impl DatasetSpec {
                 if !(2..=64).contains(&q.frames) {
                     return key("sequence.frames", format!("{} is not in 2..=64", q.frames));
                 }
-                for (k, v) in [("sequence.dlat_deg", q.dlat_deg), ("sequence.dlon_deg", q.dlon_deg), ("sequence.dalt_fraction", q.dalt_fraction), ("sequence.droll_deg", q.droll_deg), ("sequence.dshift_px_at_224", q.dshift_px_at_224)] {
+                for (k, v) in [
+                    ("sequence.dlat_deg", q.dlat_deg),
+                    ("sequence.dlon_deg", q.dlon_deg),
+                    ("sequence.dalt_fraction", q.dalt_fraction),
+                    ("sequence.droll_deg", q.droll_deg),
+                    ("sequence.dshift_px_at_224", q.dshift_px_at_224),
+                ] {
                     if !(v.is_finite() && v >= 0.0) {
                         return key(k, format!("{v} must be a non-negative step size"));
                     }

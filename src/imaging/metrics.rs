@@ -151,7 +151,8 @@ mod tests {
         let b = GrayImage { data: a.data.iter().map(|v| 0.5 * v).collect(), ..a.clone() };
         assert!((ssim(&a, &b, None).unwrap() - 1.0).abs() < 1e-9);
         let mut r = SplitMix64::new(9);
-        let noisy = |s: f64, r: &mut SplitMix64| GrayImage { data: a.data.iter().map(|v| (*v as f64 + s * r.normal()) as f32).collect(), ..a.clone() };
+        let noisy =
+            |s: f64, r: &mut SplitMix64| GrayImage { data: a.data.iter().map(|v| (*v as f64 + s * r.normal()) as f32).collect(), ..a.clone() };
         let s1 = ssim(&a, &noisy(0.05, &mut r), None).unwrap();
         let s2 = ssim(&a, &noisy(0.2, &mut r), None).unwrap();
         assert!(1.0 > s1 && s1 > s2, "{s1} {s2}");

@@ -93,10 +93,25 @@ impl RenderSettings {
             return Err(RenderError::BadSupersample(self.supersample));
         }
         let checks: [(&'static str, f64, bool, &'static str); 4] = [
-            ("shadow_texels_per_footprint", self.shadow_texels_per_footprint, self.shadow_texels_per_footprint > 0.0 && self.shadow_texels_per_footprint <= 8.0, "use (0, 8]"),
-            ("shadow_min_texels", self.shadow_min_texels as f64, (16..=8192).contains(&self.shadow_min_texels) && self.shadow_min_texels <= self.shadow_max_texels, "use 16..=8192 and <= shadow_max_texels"),
+            (
+                "shadow_texels_per_footprint",
+                self.shadow_texels_per_footprint,
+                self.shadow_texels_per_footprint > 0.0 && self.shadow_texels_per_footprint <= 8.0,
+                "use (0, 8]",
+            ),
+            (
+                "shadow_min_texels",
+                self.shadow_min_texels as f64,
+                (16..=8192).contains(&self.shadow_min_texels) && self.shadow_min_texels <= self.shadow_max_texels,
+                "use 16..=8192 and <= shadow_max_texels",
+            ),
             ("shadow_max_texels", self.shadow_max_texels as f64, (16..=8192).contains(&self.shadow_max_texels), "use 16..=8192"),
-            ("reference_level", self.reference_level as f64, self.reference_level > 0.0 && self.reference_level.is_finite(), "use a positive fraction of full scale, e.g. 0.8"),
+            (
+                "reference_level",
+                self.reference_level as f64,
+                self.reference_level > 0.0 && self.reference_level.is_finite(),
+                "use a positive fraction of full scale, e.g. 0.8",
+            ),
         ];
         for (key, value, ok, hint) in checks {
             if !ok {

@@ -37,7 +37,13 @@ pub(super) fn parse(bytes: &[u8], path: &Path) -> Result<(Vec<Vector3<f64>>, Vec
                     let first = t.split('/').next().unwrap_or("");
                     let idx: i64 = first.parse().map_err(|_| err(format!("bad face index '{t}'")))?;
                     let n = vertices.len() as i64;
-                    let zero_based = if idx > 0 { idx - 1 } else if idx < 0 { n + idx } else { -1 };
+                    let zero_based = if idx > 0 {
+                        idx - 1
+                    } else if idx < 0 {
+                        n + idx
+                    } else {
+                        -1
+                    };
                     if zero_based < 0 || zero_based >= n {
                         return Err(ShapeError::BadIndex { path: path.to_path_buf(), line, index: idx, count: vertices.len() });
                     }

@@ -172,10 +172,8 @@ pub(super) fn parse(bytes: &[u8], path: &Path) -> Result<(Vec<Vector3<f64>>, Vec
     for el in &elements {
         let is_vertex = el.name == "vertex";
         let is_face = el.name == "face";
-        let xyz_idx: Vec<Option<usize>> = ["x", "y", "z"]
-            .iter()
-            .map(|n| el.props.iter().position(|p| matches!(p, Property::Scalar { name, .. } if name == n)))
-            .collect();
+        let xyz_idx: Vec<Option<usize>> =
+            ["x", "y", "z"].iter().map(|n| el.props.iter().position(|p| matches!(p, Property::Scalar { name, .. } if name == n))).collect();
         if is_vertex && xyz_idx.iter().any(|i| i.is_none()) {
             return Err(perr(el.line, "vertex element lacks an x, y or z property".into()));
         }
@@ -200,7 +198,10 @@ pub(super) fn parse(bytes: &[u8], path: &Path) -> Result<(Vec<Vector3<f64>>, Vec
                     Property::List { name, count, item } => {
                         let n = next_value(*count, el)?;
                         if !(0.0..=1e6).contains(&n) {
-                            return Err(ShapeError::Invalid { path: path.to_path_buf(), message: format!("list '{name}' of element '{}' has a bad length {n}", el.name) });
+                            return Err(ShapeError::Invalid {
+                                path: path.to_path_buf(),
+                                message: format!("list '{name}' of element '{}' has a bad length {n}", el.name),
+                            });
                         }
                         let take = is_face && (name == "vertex_indices" || name == "vertex_index");
                         poly.clear();
@@ -208,14 +209,20 @@ pub(super) fn parse(bytes: &[u8], path: &Path) -> Result<(Vec<Vector3<f64>>, Vec
                             let v = next_value(*item, el)?;
                             if take {
                                 if v < 0.0 || v.fract() != 0.0 {
-                                    return Err(ShapeError::Invalid { path: path.to_path_buf(), message: format!("face index {v} is not a non-negative integer") });
+                                    return Err(ShapeError::Invalid {
+                                        path: path.to_path_buf(),
+                                        message: format!("face index {v} is not a non-negative integer"),
+                                    });
                                 }
                                 poly.push(v as u32);
                             }
                         }
                         if take {
                             if poly.len() < 3 {
-                                return Err(ShapeError::Invalid { path: path.to_path_buf(), message: format!("face {} has {} vertices, needs at least 3", faces.len(), poly.len()) });
+                                return Err(ShapeError::Invalid {
+                                    path: path.to_path_buf(),
+                                    message: format!("face {} has {} vertices, needs at least 3", faces.len(), poly.len()),
+                                });
                             }
                             for k in 1..poly.len() - 1 {
                                 faces.push([poly[0], poly[k], poly[k + 1]]);
@@ -226,7 +233,10 @@ pub(super) fn parse(bytes: &[u8], path: &Path) -> Result<(Vec<Vector3<f64>>, Vec
             }
             if is_vertex {
                 if !xyz.iter().all(|c| c.is_finite()) {
-                    return Err(ShapeError::Invalid { path: path.to_path_buf(), message: format!("vertex {} has a non-finite coordinate", vertices.len()) });
+                    return Err(ShapeError::Invalid {
+                        path: path.to_path_buf(),
+                        message: format!("vertex {} has a non-finite coordinate", vertices.len()),
+                    });
                 }
                 vertices.push(Vector3::new(xyz[0], xyz[1], xyz[2]));
             }
