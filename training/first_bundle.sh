@@ -8,12 +8,10 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 mkdir -p data
 exec > >(tee -a data/first_bundle.log) 2>&1
-venv="$(training/setup_venv.sh)"
 b=target/release/bennunet
 cargo build --release
 $b dataset config/datasets/sr_rr_br_o10_se_ng.toml config/datasets/sr_rr_br.toml --count 6000 --test-count 500 --resume
 $b dataset config/datasets/sequence.toml --count 1500 --test-count 200 --resume
 $b dataset config/datasets/regional.toml --count 1000 --test-count 100 --resume
-cd training
-PYTHONPATH=. "$venv/bin/python" -m bennunet_train.suite_cli ../config/training/suite.toml \
-    --data ../data/datasets --runs ../data/training --bundle ../models --epochs 8
+training/py -m bennunet_train train-suite config/training/suite.toml \
+    --data data/datasets --runs data/training --bundle models --epochs 8

@@ -1,0 +1,20 @@
+"""`python -m bennunet_train COMMAND ...`, the console scripts without installing the package:
+train, train-suite, export, quantize, report."""
+
+import sys
+
+from . import report, suite, train
+
+COMMANDS = {"train": train.main, "train-suite": suite.main_suite, "export": suite.main_export, "quantize": suite.main_quantize, "report": report.main}
+
+
+def main():
+    if len(sys.argv) < 2 or sys.argv[1] not in COMMANDS:
+        print(f"usage: python -m bennunet_train {{{','.join(COMMANDS)}}} ...", file=sys.stderr)
+        sys.exit(2)
+    cmd = sys.argv[1]
+    COMMANDS[cmd](sys.argv[2:])
+
+
+if __name__ == "__main__":
+    main()
