@@ -252,10 +252,6 @@ fn parse_vec2(s: &str) -> Result<[f64; 2], String> {
     parse_floats::<2>(s)
 }
 
-fn preset_band(p: CameraPreset) -> [f64; 2] {
-    p.altitude_band_m()
-}
-
 fn settings_from(cfg: &ProjectConfig, a: &SceneArgs) -> Result<RenderSettings> {
     let mut s = cfg.render.clone();
     if let Some(k) = a.supersample {
@@ -328,7 +324,7 @@ fn render(cfg: &ProjectConfig, dd: Option<&Path>, a: RenderArgs) -> Result<()> {
             if !(-90.0..=90.0).contains(&lat) {
                 bail!("--lat must be in [-90, 90], got {lat}");
             }
-            let band = preset_band(a.preset);
+            let band = a.preset.altitude_band_m();
             let alt = a.altitude.unwrap_or(0.5 * (band[0] + band[1]));
             if !(alt.is_finite() && alt > -245.0) {
                 bail!("--altitude {alt} m puts the camera at or below the body origin");
@@ -484,7 +480,7 @@ fn throughput(cfg: &ProjectConfig, dd: Option<&Path>, a: ThroughputArgs) -> Resu
     let dd = data_dir_for(cfg, dd, &a.scene.shape)?;
     let assets = load_assets(cfg, dd.as_deref(), &a.scene.shape, a.scene.units, !a.scene.no_albedo)?;
     let camera = Camera::from_preset(a.preset, a.size)?;
-    let band = a.altitudes.unwrap_or(preset_band(a.preset));
+    let band = a.altitudes.unwrap_or(a.preset.altitude_band_m());
     if a.count == 0 {
         bail!("--count must be at least 1");
     }

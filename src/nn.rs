@@ -49,7 +49,9 @@ impl Net {
         Ok(Net { path: path.to_path_buf(), input_shapes: input_shapes.to_vec(), plan })
     }
 
-    /// Runs the net; returns every output flattened.
+    /// Runs the net; returns every output flattened. Copies the inputs into fresh tensors
+    /// and allocates the outputs: fine on the ground; the flight estimator keeps its own
+    /// buffers around this.
     pub fn run(&self, inputs: &[&[f32]]) -> Result<Vec<Vec<f32>>, NnError> {
         if inputs.len() != self.input_shapes.len() {
             return Err(NnError::InputCount { path: self.path.clone(), want: self.input_shapes.len(), got: inputs.len() });
@@ -102,15 +104,5 @@ impl Net {
             c.nodes.push(format!("{} {} {:?}", n.name, op, dt));
         }
         c
-    }
-
-    /// One line per node: name, operator and output fact (for inspection).
-    pub fn describe(&self) -> Vec<String> {
-        self.plan
-            .model()
-            .nodes()
-            .iter()
-            .map(|n| format!("{} {} -> {:?}", n.name, n.op().name(), n.outputs.first().map(|o| format!("{:?}", o.fact))))
-            .collect()
     }
 }

@@ -100,6 +100,14 @@ fn draw_range(rng: &mut SplitMix64, r: Option<[f64; 2]>, default: f64) -> f64 {
     }
 }
 
+/// The spec's shift eraser for one frame (none with probability 1 - p).
+fn draw_eraser(rng: &mut SplitMix64, spec: &DatasetSpec, camera: &Camera) -> Eraser {
+    match &spec.augment.eraser {
+        Some(e) if rng.uniform() < e.probability => Eraser::random(rng, camera.width, camera.height, e.max_fraction),
+        _ => Eraser::default(),
+    }
+}
+
 /// Largest shift per axis (px) for this spec's image size.
 pub fn max_shift_px(spec: &DatasetSpec) -> f64 {
     spec.augment.max_shift_px_at_224 * spec.camera.size as f64 / 224.0
@@ -129,10 +137,7 @@ pub fn sample_item(spec: &DatasetSpec, camera: &Camera, stream_seed: u64, index:
     let brightness = 1.0 + draw_range(&mut rng, a.brightness, 0.0);
     let noise_sigma = draw_range(&mut rng, a.noise_sigma, 0.0);
     let noise_seed = rng.next_u64();
-    let eraser = match &a.eraser {
-        Some(e) if rng.uniform() < e.probability => Eraser::random(&mut rng, camera.width, camera.height, e.max_fraction),
-        _ => Eraser::default(),
-    };
+    let eraser = draw_eraser(&mut rng, spec, camera);
     Sample {
         position_b: r,
         pointing: Pointing { roll_deg: wrap_lon(roll), shift_px: shift },
@@ -173,10 +178,7 @@ pub fn sample_frames(spec: &DatasetSpec, camera: &Camera, stream_seed: u64, inde
         }
         let noise_sigma = draw_range(&mut rng, spec.augment.noise_sigma, 0.0);
         let noise_seed = rng.next_u64();
-        let eraser = match &spec.augment.eraser {
-            Some(e) if rng.uniform() < e.probability => Eraser::random(&mut rng, camera.width, camera.height, e.max_fraction),
-            _ => Eraser::default(),
-        };
+        let eraser = draw_eraser(&mut rng, spec, camera);
         cur = Sample {
             position_b: LatLon { lat_deg: lat, lon_deg: lon }.at_range(range_from_altitude_m(alt)),
             pointing: Pointing { roll_deg: roll, shift_px: shift },

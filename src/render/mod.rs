@@ -184,7 +184,8 @@ impl RenderModel {
         let (bounding_centre, bounding_radius) = mesh.bounding_sphere();
         let positions: Vec<[f32; 3]> = mesh.vertices.iter().map(f32v).collect();
         let normals: Vec<[f32; 3]> = mesh.vertex_normals().iter().map(f32v).collect();
-        let facet: Vec<[f32; 3]> = mesh.facet_normals().iter().map(f32v).collect();
+        let facet_f64 = mesh.facet_normals();
+        let facet: Vec<[f32; 3]> = facet_f64.iter().map(f32v).collect();
         let shade = mesh
             .faces
             .iter()
@@ -198,7 +199,7 @@ impl RenderModel {
         let planes = mesh
             .faces
             .iter()
-            .zip(mesh.facet_normals())
+            .zip(&facet_f64)
             .map(|(f, n)| {
                 let p0 = mesh.vertices[f[0] as usize];
                 [n.x as f32, n.y as f32, n.z as f32, n.dot(&p0) as f32]
@@ -446,7 +447,7 @@ impl Renderer {
             }
         }
         let npx = (pw * ph) as f64;
-        let meta = self.meta(scene, view, &sun, body_px as f64 / npx, lit_px as f64 / npx, if settings.shadows { texels } else { 0 });
+        let meta = self.meta(scene, view, &sun, phase_deg, body_px as f64 / npx, lit_px as f64 / npx, if settings.shadows { texels } else { 0 });
         Ok(Rendering { image: img, meta })
     }
 
@@ -461,13 +462,13 @@ impl Renderer {
         }
     }
 
-    fn meta(&self, scene: &Scene, view: &View, sun: &Vector3<f64>, body_fraction: f64, lit_fraction: f64, texels: u32) -> RenderMeta {
+    #[allow(clippy::too_many_arguments)]
+    fn meta(&self, scene: &Scene, view: &View, sun: &Vector3<f64>, phase_deg: f64, body_fraction: f64, lit_fraction: f64, texels: u32) -> RenderMeta {
         let r = view.position_b;
         let ll = crate::geometry::LatLon::of(&r).unwrap_or(crate::geometry::LatLon { lat_deg: 0.0, lon_deg: 0.0 });
         let q = attitude::quaternion(&view.attitude_bc);
         let origin_c = view.attitude_bc.inverse() * (-r);
         let origin_px = view.camera.project(&origin_c).map(|(u, v)| [u, v]);
-        let phase = r.normalize().dot(sun).clamp(-1.0, 1.0).acos().to_degrees();
         RenderMeta {
             width: view.camera.width,
             height: view.camera.height,
@@ -480,7 +481,7 @@ impl Renderer {
             altitude_m: crate::geometry::altitude_m(&r),
             q_bc_wxyz: [q.w, q.i, q.j, q.k],
             sun_dir: [sun.x, sun.y, sun.z],
-            phase_deg: phase,
+            phase_deg,
             origin_px,
             body_fraction,
             lit_fraction,

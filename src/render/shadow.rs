@@ -1,7 +1,7 @@
 //! Shadow map: the body rasterized orthographically along the Sun direction.
 
-use super::RenderModel;
 use super::raster::{self, RasterVertex};
+use super::{RenderModel, dot};
 use nalgebra::Vector3;
 
 #[derive(Debug, Default)]
@@ -84,9 +84,4 @@ impl ShadowMap {
         let bot = lit(xi, yi + 1) * (1.0 - fx) + lit(xi + 1, yi + 1) * fx;
         top * (1.0 - fy) + bot * fy
     }
-}
-
-#[inline]
-fn dot(a: &[f32; 3], b: &[f32; 3]) -> f32 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }

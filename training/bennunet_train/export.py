@@ -68,14 +68,6 @@ def check_against_onnxruntime(mod, path: Path, example, names, tol: float = 1e-4
     return worst
 
 
-class _Reader:
-    def __init__(self, name: str, batches):
-        self.it = iter([{name: b} for b in batches])
-
-    def get_next(self):
-        return next(self.it, None)
-
-
 def quantize(fp32: Path, out: Path, calibration: np.ndarray, input_name: str = "image") -> Path:
     """Static QOperator 8-bit quantization of Conv and MatMul, uint8 activations and uint8
     weights (tract needs the same type on both sides of QLinearConv), calibrated
@@ -84,10 +76,10 @@ def quantize(fp32: Path, out: Path, calibration: np.ndarray, input_name: str = "
 
     class Reader(CalibrationDataReader):
         def __init__(self):
-            self.r = _Reader(input_name, [c[None].astype(np.float32) for c in calibration])
+            self.it = iter({input_name: c[None].astype(np.float32)} for c in calibration)
 
         def get_next(self):
-            return self.r.get_next()
+            return next(self.it, None)
 
     quantize_static(str(fp32), str(out), Reader(), quant_format=QuantFormat.QOperator, op_types_to_quantize=["Conv", "MatMul"],
                     activation_type=QuantType.QUInt8, weight_type=QuantType.QUInt8, per_channel=False)
