@@ -48,6 +48,18 @@ pub enum Quantization {
     Float32,
 }
 
+/// How a frame becomes a net's input (the same rule as the training side's
+/// `bennunet_train.data.normalise`): a box filter from `source_size` to `input_size`, then
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Normalisation {
+    /// value = pixel / 255
+    Unit,
+    /// value = min(pixel / p, 1), p = the frame's 8-bit level at the 99.9th percentile
+    /// (at least 1): the exposure taken out before the first convolution.
+    Peak,
+}
+
 /// One `[[net]]` entry.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct NetEntry {
@@ -62,7 +74,7 @@ pub struct NetEntry {
     pub sector: i32,
     pub input_size: u32,
     pub source_size: u32,
-    pub normalisation: String,
+    pub normalisation: Normalisation,
     pub inputs: Vec<String>,
     pub outputs: Vec<String>,
     pub output_scale: Vec<f64>,

@@ -5,6 +5,7 @@
 //! asteroid). The data directory resolves, first match wins: command line, the
 //! `BENNUNET_DATA` environment variable, the config key `data_dir`, `../shared/data`.
 
+use crate::estimator::EstimatorConfig;
 use crate::photometry::Photometry;
 use crate::render::RenderSettings;
 use crate::shape::procedural::ProceduralSpec;
@@ -64,6 +65,7 @@ pub struct ProjectConfig {
     pub render: RenderSettings,
     pub photometry: Photometry,
     pub procedural: ProceduralSpec,
+    pub estimator: EstimatorConfig,
 }
 
 impl Default for ProjectConfig {
@@ -85,6 +87,7 @@ impl Default for ProjectConfig {
             render: RenderSettings::default(),
             photometry: Photometry::default(),
             procedural: ProceduralSpec::default(),
+            estimator: EstimatorConfig::default(),
         }
     }
 }

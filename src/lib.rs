@@ -14,6 +14,8 @@ pub mod bundle;
 pub mod camera;
 pub mod config;
 pub mod dataset;
+pub mod estimator;
+pub mod eval;
 pub mod geometry;
 pub mod imaging;
 pub mod nn;

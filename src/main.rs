@@ -41,6 +41,36 @@ enum Cmd {
     Dataset(DatasetArgs),
     /// Load an ONNX model in tract, run it, compare with expected outputs, list its kernels.
     NnCheck(NnCheckArgs),
+    /// Run the estimator over a labelled data set (and the real frames): errors, status counts, latency per stage, int8 vs float.
+    Eval(EvalArgs),
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    /// Model bundle directory (manifest.toml).
+    #[arg(long, default_value = "models")]
+    models: PathBuf,
+    /// Labelled data set directory(ies) written by `bennunet dataset`.
+    #[arg(long)]
+    data: Vec<PathBuf>,
+    /// Split to evaluate: test (held out), val or train.
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// Evaluate at most this many images per set.
+    #[arg(long)]
+    limit: Option<usize>,
+    /// int8, float or both (float needs the bundle's float/ twins).
+    #[arg(long, default_value = "both")]
+    precision: String,
+    /// Sector classifier: single or sequence (overrides [estimator] classifier).
+    #[arg(long)]
+    classifier: Option<String>,
+    /// Also evaluate the real frames of the data directory.
+    #[arg(long)]
+    real: bool,
+    /// Output directory for eval.csv and summary.json.
+    #[arg(long, default_value = "out/eval")]
+    out: PathBuf,
 }
 
 #[derive(Args)]
@@ -299,6 +329,7 @@ fn main() -> Result<()> {
         Cmd::ShapeInfo(a) => shape_info(&cfg, cli.data_dir.as_deref(), a),
         Cmd::Dataset(a) => dataset(&cfg, cli.data_dir.as_deref(), a),
         Cmd::NnCheck(a) => nn_check(a),
+        Cmd::Eval(a) => eval(&cfg, cli.data_dir.as_deref(), a),
     }
 }
 
@@ -700,5 +731,111 @@ fn nn_check(a: NnCheckArgs) -> Result<()> {
         "{}",
         serde_json::json!({"model": a.model, "outputs": out, "max_abs_diff": max_abs_diff, "latency_ms": latency_ms, "integer_kernels": census.integer, "float_kernels": census.float, "kernels": census.nodes, "ops": net.op_names()})
     );
+    Ok(())
+}
+
+fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
+    use bennunet::dataset::labels::Split;
+    use bennunet::estimator::{Classifier, Estimator, Precision};
+    use bennunet::eval as ev;
+    let split = match a.split.as_str() {
+        "test" => Split::Test,
+        "val" => Split::Val,
+        "train" => Split::Train,
+        s => bail!("--split must be test, val or train, got '{s}'"),
+    };
+    let precisions: Vec<Precision> = match a.precision.as_str() {
+        "int8" => vec![Precision::Int8],
+        "float" => vec![Precision::Float],
+        "both" => vec![Precision::Int8, Precision::Float],
+        p => bail!("--precision must be int8, float or both, got '{p}'"),
+    };
+    let mut ecfg = cfg.estimator.clone();
+    match a.classifier.as_deref() {
+        None => {}
+        Some("single") => ecfg.classifier = Classifier::Single,
+        Some("sequence") => ecfg.classifier = Classifier::Sequence,
+        Some(c) => bail!("--classifier must be single or sequence, got '{c}'"),
+    }
+    if a.data.is_empty() && !a.real {
+        bail!("nothing to evaluate: give --data <set> and/or --real");
+    }
+    let bundle = bennunet::bundle::Bundle::load(&a.models)?;
+    let window = bundle.net(bennunet::bundle::Role::SectorTdCnn, None).map(|n| n.frames);
+    let mut estimators = Vec::new();
+    for p in &precisions {
+        let mut c = ecfg.clone();
+        c.precision = *p;
+        let t = std::time::Instant::now();
+        match Estimator::new(&bundle, &c) {
+            Ok(e) => {
+                eprintln!("estimator {p:?}: {} nets built in {:.1} s", bundle.nets.len(), t.elapsed().as_secs_f64());
+                estimators.push((format!("{p:?}").to_lowercase(), e));
+            }
+            Err(e) if a.precision == "both" && *p == Precision::Float => eprintln!("float variant skipped: {e}"),
+            Err(e) => return Err(e.into()),
+        }
+    }
+    let mut csv = String::from(ev::CSV_HEADER);
+    csv.push('\n');
+    let mut report = serde_json::Map::new();
+    for set in &a.data {
+        let mut sums = Vec::new();
+        for (name, est) in estimators.iter_mut() {
+            let bar = indicatif::ProgressBar::new(0);
+            bar.set_style(indicatif::ProgressStyle::with_template(&format!("{name:>5} {{bar:40}} {{pos}}/{{len}} frames, {{per_sec}}, eta {{eta}}"))?);
+            let rows = ev::evaluate_set(est, set, split, a.limit, |k, n| {
+                bar.set_length(n as u64);
+                bar.set_position(k as u64);
+            })?;
+            bar.finish_and_clear();
+            ev::csv_lines(name, &rows, &mut csv);
+            let seq = rows.iter().any(|r| r.sequence_id >= 0);
+            sums.push((name.clone(), ev::summarise(&rows, if seq { window } else { None })));
+        }
+        println!("\n{} ({} split, classifier {:?}):", set.display(), split.as_str(), ecfg.classifier);
+        let cols: Vec<(&str, &ev::Summary)> = sums.iter().map(|(n, s)| (n.as_str(), s)).collect();
+        print!("{}", ev::table(&cols));
+        report.insert(set.display().to_string(), serde_json::to_value(sums.iter().map(|(n, s)| (n.clone(), s.clone())).collect::<Vec<_>>())?);
+    }
+    if a.real {
+        let data_dir = cfg.data_dir(dd)?;
+        let (cases, skipped) = ev::real_cases(&data_dir);
+        println!("\nreal frames ({}):", data_dir.display());
+        println!(
+            "{:<48}{:>8}{:>10}{:>8}{:>12}{:>10}{:>10}{:>10}{:>10}",
+            "frame", "variant", "status", "sector", "true sect.", "pos err m", "% range", "roll err", "shift px"
+        );
+        let mut real = Vec::new();
+        for c in &cases {
+            for (name, est) in estimators.iter_mut() {
+                let r = ev::evaluate_real(est, c);
+                println!(
+                    "{:<48}{:>8}{:>10}{:>8}{:>12}{:>10.0}{:>10.2}{:>10.1}{:>10.1}",
+                    c.name,
+                    name,
+                    r.estimate.status.name().split('_').next().unwrap_or(""),
+                    r.estimate.sector,
+                    r.truth.sector,
+                    r.position_err_m,
+                    r.position_err_pct,
+                    r.roll_err_deg,
+                    r.shift_err_px
+                );
+                ev::csv_lines(&format!("{name}-real"), std::slice::from_ref(&r), &mut csv);
+                real.push(serde_json::json!({"frame": c.name, "variant": name, "note": c.note, "range_m": r.truth.range_m,
+                    "status": r.estimate.status.name(), "position_err_m": r.position_err_m, "position_err_pct": r.position_err_pct,
+                    "roll_err_deg": r.roll_err_deg, "shift_err_px": r.shift_err_px, "sector": r.estimate.sector, "true_sector": r.truth.sector}));
+            }
+        }
+        for (f, why) in &skipped {
+            println!("{f:<48} not evaluated: {why}");
+        }
+        report.insert("real".into(), serde_json::Value::Array(real));
+    }
+    let csv_path = a.out.join("eval.csv");
+    ev::write(&csv_path, &csv)?;
+    ev::write(&a.out.join("summary.json"), &serde_json::to_string_pretty(&report)?)?;
+    println!("\nwrote {} and summary.json; plots: training/py -m bennunet_train plot-eval {}", csv_path.display(), csv_path.display());
     Ok(())
 }

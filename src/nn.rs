@@ -3,6 +3,7 @@
 //! uses, to check that quantized graphs run on integer kernels).
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use thiserror::Error;
 use tract_onnx::prelude::*;
 
@@ -27,14 +28,16 @@ pub struct KernelCensus {
     pub nodes: Vec<String>,
 }
 
-type Plan = SimplePlan<TypedFact, Box<dyn TypedOp>, Graph<TypedFact, Box<dyn TypedOp>>>;
+type Model = Graph<TypedFact, Box<dyn TypedOp>>;
+type Plan = SimplePlan<TypedFact, Box<dyn TypedOp>, Model>;
+type State = SimpleState<TypedFact, Box<dyn TypedOp>, Model, Arc<Plan>>;
 
 /// A runnable network.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct Net {
     pub path: PathBuf,
     pub input_shapes: Vec<Vec<usize>>,
-    plan: Plan,
+    plan: Arc<Plan>,
 }
 
 impl Net {
@@ -46,7 +49,7 @@ impl Net {
             model = model.with_input_fact(i, f32::fact(s).into()).map_err(err)?;
         }
         let plan = model.into_optimized().map_err(err)?.into_runnable().map_err(err)?;
-        Ok(Net { path: path.to_path_buf(), input_shapes: input_shapes.to_vec(), plan })
+        Ok(Net { path: path.to_path_buf(), input_shapes: input_shapes.to_vec(), plan: Arc::new(plan) })
     }
 
     /// Runs the net; returns every output flattened. Copies the inputs into fresh tensors
@@ -105,4 +108,93 @@ impl Net {
         }
         c
     }
+}
+
+/// A network with its run state and fixed input and output buffers, made once at
+/// start-up: the flight estimator writes inputs in place, runs, and reads outputs in
+/// place, so its own code allocates nothing per frame. tract itself still makes its
+/// intermediate tensors per run (a fixed number for a fixed graph, all freed by the end
+/// of the run; `tests/estimator.rs` counts them).
+#[derive(Debug)]
+pub struct Session {
+    net: Net,
+    state: State,
+    inputs: Vec<Arc<Tensor>>,
+    outputs: Vec<Vec<f32>>,
+}
+
+impl Session {
+    /// Builds the state and buffers, and runs once on zeros to learn the output sizes.
+    pub fn new(net: Net) -> Result<Session, NnError> {
+        let err = |e: TractError| NnError::Run { path: net.path.clone(), message: format!("{e:#}") };
+        let state = SimpleState::new(net.plan.clone()).map_err(err)?;
+        let inputs = net.input_shapes.iter().map(|s| Arc::new(Tensor::zero::<f32>(s).unwrap_or_else(|_| Tensor::from(0f32)))).collect();
+        let mut s = Session { net, state, inputs, outputs: Vec::new() };
+        let n = s.net.plan.model().outputs.len();
+        s.outputs = vec![Vec::new(); n];
+        s.run_raw(true)?;
+        Ok(s)
+    }
+
+    pub fn net(&self) -> &Net {
+        &self.net
+    }
+
+    /// The input buffer `index` (f32, the model's fixed shape, row-major).
+    pub fn input_mut(&mut self, index: usize) -> Result<&mut [f32], NnError> {
+        let path = &self.net.path;
+        let n = self.inputs.len();
+        let t = self.inputs.get_mut(index).ok_or_else(|| NnError::InputCount { path: path.clone(), want: n, got: index + 1 })?;
+        // Unique between runs: the state's references are dropped after each run.
+        let t = Arc::get_mut(t).ok_or_else(|| NnError::Run { path: path.clone(), message: "input tensor still shared after a run".into() })?;
+        t.as_slice_mut::<f32>().map_err(|e| NnError::Run { path: path.clone(), message: format!("{e:#}") })
+    }
+
+    /// The output buffer `index` of the last run.
+    pub fn output(&self, index: usize) -> &[f32] {
+        self.outputs.get(index).map(|v| v.as_slice()).unwrap_or(&[])
+    }
+
+    /// Runs on the current inputs; outputs are copied into the fixed buffers.
+    pub fn run(&mut self) -> Result<(), NnError> {
+        self.run_raw(false)
+    }
+
+    fn run_raw(&mut self, first: bool) -> Result<(), NnError> {
+        let path = &self.net.path;
+        let err = |e: TractError| NnError::Run { path: path.clone(), message: format!("{e:#}") };
+        let tv: TVec<TValue> = self.inputs.iter().map(|t| TValue::Const(t.clone())).collect();
+        let out = self.state.run(tv);
+        // tract keeps the inputs in its session state; drop them so the buffers are
+        // ours again (clear keeps the map's capacity: no allocation).
+        self.state.session_state.inputs.clear();
+        let out = out.map_err(err)?;
+        for (k, t) in out.iter().enumerate() {
+            let Some(buf) = self.outputs.get_mut(k) else { break };
+            let src: &[f32] = match t.as_slice::<f32>() {
+                Ok(s) => s,
+                Err(e) => return Err(err(e)),
+            };
+            if first {
+                buf.resize(src.len(), 0.0);
+            }
+            if buf.len() != src.len() {
+                return Err(NnError::Run { path: path.clone(), message: format!("output {k} changed size from {} to {}", buf.len(), src.len()) });
+            }
+            buf.copy_from_slice(src);
+        }
+        Ok(())
+    }
+}
+
+/// The input shapes an ONNX file declares (fixed dimensions only; a symbolic one is 0).
+pub fn declared_input_shapes(path: &Path) -> Result<Vec<Vec<usize>>, NnError> {
+    let err = |e: TractError| NnError::Load { path: path.to_path_buf(), message: format!("{e:#}") };
+    let model = tract_onnx::onnx().model_for_path(path).map_err(err)?;
+    let mut out = Vec::new();
+    for i in 0..model.inputs.len() {
+        let f = model.input_fact(i).map_err(err)?;
+        out.push(f.shape.as_concrete_finite().map_err(err)?.map(|s| s.to_vec()).unwrap_or_default());
+    }
+    Ok(out)
 }

@@ -15,7 +15,7 @@ fn entry(name: &str, role: &str, sector: i32, file: &str, sum: &str) -> String {
     };
     format!(
         "[[net]]\nname = \"{name}\"\nrole = \"{role}\"\nfile = \"{file}\"\nsha256 = \"{sum}\"\nsector = {sector}\ninput_size = 112\nsource_size = 224\n\
-normalisation = \"box\"\ninputs = [\"image\"]\noutputs = [\"output\"]\noutput_scale = {scale}\noutput_offset = {offset}\nquantization = \"int8-qoperator\"\n\
+normalisation = \"unit\"\ninputs = [\"image\"]\noutputs = [\"output\"]\noutput_scale = {scale}\noutput_offset = {offset}\nquantization = \"int8-qoperator\"\n\
 arch = \"compact\"\nmacs = 1\nparams = 1\ndataset = \"x\"\ndataset_seed = 1\nseed = 1\n\n"
     )
 }

@@ -30,6 +30,7 @@ class NetConfig:
     patience: int = 8
     seed: int = 1
     width: int = 16  # channels of the first conv of the compact net
+    normalisation: str = "unit"  # unit | peak (data.normalise)
     online_brightness: tuple[float, float] | None = None
     online_noise: float = 0.0
     max_train: int | None = None  # cap on training images (quick runs)
@@ -69,6 +70,10 @@ class NetConfig:
                 bad(k, "must be at least 1")
         if not self.lr > 0:
             bad("lr", "must be positive")
+        if self.normalisation not in ("unit", "peak"):
+            bad("normalisation", f"'{self.normalisation}' is not unit or peak")
+        if self.normalisation == "peak" and self.online_brightness is not None:
+            bad("online_brightness", "has no effect after the peak normalisation (it removes the exposure); drop one of them")
         if self.schedule not in ("cosine", "step", "constant"):
             bad("schedule", f"'{self.schedule}' is not cosine, step or constant")
         if self.role in ("position", "roll") and self.sector is None and "{sector" not in self.dataset:

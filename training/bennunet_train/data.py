@@ -51,10 +51,35 @@ def box_downscale(img: np.ndarray, size: int) -> np.ndarray:
     return img.reshape(size, k, size, k).mean(axis=(1, 3))
 
 
-def load_image(path: Path, size: int) -> np.ndarray:
-    """8-bit PNG -> float32 in [0, 1] at `size` (box filter)."""
-    a = np.asarray(Image.open(path).convert("L"), dtype=np.float32) / 255.0
-    return box_downscale(a, size).astype(np.float32)
+NORMALISATIONS = ("unit", "peak")
+
+
+def peak_level(pixels: np.ndarray) -> int:
+    """The 8-bit level at the 99.9th percentile of a frame's pixels (at least 1): the
+    rank is ceil(0.999 n) in integer arithmetic, the same as the flight side's
+    `estimator::preprocess::peak_level`."""
+    flat = np.asarray(pixels, dtype=np.uint8).ravel()
+    n = flat.size
+    k = (999 * n + 999) // 1000 - 1
+    return max(int(np.partition(flat, k)[k]), 1)
+
+
+def normalise(pixels_u8: np.ndarray, size: int, normalisation: str) -> np.ndarray:
+    """8-bit frame -> the net's float32 input at `size`: box filter, then
+    `unit`: value = pixel / 255; `peak`: value = min(pixel / peak_level, 1), which takes
+    out the exposure (brightness -98 %..+260 %) before the first convolution, so int8
+    activations keep their resolution on dark frames."""
+    a = box_downscale(np.asarray(pixels_u8, dtype=np.float32) / 255.0, size)
+    if normalisation == "peak":
+        a = np.minimum(a * (255.0 / peak_level(pixels_u8)), 1.0)
+    elif normalisation != "unit":
+        raise DataError(f"unknown normalisation '{normalisation}'; known: {NORMALISATIONS}")
+    return a.astype(np.float32)
+
+
+def load_image(path: Path, size: int, normalisation: str = "unit") -> np.ndarray:
+    """8-bit PNG -> float32 in [0, 1] at `size` (box filter, then the normalisation)."""
+    return normalise(np.asarray(Image.open(path).convert("L"), dtype=np.uint8), size, normalisation)
 
 
 def position_scaling(rows: list[dict]) -> tuple[list[float], float]:
@@ -70,8 +95,9 @@ class LabelledImages(torch.utils.data.Dataset):
 
     def __init__(self, set_dir: Path, splits: tuple[str, ...], role: str, input_size: int,
                  max_items: int | None = None, scaling: dict | None = None,
-                 online_brightness=None, online_noise: float = 0.0, seed: int = 0):
+                 online_brightness=None, online_noise: float = 0.0, seed: int = 0, normalisation: str = "unit"):
         self.dir = Path(set_dir)
+        self.normalisation = normalisation
         self.manifest = read_manifest(self.dir)
         rows = [r for r in read_labels(self.dir) if r["split"] in splits]
         if "test" in splits and len(splits) > 1:
@@ -96,7 +122,7 @@ class LabelledImages(torch.utils.data.Dataset):
         flat = [r for it in items for r in it]
         self.image_size = int(flat[0]["size"])
         self.fov_deg = float(flat[0]["fov_deg"])
-        self.images = np.stack([(load_image(self.dir / r["file"], input_size) * 255.0 + 0.5).astype(np.uint8) for r in flat])
+        self.images = np.stack([(load_image(self.dir / r["file"], input_size, normalisation) * 255.0 + 0.5).astype(np.uint8) for r in flat])
         self.scaling = scaling or self.default_scaling(flat)
         self.targets = np.stack([self.target(it[-1] if self.seq else it[0]) for it in items]).astype(np.float32 if role != "sector" and role != "sector_td" else np.int64)
         self.frames = len(items[0])

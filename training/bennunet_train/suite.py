@@ -41,10 +41,11 @@ def export_net(run_dir: Path, data_root: Path, out_dir: Path, calib: int = 64, l
     set_dir = Path(data_root) / summary["dataset"]
     role = summary["role"]
     s = summary["input_size"]
+    norm = summary.get("normalisation", "unit")
     entries = []
     if role == "sector_td":
         cnn, gru = fp32
-        train_ds = LabelledImages(set_dir, ("train",), "sector", s, max_items=calib)
+        train_ds = LabelledImages(set_dir, ("train",), "sector", s, max_items=calib, normalisation=norm)
         q = quantize(cnn, out_dir / f"{cnn.stem}.int8.onnx", train_ds.images[:calib, None].astype(np.float32) / 255.0)
         entries.append(bundle.entry(q, summary, "sector_td_cnn", "int8-qoperator", ["image"], ["features"], float_path=cnn))
         g = out_dir / gru.name
@@ -52,9 +53,9 @@ def export_net(run_dir: Path, data_root: Path, out_dir: Path, calib: int = 64, l
         entries.append(bundle.entry(g, summary, "sector_td_gru", "float32", ["features", "state"], ["logits", "next_state"], float_path=gru))
         return entries
     (f,) = fp32
-    train_ds = LabelledImages(set_dir, ("train",), role, s, max_items=calib)
+    train_ds = LabelledImages(set_dir, ("train",), role, s, max_items=calib, normalisation=norm)
     q = quantize(f, out_dir / f"{f.stem}.int8.onnx", train_ds.images[:calib, None].astype(np.float32) / 255.0)
-    val = LabelledImages(set_dir, ("val",), role, s, scaling=summary["scaling"])
+    val = LabelledImages(set_dir, ("val",), role, s, scaling=summary["scaling"], normalisation=norm)
     mf, mq = onnx_eval(f, val, role), onnx_eval(q, val, role)
     log(f"{summary['name']}: float {mf} int8 {mq}")
     e = bundle.entry(q, summary, role, "int8-qoperator", ["image"], ["output"], float_path=f)
@@ -126,8 +127,9 @@ def main_quantize(argv=None):
     p.add_argument("--input-size", type=int, required=True)
     p.add_argument("--out", type=Path, help="default: <model>.int8.onnx")
     p.add_argument("--calibration", type=int, default=64)
+    p.add_argument("--normalisation", choices=("unit", "peak"), default="unit", help="the net's input normalisation (docs/models.md)")
     a = p.parse_args(argv)
-    ds = LabelledImages(a.data, ("train",), "sector", a.input_size, max_items=a.calibration)
+    ds = LabelledImages(a.data, ("train",), "sector", a.input_size, max_items=a.calibration, normalisation=a.normalisation)
     out = a.out or a.model.with_suffix(".int8.onnx")
     quantize(a.model, out, ds.images[:, None].astype(np.float32) / 255.0)
     print(out)

@@ -117,8 +117,9 @@ def train(cfg: NetConfig, data_root: Path, out_root: Path, device: str | None = 
     seed_everything(cfg.seed)
     set_dir = Path(data_root) / cfg.dataset_name()
     train_ds = LabelledImages(set_dir, ("train",), cfg.role, cfg.input_size, cfg.max_train,
-                              online_brightness=cfg.online_brightness, online_noise=cfg.online_noise, seed=cfg.seed)
-    val_ds = LabelledImages(set_dir, ("val",), cfg.role, cfg.input_size, scaling=train_ds.scaling)
+                              online_brightness=cfg.online_brightness, online_noise=cfg.online_noise, seed=cfg.seed,
+                              normalisation=cfg.normalisation)
+    val_ds = LabelledImages(set_dir, ("val",), cfg.role, cfg.input_size, scaling=train_ds.scaling, normalisation=cfg.normalisation)
     g = torch.Generator().manual_seed(cfg.seed)
     train_dl = torch.utils.data.DataLoader(train_ds, batch_size=cfg.batch_size, shuffle=True, generator=g, num_workers=cfg.num_workers)
     val_dl = torch.utils.data.DataLoader(val_ds, batch_size=128)
@@ -178,7 +179,7 @@ def train(cfg: NetConfig, data_root: Path, out_root: Path, device: str | None = 
         log(f"{cfg.name} epoch {epoch + 1}/{cfg.epochs}: train {tl:.4f} val {vl:.4f} " + " ".join(f"{k} {v:.4g}" for k, v in vm.items()))
     plot_curves(curves, out / "curves.png", cfg.name)
     best_ck = torch.load(best_path, map_location="cpu", weights_only=False)
-    summary = {"name": cfg.name, "role": cfg.role, "arch": cfg.arch, "input_size": cfg.input_size, "dataset": cfg.dataset_name(),
+    summary = {"name": cfg.name, "role": cfg.role, "arch": cfg.arch, "input_size": cfg.input_size, "normalisation": cfg.normalisation, "dataset": cfg.dataset_name(),
                "dataset_seed": train_ds.manifest["seed"], "seed": cfg.seed, "sector": cfg.sector, "macs": macs, "params": params,
                "best_epoch": best_ck["epoch"] + 1, "val": best_ck["val"], "scaling": train_ds.scaling, "frames": train_ds.frames,
                "image_size": train_ds.image_size, "fov_deg": train_ds.fov_deg, "train_images": len(train_ds) * train_ds.frames}

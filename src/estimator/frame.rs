@@ -1,0 +1,80 @@
+//! A camera frame as the estimator takes it: borrowed pixels, never copied whole.
+
+use serde::{Deserialize, Serialize};
+
+/// Pixels of a frame, row-major, full scale = the type's maximum.
+#[derive(Debug, Clone, Copy)]
+pub enum Pixels<'a> {
+    U8(&'a [u8]),
+    U16(&'a [u16]),
+}
+
+/// A borrowed grey frame.
+#[derive(Debug, Clone, Copy)]
+pub struct Frame<'a> {
+    pub width: u32,
+    pub height: u32,
+    pub pixels: Pixels<'a>,
+}
+
+/// Why a frame cannot be used (answered with an invalid-frame status).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FrameFault {
+    /// Width or height is zero.
+    Empty,
+    /// Width differs from height (the nets see square frames).
+    NotSquare,
+    /// Larger than the configured maximum side.
+    TooLarge,
+    /// The pixel buffer does not hold width x height values.
+    PixelCount,
+    /// Nearly every pixel at full scale.
+    Saturated,
+    /// A network produced a non-finite value.
+    NonFinite,
+}
+
+impl<'a> Frame<'a> {
+    pub fn u8(width: u32, height: u32, pixels: &'a [u8]) -> Frame<'a> {
+        Frame { width, height, pixels: Pixels::U8(pixels) }
+    }
+
+    pub fn u16(width: u32, height: u32, pixels: &'a [u16]) -> Frame<'a> {
+        Frame { width, height, pixels: Pixels::U16(pixels) }
+    }
+
+    fn len(&self) -> usize {
+        match self.pixels {
+            Pixels::U8(p) => p.len(),
+            Pixels::U16(p) => p.len(),
+        }
+    }
+
+    /// Checks the shape against the buffer and the size limit.
+    pub fn check(&self, max_side: u32) -> Result<(), FrameFault> {
+        if self.width == 0 || self.height == 0 {
+            return Err(FrameFault::Empty);
+        }
+        if self.width != self.height {
+            return Err(FrameFault::NotSquare);
+        }
+        if self.width > max_side {
+            return Err(FrameFault::TooLarge);
+        }
+        if self.len() != self.width as usize * self.height as usize {
+            return Err(FrameFault::PixelCount);
+        }
+        Ok(())
+    }
+
+    /// Pixel (x, y) in [0, 1]. The caller has checked the frame.
+    #[inline]
+    pub fn value(&self, x: u32, y: u32) -> f32 {
+        let i = (y * self.width + x) as usize;
+        match self.pixels {
+            Pixels::U8(p) => p.get(i).map_or(0.0, |&v| v as f32 / 255.0),
+            Pixels::U16(p) => p.get(i).map_or(0.0, |&v| v as f32 / 65535.0),
+        }
+    }
+}

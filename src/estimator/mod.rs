@@ -1,0 +1,667 @@
+//! The hybrid onboard estimator: one camera frame in, one pose estimate out, with the
+//! model bundle of `models/manifest.toml`.
+//!
+//! Per frame, in this fixed order: (1) resample the frame to the bundle's source size
+//! and estimate the target's pixel shift with the shift net; (2) de-shift the frame so
+//! the target is centred; (3) classify the sector (single-frame net, or the
+//! time-distributed CNN + GRU over the last frames); (4) run the chosen sector's
+//! position and roll regressors, both sectors' when the top two probabilities are
+//! close; (5) compose the pose r_B, q_BC = R_nadir(r) Rz(roll) R_off(shift)
+//! (docs/conventions.md). Every net is built once at start-up; the per-frame path works
+//! in buffers made then and takes the frame borrowed.
+
+pub mod frame;
+pub mod preprocess;
+
+use crate::attitude::{Pointing, attitude, pitch_yaw_deg, quaternion};
+use crate::bundle::{Bundle, BundleError, NetEntry, Normalisation, Role};
+use crate::camera::Camera;
+use crate::geometry::{LatLon, SECTOR_COUNT, extended_sector_mask};
+use crate::nn::{Net, NnError, Session};
+use frame::{Frame, FrameFault};
+use nalgebra::Vector3;
+use preprocess::Stats;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+use std::time::Instant;
+use thiserror::Error;
+
+/// Longest sequence window of a time-distributed classifier.
+pub const MAX_WINDOW: usize = 8;
+
+/// Errors of the estimator module (start-up only: frames get a status, not an error).
+#[derive(Debug, Error)]
+pub enum EstimatorError {
+    #[error(transparent)]
+    Bundle(#[from] BundleError),
+    #[error(transparent)]
+    Nn(#[from] NnError),
+    #[error("{file}: net '{name}': {message}")]
+    Net { file: PathBuf, name: String, message: String },
+    #[error("net '{name}' has no float twin in the bundle ({file} missing); evaluate the int8 bundle or export the float models")]
+    NoFloat { name: String, file: PathBuf },
+    #[error("estimator config: key '{key}': {message}")]
+    Config { key: &'static str, message: String },
+    #[error("the bundle has no {0} classifier; choose the other one in [estimator] classifier")]
+    NoClassifier(&'static str),
+}
+
+/// Which sector classifier runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Classifier {
+    /// The single-frame net (`sector`).
+    Single,
+    /// The time-distributed CNN + GRU over the last `frames` frames (`sector_td_*`); the
+    /// single-frame net answers until the window is full, when the bundle has one.
+    Sequence,
+}
+
+/// Which weights fly.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Precision {
+    /// The bundle's files (int8 QOperator).
+    Int8,
+    /// The float twins under `float/` (ground evaluation).
+    Float,
+}
+
+/// Estimator settings (`[estimator]` in config/bennunet.toml and config/navd.toml).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EstimatorConfig {
+    /// Full field of view of the camera across the frame width, degrees.
+    pub fov_deg: f64,
+    pub classifier: Classifier,
+    pub precision: Precision,
+    /// Both sectors' regressors run when top-1 minus top-2 probability is below this.
+    pub border_margin: f32,
+    /// Estimates below this confidence get the low-confidence status.
+    pub min_confidence: f32,
+    /// A frame whose 99.9th-percentile level is below this (8-bit) has no target.
+    pub min_peak_level: u8,
+    /// A frame with more than this fraction of pixels at full scale is invalid.
+    pub max_saturated_fraction: f32,
+    /// Larger frames are refused (the frame service is sized for 1024 x 1024).
+    pub max_frame_side: u32,
+    /// A shift beyond this fraction of the frame width puts the target out of view.
+    pub max_shift_fraction: f32,
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        EstimatorConfig {
+            fov_deg: 3.97,
+            classifier: Classifier::Single,
+            precision: Precision::Int8,
+            border_margin: 0.15,
+            min_confidence: 0.25,
+            min_peak_level: 8,
+            max_saturated_fraction: 0.9,
+            max_frame_side: 1024,
+            max_shift_fraction: 0.75,
+        }
+    }
+}
+
+impl EstimatorConfig {
+    pub fn validate(&self) -> Result<(), EstimatorError> {
+        let bad = |key, message: &str| Err(EstimatorError::Config { key, message: message.to_string() });
+        if !(self.fov_deg > 0.0 && self.fov_deg < 170.0) {
+            return bad("fov_deg", "must be in (0, 170) degrees");
+        }
+        if !(0.0..=1.0).contains(&self.border_margin) {
+            return bad("border_margin", "must be in [0, 1]");
+        }
+        if !(0.0..=1.0).contains(&self.min_confidence) {
+            return bad("min_confidence", "must be in [0, 1]");
+        }
+        if !(self.max_saturated_fraction > 0.0 && self.max_saturated_fraction <= 1.0) {
+            return bad("max_saturated_fraction", "must be in (0, 1]");
+        }
+        if self.max_frame_side == 0 {
+            return bad("max_frame_side", "must be positive");
+        }
+        if !(self.max_shift_fraction > 0.0) {
+            return bad("max_shift_fraction", "must be positive");
+        }
+        Ok(())
+    }
+}
+
+/// What an estimate is worth.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+#[repr(u8)]
+pub enum Status {
+    #[default]
+    Ok = 0,
+    LowConfidence = 1,
+    TargetNotFound = 2,
+    InvalidFrame = 3,
+}
+
+impl Status {
+    pub const ALL: [Status; 4] = [Status::Ok, Status::LowConfidence, Status::TargetNotFound, Status::InvalidFrame];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Status::Ok => "ok",
+            Status::LowConfidence => "low_confidence",
+            Status::TargetNotFound => "target_not_found",
+            Status::InvalidFrame => "invalid_frame",
+        }
+    }
+
+    /// Whether the pose fields hold an estimate.
+    pub fn has_pose(self) -> bool {
+        matches!(self, Status::Ok | Status::LowConfidence)
+    }
+}
+
+/// Wall time per stage of the last frame, microseconds (not part of the pose: timing
+/// varies, the pose does not).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub struct StageLatency {
+    pub preprocess_us: u32,
+    pub shift_us: u32,
+    pub sector_us: u32,
+    pub regress_us: u32,
+    pub pose_us: u32,
+}
+
+impl StageLatency {
+    pub fn total_us(&self) -> u32 {
+        self.preprocess_us + self.shift_us + self.sector_us + self.regress_us + self.pose_us
+    }
+}
+
+/// One frame's answer. When the status has no pose, position and quaternion are zero
+/// and identity, never NaN.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Estimate {
+    pub status: Status,
+    /// Set with the invalid-frame status.
+    pub fault: Option<FrameFault>,
+    /// In [0, 1]: probability of the chosen sector(s), halved when the position falls
+    /// outside them.
+    pub confidence: f32,
+    /// Camera position in the body frame, metres.
+    pub position_m: [f64; 3],
+    /// Attitude q_BC (w, x, y, z).
+    pub q_bc: [f64; 4],
+    /// Target offset from the image centre at the bundle's source size, px.
+    pub shift_px: [f32; 2],
+    pub roll_deg: f64,
+    pub pitch_deg: f64,
+    pub yaw_deg: f64,
+    /// Chosen sector (top-1 of the classifier).
+    pub sector: u8,
+    pub sector_probability: f32,
+    /// Runner-up sector whose regressors also ran (border case), else None.
+    pub second_sector: Option<u8>,
+    /// Whether the pose blends two sectors' regressors.
+    pub blended: bool,
+    /// 8-bit peak level of the frame (exposure indicator).
+    pub peak_level: u8,
+    pub latency: StageLatency,
+}
+
+impl Estimate {
+    fn empty(status: Status, fault: Option<FrameFault>) -> Estimate {
+        Estimate {
+            status,
+            fault,
+            confidence: 0.0,
+            position_m: [0.0; 3],
+            q_bc: [1.0, 0.0, 0.0, 0.0],
+            shift_px: [0.0; 2],
+            roll_deg: 0.0,
+            pitch_deg: 0.0,
+            yaw_deg: 0.0,
+            sector: 0,
+            sector_probability: 0.0,
+            second_sector: None,
+            blended: false,
+            peak_level: 0,
+            latency: StageLatency::default(),
+        }
+    }
+
+    /// The pose fields as bits, for determinism checks (latency excluded).
+    pub fn pose_bits(&self) -> [u64; 11] {
+        [
+            self.status as u64,
+            self.confidence.to_bits() as u64,
+            self.position_m[0].to_bits(),
+            self.position_m[1].to_bits(),
+            self.position_m[2].to_bits(),
+            self.q_bc[0].to_bits(),
+            self.q_bc[1].to_bits(),
+            self.q_bc[2].to_bits(),
+            self.q_bc[3].to_bits(),
+            ((self.shift_px[0].to_bits() as u64) << 32) | self.shift_px[1].to_bits() as u64,
+            self.sector as u64 | ((self.second_sector.map_or(255, |s| s) as u64) << 8),
+        ]
+    }
+}
+
+/// A net of the bundle with its session and how to feed it.
+#[derive(Debug)]
+struct Slot {
+    name: String,
+    input_size: usize,
+    norm: Normalisation,
+    scale: [f64; 3],
+    offset: [f64; 3],
+    session: Session,
+}
+
+impl Slot {
+    fn output(&self) -> &[f32] {
+        self.session.output(0)
+    }
+
+    /// Physical output k = raw * scale + offset.
+    fn physical(&self, k: usize) -> f64 {
+        let raw = self.output().get(k).copied().unwrap_or(f32::NAN) as f64;
+        raw * self.scale[k.min(2)] + self.offset[k.min(2)]
+    }
+
+    fn feed(&mut self, src: &[f32], s: usize, stats: &Stats) -> Result<(), NnError> {
+        let (n, norm) = (self.input_size, self.norm);
+        preprocess::net_input(src, s, n, norm, stats, self.session.input_mut(0)?);
+        self.session.run()
+    }
+}
+
+/// The time-distributed classifier: per-frame CNN, GRU step, and a window of features.
+#[derive(Debug)]
+struct Sequence {
+    cnn: Slot,
+    gru: Session,
+    frames: usize,
+    features: usize,
+    /// GRU state width (<= 256, checked at start-up).
+    hidden: usize,
+    window: heapless::Deque<[f32; 256], MAX_WINDOW>,
+}
+
+/// Which classifier answered a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Answer {
+    Single,
+    Sequence,
+}
+
+/// The estimator. Built once; `estimate` per frame.
+#[derive(Debug)]
+pub struct Estimator {
+    cfg: EstimatorConfig,
+    camera: Camera,
+    source_size: usize,
+    shift: Slot,
+    sector: Option<Slot>,
+    sequence: Option<Sequence>,
+    position: Vec<Slot>,
+    roll: Vec<Slot>,
+    src: Vec<f32>,
+    centred: Vec<f32>,
+    probs: [f32; SECTOR_COUNT],
+}
+
+fn softmax_into(logits: &[f32], out: &mut [f32; SECTOR_COUNT]) {
+    let m = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let mut sum = 0.0;
+    for (o, &l) in out.iter_mut().zip(logits) {
+        *o = (l - m).exp();
+        sum += *o;
+    }
+    for o in out.iter_mut() {
+        *o /= sum;
+    }
+}
+
+fn top2(p: &[f32; SECTOR_COUNT]) -> (usize, usize) {
+    let (mut a, mut b) = (0usize, 1usize);
+    if p[b] > p[a] {
+        std::mem::swap(&mut a, &mut b);
+    }
+    for k in 2..SECTOR_COUNT {
+        if p[k] > p[a] {
+            b = a;
+            a = k;
+        } else if p[k] > p[b] {
+            b = k;
+        }
+    }
+    (a, b)
+}
+
+fn micros(t: Instant) -> u32 {
+    t.elapsed().as_micros().min(u32::MAX as u128) as u32
+}
+
+impl Estimator {
+    /// Loads and checks the bundle in `dir` and builds every net.
+    pub fn load(dir: &std::path::Path, cfg: &EstimatorConfig) -> Result<Estimator, EstimatorError> {
+        let bundle = Bundle::load(dir)?;
+        Estimator::new(&bundle, cfg)
+    }
+
+    /// Builds every net of a checked bundle.
+    pub fn new(bundle: &Bundle, cfg: &EstimatorConfig) -> Result<Estimator, EstimatorError> {
+        cfg.validate()?;
+        let source_size = bundle.nets.first().map_or(0, |n| n.source_size as usize);
+        for n in &bundle.nets {
+            if n.source_size as usize != source_size {
+                return Err(Estimator::net_err(bundle, n, format!("source_size {} differs from the bundle's {}", n.source_size, source_size)));
+            }
+        }
+        let camera = Camera::new(cfg.fov_deg, source_size as u32, source_size as u32)
+            .map_err(|e| EstimatorError::Config { key: "fov_deg", message: e.to_string() })?;
+        let slot = |n: &NetEntry, outputs: usize| Estimator::slot(bundle, n, cfg.precision, outputs);
+        let need = |role: Role, sector: Option<u32>| {
+            bundle.net(role, sector).ok_or(BundleError::Incomplete { path: bundle.dir.join("manifest.toml"), message: format!("no {role:?} net") })
+        };
+        let shift = slot(need(Role::Shift, None)?, 2)?;
+        let sector = match bundle.net(Role::Sector, None) {
+            Some(n) => Some(slot(n, SECTOR_COUNT)?),
+            None => None,
+        };
+        let sequence = match (bundle.net(Role::SectorTdCnn, None), bundle.net(Role::SectorTdGru, None)) {
+            (Some(c), Some(g)) => Some(Estimator::sequence(bundle, c, g, cfg.precision)?),
+            _ => None,
+        };
+        match cfg.classifier {
+            Classifier::Single if sector.is_none() => return Err(EstimatorError::NoClassifier("single-frame (sector)")),
+            Classifier::Sequence if sequence.is_none() => return Err(EstimatorError::NoClassifier("sequence (sector_td_cnn + sector_td_gru)")),
+            _ => {}
+        }
+        let mut position = Vec::with_capacity(SECTOR_COUNT);
+        let mut roll = Vec::with_capacity(SECTOR_COUNT);
+        for s in 0..SECTOR_COUNT as u32 {
+            position.push(slot(need(Role::Position, Some(s))?, 3)?);
+            roll.push(slot(need(Role::Roll, Some(s))?, 2)?);
+        }
+        Ok(Estimator {
+            cfg: cfg.clone(),
+            camera,
+            source_size,
+            shift,
+            sector,
+            sequence,
+            position,
+            roll,
+            src: vec![0.0; source_size * source_size],
+            centred: vec![0.0; source_size * source_size],
+            probs: [0.0; SECTOR_COUNT],
+        })
+    }
+
+    fn net_err(bundle: &Bundle, n: &NetEntry, message: String) -> EstimatorError {
+        EstimatorError::Net { file: bundle.dir.join(&n.file), name: n.name.clone(), message }
+    }
+
+    fn file(bundle: &Bundle, n: &NetEntry, precision: Precision) -> Result<PathBuf, EstimatorError> {
+        match precision {
+            Precision::Int8 => Ok(bundle.dir.join(&n.file)),
+            Precision::Float => {
+                let f = n.float_file.as_ref().map(|f| bundle.dir.join(f));
+                match f {
+                    Some(p) if p.exists() => Ok(p),
+                    _ => Err(EstimatorError::NoFloat { name: n.name.clone(), file: f.unwrap_or_else(|| bundle.dir.join("float")) }),
+                }
+            }
+        }
+    }
+
+    fn slot(bundle: &Bundle, n: &NetEntry, precision: Precision, outputs: usize) -> Result<Slot, EstimatorError> {
+        let s = n.input_size as usize;
+        let net = Net::load(&Estimator::file(bundle, n, precision)?, &[vec![1, 1, s, s]])?;
+        let session = Session::new(net)?;
+        let got = session.output(0).len();
+        if outputs > 0 && got != outputs {
+            return Err(Estimator::net_err(bundle, n, format!("{:?} net gives {got} outputs, the estimator needs {outputs}", n.role)));
+        }
+        let three = |v: &[f64], d: f64| [v.first().copied().unwrap_or(d), v.get(1).copied().unwrap_or(d), v.get(2).copied().unwrap_or(d)];
+        Ok(Slot {
+            name: n.name.clone(),
+            input_size: s,
+            norm: n.normalisation,
+            scale: three(&n.output_scale, 1.0),
+            offset: three(&n.output_offset, 0.0),
+            session,
+        })
+    }
+
+    fn sequence(bundle: &Bundle, c: &NetEntry, g: &NetEntry, precision: Precision) -> Result<Sequence, EstimatorError> {
+        let cnn = Estimator::slot(bundle, c, precision, 0)?;
+        let features = cnn.output().len();
+        let gfile = Estimator::file(bundle, g, precision)?;
+        let declared = crate::nn::declared_input_shapes(&gfile)?;
+        let hidden = declared.get(1).and_then(|s| s.last().copied()).unwrap_or(0);
+        if features == 0 || features > 256 || hidden == 0 || hidden > 256 || declared.first().and_then(|s| s.last().copied()) != Some(features) {
+            return Err(Estimator::net_err(
+                bundle,
+                g,
+                format!("GRU step inputs {declared:?} do not fit the CNN's {features} features (1..=256 supported)"),
+            ));
+        }
+        let gru = Session::new(Net::load(&gfile, &[vec![1, features], vec![1, hidden]])?)?;
+        if gru.output(0).len() != SECTOR_COUNT || gru.output(1).len() != hidden {
+            return Err(Estimator::net_err(bundle, g, format!("GRU step outputs must be {SECTOR_COUNT} logits and a {hidden}-state")));
+        }
+        let frames = (c.frames.max(g.frames) as usize).clamp(1, MAX_WINDOW);
+        Ok(Sequence { cnn, gru, frames, features, hidden, window: heapless::Deque::new() })
+    }
+
+    pub fn config(&self) -> &EstimatorConfig {
+        &self.cfg
+    }
+
+    /// The bundle's source size (frames are resampled to it).
+    pub fn source_size(&self) -> usize {
+        self.source_size
+    }
+
+    /// The camera model at the source size.
+    pub fn camera(&self) -> &Camera {
+        &self.camera
+    }
+
+    /// Forgets the sequence window (a new, unrelated frame sequence starts).
+    pub fn reset(&mut self) {
+        if let Some(q) = self.sequence.as_mut() {
+            q.window.clear();
+        }
+    }
+
+    /// The de-shifted source image of the last frame (for inspection).
+    pub fn centred_image(&self) -> &[f32] {
+        &self.centred
+    }
+
+    /// Class probabilities of the last frame.
+    pub fn probabilities(&self) -> &[f32; SECTOR_COUNT] {
+        &self.probs
+    }
+
+    /// One frame. Never panics on bad input: a frame that cannot be used gets a status.
+    pub fn estimate(&mut self, frame: &Frame) -> Estimate {
+        match self.try_estimate(frame) {
+            Ok(e) => e,
+            // A run error after start-up (which tract does not produce for fixed
+            // shapes) is answered like a bad frame.
+            Err(_) => Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite)),
+        }
+    }
+
+    fn try_estimate(&mut self, frame: &Frame) -> Result<Estimate, NnError> {
+        let t0 = Instant::now();
+        let mut lat = StageLatency::default();
+        if let Err(f) = frame.check(self.cfg.max_frame_side) {
+            return Ok(Estimate::empty(Status::InvalidFrame, Some(f)));
+        }
+        let s = self.source_size;
+        preprocess::resample_into(frame, s, &mut self.src);
+        let st = preprocess::stats(&self.src);
+        lat.preprocess_us = micros(t0);
+        if st.saturated_fraction > self.cfg.max_saturated_fraction {
+            let mut e = Estimate::empty(Status::InvalidFrame, Some(FrameFault::Saturated));
+            e.peak_level = st.peak_level;
+            return Ok(e);
+        }
+        if st.peak_level < self.cfg.min_peak_level {
+            let mut e = Estimate::empty(Status::TargetNotFound, None);
+            e.peak_level = st.peak_level;
+            e.latency = lat;
+            return Ok(e);
+        }
+
+        // (1) shift
+        let t = Instant::now();
+        self.shift.feed(&self.src, s, &st)?;
+        let shift = [self.shift.physical(0), self.shift.physical(1)];
+        lat.shift_us = micros(t);
+        if !(shift[0].is_finite() && shift[1].is_finite()) {
+            return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite)));
+        }
+        let limit = self.cfg.max_shift_fraction as f64 * s as f64;
+        if shift[0].hypot(shift[1]) > limit {
+            let mut e = Estimate::empty(Status::TargetNotFound, None);
+            e.shift_px = [shift[0] as f32, shift[1] as f32];
+            e.peak_level = st.peak_level;
+            e.latency = lat;
+            return Ok(e);
+        }
+
+        // (2) de-shift, (3) classify
+        let t = Instant::now();
+        let shift_f = [shift[0] as f32, shift[1] as f32];
+        preprocess::deshift_into(&self.src, s, shift_f, &mut self.centred);
+        let cst = preprocess::stats(&self.centred);
+        self.classify(&cst)?;
+        lat.sector_us = micros(t);
+        if self.probs.iter().any(|p| !p.is_finite()) {
+            return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite)));
+        }
+        let (a, b) = top2(&self.probs);
+        let (pa, pb) = (self.probs[a], self.probs[b]);
+        let border = pa - pb < self.cfg.border_margin;
+
+        // (4) regressors of the chosen sector(s)
+        let t = Instant::now();
+        let ca = self.regress(a, &cst)?;
+        let cb = if border { Some(self.regress(b, &cst)?) } else { None };
+        lat.regress_us = micros(t);
+
+        // (5) compose
+        let t = Instant::now();
+        let inside = |c: &(Vector3<f64>, f64), k: usize| LatLon::of(&c.0).map(|ll| extended_sector_mask(ll) >> k & 1 == 1).unwrap_or(false);
+        let (pos, roll, conf, blended) = match cb {
+            Some(cb) => match (inside(&ca, a), inside(&cb, b)) {
+                (true, true) => {
+                    let (wa, wb) = (pa as f64 / (pa + pb) as f64, pb as f64 / (pa + pb) as f64);
+                    let (ra, rb) = (ca.1.to_radians(), cb.1.to_radians());
+                    let roll = (wa * ra.sin() + wb * rb.sin()).atan2(wa * ra.cos() + wb * rb.cos()).to_degrees();
+                    (ca.0 * wa + cb.0 * wb, roll, pa + pb, true)
+                }
+                (true, false) => (ca.0, ca.1, pa, false),
+                (false, true) => (cb.0, cb.1, pb, false),
+                (false, false) => (ca.0, ca.1, pa * 0.5, false),
+            },
+            None => (ca.0, ca.1, if inside(&ca, a) { pa } else { pa * 0.5 }, false),
+        };
+        let roll = crate::geometry::wrap_lon(roll);
+        let pointing = Pointing { roll_deg: roll, shift_px: shift };
+        let q = match attitude(&pos, &pointing, &self.camera) {
+            Ok(r) => quaternion(&r),
+            Err(_) => return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite))),
+        };
+        let (pitch, yaw) = pitch_yaw_deg(&self.camera, shift);
+        let conf = conf.clamp(0.0, 1.0);
+        let finite = pos.iter().all(|v| v.is_finite()) && roll.is_finite() && q.coords.iter().all(|v| v.is_finite());
+        if !finite {
+            return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite)));
+        }
+        lat.pose_us = micros(t);
+        Ok(Estimate {
+            status: if conf >= self.cfg.min_confidence { Status::Ok } else { Status::LowConfidence },
+            fault: None,
+            confidence: conf,
+            position_m: [pos.x, pos.y, pos.z],
+            q_bc: [q.w, q.i, q.j, q.k],
+            shift_px: shift_f,
+            roll_deg: roll,
+            pitch_deg: pitch,
+            yaw_deg: yaw,
+            sector: a as u8,
+            sector_probability: pa,
+            second_sector: if border { Some(b as u8) } else { None },
+            blended,
+            peak_level: st.peak_level,
+            latency: lat,
+        })
+    }
+
+    fn classify(&mut self, st: &Stats) -> Result<Answer, NnError> {
+        let s = self.source_size;
+        let use_seq = self.cfg.classifier == Classifier::Sequence;
+        if use_seq && let Some(q) = self.sequence.as_mut() {
+            q.cnn.feed(&self.centred, s, st)?;
+            let mut f = [0f32; 256];
+            let n = q.features;
+            f[..n].copy_from_slice(&q.cnn.output()[..n]);
+            if q.window.len() == q.frames {
+                q.window.pop_front();
+            }
+            // Cannot fail: the window was just made room in.
+            let _ = q.window.push_back(f);
+            if q.window.len() == q.frames || self.sector.is_none() {
+                // The GRU runs over the window from a zero state, as in training.
+                q.gru.input_mut(1)?.fill(0.0);
+                for feats in q.window.iter() {
+                    q.gru.input_mut(0)?.copy_from_slice(&feats[..n]);
+                    q.gru.run()?;
+                    // next_state -> state, through a stack copy (both live in the session).
+                    let h = q.hidden.min(256);
+                    let mut next = [0f32; 256];
+                    next[..h].copy_from_slice(&q.gru.output(1)[..h]);
+                    q.gru.input_mut(1)?[..h].copy_from_slice(&next[..h]);
+                }
+                softmax_into(q.gru.output(0), &mut self.probs);
+                return Ok(Answer::Sequence);
+            }
+        }
+        match self.sector.as_mut() {
+            Some(net) => {
+                net.feed(&self.centred, s, st)?;
+                softmax_into(net.output(), &mut self.probs);
+                Ok(Answer::Single)
+            }
+            None => {
+                self.probs = [1.0 / SECTOR_COUNT as f32; SECTOR_COUNT];
+                Ok(Answer::Sequence)
+            }
+        }
+    }
+
+    /// Position (m, B) and roll (deg) of sector k's regressors on the centred frame.
+    fn regress(&mut self, k: usize, st: &Stats) -> Result<(Vector3<f64>, f64), NnError> {
+        let s = self.source_size;
+        let p = &mut self.position[k];
+        p.feed(&self.centred, s, st)?;
+        let pos = Vector3::new(p.physical(0), p.physical(1), p.physical(2));
+        let r = &mut self.roll[k];
+        r.feed(&self.centred, s, st)?;
+        let (sin, cos) = (r.output().first().copied().unwrap_or(0.0), r.output().get(1).copied().unwrap_or(1.0));
+        Ok((pos, (sin as f64).atan2(cos as f64).to_degrees()))
+    }
+
+    /// Names of the nets, for logs.
+    pub fn net_names(&self) -> impl Iterator<Item = &str> {
+        [&self.shift].into_iter().chain(self.sector.iter()).chain(self.position.iter()).chain(self.roll.iter()).map(|s| s.name.as_str())
+    }
+}

@@ -1,0 +1,394 @@
+//! Evaluation of the estimator on labelled data sets and on real frames: per-image
+//! errors against the labels, summaries (median, p95), status counts and latency per
+//! stage. `bennunet eval` prints the tables and writes the per-image CSV; the plots come
+//! from `training/py -m bennunet_train plot-eval` on that CSV.
+
+use crate::attitude::pointing_of;
+use crate::camera::Camera;
+use crate::dataset::labels::{self, LabelRow, Split};
+use crate::dataset::DatasetError;
+use crate::estimator::frame::Frame;
+use crate::estimator::{Estimate, Estimator, Status, StageLatency};
+use crate::geometry::{LatLon, SectorId};
+use crate::imaging::{GrayImage, ImagingError};
+use crate::validate::{RealFrame, ValidateError};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// Errors of the eval module.
+#[derive(Debug, Error)]
+pub enum EvalError {
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    #[error(transparent)]
+    Imaging(#[from] ImagingError),
+    #[error(transparent)]
+    Validate(#[from] ValidateError),
+    #[error("{path}: no images in split '{split}'; pick another with --split")]
+    Empty { path: PathBuf, split: &'static str },
+    #[error("{path}: image is {got}x{got2}, its label says {want}")]
+    Size { path: PathBuf, got: u32, got2: u32, want: u32 },
+    #[error("cannot write {path}: {source}")]
+    Write { path: PathBuf, source: std::io::Error },
+    #[error("{path}: {message}")]
+    Pose { path: PathBuf, message: String },
+}
+
+/// The truth of one frame, in label terms.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Truth {
+    pub position_m: [f64; 3],
+    pub q_bc: [f64; 4],
+    pub shift_px: [f64; 2],
+    pub roll_deg: f64,
+    pub sector: u32,
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    pub range_m: f64,
+}
+
+impl Truth {
+    pub fn of_label(r: &LabelRow) -> Truth {
+        Truth {
+            position_m: r.position_m,
+            q_bc: r.q_bc,
+            shift_px: r.shift_px,
+            roll_deg: r.roll_deg,
+            sector: r.sector,
+            lat_deg: r.lat_deg,
+            lon_deg: r.lon_deg,
+            range_m: r.range_m,
+        }
+    }
+
+    /// From a camera pose: position r_B (m), R_BC as q_BC, the frame's camera; the shift
+    /// is expressed at `size` px (the label convention of a data set of that size).
+    pub fn of_pose(r: Vector3<f64>, q: UnitQuaternion<f64>, camera: &Camera, size: u32) -> Option<Truth> {
+        let p = pointing_of(&r, &q.to_rotation_matrix(), camera).ok()??;
+        let ll = LatLon::of(&r).ok()?;
+        let k = size as f64 / camera.width as f64;
+        Some(Truth {
+            position_m: [r.x, r.y, r.z],
+            q_bc: [q.w, q.i, q.j, q.k],
+            shift_px: [p.shift_px[0] * k, p.shift_px[1] * k],
+            roll_deg: p.roll_deg,
+            sector: SectorId::from_lat_lon(ll).index() as u32,
+            lat_deg: ll.lat_deg,
+            lon_deg: ll.lon_deg,
+            range_m: r.norm(),
+        })
+    }
+}
+
+/// One frame's errors.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Row {
+    pub file: String,
+    pub sequence_id: i64,
+    pub frame_index: u32,
+    pub truth: Truth,
+    pub estimate: Estimate,
+    /// The estimated shift at the label's pixel scale.
+    pub est_shift_px: [f64; 2],
+    pub shift_err_px: f64,
+    pub shift_err_deg: f64,
+    pub sector_ok: bool,
+    pub position_err_m: f64,
+    pub position_err_pct: f64,
+    pub roll_err_deg: f64,
+    pub attitude_err_deg: f64,
+}
+
+/// Angle between two angles, degrees in [0, 180].
+pub fn angle_diff_deg(a: f64, b: f64) -> f64 {
+    let d = (a - b).rem_euclid(360.0);
+    d.min(360.0 - d)
+}
+
+/// Rotation angle between two attitudes q_BC (w, x, y, z), degrees.
+pub fn attitude_err_deg(a: [f64; 4], b: [f64; 4]) -> f64 {
+    let qa = UnitQuaternion::from_quaternion(Quaternion::new(a[0], a[1], a[2], a[3]));
+    let qb = UnitQuaternion::from_quaternion(Quaternion::new(b[0], b[1], b[2], b[3]));
+    qa.angle_to(&qb).to_degrees()
+}
+
+/// Compares an estimate with the truth; `scale` converts estimator px (source size) to
+/// label px, `camera` is the label camera (for px -> deg).
+pub fn compare(file: &str, seq: (i64, u32), truth: Truth, e: Estimate, scale: f64, camera: &Camera) -> Row {
+    let est_shift_px = [e.shift_px[0] as f64 * scale, e.shift_px[1] as f64 * scale];
+    let (sx, sy) = (est_shift_px[0] - truth.shift_px[0], est_shift_px[1] - truth.shift_px[1]);
+    let shift_err_px = sx.hypot(sy);
+    let d = Vector3::from(e.position_m) - Vector3::from(truth.position_m);
+    let pe = d.norm();
+    Row {
+        file: file.to_string(),
+        sequence_id: seq.0,
+        frame_index: seq.1,
+        est_shift_px,
+        shift_err_px,
+        shift_err_deg: camera.pixels_to_angle(shift_err_px).to_degrees(),
+        sector_ok: e.status.has_pose() && e.sector as u32 == truth.sector,
+        position_err_m: pe,
+        position_err_pct: 100.0 * pe / truth.range_m.max(1.0),
+        roll_err_deg: angle_diff_deg(e.roll_deg, truth.roll_deg),
+        attitude_err_deg: attitude_err_deg(e.q_bc, truth.q_bc),
+        truth,
+        estimate: e,
+    }
+}
+
+/// Loads a labelled image as a frame buffer (8-bit, or 16-bit for 16-bit PNGs).
+pub fn load_u16(path: &Path) -> Result<(u32, Vec<u16>), EvalError> {
+    let img = GrayImage::load(path)?;
+    Ok((img.width, img.to_u16()))
+}
+
+/// Runs the estimator over a labelled set's split (in file order; sequences in frame
+/// order with the window reset at each new sequence). `progress` is called per image.
+pub fn evaluate_set(
+    est: &mut Estimator,
+    set_dir: &Path,
+    split: Split,
+    limit: Option<usize>,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<Vec<Row>, EvalError> {
+    let path = set_dir.join("labels.csv");
+    let mut rows: Vec<LabelRow> = labels::read(&path)?.into_iter().filter(|r| r.split == split).collect();
+    if rows.is_empty() {
+        return Err(EvalError::Empty { path, split: split.as_str() });
+    }
+    rows.sort_by_key(|r| (r.sequence_id, r.frame_index));
+    if let Some(n) = limit {
+        rows.truncate(n);
+    }
+    let mut out = Vec::with_capacity(rows.len());
+    let mut last_seq = i64::MIN;
+    for (k, r) in rows.iter().enumerate() {
+        let p = set_dir.join(&r.file);
+        let img = GrayImage::load(&p)?;
+        if img.width != r.size || img.height != r.size {
+            return Err(EvalError::Size { path: p, got: img.width, got2: img.height, want: r.size });
+        }
+        let px: Vec<u8> = img.to_u8();
+        if r.sequence_id != last_seq || r.sequence_id < 0 {
+            est.reset();
+            last_seq = r.sequence_id;
+        }
+        let e = est.estimate(&Frame::u8(img.width, img.height, &px));
+        let camera = Camera::new(r.fov_deg, r.size, r.size).map_err(|e| EvalError::Pose { path: p.clone(), message: e.to_string() })?;
+        let scale = r.size as f64 / est.source_size() as f64;
+        out.push(compare(&r.file, (r.sequence_id, r.frame_index), Truth::of_label(r), e, scale, &camera));
+        progress(k + 1, rows.len());
+    }
+    Ok(out)
+}
+
+/// A real frame with its true geometry.
+#[derive(Debug, Clone)]
+pub struct RealCase {
+    pub name: String,
+    pub image: GrayImage,
+    pub truth: Truth,
+    pub camera: Camera,
+    pub note: String,
+}
+
+/// Real frames the MapCam bundle can be evaluated on, and those it cannot (with why).
+pub fn real_cases(data_dir: &Path) -> (Vec<RealCase>, Vec<(String, String)>) {
+    let mut ok = Vec::new();
+    let mut skipped = Vec::new();
+    match RealFrame::load_mapcam(data_dir) {
+        Ok(f) => {
+            let q = UnitQuaternion::from_rotation_matrix(&f.view.attitude_bc);
+            match Truth::of_pose(f.view.position_b, q, &f.view.camera, f.view.camera.width) {
+                Some(t) => ok.push(RealCase {
+                    name: crate::validate::MAPCAM_FRAME.to_string(),
+                    image: f.frame.clone(),
+                    truth: t,
+                    camera: f.view.camera,
+                    note: "MapCam 2019-03-14, SPC SUMFILE pose".into(),
+                }),
+                None => skipped.push((crate::validate::MAPCAM_FRAME.to_string(), "target behind the camera in its SUMFILE pose".into())),
+            }
+        }
+        Err(e) => skipped.push(("MapCam SUMFILE frame".into(), e.to_string())),
+    }
+    let isis = [
+        ("20190425T211232S312_map_iofL2pan-crop.cub", "a 100 x 100 crop of the frame's corner (samples 500-599, lines 1-100): no whole target to estimate from"),
+        ("20190425T211232S312_map_iofL2pan.png", "a 496 x 522 RGBA screenshot of the frame (not radiometric, framing unknown)"),
+        ("20200303T213031S138_ncm_L0-reduced.cub", "NavCam at 0.47 km: another camera and range than the MapCam bundle (6-20 km)"),
+        ("20201020T214241S004_nft_L0-reduced.cub", "NFTCam at 0.47 km: another camera and range than the MapCam bundle (6-20 km)"),
+    ];
+    for (name, why) in isis {
+        skipped.push((format!("isis3_testdata/{name}"), why.to_string()));
+    }
+    (ok, skipped)
+}
+
+/// Runs the estimator on a real case (the frame is resampled to the bundle's source size).
+pub fn evaluate_real(est: &mut Estimator, case: &RealCase) -> Row {
+    est.reset();
+    let px = case.image.to_u16();
+    let e = est.estimate(&Frame::u16(case.image.width, case.image.height, &px));
+    let scale = case.image.width as f64 / est.source_size() as f64;
+    compare(&case.name, (-1, 0), case.truth.clone(), e, scale, &case.camera)
+}
+
+/// Median and 95th percentile (nearest rank) of the finite values.
+pub fn median_p95(v: impl Iterator<Item = f64>) -> (f64, f64) {
+    let mut v: Vec<f64> = v.filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    v.sort_by(f64::total_cmp);
+    let at = |q: f64| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
+    (at(0.5), at(0.95))
+}
+
+/// Summary of an evaluation.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub frames: usize,
+    pub status: [(String, usize); 4],
+    pub shift_mae_px: f64,
+    pub shift_mae_deg: f64,
+    pub sector_top1: f64,
+    /// Top-1 on frames whose time-distributed window was full (frame_index >= frames-1).
+    pub sector_top1_full_window: Option<f64>,
+    pub position_m: (f64, f64),
+    pub position_pct: (f64, f64),
+    pub roll_deg: (f64, f64),
+    pub attitude_deg: (f64, f64),
+    pub border_frames: usize,
+    pub blended_frames: usize,
+    pub latency_mean_us: StageLatency,
+    pub latency_total_us: (f64, f64),
+}
+
+pub fn summarise(rows: &[Row], window: Option<u32>) -> Summary {
+    let n = rows.len().max(1) as f64;
+    let posed: Vec<&Row> = rows.iter().filter(|r| r.estimate.status.has_pose()).collect();
+    let status = Status::ALL.map(|s| (s.name().to_string(), rows.iter().filter(|r| r.estimate.status == s).count()));
+    let mean = |f: &dyn Fn(&StageLatency) -> u32| (rows.iter().map(|r| f(&r.estimate.latency) as f64).sum::<f64>() / n) as u32;
+    let full: Vec<&Row> = match window {
+        Some(w) => rows.iter().filter(|r| r.sequence_id >= 0 && r.frame_index + 1 >= w).collect(),
+        None => Vec::new(),
+    };
+    Summary {
+        frames: rows.len(),
+        status,
+        shift_mae_px: rows.iter().map(|r| r.shift_err_px).sum::<f64>() / n,
+        shift_mae_deg: rows.iter().map(|r| r.shift_err_deg).sum::<f64>() / n,
+        sector_top1: rows.iter().filter(|r| r.sector_ok).count() as f64 / n,
+        sector_top1_full_window: (!full.is_empty()).then(|| full.iter().filter(|r| r.sector_ok).count() as f64 / full.len() as f64),
+        position_m: median_p95(posed.iter().map(|r| r.position_err_m)),
+        position_pct: median_p95(posed.iter().map(|r| r.position_err_pct)),
+        roll_deg: median_p95(posed.iter().map(|r| r.roll_err_deg)),
+        attitude_deg: median_p95(posed.iter().map(|r| r.attitude_err_deg)),
+        border_frames: rows.iter().filter(|r| r.estimate.second_sector.is_some()).count(),
+        blended_frames: rows.iter().filter(|r| r.estimate.blended).count(),
+        latency_mean_us: StageLatency {
+            preprocess_us: mean(&|l| l.preprocess_us),
+            shift_us: mean(&|l| l.shift_us),
+            sector_us: mean(&|l| l.sector_us),
+            regress_us: mean(&|l| l.regress_us),
+            pose_us: mean(&|l| l.pose_us),
+        },
+        latency_total_us: median_p95(rows.iter().map(|r| r.estimate.latency.total_us() as f64)),
+    }
+}
+
+/// The summary table, one column per labelled variant (e.g. int8, float).
+pub fn table(columns: &[(&str, &Summary)]) -> String {
+    let mut s = String::new();
+    let _ = write!(s, "{:<34}", "metric");
+    for (name, _) in columns {
+        let _ = write!(s, "{name:>22}");
+    }
+    s.push('\n');
+    let mut line = |label: &str, f: &dyn Fn(&Summary) -> String| {
+        let _ = write!(s, "{label:<34}");
+        for (_, c) in columns {
+            let _ = write!(s, "{:>22}", f(c));
+        }
+        s.push('\n');
+    };
+    let pair = |p: (f64, f64), d: usize| format!("{:.d$} / {:.d$}", p.0, p.1);
+    line("frames", &|c| c.frames.to_string());
+    line("shift MAE px", &|c| format!("{:.2}", c.shift_mae_px));
+    line("shift MAE deg", &|c| format!("{:.4}", c.shift_mae_deg));
+    line("sector top-1", &|c| format!("{:.3}", c.sector_top1));
+    line("sector top-1, full window", &|c| c.sector_top1_full_window.map_or("-".into(), |v| format!("{v:.3}")));
+    line("position error m (median / p95)", &|c| pair(c.position_m, 0));
+    line("position error % range (med/p95)", &|c| pair(c.position_pct, 2));
+    line("roll error deg (median / p95)", &|c| pair(c.roll_deg, 1));
+    line("attitude error deg (median / p95)", &|c| pair(c.attitude_deg, 3));
+    line("border frames (two sectors run)", &|c| c.border_frames.to_string());
+    line("  of which blended", &|c| c.blended_frames.to_string());
+    for k in 0..4 {
+        line(&format!("status {}", Status::ALL[k].name()), &|c| c.status[k].1.to_string());
+    }
+    line("latency us: preprocess", &|c| c.latency_mean_us.preprocess_us.to_string());
+    line("latency us: shift net", &|c| c.latency_mean_us.shift_us.to_string());
+    line("latency us: de-shift + sector", &|c| c.latency_mean_us.sector_us.to_string());
+    line("latency us: regressors", &|c| c.latency_mean_us.regress_us.to_string());
+    line("latency us: pose", &|c| c.latency_mean_us.pose_us.to_string());
+    line("latency us: total (p50 / p95)", &|c| pair(c.latency_total_us, 0));
+    s
+}
+
+pub const CSV_HEADER: &str = "variant,file,sequence_id,frame_index,status,confidence,true_sector,sector,second_sector,blended,lat_deg,lon_deg,range_m,\
+true_x_m,true_y_m,true_z_m,x_m,y_m,z_m,position_err_m,position_err_pct,true_roll_deg,roll_deg,roll_err_deg,true_dx_px,true_dy_px,dx_px,dy_px,\
+shift_err_px,shift_err_deg,attitude_err_deg,latency_us";
+
+/// Per-frame CSV lines of a variant.
+pub fn csv_lines(variant: &str, rows: &[Row], out: &mut String) {
+    for r in rows {
+        let (t, e) = (&r.truth, &r.estimate);
+        let _ = writeln!(
+            out,
+            "{variant},{},{},{},{},{:.4},{},{},{},{},{:.4},{:.4},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.3},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{:.3},{:.5},{:.4},{}",
+            r.file,
+            r.sequence_id,
+            r.frame_index,
+            e.status.name(),
+            e.confidence,
+            t.sector,
+            e.sector,
+            e.second_sector.map_or(-1, |s| s as i32),
+            e.blended as u8,
+            t.lat_deg,
+            t.lon_deg,
+            t.range_m,
+            t.position_m[0],
+            t.position_m[1],
+            t.position_m[2],
+            e.position_m[0],
+            e.position_m[1],
+            e.position_m[2],
+            r.position_err_m,
+            r.position_err_pct,
+            t.roll_deg,
+            e.roll_deg,
+            r.roll_err_deg,
+            t.shift_px[0],
+            t.shift_px[1],
+            r.est_shift_px[0],
+            r.est_shift_px[1],
+            r.shift_err_px,
+            r.shift_err_deg,
+            r.attitude_err_deg,
+            e.latency.total_us()
+        );
+    }
+}
+
+pub fn write(path: &Path, text: &str) -> Result<(), EvalError> {
+    if let Some(d) = path.parent() {
+        std::fs::create_dir_all(d).map_err(|source| EvalError::Write { path: path.to_path_buf(), source })?;
+    }
+    std::fs::write(path, text).map_err(|source| EvalError::Write { path: path.to_path_buf(), source })
+}

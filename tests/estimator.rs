@@ -1,0 +1,227 @@
+//! The estimator with the committed bundle: statuses for bad frames, the pose composed by
+//! the conventions, determinism, the preprocessing against independent references, the
+//! time-distributed window against a manual GRU unroll, and start-up errors.
+
+mod common;
+
+use bennunet::attitude::{self, Pointing};
+use bennunet::bundle::{Bundle, Normalisation, Role};
+use bennunet::camera::Camera;
+use bennunet::config::{PROCEDURAL, ProjectConfig};
+use bennunet::estimator::frame::{Frame, FrameFault};
+use bennunet::estimator::preprocess;
+use bennunet::estimator::{Classifier, Estimator, EstimatorConfig, EstimatorError, Status};
+use bennunet::geometry::LatLon;
+use bennunet::imaging::GrayImage;
+use bennunet::nn::Net;
+use bennunet::render::{RenderSettings, Renderer, View};
+use bennunet::rng::SplitMix64;
+use bennunet::scene::SceneAssets;
+use bennunet::shape::LengthUnit;
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+fn models() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("models")
+}
+
+fn estimator(classifier: Classifier) -> Estimator {
+    let cfg = EstimatorConfig { classifier, ..EstimatorConfig::default() };
+    Estimator::load(&models(), &cfg).expect("the committed bundle builds")
+}
+
+fn assets() -> &'static SceneAssets {
+    static A: OnceLock<SceneAssets> = OnceLock::new();
+    A.get_or_init(|| SceneAssets::load(&ProjectConfig::default(), None, PROCEDURAL, LengthUnit::Auto, true).unwrap())
+}
+
+/// An 8-bit MapCam 224 px frame of the procedural asteroid.
+fn render(lat: f64, lon: f64, range: f64, roll: f64, shift: [f64; 2]) -> GrayImage {
+    let camera = Camera::new(3.97, 224, 224).unwrap();
+    let r = LatLon { lat_deg: lat, lon_deg: lon }.at_range(range);
+    let att = attitude::attitude(&r, &Pointing { roll_deg: roll, shift_px: shift }, &camera).unwrap();
+    let view = View { camera, position_b: r, attitude_bc: att, sun_b: r + Vector3::new(0.0, 0.0, range * 0.3), brightness: 1.0 };
+    Renderer::new().render(&assets().scene(), &view, &RenderSettings::default()).unwrap().image
+}
+
+fn finite(e: &bennunet::estimator::Estimate) -> bool {
+    e.position_m.iter().chain(e.q_bc.iter()).all(|v| v.is_finite()) && e.confidence.is_finite() && e.roll_deg.is_finite()
+}
+
+#[test]
+fn bad_frames_get_a_status_never_a_panic() {
+    let mut est = estimator(Classifier::Single);
+    let black = vec![0u8; 224 * 224];
+    let e = est.estimate(&Frame::u8(224, 224, &black));
+    assert_eq!(e.status, Status::TargetNotFound);
+    let white = vec![255u8; 224 * 224];
+    let e = est.estimate(&Frame::u8(224, 224, &white));
+    assert_eq!((e.status, e.fault), (Status::InvalidFrame, Some(FrameFault::Saturated)));
+    let e = est.estimate(&Frame::u8(224, 224, &black[..1000]));
+    assert_eq!(e.fault, Some(FrameFault::PixelCount));
+    let e = est.estimate(&Frame::u8(224, 100, &black[..22400]));
+    assert_eq!(e.fault, Some(FrameFault::NotSquare));
+    let e = est.estimate(&Frame::u8(0, 0, &[]));
+    assert_eq!(e.fault, Some(FrameFault::Empty));
+    let big = vec![0u16; 2048 * 2048];
+    let e = est.estimate(&Frame::u16(2048, 2048, &big));
+    assert_eq!(e.fault, Some(FrameFault::TooLarge));
+    let mut rng = SplitMix64::new(9);
+    let noise: Vec<u8> = (0..224 * 224).map(|_| (rng.next_u64() & 0xff) as u8).collect();
+    let e = est.estimate(&Frame::u8(224, 224, &noise));
+    assert!(finite(&e), "{e:?}");
+    for e in [est.estimate(&Frame::u8(224, 224, &black)), est.estimate(&Frame::u8(224, 224, &white))] {
+        assert!(!e.status.has_pose() && e.position_m == [0.0; 3] && e.q_bc == [1.0, 0.0, 0.0, 0.0]);
+    }
+}
+
+#[test]
+fn pose_is_composed_by_the_conventions() {
+    let mut est = estimator(Classifier::Single);
+    let camera = *est.camera();
+    for (k, (lat, lon, roll, shift)) in [(10.0, 30.0, 40.0, [0.0, 0.0]), (-50.0, 200.0, 300.0, [25.0, -18.0]), (70.0, 95.0, 170.0, [-40.0, 12.0])].into_iter().enumerate() {
+        let img = render(lat, lon, 9000.0, roll, shift);
+        let px = img.to_u8();
+        let e = est.estimate(&Frame::u8(224, 224, &px));
+        assert!(e.status.has_pose(), "frame {k}: {e:?}");
+        let q = UnitQuaternion::from_quaternion(Quaternion::new(e.q_bc[0], e.q_bc[1], e.q_bc[2], e.q_bc[3]));
+        assert!((Quaternion::new(e.q_bc[0], e.q_bc[1], e.q_bc[2], e.q_bc[3]).norm() - 1.0).abs() < 1e-9);
+        // The same composition from the estimate's own numbers, independently.
+        let r = Vector3::from(e.position_m);
+        let want = attitude::attitude(&r, &Pointing { roll_deg: e.roll_deg, shift_px: [e.shift_px[0] as f64, e.shift_px[1] as f64] }, &camera).unwrap();
+        let d = (q.to_rotation_matrix().matrix() - want.matrix()).norm();
+        assert!(d < 1e-6, "frame {k}: |R - R'| = {d} between the pose and its recomposition");
+        // The boresight points atan(|shift| / f) away from the body centre.
+        let target_c = q.inverse() * (-r);
+        let off = (target_c.z / target_c.norm()).acos();
+        let want_off = ((e.shift_px[0] as f64).hypot(e.shift_px[1] as f64) / camera.f_px).atan();
+        assert!((off - want_off).abs() < 1e-9, "frame {k}: {off} vs {want_off}");
+        assert!((e.yaw_deg - (e.shift_px[0] as f64 / camera.f_px).atan().to_degrees()).abs() < 1e-4);
+        let p = est.probabilities();
+        assert!((p.iter().sum::<f32>() - 1.0).abs() < 1e-4);
+        let p2 = e.second_sector.map_or(0.0, |s| p[s as usize]);
+        assert!(e.confidence <= e.sector_probability + p2 + 1e-6);
+    }
+}
+
+#[test]
+fn same_frames_give_bit_identical_poses() {
+    let frames: Vec<Vec<u8>> = (0..4).map(|k| render(-20.0 + 15.0 * k as f64, 40.0 * k as f64, 8000.0 + 1500.0 * k as f64, 30.0 * k as f64, [6.0 * k as f64, -4.0]).to_u8()).collect();
+    for classifier in [Classifier::Single, Classifier::Sequence] {
+        let run = |est: &mut Estimator| -> Vec<[u64; 11]> { frames.iter().map(|f| est.estimate(&Frame::u8(224, 224, f)).pose_bits()).collect() };
+        let (mut a, mut b) = (estimator(classifier), estimator(classifier));
+        let ra = run(&mut a);
+        assert_eq!(ra, run(&mut b), "{classifier:?}");
+        a.reset();
+        assert_eq!(ra, run(&mut a), "{classifier:?} after reset");
+    }
+}
+
+#[test]
+fn preprocessing_matches_independent_references() {
+    let mut rng = SplitMix64::new(5);
+    // peak level: nearest rank ceil(0.999 n) of the sorted levels.
+    for n in [1usize, 7, 1000, 50176] {
+        let v: Vec<f32> = (0..n).map(|_| ((rng.next_u64() % 256) as f32 / 255.0) * if rng.next_u64() % 3 == 0 { 1.0 } else { 0.3 }).collect();
+        let mut lv: Vec<u8> = v.iter().map(|x| (x * 255.0 + 0.5) as u8).collect();
+        lv.sort();
+        let want = lv[(999 * n).div_ceil(1000) - 1].max(1);
+        assert_eq!(preprocess::stats(&v).peak_level, want, "n = {n}");
+    }
+    // unit input = the box filter of GrayImage::resize; peak = unit * 255 / p, clamped.
+    let img = render(5.0, 10.0, 15000.0, 0.0, [0.0, 0.0]);
+    let st = preprocess::stats(&img.data);
+    let mut unit = vec![0.0; 112 * 112];
+    preprocess::net_input(&img.data, 224, 112, Normalisation::Unit, &st, &mut unit);
+    let small = img.resize(112, 112);
+    assert!(unit.iter().zip(&small.data).all(|(a, b)| (a - b).abs() < 1e-6));
+    let mut peak = vec![0.0; 112 * 112];
+    preprocess::net_input(&img.data, 224, 112, Normalisation::Peak, &st, &mut peak);
+    let g = 255.0 / st.peak_level as f32;
+    assert!(peak.iter().zip(&unit).all(|(p, u)| (p - (u * g).min(1.0)).abs() < 1e-6));
+    // de-shift: a frame rendered with shift s, translated back by s, matches the centred
+    // render (the sign convention of the shift label, checked by re-rendering).
+    let shift = [31.0, -17.0];
+    let shifted = render(5.0, 10.0, 15000.0, 0.0, shift);
+    let mut back = vec![0.0; 224 * 224];
+    preprocess::deshift_into(&shifted.data, 224, [31.0, -17.0], &mut back);
+    let mut wrong = vec![0.0; 224 * 224];
+    preprocess::deshift_into(&shifted.data, 224, [-31.0, 17.0], &mut wrong);
+    let err = |a: &[f32]| a.iter().zip(&img.data).map(|(x, y)| (x - y).abs() as f64).sum::<f64>() / a.len() as f64;
+    assert!(err(&back) < 0.25 * err(&wrong), "de-shift error {} vs wrong sign {}", err(&back), err(&wrong));
+}
+
+#[test]
+fn sequence_classifier_runs_the_gru_over_the_window() {
+    let b = Bundle::load(&models()).unwrap();
+    let (Some(c), Some(g)) = (b.net(Role::SectorTdCnn, None), b.net(Role::SectorTdGru, None)) else {
+        eprintln!("the bundle has no time-distributed classifier");
+        return;
+    };
+    let s = c.input_size as usize;
+    let cnn = Net::load(&b.dir.join(&c.file), &[vec![1, 1, s, s]]).unwrap();
+    let gru = Net::load(&b.dir.join(&g.file), &[vec![1, 64], vec![1, 64]]).unwrap();
+    let mut est = estimator(Classifier::Sequence);
+    let mut feats = Vec::new();
+    for k in 0..c.frames as usize + 1 {
+        let img = render(20.0, 100.0 + k as f64, 9000.0, 45.0 + 2.0 * k as f64, [0.0, 0.0]);
+        let px = img.to_u8();
+        let e = est.estimate(&Frame::u8(224, 224, &px));
+        assert!(e.status.has_pose());
+        // The manual reference: the estimator's own de-shifted image through the CNN.
+        let centred = est.centred_image().to_vec();
+        let st = preprocess::stats(&centred);
+        let mut x = vec![0.0; s * s];
+        preprocess::net_input(&centred, 224, s, c.normalisation, &st, &mut x);
+        feats.push(cnn.run(&[&x]).unwrap().remove(0));
+        if feats.len() >= c.frames as usize {
+            let window = &feats[feats.len() - c.frames as usize..];
+            let mut h = vec![0.0f32; 64];
+            let mut logits = Vec::new();
+            for f in window {
+                let out = gru.run(&[f, &h]).unwrap();
+                logits = out[0].clone();
+                h = out[1].clone();
+            }
+            let m = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+            let z: f32 = logits.iter().map(|l| (l - m).exp()).sum();
+            for (p, l) in est.probabilities().iter().zip(&logits) {
+                assert!((p - (l - m).exp() / z).abs() < 1e-5, "frame {k}");
+            }
+        }
+    }
+}
+
+#[test]
+fn startup_errors_name_the_file() {
+    let d = common::temp_dir("estimator-bundle");
+    for entry in std::fs::read_dir(models()).unwrap() {
+        let p = entry.unwrap().path();
+        if p.is_file() {
+            std::fs::copy(&p, d.join(p.file_name().unwrap())).unwrap();
+        }
+    }
+    let manifest = std::fs::read_to_string(d.join("manifest.toml")).unwrap();
+    // a wrong input size: tract cannot build the dense layer for it
+    let bad = manifest.replacen("input_size = 112\nsource_size = 224", "input_size = 56\nsource_size = 224", 1);
+    std::fs::write(d.join("manifest.toml"), &bad).unwrap();
+    let e = Estimator::load(&d, &EstimatorConfig::default()).unwrap_err();
+    assert!(e.to_string().contains(".onnx"), "{e}");
+    // float twins absent: a clear error naming the net
+    std::fs::write(d.join("manifest.toml"), &manifest).unwrap();
+    let cfg = EstimatorConfig { precision: bennunet::estimator::Precision::Float, ..EstimatorConfig::default() };
+    if !d.join("float").exists() {
+        let e = Estimator::load(&d, &cfg).unwrap_err();
+        assert!(matches!(e, EstimatorError::NoFloat { .. }) && e.to_string().contains("float"), "{e}");
+    }
+    // a bad config key value
+    let cfg = EstimatorConfig { border_margin: 2.0, ..EstimatorConfig::default() };
+    let e = Estimator::load(&d, &cfg).unwrap_err();
+    assert!(e.to_string().contains("border_margin"), "{e}");
+    // a corrupted model
+    let first = manifest.lines().find_map(|l| l.strip_prefix("file = \"")).unwrap().trim_end_matches('"').to_string();
+    std::fs::write(d.join(&first), b"garbage").unwrap();
+    let e = Estimator::load(&d, &EstimatorConfig::default()).unwrap_err();
+    assert!(e.to_string().contains(&first), "{e}");
+}
