@@ -1,11 +1,11 @@
 """`python -m bennunet_train COMMAND ...`, the console scripts without installing the package:
-train, train-suite, export, quantize, report."""
+train, train-suite, export, quantize, report, plot-eval."""
 
 import sys
 
-from . import report, suite, train
+from . import evalplot, report, suite, train
 
-COMMANDS = {"train": train.main, "train-suite": suite.main_suite, "export": suite.main_export, "quantize": suite.main_quantize, "report": report.main}
+COMMANDS = {"train": train.main, "train-suite": suite.main_suite, "export": suite.main_export, "quantize": suite.main_quantize, "report": report.main, "plot-eval": evalplot.main}
 
 
 def main():

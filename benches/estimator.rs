@@ -1,0 +1,73 @@
+//! The flight nets on tract, one core: each role's net alone and the whole estimator per
+//! frame (frames/s), int8 (the bundle's files) and float (the float/ twins, when the
+//! bundle has them). `cargo bench --bench estimator`; BENNUNET_MODELS picks another
+//! bundle (default models/). The same nets in onnxruntime: training/py
+//! training/bench_onnxruntime.py (docs/estimator.md has both side by side).
+
+use bennunet::bundle::{Bundle, Role};
+use bennunet::estimator::frame::Frame;
+use bennunet::estimator::{Estimator, EstimatorConfig, Precision};
+use bennunet::nn::{Net, Session};
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use std::path::PathBuf;
+use std::time::Duration;
+
+fn frame() -> Vec<u8> {
+    (0..224 * 224)
+        .map(|i| {
+            let (x, y) = ((i % 224) as f32 - 120.0, (i / 224) as f32 - 104.0);
+            if x * x + y * y < 4000.0 { (90.0 + 0.5 * x + 0.3 * y).clamp(0.0, 255.0) as u8 } else { 0 }
+        })
+        .collect()
+}
+
+fn bench(c: &mut Criterion) {
+    let dir = std::env::var_os("BENNUNET_MODELS").map(PathBuf::from).unwrap_or_else(|| PathBuf::from("models"));
+    let bundle = match Bundle::load(&dir) {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("no bundle: {e}");
+            return;
+        }
+    };
+    let mut g = c.benchmark_group("net");
+    g.sample_size(20).measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
+    for role in [Role::Shift, Role::Sector, Role::SectorTdCnn, Role::Position, Role::Roll] {
+        let Some(n) = bundle.net(role, if matches!(role, Role::Position | Role::Roll) { Some(0) } else { None }) else { continue };
+        let s = n.input_size as usize;
+        let files = [("int8", Some(n.file.clone())), ("float", n.float_file.clone())];
+        for (label, file) in files {
+            let Some(f) = file.map(|f| dir.join(f)).filter(|p| p.exists()) else { continue };
+            let mut sess = Session::new(Net::load(&f, &[vec![1, 1, s, s]]).expect("net loads")).expect("session");
+            if let Ok(x) = sess.input_mut(0) {
+                x.iter_mut().enumerate().for_each(|(k, v)| *v = (k % 251) as f32 / 251.0);
+            }
+            g.bench_function(format!("{role:?}/{label}/{s}px"), |b| b.iter(|| sess.run().expect("run")));
+        }
+    }
+    g.finish();
+    let mut g = c.benchmark_group("estimator");
+    g.sample_size(10).measurement_time(Duration::from_secs(5)).warm_up_time(Duration::from_secs(1));
+    g.throughput(Throughput::Elements(1));
+    let px = frame();
+    for precision in [Precision::Int8, Precision::Float] {
+        let cfg = EstimatorConfig { precision, ..EstimatorConfig::default() };
+        let mut est = match Estimator::new(&bundle, &cfg) {
+            Ok(e) => e,
+            Err(e) => {
+                eprintln!("estimator {precision:?} skipped: {e}");
+                continue;
+            }
+        };
+        // Pin the frame to one sector's regressors (no border case) so runs compare.
+        let mut cfg1 = cfg.clone();
+        cfg1.border_margin = 0.0;
+        let mut one = Estimator::new(&bundle, &cfg1).expect("same bundle");
+        g.bench_function(format!("frame/{precision:?}/single-sector"), |b| b.iter(|| one.estimate(&Frame::u8(224, 224, &px))));
+        g.bench_function(format!("frame/{precision:?}/as-configured"), |b| b.iter(|| est.estimate(&Frame::u8(224, 224, &px))));
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

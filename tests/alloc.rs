@@ -1,0 +1,118 @@
+//! The per-frame path after warm-up: a counting global allocator shows that the
+//! estimator's own code (frame checks, resampling, statistics, de-shift, net inputs,
+//! dispatch, pose) allocates nothing, that every allocation of a frame is one tract makes
+//! inside a network run (the frame's count equals the sum of its nets' counts, each
+//! measured alone), and that every frame gives back all it took (no growth).
+
+use bennunet::bundle::{Bundle, Role};
+use bennunet::estimator::frame::Frame;
+use bennunet::estimator::{Estimator, EstimatorConfig, Status};
+use bennunet::nn::{Net, Session};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::path::Path;
+
+struct Counting;
+
+thread_local! {
+    static ON: Cell<bool> = const { Cell::new(false) };
+    static ALLOCS: Cell<u64> = const { Cell::new(0) };
+    static LIVE: Cell<i64> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        let _ = ON.try_with(|on| {
+            if on.get() {
+                ALLOCS.with(|a| a.set(a.get() + 1));
+                LIVE.with(|b| b.set(b.get() + l.size() as i64));
+            }
+        });
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        let _ = ON.try_with(|on| {
+            if on.get() {
+                LIVE.with(|b| b.set(b.get() - l.size() as i64));
+            }
+        });
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, new: usize) -> *mut u8 {
+        let _ = ON.try_with(|on| {
+            if on.get() {
+                ALLOCS.with(|a| a.set(a.get() + 1));
+                LIVE.with(|b| b.set(b.get() + new as i64 - l.size() as i64));
+            }
+        });
+        unsafe { System.realloc(p, l, new) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// (allocations, net bytes) of `f` on this thread.
+fn count<R>(f: impl FnOnce() -> R) -> (u64, i64, R) {
+    ALLOCS.with(|a| a.set(0));
+    LIVE.with(|b| b.set(0));
+    ON.with(|on| on.set(true));
+    let r = f();
+    ON.with(|on| on.set(false));
+    (ALLOCS.with(|a| a.get()), LIVE.with(|b| b.get()), r)
+}
+
+/// A frame with a bright disc (a target for the nets) at `offset`.
+fn disc(offset: f32) -> Vec<u8> {
+    (0..224 * 224)
+        .map(|i| {
+            let (x, y) = ((i % 224) as f32 - 112.0 - offset, (i / 224) as f32 - 100.0);
+            if x * x + y * y < 3000.0 { (120.0 + 0.4 * x) as u8 } else { 0 }
+        })
+        .collect()
+}
+
+#[test]
+fn per_frame_path_allocates_only_inside_tract_and_frees_it_all() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    let bundle = Bundle::load(&dir).unwrap();
+    let mut est = Estimator::new(&bundle, &EstimatorConfig::default()).unwrap();
+    let frames: Vec<Vec<u8>> = (0..4).map(|k| disc(6.0 * k as f32)).collect();
+    for f in &frames {
+        est.estimate(&Frame::u8(224, 224, f));
+    }
+    // Frames answered before any net runs: nothing at all.
+    let black = vec![0u8; 224 * 224];
+    let white = vec![255u8; 224 * 224];
+    for (what, f) in [("black", &black), ("saturated", &white), ("short", &black[..100].to_vec())] {
+        let n = if what == "short" { 224 * 224 } else { f.len() };
+        let (allocs, live, e) = count(|| est.estimate(&Frame::u8(224, 224.min(n as u32 / 224), f)));
+        assert!(!e.status.has_pose());
+        assert_eq!((allocs, live), (0, 0), "{what} frame allocated");
+    }
+    // Full frames: what each net's run costs alone, in its own session.
+    let mut sessions = std::collections::HashMap::new();
+    let mut per_run = |role: Role, sector: Option<u32>| -> u64 {
+        let n = bundle.net(role, sector).unwrap();
+        let s = sessions.entry(n.name.clone()).or_insert_with(|| {
+            let k = n.input_size as usize;
+            Session::new(Net::load(&dir.join(&n.file), &[vec![1, 1, k, k]]).unwrap()).unwrap()
+        });
+        s.run().unwrap();
+        let (a, live, r) = count(|| s.run());
+        r.unwrap();
+        assert_eq!(live, 0, "{} kept memory after a run", n.name);
+        a
+    };
+    for f in &frames {
+        let (allocs, live, e) = count(|| est.estimate(&Frame::u8(224, 224, f)));
+        assert!(e.status == Status::Ok || e.status == Status::LowConfidence, "{e:?}");
+        assert_eq!(live, 0, "a frame kept {live} bytes");
+        let mut want = per_run(Role::Shift, None) + per_run(Role::Sector, None);
+        for s in [Some(e.sector), e.second_sector].into_iter().flatten() {
+            want += per_run(Role::Position, Some(s as u32)) + per_run(Role::Roll, Some(s as u32));
+        }
+        assert_eq!(allocs, want, "the estimator's own code allocated {} times", allocs as i64 - want as i64);
+        eprintln!("frame: {allocs} allocations, all inside tract's plan runs, 0 bytes kept");
+    }
+}
