@@ -5,10 +5,10 @@
 
 use crate::attitude::pointing_of;
 use crate::camera::Camera;
-use crate::dataset::labels::{self, LabelRow, Split};
 use crate::dataset::DatasetError;
+use crate::dataset::labels::{self, LabelRow, Split};
 use crate::estimator::frame::Frame;
-use crate::estimator::{Estimate, Estimator, Status, StageLatency};
+use crate::estimator::{Estimate, Estimator, StageLatency, Status};
 use crate::geometry::{LatLon, SectorId};
 use crate::imaging::{GrayImage, ImagingError};
 use crate::validate::{RealFrame, ValidateError};
@@ -217,7 +217,10 @@ pub fn real_cases(data_dir: &Path) -> (Vec<RealCase>, Vec<(String, String)>) {
         Err(e) => skipped.push(("MapCam SUMFILE frame".into(), e.to_string())),
     }
     let isis = [
-        ("20190425T211232S312_map_iofL2pan-crop.cub", "a 100 x 100 crop of the frame's corner (samples 500-599, lines 1-100): no whole target to estimate from"),
+        (
+            "20190425T211232S312_map_iofL2pan-crop.cub",
+            "a 100 x 100 crop of the frame's corner (samples 500-599, lines 1-100): no whole target to estimate from",
+        ),
         ("20190425T211232S312_map_iofL2pan.png", "a 496 x 522 RGBA screenshot of the frame (not radiometric, framing unknown)"),
         ("20200303T213031S138_ncm_L0-reduced.cub", "NavCam at 0.47 km: another camera and range than the MapCam bundle (6-20 km)"),
         ("20201020T214241S004_nft_L0-reduced.cub", "NFTCam at 0.47 km: another camera and range than the MapCam bundle (6-20 km)"),

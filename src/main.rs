@@ -43,6 +43,47 @@ enum Cmd {
     NnCheck(NnCheckArgs),
     /// Run the estimator over a labelled data set (and the real frames): errors, status counts, latency per stage, int8 vs float.
     Eval(EvalArgs),
+    /// Hardware-in-the-loop replay: publish image files as camera frames to a running navd and report its poses.
+    Replay(ReplayArgs),
+    /// Print a navd telemetry log (postcard records), or convert it to CSV.
+    Telemetry(TelemetryArgs),
+}
+
+#[derive(Args)]
+struct ReplayArgs {
+    /// A labelled data set (its split is replayed, errors reported) or a directory of PNGs.
+    #[arg(long)]
+    frames: PathBuf,
+    /// Split of a labelled set.
+    #[arg(long, default_value = "test")]
+    split: String,
+    #[arg(long)]
+    limit: Option<usize>,
+    /// Frames per second; without it, lockstep (each frame waits for its pose).
+    #[arg(long)]
+    rate: Option<f64>,
+    /// Longest wait for a pose, ms.
+    #[arg(long, default_value_t = 5000)]
+    timeout_ms: u64,
+    /// First frame sequence number.
+    #[arg(long, default_value_t = 0)]
+    start_seq: u64,
+    /// The navd config whose [services] to use.
+    #[arg(long, default_value = "config/navd.toml")]
+    navd_config: PathBuf,
+    /// The bundle navd runs (for its source size, to compare shifts).
+    #[arg(long, default_value = "models")]
+    models: PathBuf,
+    #[arg(long, default_value = "out/replay")]
+    out: PathBuf,
+}
+
+#[derive(Args)]
+struct TelemetryArgs {
+    file: PathBuf,
+    /// Write the pose records as CSV here.
+    #[arg(long)]
+    csv: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -330,6 +371,8 @@ fn main() -> Result<()> {
         Cmd::Dataset(a) => dataset(&cfg, cli.data_dir.as_deref(), a),
         Cmd::NnCheck(a) => nn_check(a),
         Cmd::Eval(a) => eval(&cfg, cli.data_dir.as_deref(), a),
+        Cmd::Replay(a) => replay(a),
+        Cmd::Telemetry(a) => telemetry(a),
     }
 }
 
@@ -783,7 +826,9 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         let mut sums = Vec::new();
         for (name, est) in estimators.iter_mut() {
             let bar = indicatif::ProgressBar::new(0);
-            bar.set_style(indicatif::ProgressStyle::with_template(&format!("{name:>5} {{bar:40}} {{pos}}/{{len}} frames, {{per_sec}}, eta {{eta}}"))?);
+            bar.set_style(indicatif::ProgressStyle::with_template(&format!(
+                "{name:>5} {{bar:40}} {{pos}}/{{len}} frames, {{per_sec}}, eta {{eta}}"
+            ))?);
             let rows = ev::evaluate_set(est, set, split, a.limit, |k, n| {
                 bar.set_length(n as u64);
                 bar.set_position(k as u64);
@@ -837,5 +882,85 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     ev::write(&csv_path, &csv)?;
     ev::write(&a.out.join("summary.json"), &serde_json::to_string_pretty(&report)?)?;
     println!("\nwrote {} and summary.json; plots: training/py -m bennunet_train plot-eval {}", csv_path.display(), csv_path.display());
+    Ok(())
+}
+
+fn replay(a: ReplayArgs) -> Result<()> {
+    use bennunet::dataset::labels::Split;
+    use bennunet::flight::navd::NavdConfig;
+    use bennunet::replay as rp;
+    let split = match a.split.as_str() {
+        "test" => Split::Test,
+        "val" => Split::Val,
+        "train" => Split::Train,
+        s => bail!("--split must be test, val or train, got '{s}'"),
+    };
+    if let Some(r) = a.rate
+        && !(r > 0.0 && r.is_finite())
+    {
+        bail!("--rate must be a positive number of frames per second, got {r}");
+    }
+    let ncfg = if a.navd_config.exists() { NavdConfig::load(&a.navd_config)? } else { NavdConfig::default() };
+    let source_size = bennunet::bundle::Bundle::load(&a.models).ok().and_then(|b| b.nets.first().map(|n| n.source_size)).unwrap_or(224);
+    let frames = rp::load_frames(&a.frames, split, a.limit)?;
+    eprintln!("{} frames from {}", frames.len(), a.frames.display());
+    let (_node, cam, sink) = rp::ports(&format!("replay-{}", std::process::id()), &ncfg.services)?;
+    let timeout = std::time::Duration::from_millis(a.timeout_ms);
+    rp::wait_for_navd(&sink, &ncfg.services, timeout.max(std::time::Duration::from_secs(2)))?;
+    let opt = rp::ReplayOptions { rate_hz: a.rate, timeout, start_sequence: a.start_seq, camera_id: 1, exposure_us: 1000 };
+    let bar = indicatif::ProgressBar::new(frames.len() as u64);
+    bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames, {per_sec}, eta {eta}")?);
+    let run = rp::run(&cam, &sink, &frames, &opt, |k| bar.set_position(k as u64))?;
+    bar.finish_and_clear();
+    let s = rp::summarise(&frames, &run, source_size);
+    let mode = a.rate.map_or("lockstep".to_string(), |r| format!("{r} frames/s"));
+    println!("replay of {} ({mode}):\n{}", a.frames.display(), rp::table(&s));
+    rp::write_report(&a.out, &frames, &run, &s, source_size)?;
+    println!(
+        "wrote {}/replay.csv, summary.json, poses.bin; plots: training/py -m bennunet_train plot-replay {}/replay.csv",
+        a.out.display(),
+        a.out.display()
+    );
+    Ok(())
+}
+
+fn telemetry(a: TelemetryArgs) -> Result<()> {
+    use bennunet::flight::telemetry::{self as tm, Record};
+    let log = tm::read(&a.file)?;
+    let poses: Vec<&tm::PoseRecord> = log.records.iter().filter_map(|r| if let Record::Pose(p) = r { Some(p) } else { None }).collect();
+    let health: Vec<&tm::HealthRecord> = log.records.iter().filter_map(|r| if let Record::Health(h) = r { Some(h) } else { None }).collect();
+    println!("{}: {} records ({} poses, {} heartbeats)", a.file.display(), log.records.len(), poses.len(), health.len());
+    if log.trailing_bytes > 0 {
+        match log.corrupt_at {
+            Some(at) => println!("corrupt record at byte {at}: {} bytes after the last good record ignored", log.trailing_bytes),
+            None => println!("truncated: {} bytes of an unfinished record ignored", log.trailing_bytes),
+        }
+    }
+    if let Some(h) = health.last() {
+        println!(
+            "last heartbeat: uptime {:.1} s, received {}, processed {}, dropped {}, deadline misses {}, invalid {}",
+            h.uptime_ms as f64 / 1e3,
+            h.frames_received,
+            h.frames_processed,
+            h.frames_dropped,
+            h.deadline_misses,
+            h.invalid_frames
+        );
+    }
+    let mut st = [0usize; 4];
+    for p in &poses {
+        st[(p.status as usize).min(3)] += 1;
+    }
+    println!("pose status: ok {}, low_confidence {}, target_not_found {}, invalid_frame {}", st[0], st[1], st[2], st[3]);
+    if let Some(path) = a.csv {
+        let mut out = String::from(tm::CSV_HEADER);
+        out.push('\n');
+        for p in &poses {
+            out.push_str(&tm::pose_csv_line(p));
+            out.push('\n');
+        }
+        std::fs::write(&path, out).with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
     Ok(())
 }

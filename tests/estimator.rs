@@ -80,7 +80,9 @@ fn bad_frames_get_a_status_never_a_panic() {
 fn pose_is_composed_by_the_conventions() {
     let mut est = estimator(Classifier::Single);
     let camera = *est.camera();
-    for (k, (lat, lon, roll, shift)) in [(10.0, 30.0, 40.0, [0.0, 0.0]), (-50.0, 200.0, 300.0, [25.0, -18.0]), (70.0, 95.0, 170.0, [-40.0, 12.0])].into_iter().enumerate() {
+    for (k, (lat, lon, roll, shift)) in
+        [(10.0, 30.0, 40.0, [0.0, 0.0]), (-50.0, 200.0, 300.0, [25.0, -18.0]), (70.0, 95.0, 170.0, [-40.0, 12.0])].into_iter().enumerate()
+    {
         let img = render(lat, lon, 9000.0, roll, shift);
         let px = img.to_u8();
         let e = est.estimate(&Frame::u8(224, 224, &px));
@@ -89,7 +91,8 @@ fn pose_is_composed_by_the_conventions() {
         assert!((Quaternion::new(e.q_bc[0], e.q_bc[1], e.q_bc[2], e.q_bc[3]).norm() - 1.0).abs() < 1e-9);
         // The same composition from the estimate's own numbers, independently.
         let r = Vector3::from(e.position_m);
-        let want = attitude::attitude(&r, &Pointing { roll_deg: e.roll_deg, shift_px: [e.shift_px[0] as f64, e.shift_px[1] as f64] }, &camera).unwrap();
+        let want =
+            attitude::attitude(&r, &Pointing { roll_deg: e.roll_deg, shift_px: [e.shift_px[0] as f64, e.shift_px[1] as f64] }, &camera).unwrap();
         let d = (q.to_rotation_matrix().matrix() - want.matrix()).norm();
         assert!(d < 1e-6, "frame {k}: |R - R'| = {d} between the pose and its recomposition");
         // The boresight points atan(|shift| / f) away from the body centre.
@@ -107,7 +110,9 @@ fn pose_is_composed_by_the_conventions() {
 
 #[test]
 fn same_frames_give_bit_identical_poses() {
-    let frames: Vec<Vec<u8>> = (0..4).map(|k| render(-20.0 + 15.0 * k as f64, 40.0 * k as f64, 8000.0 + 1500.0 * k as f64, 30.0 * k as f64, [6.0 * k as f64, -4.0]).to_u8()).collect();
+    let frames: Vec<Vec<u8>> = (0..4)
+        .map(|k| render(-20.0 + 15.0 * k as f64, 40.0 * k as f64, 8000.0 + 1500.0 * k as f64, 30.0 * k as f64, [6.0 * k as f64, -4.0]).to_u8())
+        .collect();
     for classifier in [Classifier::Single, Classifier::Sequence] {
         let run = |est: &mut Estimator| -> Vec<[u64; 11]> { frames.iter().map(|f| est.estimate(&Frame::u8(224, 224, f)).pose_bits()).collect() };
         let (mut a, mut b) = (estimator(classifier), estimator(classifier));

@@ -6,7 +6,12 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy)]
 pub enum Pixels<'a> {
     U8(&'a [u8]),
-    U16(&'a [u16]),
+    /// 16-bit storage with `max` as full scale (65535 for 16-bit, 255 for 8-bit data
+    /// carried in 16-bit words, 4095 for 12-bit).
+    U16 {
+        data: &'a [u16],
+        max: u16,
+    },
 }
 
 /// A borrowed grey frame.
@@ -41,13 +46,19 @@ impl<'a> Frame<'a> {
     }
 
     pub fn u16(width: u32, height: u32, pixels: &'a [u16]) -> Frame<'a> {
-        Frame { width, height, pixels: Pixels::U16(pixels) }
+        Frame { width, height, pixels: Pixels::U16 { data: pixels, max: u16::MAX } }
+    }
+
+    /// `bits`-bit pixels (1..=16) in 16-bit words.
+    pub fn u16_bits(width: u32, height: u32, pixels: &'a [u16], bits: u32) -> Frame<'a> {
+        let max = ((1u32 << bits.clamp(1, 16)) - 1) as u16;
+        Frame { width, height, pixels: Pixels::U16 { data: pixels, max } }
     }
 
     fn len(&self) -> usize {
         match self.pixels {
             Pixels::U8(p) => p.len(),
-            Pixels::U16(p) => p.len(),
+            Pixels::U16 { data, .. } => data.len(),
         }
     }
 
@@ -74,7 +85,7 @@ impl<'a> Frame<'a> {
         let i = (y * self.width + x) as usize;
         match self.pixels {
             Pixels::U8(p) => p.get(i).map_or(0.0, |&v| v as f32 / 255.0),
-            Pixels::U16(p) => p.get(i).map_or(0.0, |&v| v as f32 / 65535.0),
+            Pixels::U16 { data, max } => data.get(i).map_or(0.0, |&v| v.min(max) as f32 / max as f32),
         }
     }
 }

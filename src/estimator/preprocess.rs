@@ -90,9 +90,7 @@ pub fn stats(src: &[f32]) -> Stats {
 /// Translates the source so that a target seen at (centre + shift) moves to the centre:
 /// out(x, y) = src(x + dx, y + dy), bilinear, black outside.
 pub fn deshift_into(src: &[f32], s: usize, shift_px: [f32; 2], out: &mut [f32]) {
-    let get = |x: i64, y: i64| -> f32 {
-        if x < 0 || y < 0 || x >= s as i64 || y >= s as i64 { 0.0 } else { src[y as usize * s + x as usize] }
-    };
+    let get = |x: i64, y: i64| -> f32 { if x < 0 || y < 0 || x >= s as i64 || y >= s as i64 { 0.0 } else { src[y as usize * s + x as usize] } };
     let (ix, iy) = (shift_px[0].floor(), shift_px[1].floor());
     let (tx, ty) = (shift_px[0] - ix, shift_px[1] - iy);
     let (ix, iy) = (ix as i64, iy as i64);

@@ -1,0 +1,230 @@
+//! navd's telemetry log: every pose and heartbeat as a postcard record. Each record is
+//! framed as [u16 length LE][postcard bytes][CRC-32 LE of those bytes], so a file cut
+//! short (power loss, a killed process) still reads up to its last whole record.
+
+use super::messages::{HealthMessage, PoseMessage};
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// Largest encoded record.
+pub const MAX_RECORD: usize = 512;
+
+#[derive(Debug, Error)]
+pub enum TelemetryError {
+    #[error("cannot open telemetry {path}: {source}")]
+    Open { path: PathBuf, source: std::io::Error },
+    #[error("cannot write telemetry {path}: {source}")]
+    Write { path: PathBuf, source: std::io::Error },
+    #[error("telemetry record does not encode: {0}")]
+    Encode(String),
+}
+
+/// One record.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum Record {
+    Pose(PoseRecord),
+    Health(HealthRecord),
+}
+
+/// A pose message as logged (the same fields, serde-friendly).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PoseRecord {
+    pub frame_sequence: u64,
+    pub capture_time_ns: u64,
+    pub position_m: [f64; 3],
+    pub q_bc: [f64; 4],
+    pub roll_deg: f64,
+    pub shift_px: [f32; 2],
+    pub confidence: f32,
+    pub status: u8,
+    pub sector: u8,
+    pub second_sector: u8,
+    pub fault: u8,
+    pub flags: u32,
+    pub dropped: u32,
+    pub stage_us: [u32; 5],
+    pub total_us: u32,
+}
+
+impl From<&PoseMessage> for PoseRecord {
+    fn from(p: &PoseMessage) -> Self {
+        PoseRecord {
+            frame_sequence: p.frame_sequence,
+            capture_time_ns: p.capture_time_ns,
+            position_m: p.position_m,
+            q_bc: p.q_bc,
+            roll_deg: p.roll_deg,
+            shift_px: p.shift_px,
+            confidence: p.confidence,
+            status: p.status,
+            sector: p.sector,
+            second_sector: p.second_sector,
+            fault: p.fault,
+            flags: p.flags,
+            dropped: p.dropped,
+            stage_us: p.stage_us,
+            total_us: p.total_us,
+        }
+    }
+}
+
+impl From<&PoseRecord> for PoseMessage {
+    fn from(p: &PoseRecord) -> Self {
+        PoseMessage {
+            frame_sequence: p.frame_sequence,
+            capture_time_ns: p.capture_time_ns,
+            position_m: p.position_m,
+            q_bc: p.q_bc,
+            roll_deg: p.roll_deg,
+            shift_px: p.shift_px,
+            confidence: p.confidence,
+            status: p.status,
+            sector: p.sector,
+            second_sector: p.second_sector,
+            fault: p.fault,
+            flags: p.flags,
+            dropped: p.dropped,
+            stage_us: p.stage_us,
+            total_us: p.total_us,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct HealthRecord {
+    pub sequence: u64,
+    pub uptime_ms: u64,
+    pub frames_received: u64,
+    pub frames_processed: u64,
+    pub frames_dropped: u64,
+    pub deadline_misses: u64,
+    pub invalid_frames: u64,
+    pub last_frame_sequence: u64,
+    pub last_total_us: u32,
+    pub state: u32,
+}
+
+impl From<&HealthMessage> for HealthRecord {
+    fn from(h: &HealthMessage) -> Self {
+        HealthRecord {
+            sequence: h.sequence,
+            uptime_ms: h.uptime_ms,
+            frames_received: h.frames_received,
+            frames_processed: h.frames_processed,
+            frames_dropped: h.frames_dropped,
+            deadline_misses: h.deadline_misses,
+            invalid_frames: h.invalid_frames,
+            last_frame_sequence: h.last_frame_sequence,
+            last_total_us: h.last_total_us,
+            state: h.state,
+        }
+    }
+}
+
+/// Appends framed records through a fixed buffer (no allocation per record).
+pub struct Writer {
+    path: PathBuf,
+    out: std::io::BufWriter<std::fs::File>,
+    scratch: [u8; MAX_RECORD],
+}
+
+impl Writer {
+    pub fn create(path: &Path) -> Result<Writer, TelemetryError> {
+        if let Some(d) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(d).map_err(|source| TelemetryError::Open { path: path.to_path_buf(), source })?;
+        }
+        let f = std::fs::File::create(path).map_err(|source| TelemetryError::Open { path: path.to_path_buf(), source })?;
+        Ok(Writer { path: path.to_path_buf(), out: std::io::BufWriter::with_capacity(64 * 1024, f), scratch: [0; MAX_RECORD] })
+    }
+
+    pub fn append(&mut self, r: &Record) -> Result<(), TelemetryError> {
+        let n = postcard::to_slice(r, &mut self.scratch).map_err(|e| TelemetryError::Encode(e.to_string()))?.len();
+        let crc = crc32fast::hash(&self.scratch[..n]);
+        let w = |e| TelemetryError::Write { path: self.path.clone(), source: e };
+        self.out.write_all(&(n as u16).to_le_bytes()).map_err(w)?;
+        self.out.write_all(&self.scratch[..n]).map_err(|e| TelemetryError::Write { path: self.path.clone(), source: e })?;
+        self.out.write_all(&crc.to_le_bytes()).map_err(|e| TelemetryError::Write { path: self.path.clone(), source: e })
+    }
+
+    pub fn flush(&mut self) -> Result<(), TelemetryError> {
+        self.out.flush().map_err(|source| TelemetryError::Write { path: self.path.clone(), source })
+    }
+}
+
+/// What reading a telemetry file found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Log {
+    pub records: Vec<Record>,
+    /// Bytes after the last whole record (a cut-off write), 0 for a clean file.
+    pub trailing_bytes: usize,
+    /// A record whose CRC or encoding failed (reading stops there).
+    pub corrupt_at: Option<usize>,
+}
+
+/// Reads every whole record of a telemetry file.
+pub fn read(path: &Path) -> Result<Log, TelemetryError> {
+    let bytes = std::fs::read(path).map_err(|source| TelemetryError::Open { path: path.to_path_buf(), source })?;
+    Ok(parse(&bytes))
+}
+
+pub fn parse(bytes: &[u8]) -> Log {
+    let mut records = Vec::new();
+    let mut at = 0usize;
+    loop {
+        if at == bytes.len() {
+            return Log { records, trailing_bytes: 0, corrupt_at: None };
+        }
+        if at + 2 > bytes.len() {
+            break;
+        }
+        let n = u16::from_le_bytes([bytes[at], bytes[at + 1]]) as usize;
+        if at + 2 + n + 4 > bytes.len() {
+            break;
+        }
+        let body = &bytes[at + 2..at + 2 + n];
+        let crc = u32::from_le_bytes([bytes[at + 2 + n], bytes[at + 3 + n], bytes[at + 4 + n], bytes[at + 5 + n]]);
+        match postcard::from_bytes::<Record>(body) {
+            Ok(r) if crc32fast::hash(body) == crc => records.push(r),
+            _ => return Log { records, trailing_bytes: bytes.len() - at, corrupt_at: Some(at) },
+        }
+        at += 2 + n + 4;
+    }
+    Log { records, trailing_bytes: bytes.len() - at, corrupt_at: None }
+}
+
+pub const CSV_HEADER: &str = "kind,frame_sequence,capture_time_ns,status,fault,flags,dropped,sector,second_sector,confidence,x_m,y_m,z_m,qw,qx,qy,qz,roll_deg,dx_px,dy_px,\
+preprocess_us,shift_us,sector_us,regress_us,pose_us,total_us";
+
+/// One CSV line per pose record (heartbeats are summarised, not listed).
+pub fn pose_csv_line(p: &PoseRecord) -> String {
+    format!(
+        "pose,{},{},{},{},{},{},{},{},{:.5},{:.3},{:.3},{:.3},{:.9},{:.9},{:.9},{:.9},{:.4},{:.3},{:.3},{},{},{},{},{},{}",
+        p.frame_sequence,
+        p.capture_time_ns,
+        p.status,
+        p.fault,
+        p.flags,
+        p.dropped,
+        p.sector,
+        p.second_sector,
+        p.confidence,
+        p.position_m[0],
+        p.position_m[1],
+        p.position_m[2],
+        p.q_bc[0],
+        p.q_bc[1],
+        p.q_bc[2],
+        p.q_bc[3],
+        p.roll_deg,
+        p.shift_px[0],
+        p.shift_px[1],
+        p.stage_us[0],
+        p.stage_us[1],
+        p.stage_us[2],
+        p.stage_us[3],
+        p.stage_us[4],
+        p.total_us
+    )
+}

@@ -1,0 +1,228 @@
+//! navd and the replay bench as separate processes over iceoryx2: every frame answered
+//! with its sequence number and poses bit-identical to the in-process estimator; a
+//! camera publisher killed and restarted mid-run; malformed frames answered with an
+//! invalid-frame status; clean stop on SIGTERM with readable telemetry.
+
+mod common;
+
+use bennunet::attitude::{self, Pointing};
+use bennunet::camera::Camera;
+use bennunet::config::{PROCEDURAL, ProjectConfig};
+use bennunet::dataset::labels::Split;
+use bennunet::estimator::{Estimator, Status};
+use bennunet::flight::messages::{FrameHeader, PoseMessage, fault, pixels_crc32};
+use bennunet::flight::navd::{NavdConfig, Processor};
+use bennunet::flight::services::{self, CameraPort, PoseSink};
+use bennunet::flight::telemetry::{self, Record};
+use bennunet::geometry::LatLon;
+use bennunet::render::{RenderSettings, Renderer, View};
+use bennunet::replay;
+use bennunet::scene::SceneAssets;
+use bennunet::shape::LengthUnit;
+use nalgebra::Vector3;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// A navd config with services of this test only, in `dir`.
+fn config(dir: &Path, tag: &str) -> (PathBuf, NavdConfig) {
+    let mut c = NavdConfig::default();
+    let p = format!("bennunet-test/{tag}-{}", std::process::id());
+    c.models = root().join("models").display().to_string();
+    c.telemetry = dir.join("telemetry.bin").display().to_string();
+    c.node_name = format!("navd-{tag}");
+    c.heartbeat_ms = 100;
+    c.services.frames = format!("{p}/frames");
+    c.services.frame_ready = format!("{p}/frame-ready");
+    c.services.poses = format!("{p}/poses");
+    c.services.pose_ready = format!("{p}/pose-ready");
+    c.services.health = format!("{p}/health");
+    let path = dir.join("navd.toml");
+    std::fs::write(&path, toml::to_string(&c).unwrap()).unwrap();
+    (path, c)
+}
+
+struct Daemon(Child);
+
+impl Daemon {
+    fn start(cfg: &Path) -> Daemon {
+        let child = Command::new(env!("CARGO_BIN_EXE_navd"))
+            .args(["--config", cfg.to_str().unwrap(), "--log-level", "warn"])
+            .stdout(Stdio::null())
+            .spawn()
+            .expect("navd starts");
+        Daemon(child)
+    }
+
+    fn stop(mut self) -> std::process::ExitStatus {
+        let pid = self.0.id().to_string();
+        Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+        let t = Instant::now();
+        loop {
+            if let Some(s) = self.0.try_wait().unwrap() {
+                return s;
+            }
+            assert!(t.elapsed() < Duration::from_secs(10), "navd did not stop on SIGTERM");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// PNG frames of the procedural asteroid.
+fn frames(dir: &Path, n: usize) -> PathBuf {
+    let out = dir.join("frames");
+    std::fs::create_dir_all(&out).unwrap();
+    let assets = SceneAssets::load(&ProjectConfig::default(), None, PROCEDURAL, LengthUnit::Auto, true).unwrap();
+    let camera = Camera::new(3.97, 224, 224).unwrap();
+    let mut r = Renderer::new();
+    for k in 0..n {
+        let pos = LatLon { lat_deg: -30.0 + 9.0 * k as f64, lon_deg: 25.0 * k as f64 }.at_range(8000.0 + 700.0 * k as f64);
+        let att = attitude::attitude(&pos, &Pointing { roll_deg: 20.0 * k as f64, shift_px: [3.0 * k as f64, -2.0] }, &camera).unwrap();
+        let view = View { camera, position_b: pos, attitude_bc: att, sun_b: pos + Vector3::new(0.0, 2000.0, 3000.0), brightness: 1.0 };
+        r.render(&assets.scene(), &view, &RenderSettings::default()).unwrap().image.save_png(&out.join(format!("f{k:03}.png")), 8).unwrap();
+    }
+    out
+}
+
+fn wait_ready(sink: &PoseSink) {
+    let t = Instant::now();
+    while sink.latest_health().is_none() {
+        assert!(t.elapsed() < Duration::from_secs(60), "navd gave no heartbeat");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn replay_cmd(cfg: &Path, frames: &Path, out: &Path) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_bennunet"));
+    c.args(["replay", "--frames", frames.to_str().unwrap(), "--navd-config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    c.args(["--models", root().join("models").to_str().unwrap()]);
+    c
+}
+
+fn poses_of(path: &Path) -> Vec<PoseMessage> {
+    telemetry::read(path).unwrap().records.iter().filter_map(|r| if let Record::Pose(p) = r { Some(PoseMessage::from(p)) } else { None }).collect()
+}
+
+#[test]
+fn replay_through_navd_matches_the_estimator_in_process_bit_for_bit() {
+    let dir = common::temp_dir("navd-e2e");
+    let (cfg_path, cfg) = config(&dir, "e2e");
+    let fdir = frames(&dir, 6);
+    let navd = Daemon::start(&cfg_path);
+    let out = dir.join("replay");
+    let st = replay_cmd(&cfg_path, &fdir, &out).args(["--timeout-ms", "20000"]).status().unwrap();
+    assert!(st.success(), "replay failed");
+    let got = poses_of(&out.join("poses.bin"));
+    assert_eq!(got.iter().map(|p| p.frame_sequence).collect::<Vec<_>>(), (0..6).collect::<Vec<u64>>(), "every frame answered, in order");
+    // The same frames through the same code in this process.
+    let est = Estimator::load(&root().join("models"), &cfg.estimator).unwrap();
+    let mut proc = Processor::new(est, cfg.deadline_ms);
+    for (f, p) in replay::load_frames(&fdir, Split::Test, None).unwrap().iter().zip(&got) {
+        let h = FrameHeader {
+            sequence: p.frame_sequence,
+            capture_time_ns: p.capture_time_ns,
+            camera_id: 1,
+            width: f.width,
+            height: f.width,
+            bit_depth: f.bit_depth,
+            exposure_us: 1000,
+            crc32: pixels_crc32(&f.pixels),
+        };
+        let want = proc.process(&h, &f.pixels, 0, Instant::now());
+        assert!(p.status <= Status::LowConfidence as u8, "{p:?}");
+        assert_eq!(p.pose_bits(), want.pose_bits(), "frame {}", p.frame_sequence);
+    }
+    let status = navd.stop();
+    assert!(status.success(), "navd exit {status:?}");
+    let log = telemetry::read(&dir.join("telemetry.bin")).unwrap();
+    assert_eq!(log.trailing_bytes, 0);
+    let logged = log.records.iter().filter(|r| matches!(r, Record::Pose(_))).count();
+    assert_eq!(logged, 6);
+    let last = log.records.iter().rev().find_map(|r| if let Record::Health(h) = r { Some(*h) } else { None }).unwrap();
+    assert_eq!((last.state, last.frames_processed), (2, 6), "final heartbeat after a clean stop");
+    // A truncated telemetry file still reads up to its last whole record.
+    let bytes = std::fs::read(dir.join("telemetry.bin")).unwrap();
+    let cut = telemetry::parse(&bytes[..bytes.len() - 3]);
+    assert_eq!(cut.records.len(), log.records.len() - 1);
+    assert!(cut.trailing_bytes > 0 && cut.corrupt_at.is_none());
+}
+
+#[test]
+fn a_camera_that_dies_and_comes_back_is_picked_up() {
+    let dir = common::temp_dir("navd-restart");
+    let (cfg_path, _) = config(&dir, "restart");
+    let fdir = frames(&dir, 4);
+    let navd = Daemon::start(&cfg_path);
+    let node = services::node("restart-watch").unwrap();
+    let (_, c) = config(&dir, "restart");
+    let sink = PoseSink::open(&node, &c.services).unwrap();
+    wait_ready(&sink);
+    // A publisher killed mid-run (SIGKILL: no clean-up of its ports).
+    let mut first = replay_cmd(&cfg_path, &fdir, &dir.join("r1")).args(["--rate", "2"]).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    first.kill().unwrap();
+    first.wait().unwrap();
+    // Its successor starts again at sequence 0 and gets every frame answered.
+    let out = dir.join("r2");
+    let st = replay_cmd(&cfg_path, &fdir, &out).args(["--timeout-ms", "20000"]).status().unwrap();
+    assert!(st.success());
+    let got = poses_of(&out.join("poses.bin"));
+    assert_eq!(got.iter().map(|p| p.frame_sequence).collect::<Vec<_>>(), vec![0, 1, 2, 3]);
+    assert!(navd.stop().success());
+}
+
+#[test]
+fn malformed_frames_get_an_invalid_frame_status() {
+    let dir = common::temp_dir("navd-bad");
+    let (cfg_path, cfg) = config(&dir, "bad");
+    let navd = Daemon::start(&cfg_path);
+    let node = services::node("bad-camera").unwrap();
+    let cam = CameraPort::open(&node, &cfg.services).unwrap();
+    let sink = PoseSink::open(&node, &cfg.services).unwrap();
+    wait_ready(&sink);
+    let good: Vec<u16> =
+        (0..224 * 224).map(|i| if (i % 224 as usize) > 80 && (i / 224) > 80 && (i % 224) < 150 && (i / 224) < 150 { 180 } else { 0 }).collect();
+    let h =
+        |seq: u64| FrameHeader { sequence: seq, capture_time_ns: 1, camera_id: 7, width: 224, height: 224, bit_depth: 8, exposure_us: 500, crc32: 0 };
+    let mut hot = good.clone();
+    hot[5] = 300;
+    let black = vec![0u16; 224 * 224];
+    let cases: Vec<(FrameHeader, Vec<u16>, bool, u8, u8)> = vec![
+        // header, pixels, compute CRC, expected status, expected fault
+        (h(0), good.clone(), false, Status::InvalidFrame as u8, fault::CRC),
+        (FrameHeader { exposure_us: 0, ..h(1) }, good.clone(), true, Status::InvalidFrame as u8, fault::EXPOSURE),
+        (FrameHeader { width: 300, ..h(2) }, good.clone(), true, Status::InvalidFrame as u8, fault::SIZE),
+        (h(3), hot, true, Status::InvalidFrame as u8, fault::PIXEL_RANGE),
+        (FrameHeader { bit_depth: 4, ..h(4) }, good.clone(), true, Status::InvalidFrame as u8, fault::BIT_DEPTH),
+        (h(5), black, true, Status::TargetNotFound as u8, fault::NONE),
+        (h(6), vec![0u16; 100], true, Status::InvalidFrame as u8, fault::SIZE),
+    ];
+    for (hd, px, crc, status, fault) in cases {
+        if crc {
+            cam.send(hd, &px).unwrap()
+        } else {
+            cam.send_raw(FrameHeader { crc32: 0xdead_beef, ..hd }, &px).unwrap()
+        }
+        let t = Instant::now();
+        let p = loop {
+            if let Some(p) = sink.next(Duration::from_millis(200)).unwrap() {
+                break p;
+            }
+            assert!(t.elapsed() < Duration::from_secs(20), "frame {} not answered", hd.sequence);
+        };
+        assert_eq!((p.frame_sequence, p.status, p.fault), (hd.sequence, status, fault), "{p:?}");
+        assert!(p.position_m.iter().chain(&p.q_bc).all(|v| v.is_finite()));
+    }
+    assert!(navd.stop().success());
+}
