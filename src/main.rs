@@ -68,6 +68,9 @@ struct ReplayArgs {
     /// First frame sequence number.
     #[arg(long, default_value_t = 0)]
     start_seq: u64,
+    /// Send the frames this many times over (a long run from a small sample).
+    #[arg(long, default_value_t = 1)]
+    repeat: usize,
     /// The navd config whose [services] to use.
     #[arg(long, default_value = "config/navd.toml")]
     navd_config: PathBuf,
@@ -902,8 +905,12 @@ fn replay(a: ReplayArgs) -> Result<()> {
     }
     let ncfg = if a.navd_config.exists() { NavdConfig::load(&a.navd_config)? } else { NavdConfig::default() };
     let source_size = bennunet::bundle::Bundle::load(&a.models).ok().and_then(|b| b.nets.first().map(|n| n.source_size)).unwrap_or(224);
-    let frames = rp::load_frames(&a.frames, split, a.limit)?;
-    eprintln!("{} frames from {}", frames.len(), a.frames.display());
+    let one = rp::load_frames(&a.frames, split, a.limit)?;
+    if a.repeat == 0 {
+        bail!("--repeat must be at least 1");
+    }
+    let frames: Vec<rp::ReplayFrame> = (0..a.repeat).flat_map(|_| one.iter().cloned()).collect();
+    eprintln!("{} frames from {} ({} x {})", frames.len(), a.frames.display(), one.len(), a.repeat);
     let (_node, cam, sink) = rp::ports(&format!("replay-{}", std::process::id()), &ncfg.services)?;
     let timeout = std::time::Duration::from_millis(a.timeout_ms);
     rp::wait_for_navd(&sink, &ncfg.services, timeout.max(std::time::Duration::from_secs(2)))?;

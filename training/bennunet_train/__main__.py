@@ -1,11 +1,11 @@
 """`python -m bennunet_train COMMAND ...`, the console scripts without installing the package:
-train, train-suite, export, quantize, report, plot-eval."""
+train, train-suite, export, quantize, report, plot-eval, plot-replay."""
 
 import sys
 
-from . import evalplot, report, suite, train
+from . import evalplot, replayplot, report, suite, train
 
-COMMANDS = {"train": train.main, "train-suite": suite.main_suite, "export": suite.main_export, "quantize": suite.main_quantize, "report": report.main, "plot-eval": evalplot.main}
+COMMANDS = {"train": train.main, "train-suite": suite.main_suite, "export": suite.main_export, "quantize": suite.main_quantize, "report": report.main, "plot-eval": evalplot.main, "plot-replay": replayplot.main}
 
 
 def main():

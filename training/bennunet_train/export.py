@@ -72,7 +72,7 @@ def quantize(fp32: Path, out: Path, calibration: np.ndarray, input_name: str = "
     """Static QOperator 8-bit quantization of Conv and MatMul, uint8 activations and uint8
     weights (tract needs the same type on both sides of QLinearConv), calibrated
     on `calibration` (N, 1, H, W) float32 images from the training split."""
-    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization import CalibrationDataReader, CalibrationMethod, QuantFormat, QuantType, quantize_static
 
     class Reader(CalibrationDataReader):
         def __init__(self):
@@ -81,6 +81,10 @@ def quantize(fp32: Path, out: Path, calibration: np.ndarray, input_name: str = "
         def get_next(self):
             return next(self.it, None)
 
+    # Activation ranges from the 99.99th percentile of the calibration histograms, not the
+    # min/max: one outlier frame no longer stretches a layer's range (measured on the
+    # shift net, 40k set: min/max 21.7 px vs float 19.7; percentile 19.5).
     quantize_static(str(fp32), str(out), Reader(), quant_format=QuantFormat.QOperator, op_types_to_quantize=["Conv", "MatMul"],
-                    activation_type=QuantType.QUInt8, weight_type=QuantType.QUInt8, per_channel=False)
+                    activation_type=QuantType.QUInt8, weight_type=QuantType.QUInt8, per_channel=False,
+                    calibrate_method=CalibrationMethod.Percentile, extra_options={"CalibPercentile": 99.99})
     return out

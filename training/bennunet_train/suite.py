@@ -33,7 +33,7 @@ def onnx_eval(path: Path, ds: LabelledImages, role: str) -> dict:
     return metrics(role, torch.tensor(np.array(preds)), torch.tensor(np.array(targets)), ds)
 
 
-def export_net(run_dir: Path, data_root: Path, out_dir: Path, calib: int = 64, log=print) -> list[dict]:
+def export_net(run_dir: Path, data_root: Path, out_dir: Path, calib: int = 256, log=print) -> list[dict]:
     """Float ONNX, int8 ONNX (single-frame nets and the TD CNN), manifest entries."""
     summary = json.loads((run_dir / "summary.json").read_text())
     model = load_trained(run_dir, summary)
@@ -71,8 +71,10 @@ def expand_suite(suite_path: Path, overrides: dict) -> list[NetConfig]:
     for item in suite.get("net", []):
         path = base / item["config"]
         sectors = item.get("sectors", [None])
+        # keys beside config/sectors override the net config (command-line overrides win)
+        local = {k: v for k, v in item.items() if k not in ("config", "sectors")}
         for sector in sectors:
-            cfg = NetConfig.load(path, sector=sector, **overrides)
+            cfg = NetConfig.load(path, sector=sector, **{**local, **{k: v for k, v in overrides.items() if v is not None}})
             if sector is not None:
                 cfg.name = f"{cfg.name}_s{sector:02}"
             cfgs.append(cfg)
