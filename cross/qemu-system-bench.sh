@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# The acceptance benchmark on an emulated dual-core ARM64 machine: boots
+# qemu-system-aarch64 -M virt -cpu cortex-a72 -smp 2 (Debian's arm64 kernel, a busybox
+# initramfs holding the flight image, tmpfs on /dev/shm and /tmp, no network), runs navd
+# and the replay bench inside the guest on the committed sample (cross/frames) and
+# prints frames/s, latency p50/p99/max, deadline misses and navd's CPU use:
+#   1. lockstep (each frame waits for its pose): the loop's full speed;
+#   2. 1,000 frames at 12 frames/s (the sample 17 times over): deadline misses.
+# Usage: cross/qemu-system-bench.sh [--frames N] [--rate HZ]; output in target/qemu-system/.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+RATE=12; REPEAT=17
+while [[ $# -gt 0 ]]; do
+    case $1 in
+        --rate) RATE=$2; shift 2 ;;
+        --repeat) REPEAT=$2; shift 2 ;;
+        *) echo "unknown argument $1"; exit 2 ;;
+    esac
+done
+cross/setup.sh
+work=target/qemu-system
+mkdir -p "$work/debs"
+# Debian's arm64 kernel and a static busybox (downloaded once, kept in target/).
+if ! dpkg --print-foreign-architectures | grep -q arm64; then dpkg --add-architecture arm64 && apt-get update -qq; fi
+(cd "$work/debs" && { ls busybox-static_*arm64.deb >/dev/null 2>&1 || apt-get download -qq busybox-static:arm64; } \
+    && { ls linux-image-*arm64*.deb >/dev/null 2>&1 || apt-get download -qq "$(apt-cache depends linux-image-arm64:arm64 | awk '/Depends: linux-image-[0-9]/{print $2}')"; }) 2>&1 | grep -v "unsandboxed" || true
+rm -rf "$work/x" && mkdir -p "$work/x"
+for d in "$work"/debs/*.deb; do dpkg-deb -x "$d" "$work/x"; done
+kernel=$(ls "$work"/x/boot/vmlinuz-* | head -1)
+[[ -f target/bennunet-image/opt/bennunet/bin/navd ]] || cross/build-steps.sh target/bennunet-image flight
+# initramfs: busybox, the aarch64 glibc, the image
+rd=$work/initramfs
+rm -rf "$rd" && mkdir -p "$rd"/{bin,lib,proc,sys,dev,tmp,opt}
+cp "$work/x/bin/busybox" "$rd/bin/"
+for l in ld-linux-aarch64.so.1 libc.so.6 libm.so.6 libgcc_s.so.1; do cp -L /usr/aarch64-linux-gnu/lib/$l "$rd/lib/"; done
+cp -r target/bennunet-image/opt/bennunet "$rd/opt/"
+cat > "$rd/init" <<INIT
+#!/bin/busybox sh
+/bin/busybox --install -s /bin
+mount -t proc proc /proc; mount -t sysfs sys /sys; mount -t devtmpfs dev /dev
+mkdir -p /dev/shm; mount -t tmpfs -o size=768m tmpfs /dev/shm; mount -t tmpfs -o size=256m tmpfs /tmp
+cd /opt/bennunet
+echo "== guest: \$(uname -m), \$(nproc) cpus, \$(grep -m1 'CPU part' /proc/cpuinfo)"
+bin/navd --config config/navd.toml --telemetry /tmp/telemetry.bin --log-level warn &
+NAVD=\$!
+cpu() { awk '{print \$14 + \$15}' /proc/\$NAVD/stat; }
+c0=\$(cpu); t0=\$(date +%s)
+echo "== lockstep, \$(grep -c ',test,' frames/labels.csv) frames"
+bin/bennunet replay --frames frames --navd-config config/navd.toml --models models --timeout-ms 60000 --out /tmp/lockstep 2>/tmp/lockstep.err | grep -v "^wrote" || tail -3 /tmp/lockstep.err
+c1=\$(cpu); t1=\$(date +%s)
+echo "== ${RATE} frames/s, \$((60 * ${REPEAT})) frames"
+bin/bennunet replay --frames frames --rate ${RATE} --repeat ${REPEAT} --navd-config config/navd.toml --models models --timeout-ms 60000 --out /tmp/rate 2>/tmp/rate.err | grep -v "^wrote" || tail -3 /tmp/rate.err
+c2=\$(cpu); t2=\$(date +%s)
+hz=100   # USER_HZ of the Debian arm64 kernel (busybox has no getconf)
+echo "== navd CPU: lockstep \$(( (c1 - c0) * 100 / hz / (t1 - t0 + 1) ))% of one core, at ${RATE}/s \$(( (c2 - c1) * 100 / hz / (t2 - t1 + 1) ))%"
+kill -TERM \$NAVD; wait \$NAVD
+bin/bennunet telemetry /tmp/telemetry.bin | head -4
+echo "== done"
+poweroff -f
+INIT
+chmod +x "$rd/init"
+(cd "$rd" && find . | cpio -o -H newc --quiet | gzip -1) > "$work/initramfs.gz"
+echo "qemu: $(qemu-system-aarch64 --version | head -1); kernel $(basename "$kernel")"
+timeout 3600 qemu-system-aarch64 -M virt -cpu cortex-a72 -smp 2 -m 2048 -nographic -nic none -no-reboot \
+    -kernel "$kernel" -initrd "$work/initramfs.gz" -append "console=ttyAMA0 rdinit=/init quiet loglevel=3" | tee "$work/bench.log"
