@@ -333,3 +333,45 @@ impl Navd {
         Ok(c)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn header(px: &[u16]) -> FrameHeader {
+        FrameHeader { sequence: 1, capture_time_ns: 1, camera_id: 1, width: 4, height: 4, bit_depth: 8, exposure_us: 10, crc32: pixels_crc32(px) }
+    }
+
+    #[test]
+    fn frame_checks_name_the_fault() {
+        let px = [10u16; 16];
+        let h = header(&px);
+        assert_eq!(Processor::check(&h, &px), None);
+        assert_eq!(Processor::check(&FrameHeader { crc32: h.crc32 ^ 1, ..h }, &px), Some(fault::CRC));
+        assert_eq!(Processor::check(&FrameHeader { exposure_us: 0, ..h }, &px), Some(fault::EXPOSURE));
+        assert_eq!(Processor::check(&FrameHeader { width: 5, ..h }, &px), Some(fault::SIZE));
+        assert_eq!(Processor::check(&FrameHeader { bit_depth: 17, ..h }, &px), Some(fault::BIT_DEPTH));
+        let mut hot = px;
+        hot[3] = 256;
+        assert_eq!(Processor::check(&header(&hot), &hot), Some(fault::PIXEL_RANGE));
+        assert_eq!(Processor::check(&FrameHeader { bit_depth: 9, ..header(&hot) }, &hot), None);
+    }
+
+    #[test]
+    fn pixel_crc_is_crc32_of_the_little_endian_words() {
+        let px: Vec<u16> = (0..1000u32).map(|k| (k * 37 % 65536) as u16).collect();
+        let bytes: Vec<u8> = px.iter().flat_map(|v| v.to_le_bytes()).collect();
+        assert_eq!(pixels_crc32(&px), crc32fast::hash(&bytes));
+    }
+
+    #[test]
+    fn the_committed_navd_config_is_valid_and_equals_the_defaults() {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/navd.toml");
+        assert_eq!(NavdConfig::load(&p).unwrap(), NavdConfig::default());
+        let bad = std::env::temp_dir().join(format!("navd-bad-{}.toml", std::process::id()));
+        std::fs::write(&bad, "deadline_ms = -1.0\n").unwrap();
+        assert!(NavdConfig::load(&bad).unwrap_err().to_string().contains("deadline_ms"));
+        std::fs::write(&bad, "[services]\nframs = \"x\"\n").unwrap();
+        assert!(NavdConfig::load(&bad).unwrap_err().to_string().contains("frams"));
+    }
+}

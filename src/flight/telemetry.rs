@@ -228,3 +228,43 @@ pub fn pose_csv_line(p: &PoseRecord) -> String {
         p.total_us
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pose(seq: u64) -> Record {
+        Record::Pose(PoseRecord::from(&PoseMessage {
+            frame_sequence: seq,
+            position_m: [1.5, -2.0, 3e4],
+            q_bc: [1.0, 0.0, 0.0, 0.0],
+            ..Default::default()
+        }))
+    }
+
+    #[test]
+    fn records_round_trip_and_a_cut_file_reads_to_its_last_whole_record() {
+        let dir = std::env::temp_dir().join(format!("bennunet-telemetry-{}", std::process::id()));
+        let path = dir.join("t.bin");
+        let mut w = Writer::create(&path).unwrap();
+        for k in 0..5 {
+            w.append(&pose(k)).unwrap();
+        }
+        w.append(&Record::Health(HealthRecord::from(&HealthMessage { frames_processed: 5, ..Default::default() }))).unwrap();
+        w.flush().unwrap();
+        let log = read(&path).unwrap();
+        assert_eq!(log.records.len(), 6);
+        assert_eq!(log.records[3], pose(3));
+        assert_eq!((log.trailing_bytes, log.corrupt_at), (0, None));
+        let bytes = std::fs::read(&path).unwrap();
+        for cut in 1..12 {
+            let l = parse(&bytes[..bytes.len() - cut]);
+            assert_eq!(l.records.len(), 5, "cut {cut}");
+            assert!(l.trailing_bytes > 0 && l.corrupt_at.is_none());
+        }
+        let mut bad = bytes.clone();
+        bad[5] ^= 0xff;
+        let l = parse(&bad);
+        assert_eq!((l.records.len(), l.corrupt_at), (0, Some(0)));
+    }
+}
