@@ -153,6 +153,9 @@ def train(cfg: NetConfig, data_root: Path, out_root: Path, device: str | None = 
     epochs = range(start, cfg.epochs)
     bar = tqdm(epochs, desc=cfg.name, unit="epoch", file=sys.stderr, disable=not sys.stderr.isatty()) if tqdm else epochs
     for epoch in bar:
+        if (out / "STOP").exists():
+            log(f"{cfg.name}: stopped before epoch {epoch + 1} by {out / 'STOP'} (the best epoch so far is kept)")
+            break
         if since_best >= cfg.patience:
             log(f"{cfg.name}: early stop at epoch {epoch} (no validation improvement in {cfg.patience} epochs)")
             break
