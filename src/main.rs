@@ -934,8 +934,10 @@ fn replay(a: ReplayArgs) -> Result<()> {
 fn telemetry(a: TelemetryArgs) -> Result<()> {
     use bennunet::flight::telemetry::{self as tm, Record};
     let log = tm::read(&a.file)?;
-    let poses: Vec<&tm::PoseRecord> = log.records.iter().filter_map(|r| if let Record::Pose(p) = r { Some(p) } else { None }).collect();
-    let health: Vec<&tm::HealthRecord> = log.records.iter().filter_map(|r| if let Record::Health(h) = r { Some(h) } else { None }).collect();
+    let poses: Vec<&bennunet::flight::messages::PoseMessage> =
+        log.records.iter().filter_map(|r| if let Record::Pose(p) = r { Some(p) } else { None }).collect();
+    let health: Vec<&bennunet::flight::messages::HealthMessage> =
+        log.records.iter().filter_map(|r| if let Record::Health(h) = r { Some(h) } else { None }).collect();
     println!("{}: {} records ({} poses, {} heartbeats)", a.file.display(), log.records.len(), poses.len(), health.len());
     if log.trailing_bytes > 0 {
         match log.corrupt_at {

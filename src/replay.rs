@@ -7,7 +7,7 @@ use crate::dataset::labels::{self, Split};
 use crate::eval::{Truth, angle_diff_deg, attitude_err_deg, median_p95};
 use crate::flight::messages::{FrameHeader, PoseMessage, flags};
 use crate::flight::services::{self, CameraPort, PoseSink, ServiceConfig, ServiceError};
-use crate::flight::telemetry::{self, PoseRecord, Record, TelemetryError};
+use crate::flight::telemetry::{self, Record, TelemetryError};
 use nalgebra::Vector3;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -326,7 +326,7 @@ pub fn write_report(out: &Path, frames: &[ReplayFrame], run: &ReplayRun, summary
     std::fs::write(out.join("summary.json"), json).map_err(werr(out.join("summary.json")))?;
     let mut w = telemetry::Writer::create(&out.join("poses.bin"))?;
     for p in run.poses.iter().flatten() {
-        w.append(&Record::Pose(PoseRecord::from(p)))?;
+        w.append(&Record::Pose(*p))?;
     }
     w.flush()?;
     Ok(())

@@ -111,7 +111,7 @@ fn replay_cmd(cfg: &Path, frames: &Path, out: &Path) -> Command {
 }
 
 fn poses_of(path: &Path) -> Vec<PoseMessage> {
-    telemetry::read(path).unwrap().records.iter().filter_map(|r| if let Record::Pose(p) = r { Some(PoseMessage::from(p)) } else { None }).collect()
+    telemetry::read(path).unwrap().records.iter().filter_map(|r| if let Record::Pose(p) = r { Some(*p) } else { None }).collect()
 }
 
 #[test]

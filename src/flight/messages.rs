@@ -2,6 +2,7 @@
 //! size, no pointers, shared by navd, the replay bench and any camera process.
 
 use iceoryx2::prelude::ZeroCopySend;
+use serde::{Deserialize, Serialize};
 
 /// Largest frame the frame service carries: 1024 x 1024 pixels in 16-bit words.
 pub const MAX_FRAME_PIXELS: usize = 1024 * 1024;
@@ -63,8 +64,8 @@ pub mod fault {
     pub const ESTIMATOR: u8 = 6;
 }
 
-/// The answer to one frame.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+/// The answer to one frame (also the telemetry's pose record).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[repr(C)]
 pub struct PoseMessage {
     /// Sequence number of the frame this answers.
@@ -112,8 +113,8 @@ impl PoseMessage {
     }
 }
 
-/// Heartbeat of navd.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+/// Heartbeat of navd (also the telemetry's health record).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Serialize, Deserialize)]
 #[repr(C)]
 pub struct HealthMessage {
     pub sequence: u64,

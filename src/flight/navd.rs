@@ -6,7 +6,7 @@
 
 use super::messages::{FrameHeader, HealthMessage, PoseMessage, fault, flags, pixels_crc32};
 use super::services::{self, FramePort, PosePort, ServiceConfig, ServiceError};
-use super::telemetry::{self, HealthRecord, PoseRecord, Record, TelemetryError};
+use super::telemetry::{self, Record, TelemetryError};
 use crate::estimator::frame::Frame;
 use crate::estimator::{Estimator, EstimatorConfig, EstimatorError, Status};
 use serde::{Deserialize, Serialize};
@@ -247,7 +247,7 @@ impl Navd {
         if let Err(e) = self.poses.heartbeat(h) {
             tracing::warn!("heartbeat: {e}");
         }
-        self.log(Record::Health(HealthRecord::from(&h)));
+        self.log(Record::Health(h));
     }
 
     /// Runs until SIGINT/SIGTERM (or `stop` returns true); flushes telemetry.
@@ -302,7 +302,7 @@ impl Navd {
                     tracing::error!(seq = h.sequence, "pose not published: {e}");
                 }
                 tracing::debug!(seq = h.sequence, status = pose.status, sector = pose.sector, total_us = pose.total_us, dropped, "frame");
-                self.log(Record::Pose(PoseRecord::from(&pose)));
+                self.log(Record::Pose(pose));
                 last = pose;
             }
             if Instant::now() >= next_beat {

@@ -24,103 +24,8 @@ pub enum TelemetryError {
 /// One record.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum Record {
-    Pose(PoseRecord),
-    Health(HealthRecord),
-}
-
-/// A pose message as logged (the same fields, serde-friendly).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct PoseRecord {
-    pub frame_sequence: u64,
-    pub capture_time_ns: u64,
-    pub position_m: [f64; 3],
-    pub q_bc: [f64; 4],
-    pub roll_deg: f64,
-    pub shift_px: [f32; 2],
-    pub confidence: f32,
-    pub status: u8,
-    pub sector: u8,
-    pub second_sector: u8,
-    pub fault: u8,
-    pub flags: u32,
-    pub dropped: u32,
-    pub stage_us: [u32; 5],
-    pub total_us: u32,
-}
-
-impl From<&PoseMessage> for PoseRecord {
-    fn from(p: &PoseMessage) -> Self {
-        PoseRecord {
-            frame_sequence: p.frame_sequence,
-            capture_time_ns: p.capture_time_ns,
-            position_m: p.position_m,
-            q_bc: p.q_bc,
-            roll_deg: p.roll_deg,
-            shift_px: p.shift_px,
-            confidence: p.confidence,
-            status: p.status,
-            sector: p.sector,
-            second_sector: p.second_sector,
-            fault: p.fault,
-            flags: p.flags,
-            dropped: p.dropped,
-            stage_us: p.stage_us,
-            total_us: p.total_us,
-        }
-    }
-}
-
-impl From<&PoseRecord> for PoseMessage {
-    fn from(p: &PoseRecord) -> Self {
-        PoseMessage {
-            frame_sequence: p.frame_sequence,
-            capture_time_ns: p.capture_time_ns,
-            position_m: p.position_m,
-            q_bc: p.q_bc,
-            roll_deg: p.roll_deg,
-            shift_px: p.shift_px,
-            confidence: p.confidence,
-            status: p.status,
-            sector: p.sector,
-            second_sector: p.second_sector,
-            fault: p.fault,
-            flags: p.flags,
-            dropped: p.dropped,
-            stage_us: p.stage_us,
-            total_us: p.total_us,
-        }
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct HealthRecord {
-    pub sequence: u64,
-    pub uptime_ms: u64,
-    pub frames_received: u64,
-    pub frames_processed: u64,
-    pub frames_dropped: u64,
-    pub deadline_misses: u64,
-    pub invalid_frames: u64,
-    pub last_frame_sequence: u64,
-    pub last_total_us: u32,
-    pub state: u32,
-}
-
-impl From<&HealthMessage> for HealthRecord {
-    fn from(h: &HealthMessage) -> Self {
-        HealthRecord {
-            sequence: h.sequence,
-            uptime_ms: h.uptime_ms,
-            frames_received: h.frames_received,
-            frames_processed: h.frames_processed,
-            frames_dropped: h.frames_dropped,
-            deadline_misses: h.deadline_misses,
-            invalid_frames: h.invalid_frames,
-            last_frame_sequence: h.last_frame_sequence,
-            last_total_us: h.last_total_us,
-            state: h.state,
-        }
-    }
+    Pose(PoseMessage),
+    Health(HealthMessage),
 }
 
 /// Appends framed records through a fixed buffer (no allocation per record).
@@ -198,7 +103,7 @@ pub const CSV_HEADER: &str = "kind,frame_sequence,capture_time_ns,status,fault,f
 preprocess_us,shift_us,sector_us,regress_us,pose_us,total_us";
 
 /// One CSV line per pose record (heartbeats are summarised, not listed).
-pub fn pose_csv_line(p: &PoseRecord) -> String {
+pub fn pose_csv_line(p: &PoseMessage) -> String {
     format!(
         "pose,{},{},{},{},{},{},{},{},{:.5},{:.3},{:.3},{:.3},{:.9},{:.9},{:.9},{:.9},{:.4},{:.3},{:.3},{},{},{},{},{},{}",
         p.frame_sequence,
@@ -234,12 +139,7 @@ mod tests {
     use super::*;
 
     fn pose(seq: u64) -> Record {
-        Record::Pose(PoseRecord::from(&PoseMessage {
-            frame_sequence: seq,
-            position_m: [1.5, -2.0, 3e4],
-            q_bc: [1.0, 0.0, 0.0, 0.0],
-            ..Default::default()
-        }))
+        Record::Pose(PoseMessage { frame_sequence: seq, position_m: [1.5, -2.0, 3e4], q_bc: [1.0, 0.0, 0.0, 0.0], ..Default::default() })
     }
 
     #[test]
@@ -250,7 +150,7 @@ mod tests {
         for k in 0..5 {
             w.append(&pose(k)).unwrap();
         }
-        w.append(&Record::Health(HealthRecord::from(&HealthMessage { frames_processed: 5, ..Default::default() }))).unwrap();
+        w.append(&Record::Health(HealthMessage { frames_processed: 5, ..Default::default() })).unwrap();
         w.flush().unwrap();
         let log = read(&path).unwrap();
         assert_eq!(log.records.len(), 6);
