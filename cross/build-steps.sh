@@ -19,4 +19,7 @@ cp config/navd.toml config/navd.service config/bennunet.toml "$root/config/"
 mkdir -p "$root/models"
 cp models/manifest.toml models/*.onnx "$root/models/"
 cp -r cross/frames/. "$root/frames/"
+# the shift net's float twin, when the bundle has it here, for the int8-vs-float timing of
+# cross/qemu-system-bench.sh (not flown)
+if [[ -f models/float/shift.onnx ]]; then mkdir -p "$root/bench" && cp models/float/shift.onnx "$root/bench/shift.float.onnx"; fi
 echo "image tree: $root ($(du -sh "$root" | cut -f1))"

@@ -54,7 +54,13 @@ c2=\$(cpu); t2=\$(date +%s)
 hz=100   # USER_HZ of the Debian arm64 kernel (busybox has no getconf)
 echo "== navd CPU: lockstep \$(( (c1 - c0) * 100 / hz / (t1 - t0 + 1) ))% of one core, at ${RATE}/s \$(( (c2 - c1) * 100 / hz / (t2 - t1 + 1) ))%"
 kill -TERM \$NAVD; wait \$NAVD
-bin/bennunet telemetry /tmp/telemetry.bin | head -4
+bin/bennunet telemetry /tmp/telemetry.bin --csv /tmp/poses.csv | head -4
+echo "== mean per-stage latency of posed frames, ms (preprocess, shift net, de-shift + sector net, regressors, pose; frames with two sectors' regressors):"
+awk -F, 'NR > 1 && \$4 <= 1 { n++; for (k = 21; k <= 25; k++) s[k] += \$k; if (\$9 != 255) b++ } END { if (n) printf "   %.1f %.1f %.1f %.1f %.1f over %d frames, %d with two sectors\n", s[21]/n/1e3, s[22]/n/1e3, s[23]/n/1e3, s[24]/n/1e3, s[25]/n/1e3, n, b }' /tmp/poses.csv
+echo "== one net alone (tract, one core), ms:"
+for m in models/shift.int8.onnx bench/shift.float.onnx; do
+    [ -f \$m ] && echo "   \$m \$(bin/bennunet nn-check \$m --shape 1,1,112,112 --runs 20 | grep -o '"latency_ms":[0-9.]*' | cut -d: -f2)"
+done
 echo "== done"
 poweroff -f
 INIT
