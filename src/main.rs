@@ -109,6 +109,9 @@ struct EvalArgs {
     /// Sector classifier: single or sequence (overrides [estimator] classifier).
     #[arg(long)]
     classifier: Option<String>,
+    /// Border margin (overrides [estimator] border_margin; 0 = never run a second sector).
+    #[arg(long)]
+    border_margin: Option<f32>,
     /// Also evaluate the real frames of the data directory.
     #[arg(long)]
     real: bool,
@@ -802,6 +805,9 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         Some("single") => ecfg.classifier = Classifier::Single,
         Some("sequence") => ecfg.classifier = Classifier::Sequence,
         Some(c) => bail!("--classifier must be single or sequence, got '{c}'"),
+    }
+    if let Some(m) = a.border_margin {
+        ecfg.border_margin = m;
     }
     if a.data.is_empty() && !a.real {
         bail!("nothing to evaluate: give --data <set> and/or --real");
