@@ -189,7 +189,9 @@ pub fn run(
     let wall_s = t0.elapsed().as_secs_f64();
     if opt.rate_hz.is_some() {
         let t = Instant::now();
-        while poses.iter().rev().take(4).any(|p| p.is_none()) && t.elapsed() < opt.timeout {
+        // navd always takes the newest frame, so the last one sent is answered; the ones
+        // before it may have been dropped (and are counted in the poses' `dropped`).
+        while poses.last().is_some_and(|p| p.is_none()) && t.elapsed() < opt.timeout {
             if let Some(p) = sink.next(Duration::from_millis(20))? {
                 take(p, &mut poses);
             }
