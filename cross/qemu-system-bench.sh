@@ -17,7 +17,7 @@ while [[ $# -gt 0 ]]; do
         *) echo "unknown argument $1"; exit 2 ;;
     esac
 done
-cross/setup.sh
+cross/setup.sh --system
 work=target/qemu-system
 mkdir -p "$work/debs"
 # Debian's arm64 kernel and a static busybox (downloaded once, kept in target/).
