@@ -84,7 +84,10 @@ def quantize(fp32: Path, out: Path, calibration: np.ndarray, input_name: str = "
     # Activation ranges from the 99.99th percentile of the calibration histograms, not the
     # min/max: one outlier frame no longer stretches a layer's range (measured on the
     # shift net, 40k set: min/max 21.7 px vs float 19.7; percentile 19.5).
-    quantize_static(str(fp32), str(out), Reader(), quant_format=QuantFormat.QOperator, op_types_to_quantize=["Conv", "MatMul"],
+    # ReLU is quantized too, so onnxruntime folds it into the quantized convolutions and
+    # tract's plan keeps activations in u8 between layers instead of dequantizing around a
+    # float ReLU (measured: shift net under qemu-aarch64 48.4 -> 31.7 ms, 19.23 -> 19.46 px).
+    quantize_static(str(fp32), str(out), Reader(), quant_format=QuantFormat.QOperator, op_types_to_quantize=["Conv", "MatMul", "Relu"],
                     activation_type=QuantType.QUInt8, weight_type=QuantType.QUInt8, per_channel=False,
                     calibrate_method=CalibrationMethod.Percentile, extra_options={"CalibPercentile": 99.99})
     return out
