@@ -5,6 +5,7 @@
 
 use super::frame::Frame;
 use crate::bundle::Normalisation;
+use crate::imaging;
 
 /// Brightness statistics of a source image.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -15,45 +16,10 @@ pub struct Stats {
     pub saturated_fraction: f32,
 }
 
-/// Resamples a checked frame to `s` x `s` values in [0, 1]: a copy at the same size, an
-/// area average for an integer factor, bilinear otherwise (as `GrayImage::resize`).
+/// Resamples a checked frame to `s` x `s` values in [0, 1] (`imaging::resample_into`,
+/// reading the borrowed pixels in place).
 pub fn resample_into(frame: &Frame, s: usize, out: &mut [f32]) {
-    let (w, h) = (frame.width as usize, frame.height as usize);
-    if w == s && h == s {
-        for y in 0..s {
-            for x in 0..s {
-                out[y * s + x] = frame.value(x as u32, y as u32);
-            }
-        }
-    } else if w % s == 0 && h % s == 0 && w / s == h / s {
-        let k = w / s;
-        let inv = 1.0 / (k * k) as f32;
-        for y in 0..s {
-            for x in 0..s {
-                let mut acc = 0.0;
-                for dy in 0..k {
-                    for dx in 0..k {
-                        acc += frame.value((x * k + dx) as u32, (y * k + dy) as u32);
-                    }
-                }
-                out[y * s + x] = acc * inv;
-            }
-        }
-    } else {
-        let (sx, sy) = (w as f32 / s as f32, h as f32 / s as f32);
-        for y in 0..s {
-            for x in 0..s {
-                let fx = ((x as f32 + 0.5) * sx - 0.5).clamp(0.0, (w - 1) as f32);
-                let fy = ((y as f32 + 0.5) * sy - 0.5).clamp(0.0, (h - 1) as f32);
-                let (x0, y0) = (fx as u32, fy as u32);
-                let (x1, y1) = ((x0 + 1).min(w as u32 - 1), (y0 + 1).min(h as u32 - 1));
-                let (tx, ty) = (fx - x0 as f32, fy - y0 as f32);
-                let top = frame.value(x0, y0) * (1.0 - tx) + frame.value(x1, y0) * tx;
-                let bot = frame.value(x0, y1) * (1.0 - tx) + frame.value(x1, y1) * tx;
-                out[y * s + x] = top * (1.0 - ty) + bot * ty;
-            }
-        }
-    }
+    imaging::resample_into(frame.width, frame.height, |x, y| frame.value(x, y), s as u32, s as u32, out);
 }
 
 /// The 8-bit level of a value in [0, 1] (round to nearest, saturate).
@@ -107,26 +73,11 @@ pub fn deshift_into(src: &[f32], s: usize, shift_px: [f32; 2], out: &mut [f32]) 
 /// A net's input from a source image: box filter `s` -> `n` (n divides s), then the
 /// normalisation.
 pub fn net_input(src: &[f32], s: usize, n: usize, norm: Normalisation, stats: &Stats, out: &mut [f32]) {
-    let k = (s / n).max(1);
-    let inv = 1.0 / (k * k) as f32;
-    let gain = match norm {
-        Normalisation::Unit => 1.0,
-        Normalisation::Peak => 255.0 / stats.peak_level.max(1) as f32,
-    };
-    for y in 0..n {
-        for x in 0..n {
-            let mut acc = 0.0;
-            for dy in 0..k {
-                let row = (y * k + dy) * s + x * k;
-                for v in &src[row..row + k] {
-                    acc += *v;
-                }
-            }
-            let v = acc * inv;
-            out[y * n + x] = match norm {
-                Normalisation::Unit => v,
-                Normalisation::Peak => (v * gain).min(1.0),
-            };
+    imaging::resample_into(s as u32, s as u32, |x, y| src[y as usize * s + x as usize], n as u32, n as u32, out);
+    if norm == Normalisation::Peak {
+        let gain = 255.0 / stats.peak_level.max(1) as f32;
+        for v in out[..n * n].iter_mut() {
+            *v = (*v * gain).min(1.0);
         }
     }
 }

@@ -76,40 +76,10 @@ impl GrayImage {
         }
     }
 
-    /// Area-averaging resize to an integer fraction, or bilinear otherwise.
+    /// Area-averaging resize to an integer fraction, or bilinear otherwise ([`resample_into`]).
     pub fn resize(&self, width: u32, height: u32) -> GrayImage {
-        if self.width % width == 0 && self.height % height == 0 && self.width / width == self.height / height {
-            let k = self.width / width;
-            let mut out = GrayImage::new(width, height);
-            let inv = 1.0 / (k * k) as f32;
-            for y in 0..height {
-                for x in 0..width {
-                    let mut acc = 0.0;
-                    for dy in 0..k {
-                        for dx in 0..k {
-                            acc += self.get(x * k + dx, y * k + dy);
-                        }
-                    }
-                    out.data[(y * width + x) as usize] = acc * inv;
-                }
-            }
-            return out;
-        }
         let mut out = GrayImage::new(width, height);
-        let sx = self.width as f32 / width as f32;
-        let sy = self.height as f32 / height as f32;
-        for y in 0..height {
-            for x in 0..width {
-                let fx = ((x as f32 + 0.5) * sx - 0.5).clamp(0.0, (self.width - 1) as f32);
-                let fy = ((y as f32 + 0.5) * sy - 0.5).clamp(0.0, (self.height - 1) as f32);
-                let (x0, y0) = (fx.floor() as u32, fy.floor() as u32);
-                let (x1, y1) = ((x0 + 1).min(self.width - 1), (y0 + 1).min(self.height - 1));
-                let (tx, ty) = (fx - x0 as f32, fy - y0 as f32);
-                let top = self.get(x0, y0) * (1.0 - tx) + self.get(x1, y0) * tx;
-                let bot = self.get(x0, y1) * (1.0 - tx) + self.get(x1, y1) * tx;
-                out.data[(y * width + x) as usize] = top * (1.0 - ty) + bot * ty;
-            }
-        }
+        resample_into(self.width, self.height, |x, y| self.get(x, y), width, height, &mut out.data);
         out
     }
 
@@ -143,6 +113,43 @@ impl GrayImage {
         let p = v[((v.len() - 1) as f64 * percentile) as usize].max(1e-12);
         let k = level / p;
         GrayImage { width: self.width, height: self.height, data: self.data.iter().map(|&x| x * k).collect() }
+    }
+}
+
+/// Resamples a `width` x `height` image read through `get` into `out` (`out_w` x
+/// `out_h`, row-major): the area average for an integer factor (a copy at factor 1),
+/// bilinear otherwise. One rule for the ground tools and the flight estimator, which
+/// reads borrowed frames through it without copying them.
+pub fn resample_into(width: u32, height: u32, get: impl Fn(u32, u32) -> f32, out_w: u32, out_h: u32, out: &mut [f32]) {
+    if width % out_w == 0 && height % out_h == 0 && width / out_w == height / out_h {
+        let k = width / out_w;
+        let inv = 1.0 / (k * k) as f32;
+        for y in 0..out_h {
+            for x in 0..out_w {
+                let mut acc = 0.0;
+                for dy in 0..k {
+                    for dx in 0..k {
+                        acc += get(x * k + dx, y * k + dy);
+                    }
+                }
+                out[(y * out_w + x) as usize] = acc * inv;
+            }
+        }
+        return;
+    }
+    let sx = width as f32 / out_w as f32;
+    let sy = height as f32 / out_h as f32;
+    for y in 0..out_h {
+        for x in 0..out_w {
+            let fx = ((x as f32 + 0.5) * sx - 0.5).clamp(0.0, (width - 1) as f32);
+            let fy = ((y as f32 + 0.5) * sy - 0.5).clamp(0.0, (height - 1) as f32);
+            let (x0, y0) = (fx.floor() as u32, fy.floor() as u32);
+            let (x1, y1) = ((x0 + 1).min(width - 1), (y0 + 1).min(height - 1));
+            let (tx, ty) = (fx - x0 as f32, fy - y0 as f32);
+            let top = get(x0, y0) * (1.0 - tx) + get(x1, y0) * tx;
+            let bot = get(x0, y1) * (1.0 - tx) + get(x1, y1) * tx;
+            out[(y * out_w + x) as usize] = top * (1.0 - ty) + bot * ty;
+        }
     }
 }
 
