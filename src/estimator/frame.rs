@@ -38,6 +38,8 @@ pub enum FrameFault {
     Saturated,
     /// A network produced a non-finite value.
     NonFinite,
+    /// A network run failed (not expected after start-up with fixed shapes).
+    Inference,
 }
 
 impl<'a> Frame<'a> {

@@ -250,7 +250,6 @@ impl Estimate {
 /// A net of the bundle with its session and how to feed it.
 #[derive(Debug)]
 struct Slot {
-    name: String,
     input_size: usize,
     norm: Normalisation,
     scale: [f64; 3],
@@ -269,10 +268,39 @@ impl Slot {
         raw * self.scale[k.min(2)] + self.offset[k.min(2)]
     }
 
+    /// Runs on a source image, preparing the input in the session's own buffer.
     fn feed(&mut self, src: &[f32], s: usize, stats: &Stats) -> Result<(), NnError> {
         let (n, norm) = (self.input_size, self.norm);
         preprocess::net_input(src, s, n, norm, stats, self.session.input_mut(0)?);
         self.session.run()
+    }
+
+    /// Runs on the centred image, whose input for this size and normalisation the
+    /// cache computes once per frame for every net that shares it.
+    fn feed_centred(&mut self, centred: &[f32], s: usize, stats: &Stats, cache: &mut InputCache) -> Result<(), NnError> {
+        let x = cache.get(centred, s, self.input_size, self.norm, stats);
+        self.session.input_mut(0)?.copy_from_slice(x);
+        self.session.run()
+    }
+}
+
+/// The centred image's net input, kept for the nets of a frame that share its input size
+/// and normalisation (sector, position, roll: the box filter and scaling run once).
+#[derive(Debug)]
+struct InputCache {
+    key: Option<(usize, Normalisation)>,
+    /// Capacity source_size^2, made at start-up: no allocation per frame.
+    data: Vec<f32>,
+}
+
+impl InputCache {
+    fn get(&mut self, centred: &[f32], s: usize, n: usize, norm: Normalisation, stats: &Stats) -> &[f32] {
+        if self.key != Some((n, norm)) {
+            self.data.resize(n * n, 0.0);
+            preprocess::net_input(centred, s, n, norm, stats, &mut self.data);
+            self.key = Some((n, norm));
+        }
+        &self.data
     }
 }
 
@@ -288,13 +316,6 @@ struct Sequence {
     window: heapless::Deque<[f32; 256], MAX_WINDOW>,
 }
 
-/// Which classifier answered a frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Answer {
-    Single,
-    Sequence,
-}
-
 /// The estimator. Built once; `estimate` per frame.
 #[derive(Debug)]
 pub struct Estimator {
@@ -308,6 +329,7 @@ pub struct Estimator {
     roll: Vec<Slot>,
     src: Vec<f32>,
     centred: Vec<f32>,
+    centred_input: InputCache,
     probs: [f32; SECTOR_COUNT],
 }
 
@@ -396,6 +418,7 @@ impl Estimator {
             roll,
             src: vec![0.0; source_size * source_size],
             centred: vec![0.0; source_size * source_size],
+            centred_input: InputCache { key: None, data: Vec::with_capacity(source_size * source_size) },
             probs: [0.0; SECTOR_COUNT],
         })
     }
@@ -426,14 +449,7 @@ impl Estimator {
             return Err(Estimator::net_err(bundle, n, format!("{:?} net gives {got} outputs, the estimator needs {outputs}", n.role)));
         }
         let three = |v: &[f64], d: f64| [v.first().copied().unwrap_or(d), v.get(1).copied().unwrap_or(d), v.get(2).copied().unwrap_or(d)];
-        Ok(Slot {
-            name: n.name.clone(),
-            input_size: s,
-            norm: n.normalisation,
-            scale: three(&n.output_scale, 1.0),
-            offset: three(&n.output_offset, 0.0),
-            session,
-        })
+        Ok(Slot { input_size: s, norm: n.normalisation, scale: three(&n.output_scale, 1.0), offset: three(&n.output_offset, 0.0), session })
     }
 
     fn sequence(bundle: &Bundle, c: &NetEntry, g: &NetEntry, precision: Precision) -> Result<Sequence, EstimatorError> {
@@ -455,10 +471,6 @@ impl Estimator {
         }
         let frames = (c.frames.max(g.frames) as usize).clamp(1, MAX_WINDOW);
         Ok(Sequence { cnn, gru, frames, features, hidden, window: heapless::Deque::new() })
-    }
-
-    pub fn config(&self) -> &EstimatorConfig {
-        &self.cfg
     }
 
     /// The bundle's source size (frames are resampled to it).
@@ -494,7 +506,7 @@ impl Estimator {
             Ok(e) => e,
             // A run error after start-up (which tract does not produce for fixed
             // shapes) is answered like a bad frame.
-            Err(_) => Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite)),
+            Err(_) => Estimate::empty(Status::InvalidFrame, Some(FrameFault::Inference)),
         }
     }
 
@@ -541,6 +553,7 @@ impl Estimator {
         let t = Instant::now();
         let shift_f = [shift[0] as f32, shift[1] as f32];
         preprocess::deshift_into(&self.src, s, shift_f, &mut self.centred);
+        self.centred_input.key = None;
         let cst = preprocess::stats(&self.centred);
         self.classify(&cst)?;
         lat.sector_us = micros(t);
@@ -606,11 +619,12 @@ impl Estimator {
         })
     }
 
-    fn classify(&mut self, st: &Stats) -> Result<Answer, NnError> {
+    /// Sector probabilities of the centred frame into `probs`.
+    fn classify(&mut self, st: &Stats) -> Result<(), NnError> {
         let s = self.source_size;
         let use_seq = self.cfg.classifier == Classifier::Sequence;
         if use_seq && let Some(q) = self.sequence.as_mut() {
-            q.cnn.feed(&self.centred, s, st)?;
+            q.cnn.feed_centred(&self.centred, s, st, &mut self.centred_input)?;
             let mut f = [0f32; 256];
             let n = q.features;
             f[..n].copy_from_slice(&q.cnn.output()[..n]);
@@ -632,36 +646,34 @@ impl Estimator {
                     q.gru.input_mut(1)?[..h].copy_from_slice(&next[..h]);
                 }
                 softmax_into(q.gru.output(0), &mut self.probs);
-                return Ok(Answer::Sequence);
+                return Ok(());
             }
         }
         match self.sector.as_mut() {
             Some(net) => {
-                net.feed(&self.centred, s, st)?;
+                net.feed_centred(&self.centred, s, st, &mut self.centred_input)?;
                 softmax_into(net.output(), &mut self.probs);
-                Ok(Answer::Single)
             }
-            None => {
-                self.probs = [1.0 / SECTOR_COUNT as f32; SECTOR_COUNT];
-                Ok(Answer::Sequence)
-            }
+            // Sequence-only bundle before its window fills: no preference yet.
+            None => self.probs = [1.0 / SECTOR_COUNT as f32; SECTOR_COUNT],
         }
+        Ok(())
     }
 
     /// Position (m, B) and roll (deg) of sector k's regressors on the centred frame.
     fn regress(&mut self, k: usize, st: &Stats) -> Result<(Vector3<f64>, f64), NnError> {
         let s = self.source_size;
         let p = &mut self.position[k];
-        p.feed(&self.centred, s, st)?;
+        p.feed_centred(&self.centred, s, st, &mut self.centred_input)?;
         let pos = Vector3::new(p.physical(0), p.physical(1), p.physical(2));
         let r = &mut self.roll[k];
-        r.feed(&self.centred, s, st)?;
+        r.feed_centred(&self.centred, s, st, &mut self.centred_input)?;
         let (sin, cos) = (r.output().first().copied().unwrap_or(0.0), r.output().get(1).copied().unwrap_or(1.0));
         Ok((pos, (sin as f64).atan2(cos as f64).to_degrees()))
     }
 
-    /// Names of the nets, for logs.
-    pub fn net_names(&self) -> impl Iterator<Item = &str> {
-        [&self.shift].into_iter().chain(self.sector.iter()).chain(self.position.iter()).chain(self.roll.iter()).map(|s| s.name.as_str())
+    /// How many nets were built (for logs).
+    pub fn net_count(&self) -> usize {
+        1 + self.sector.iter().count() + 2 * self.sequence.iter().count() + self.position.len() + self.roll.len()
     }
 }

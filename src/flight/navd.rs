@@ -261,7 +261,7 @@ impl Navd {
         tracing::info!(
             frames = %self.cfg.services.frames, poses = %self.cfg.services.poses, deadline_ms = self.cfg.deadline_ms,
             "navd ready: {} nets, classifier {:?}, precision {:?}",
-            self.processor.estimator.net_names().count(), self.cfg.estimator.classifier, self.cfg.estimator.precision
+            self.processor.estimator.net_count(), self.cfg.estimator.classifier, self.cfg.estimator.precision
         );
         while self.node.wait(Duration::ZERO).is_ok() && !stop() {
             let until_beat = next_beat.saturating_duration_since(Instant::now());
