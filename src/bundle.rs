@@ -50,6 +50,7 @@ pub enum Quantization {
 
 /// How a frame becomes a net's input (the same rule as the training side's
 /// `bennunet_train.data.normalise`): a box filter from `source_size` to `input_size`, then
+/// one of these (`estimator::preprocess::net_input`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Normalisation {

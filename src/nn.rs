@@ -114,7 +114,7 @@ impl Net {
 /// start-up: the flight estimator writes inputs in place, runs, and reads outputs in
 /// place, so its own code allocates nothing per frame. tract itself still makes its
 /// intermediate tensors per run (a fixed number for a fixed graph, all freed by the end
-/// of the run; `tests/estimator.rs` counts them).
+/// of the run; `tests/alloc.rs` counts them).
 #[derive(Debug)]
 pub struct Session {
     net: Net,
@@ -128,16 +128,12 @@ impl Session {
     pub fn new(net: Net) -> Result<Session, NnError> {
         let err = |e: TractError| NnError::Run { path: net.path.clone(), message: format!("{e:#}") };
         let state = SimpleState::new(net.plan.clone()).map_err(err)?;
-        let inputs = net.input_shapes.iter().map(|s| Arc::new(Tensor::zero::<f32>(s).unwrap_or_else(|_| Tensor::from(0f32)))).collect();
+        let inputs = net.input_shapes.iter().map(|s| Tensor::zero::<f32>(s).map(Arc::new)).collect::<TractResult<Vec<_>>>().map_err(err)?;
         let mut s = Session { net, state, inputs, outputs: Vec::new() };
         let n = s.net.plan.model().outputs.len();
         s.outputs = vec![Vec::new(); n];
         s.run_raw(true)?;
         Ok(s)
-    }
-
-    pub fn net(&self) -> &Net {
-        &self.net
     }
 
     /// The input buffer `index` (f32, the model's fixed shape, row-major).
