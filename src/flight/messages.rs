@@ -28,16 +28,24 @@ pub struct FrameHeader {
 
 /// CRC-32 of pixel words (little-endian bytes), as the frame header carries it.
 pub fn pixels_crc32(pixels: &[u16]) -> u32 {
+    scan_pixels(pixels).0
+}
+
+/// One pass over the pixels: their CRC-32 (as [`pixels_crc32`]) and their largest value,
+/// so navd checks a frame's integrity and range without reading it twice.
+pub fn scan_pixels(pixels: &[u16]) -> (u32, u16) {
     let mut h = crc32fast::Hasher::new();
+    let mut max = 0u16;
     // 256 words a chunk on the stack: no allocation.
     let mut buf = [0u8; 512];
     for chunk in pixels.chunks(256) {
         for (k, v) in chunk.iter().enumerate() {
             buf[2 * k..2 * k + 2].copy_from_slice(&v.to_le_bytes());
+            max = max.max(*v);
         }
         h.update(&buf[..2 * chunk.len()]);
     }
-    h.finalize()
+    (h.finalize(), max)
 }
 
 /// Status flag bits of a pose message (beside its status).

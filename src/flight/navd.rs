@@ -4,7 +4,7 @@
 //! frame sequence gives bit-identical poses whatever the timing (`Processor` is the
 //! pure part, used in-process by the tests).
 
-use super::messages::{FrameHeader, HealthMessage, PoseMessage, fault, flags, pixels_crc32};
+use super::messages::{FrameHeader, HealthMessage, PoseMessage, fault, flags, scan_pixels};
 use super::services::{self, FramePort, PosePort, ServiceConfig, ServiceError};
 use super::telemetry::{self, Record, TelemetryError};
 use crate::estimator::frame::Frame;
@@ -130,11 +130,11 @@ impl Processor {
         if h.exposure_us == 0 {
             return Some(fault::EXPOSURE);
         }
-        if pixels_crc32(px) != h.crc32 {
+        let (crc, max) = scan_pixels(px);
+        if crc != h.crc32 {
             return Some(fault::CRC);
         }
-        let max = ((1u32 << h.bit_depth) - 1) as u16;
-        if px.iter().any(|&v| v > max) {
+        if max as u32 > (1u32 << h.bit_depth) - 1 {
             return Some(fault::PIXEL_RANGE);
         }
         None
@@ -337,6 +337,7 @@ impl Navd {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::flight::messages::pixels_crc32;
 
     fn header(px: &[u16]) -> FrameHeader {
         FrameHeader { sequence: 1, capture_time_ns: 1, camera_id: 1, width: 4, height: 4, bit_depth: 8, exposure_us: 10, crc32: pixels_crc32(px) }
@@ -362,6 +363,7 @@ mod tests {
         let px: Vec<u16> = (0..1000u32).map(|k| (k * 37 % 65536) as u16).collect();
         let bytes: Vec<u8> = px.iter().flat_map(|v| v.to_le_bytes()).collect();
         assert_eq!(pixels_crc32(&px), crc32fast::hash(&bytes));
+        assert_eq!(scan_pixels(&px).1, *px.iter().max().unwrap());
     }
 
     #[test]
