@@ -118,36 +118,40 @@ fn frame_service(
         .map_err(|e| open_err(&c.frames)(format!("{e:?}")))
 }
 
+/// A service of fixed-size messages (poses, health).
+fn message_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<ipc::Service>,
+    service: &str,
+    c: &ServiceConfig,
+    buffer: usize,
+    history: usize,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, ServiceError> {
+    node.service_builder(&name(service)?)
+        .publish_subscribe::<T>()
+        .enable_safe_overflow(true)
+        .subscriber_max_buffer_size(buffer.max(1))
+        .history_size(history)
+        .max_publishers(c.max_publishers)
+        .max_subscribers(c.max_subscribers)
+        .max_nodes(c.max_nodes)
+        .open_or_create()
+        .map_err(|e| open_err(service)(format!("{e:?}")))
+}
+
+/// Poses: no history (a late subscriber starts with the next frame).
 fn pose_service(
     node: &Node<ipc::Service>,
     c: &ServiceConfig,
 ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, PoseMessage, ()>, ServiceError> {
-    node.service_builder(&name(&c.poses)?)
-        .publish_subscribe::<PoseMessage>()
-        .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(c.pose_buffer.max(1))
-        .history_size(0)
-        .max_publishers(c.max_publishers)
-        .max_subscribers(c.max_subscribers)
-        .max_nodes(c.max_nodes)
-        .open_or_create()
-        .map_err(|e| open_err(&c.poses)(format!("{e:?}")))
+    message_service(node, &c.poses, c, c.pose_buffer, 0)
 }
 
+/// Health: the last heartbeat is kept for a subscriber that joins later.
 fn health_service(
     node: &Node<ipc::Service>,
     c: &ServiceConfig,
 ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, HealthMessage, ()>, ServiceError> {
-    node.service_builder(&name(&c.health)?)
-        .publish_subscribe::<HealthMessage>()
-        .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(4)
-        .history_size(1)
-        .max_publishers(c.max_publishers)
-        .max_subscribers(c.max_subscribers)
-        .max_nodes(c.max_nodes)
-        .open_or_create()
-        .map_err(|e| open_err(&c.health)(format!("{e:?}")))
+    message_service(node, &c.health, c, 4, 1)
 }
 
 fn event(
