@@ -10,6 +10,7 @@ use crate::dataset::labels::{self, LabelRow, Split};
 use crate::estimator::frame::Frame;
 use crate::estimator::{Estimate, Estimator, StageLatency, Status};
 use crate::geometry::{LatLon, SectorId};
+use crate::imaging;
 use crate::imaging::{GrayImage, ImagingError};
 use crate::validate::{RealFrame, ValidateError};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
@@ -83,6 +84,33 @@ impl Truth {
     }
 }
 
+/// An estimate's errors against the truth; the shift is compared at the label's pixel
+/// scale. One computation for `bennunet eval` and the replay bench.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Errors {
+    pub shift_px: f64,
+    pub position_m: f64,
+    pub position_pct: f64,
+    pub roll_deg: f64,
+    pub attitude_deg: f64,
+    /// The top-1 sector is the true one and the estimate has a pose.
+    pub sector_ok: bool,
+}
+
+impl Errors {
+    pub fn of(t: &Truth, position_m: [f64; 3], q_bc: [f64; 4], roll_deg: f64, shift_label_px: [f64; 2], sector: u8, posed: bool) -> Errors {
+        let pe = (Vector3::from(position_m) - Vector3::from(t.position_m)).norm();
+        Errors {
+            shift_px: (shift_label_px[0] - t.shift_px[0]).hypot(shift_label_px[1] - t.shift_px[1]),
+            position_m: pe,
+            position_pct: 100.0 * pe / t.range_m.max(1.0),
+            roll_deg: angle_diff_deg(roll_deg, t.roll_deg),
+            attitude_deg: attitude_err_deg(q_bc, t.q_bc),
+            sector_ok: posed && sector as u32 == t.sector,
+        }
+    }
+}
+
 /// One frame's errors.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Row {
@@ -93,13 +121,8 @@ pub struct Row {
     pub estimate: Estimate,
     /// The estimated shift at the label's pixel scale.
     pub est_shift_px: [f64; 2],
-    pub shift_err_px: f64,
+    pub err: Errors,
     pub shift_err_deg: f64,
-    pub sector_ok: bool,
-    pub position_err_m: f64,
-    pub position_err_pct: f64,
-    pub roll_err_deg: f64,
-    pub attitude_err_deg: f64,
 }
 
 /// Angle between two angles, degrees in [0, 180].
@@ -119,31 +142,17 @@ pub fn attitude_err_deg(a: [f64; 4], b: [f64; 4]) -> f64 {
 /// label px, `camera` is the label camera (for px -> deg).
 pub fn compare(file: &str, seq: (i64, u32), truth: Truth, e: Estimate, scale: f64, camera: &Camera) -> Row {
     let est_shift_px = [e.shift_px[0] as f64 * scale, e.shift_px[1] as f64 * scale];
-    let (sx, sy) = (est_shift_px[0] - truth.shift_px[0], est_shift_px[1] - truth.shift_px[1]);
-    let shift_err_px = sx.hypot(sy);
-    let d = Vector3::from(e.position_m) - Vector3::from(truth.position_m);
-    let pe = d.norm();
+    let err = Errors::of(&truth, e.position_m, e.q_bc, e.roll_deg, est_shift_px, e.sector, e.status.has_pose());
     Row {
         file: file.to_string(),
         sequence_id: seq.0,
         frame_index: seq.1,
         est_shift_px,
-        shift_err_px,
-        shift_err_deg: camera.pixels_to_angle(shift_err_px).to_degrees(),
-        sector_ok: e.status.has_pose() && e.sector as u32 == truth.sector,
-        position_err_m: pe,
-        position_err_pct: 100.0 * pe / truth.range_m.max(1.0),
-        roll_err_deg: angle_diff_deg(e.roll_deg, truth.roll_deg),
-        attitude_err_deg: attitude_err_deg(e.q_bc, truth.q_bc),
+        shift_err_deg: camera.pixels_to_angle(err.shift_px).to_degrees(),
+        err,
         truth,
         estimate: e,
     }
-}
-
-/// Loads a labelled image as a frame buffer (8-bit, or 16-bit for 16-bit PNGs).
-pub fn load_u16(path: &Path) -> Result<(u32, Vec<u16>), EvalError> {
-    let img = GrayImage::load(path)?;
-    Ok((img.width, img.to_u16()))
 }
 
 /// Runs the estimator over a labelled set's split (in file order; sequences in frame
@@ -155,29 +164,23 @@ pub fn evaluate_set(
     limit: Option<usize>,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<Vec<Row>, EvalError> {
-    let path = set_dir.join("labels.csv");
-    let mut rows: Vec<LabelRow> = labels::read(&path)?.into_iter().filter(|r| r.split == split).collect();
+    let rows = labels::read_split(set_dir, split, limit)?;
     if rows.is_empty() {
-        return Err(EvalError::Empty { path, split: split.as_str() });
-    }
-    rows.sort_by_key(|r| (r.sequence_id, r.frame_index));
-    if let Some(n) = limit {
-        rows.truncate(n);
+        return Err(EvalError::Empty { path: set_dir.join("labels.csv"), split: split.as_str() });
     }
     let mut out = Vec::with_capacity(rows.len());
     let mut last_seq = i64::MIN;
     for (k, r) in rows.iter().enumerate() {
         let p = set_dir.join(&r.file);
-        let img = GrayImage::load(&p)?;
+        let img = imaging::load_words(&p)?;
         if img.width != r.size || img.height != r.size {
             return Err(EvalError::Size { path: p, got: img.width, got2: img.height, want: r.size });
         }
-        let px: Vec<u8> = img.to_u8();
         if r.sequence_id != last_seq || r.sequence_id < 0 {
             est.reset();
             last_seq = r.sequence_id;
         }
-        let e = est.estimate(&Frame::u8(img.width, img.height, &px));
+        let e = est.estimate(&Frame::u16_bits(img.width, img.height, &img.pixels, img.bits));
         let camera = Camera::new(r.fov_deg, r.size, r.size).map_err(|e| EvalError::Pose { path: p.clone(), message: e.to_string() })?;
         let scale = r.size as f64 / est.source_size() as f64;
         out.push(compare(&r.file, (r.sequence_id, r.frame_index), Truth::of_label(r), e, scale, &camera));
@@ -240,15 +243,19 @@ pub fn evaluate_real(est: &mut Estimator, case: &RealCase) -> Row {
     compare(&case.name, (-1, 0), case.truth.clone(), e, scale, &case.camera)
 }
 
-/// Median and 95th percentile (nearest rank) of the finite values.
-pub fn median_p95(v: impl Iterator<Item = f64>) -> (f64, f64) {
+/// The q-quantile (nearest rank) of the finite values; NaN when there are none.
+pub fn percentile(v: impl Iterator<Item = f64>, q: f64) -> f64 {
     let mut v: Vec<f64> = v.filter(|x| x.is_finite()).collect();
     if v.is_empty() {
-        return (f64::NAN, f64::NAN);
+        return f64::NAN;
     }
     v.sort_by(f64::total_cmp);
-    let at = |q: f64| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
-    (at(0.5), at(0.95))
+    v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1]
+}
+
+/// Median and 95th percentile (nearest rank) of the finite values.
+pub fn median_p95(v: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
+    (percentile(v.clone(), 0.5), percentile(v, 0.95))
 }
 
 /// Summary of an evaluation.
@@ -283,14 +290,14 @@ pub fn summarise(rows: &[Row], window: Option<u32>) -> Summary {
     Summary {
         frames: rows.len(),
         status,
-        shift_mae_px: rows.iter().map(|r| r.shift_err_px).sum::<f64>() / n,
+        shift_mae_px: rows.iter().map(|r| r.err.shift_px).sum::<f64>() / n,
         shift_mae_deg: rows.iter().map(|r| r.shift_err_deg).sum::<f64>() / n,
-        sector_top1: rows.iter().filter(|r| r.sector_ok).count() as f64 / n,
-        sector_top1_full_window: (!full.is_empty()).then(|| full.iter().filter(|r| r.sector_ok).count() as f64 / full.len() as f64),
-        position_m: median_p95(posed.iter().map(|r| r.position_err_m)),
-        position_pct: median_p95(posed.iter().map(|r| r.position_err_pct)),
-        roll_deg: median_p95(posed.iter().map(|r| r.roll_err_deg)),
-        attitude_deg: median_p95(posed.iter().map(|r| r.attitude_err_deg)),
+        sector_top1: rows.iter().filter(|r| r.err.sector_ok).count() as f64 / n,
+        sector_top1_full_window: (!full.is_empty()).then(|| full.iter().filter(|r| r.err.sector_ok).count() as f64 / full.len() as f64),
+        position_m: median_p95(posed.iter().map(|r| r.err.position_m)),
+        position_pct: median_p95(posed.iter().map(|r| r.err.position_pct)),
+        roll_deg: median_p95(posed.iter().map(|r| r.err.roll_deg)),
+        attitude_deg: median_p95(posed.iter().map(|r| r.err.attitude_deg)),
         border_frames: rows.iter().filter(|r| r.estimate.second_sector.is_some()).count(),
         blended_frames: rows.iter().filter(|r| r.estimate.blended).count(),
         latency_mean_us: StageLatency {
@@ -372,18 +379,18 @@ pub fn csv_lines(variant: &str, rows: &[Row], out: &mut String) {
             e.position_m[0],
             e.position_m[1],
             e.position_m[2],
-            r.position_err_m,
-            r.position_err_pct,
+            r.err.position_m,
+            r.err.position_pct,
             t.roll_deg,
             e.roll_deg,
-            r.roll_err_deg,
+            r.err.roll_deg,
             t.shift_px[0],
             t.shift_px[1],
             r.est_shift_px[0],
             r.est_shift_px[1],
-            r.shift_err_px,
+            r.err.shift_px,
             r.shift_err_deg,
-            r.attitude_err_deg,
+            r.err.attitude_deg,
             e.latency.total_us()
         );
     }

@@ -787,12 +787,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     use bennunet::dataset::labels::Split;
     use bennunet::estimator::{Classifier, Estimator, Precision};
     use bennunet::eval as ev;
-    let split = match a.split.as_str() {
-        "test" => Split::Test,
-        "val" => Split::Val,
-        "train" => Split::Train,
-        s => bail!("--split must be test, val or train, got '{s}'"),
-    };
+    let Some(split) = Split::parse(&a.split) else { bail!("--split must be test, val or train, got '{}'", a.split) };
     let precisions: Vec<Precision> = match a.precision.as_str() {
         "int8" => vec![Precision::Int8],
         "float" => vec![Precision::Float],
@@ -871,15 +866,15 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
                     r.estimate.status.name().split('_').next().unwrap_or(""),
                     r.estimate.sector,
                     r.truth.sector,
-                    r.position_err_m,
-                    r.position_err_pct,
-                    r.roll_err_deg,
-                    r.shift_err_px
+                    r.err.position_m,
+                    r.err.position_pct,
+                    r.err.roll_deg,
+                    r.err.shift_px
                 );
                 ev::csv_lines(&format!("{name}-real"), std::slice::from_ref(&r), &mut csv);
                 real.push(serde_json::json!({"frame": c.name, "variant": name, "note": c.note, "range_m": r.truth.range_m,
-                    "status": r.estimate.status.name(), "position_err_m": r.position_err_m, "position_err_pct": r.position_err_pct,
-                    "roll_err_deg": r.roll_err_deg, "shift_err_px": r.shift_err_px, "sector": r.estimate.sector, "true_sector": r.truth.sector}));
+                    "status": r.estimate.status.name(), "position_err_m": r.err.position_m, "position_err_pct": r.err.position_pct,
+                    "roll_err_deg": r.err.roll_deg, "shift_err_px": r.err.shift_px, "sector": r.estimate.sector, "true_sector": r.truth.sector}));
             }
         }
         for (f, why) in &skipped {
@@ -898,12 +893,7 @@ fn replay(a: ReplayArgs) -> Result<()> {
     use bennunet::dataset::labels::Split;
     use bennunet::flight::navd::NavdConfig;
     use bennunet::replay as rp;
-    let split = match a.split.as_str() {
-        "test" => Split::Test,
-        "val" => Split::Val,
-        "train" => Split::Train,
-        s => bail!("--split must be test, val or train, got '{s}'"),
-    };
+    let Some(split) = Split::parse(&a.split) else { bail!("--split must be test, val or train, got '{}'", a.split) };
     if let Some(r) = a.rate
         && !(r > 0.0 && r.is_finite())
     {
@@ -962,11 +952,9 @@ fn telemetry(a: TelemetryArgs) -> Result<()> {
             h.invalid_frames
         );
     }
-    let mut st = [0usize; 4];
-    for p in &poses {
-        st[(p.status as usize).min(3)] += 1;
-    }
-    println!("pose status: ok {}, low_confidence {}, target_not_found {}, invalid_frame {}", st[0], st[1], st[2], st[3]);
+    let counts: Vec<String> =
+        bennunet::estimator::Status::ALL.iter().map(|s| format!("{} {}", s.name(), poses.iter().filter(|p| p.status == *s as u8).count())).collect();
+    println!("pose status: {}", counts.join(", "));
     if let Some(path) = a.csv {
         let mut out = String::from(tm::CSV_HEADER);
         out.push('\n');

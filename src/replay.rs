@@ -4,11 +4,12 @@
 
 use crate::dataset::DatasetError;
 use crate::dataset::labels::{self, Split};
-use crate::eval::{Truth, angle_diff_deg, attitude_err_deg, median_p95};
+use crate::estimator::Status;
+use crate::eval::{Errors, Truth, median_p95, percentile};
 use crate::flight::messages::{FrameHeader, PoseMessage, flags};
 use crate::flight::services::{self, CameraPort, PoseSink, ServiceConfig, ServiceError};
 use crate::flight::telemetry::{self, Record, TelemetryError};
-use nalgebra::Vector3;
+use crate::imaging;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -42,42 +43,30 @@ pub struct ReplayFrame {
     pub width: u32,
     pub bit_depth: u32,
     pub pixels: Vec<u16>,
+    /// From the labels; its shift is at this frame's pixel scale (`width`).
     pub truth: Option<Truth>,
-    /// Label px per source px and the label camera's focal length (for shift errors).
-    pub label_size: u32,
-    pub fov_deg: f64,
 }
 
-fn load_png(path: &Path) -> Result<(u32, u32, u32, Vec<u16>), ReplayError> {
-    let img = image::open(path).map_err(|e| ReplayError::Image { path: path.to_path_buf(), message: e.to_string() })?;
-    let (w, h) = (img.width(), img.height());
-    if w != h || w == 0 || w > 1024 {
-        return Err(ReplayError::FrameShape { path: path.to_path_buf(), width: w, height: h });
+fn load(path: &Path) -> Result<imaging::Words, ReplayError> {
+    let w = imaging::load_words(path).map_err(|e| ReplayError::Image { path: path.to_path_buf(), message: e.to_string() })?;
+    if w.width != w.height || w.width == 0 || w.width > 1024 {
+        return Err(ReplayError::FrameShape { path: path.to_path_buf(), width: w.width, height: w.height });
     }
-    let sixteen = matches!(img.color(), image::ColorType::L16 | image::ColorType::La16 | image::ColorType::Rgb16 | image::ColorType::Rgba16);
-    if sixteen { Ok((w, h, 16, img.to_luma16().into_raw())) } else { Ok((w, h, 8, img.to_luma8().into_raw().into_iter().map(u16::from).collect())) }
+    Ok(w)
 }
 
 /// Frames of a labelled data set (its split, in sequence order) or of a directory of PNGs
 /// (name order).
 pub fn load_frames(dir: &Path, split: Split, limit: Option<usize>) -> Result<Vec<ReplayFrame>, ReplayError> {
     let mut out = Vec::new();
-    let labels_path = dir.join("labels.csv");
-    if labels_path.exists() {
-        let mut rows: Vec<_> = labels::read(&labels_path)?.into_iter().filter(|r| r.split == split).collect();
-        rows.sort_by_key(|r| (r.sequence_id, r.frame_index));
-        rows.truncate(limit.unwrap_or(usize::MAX));
-        for r in rows {
-            let (w, _, bits, px) = load_png(&dir.join(&r.file))?;
-            out.push(ReplayFrame {
-                file: r.file.clone(),
-                width: w,
-                bit_depth: bits,
-                pixels: px,
-                truth: Some(Truth::of_label(&r)),
-                label_size: r.size,
-                fov_deg: r.fov_deg,
-            });
+    if dir.join("labels.csv").exists() {
+        for r in labels::read_split(dir, split, limit)? {
+            let path = dir.join(&r.file);
+            let w = load(&path)?;
+            if w.width != r.size {
+                return Err(ReplayError::FrameShape { path, width: w.width, height: w.height });
+            }
+            out.push(ReplayFrame { file: r.file.clone(), width: w.width, bit_depth: w.bits, pixels: w.pixels, truth: Some(Truth::of_label(&r)) });
         }
     } else {
         let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
@@ -88,9 +77,9 @@ pub fn load_frames(dir: &Path, split: Split, limit: Option<usize>) -> Result<Vec
         files.sort();
         files.truncate(limit.unwrap_or(usize::MAX));
         for p in files {
-            let (w, _, bits, px) = load_png(&p)?;
+            let w = load(&p)?;
             let file = p.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default();
-            out.push(ReplayFrame { file, width: w, bit_depth: bits, pixels: px, truth: None, label_size: w, fov_deg: 3.97 });
+            out.push(ReplayFrame { file, width: w.width, bit_depth: w.bits, pixels: w.pixels, truth: None });
         }
     }
     if out.is_empty() {
@@ -220,25 +209,16 @@ pub struct Summary {
     pub sector_top1: Option<f64>,
 }
 
-fn pct(v: &[f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    s[((q * s.len() as f64).ceil() as usize).clamp(1, s.len()) - 1]
-}
-
-/// Errors against labels (position m, % range, roll deg, attitude deg, shift px, sector ok).
-fn errors(f: &ReplayFrame, p: &PoseMessage, source_size: u32) -> Option<(f64, f64, f64, f64, f64, bool)> {
+/// Errors against the labels of a frame with a pose (None without labels or a pose).
+fn errors(f: &ReplayFrame, p: &PoseMessage, source_size: u32) -> Option<Errors> {
     let t = f.truth.as_ref()?;
-    if p.status > 1 {
+    let posed = Status::ALL.get(p.status as usize).is_some_and(|s| s.has_pose());
+    if !posed {
         return None;
     }
-    let pe = (Vector3::from(p.position_m) - Vector3::from(t.position_m)).norm();
-    let k = f.label_size as f64 / source_size.max(1) as f64;
-    let se = (p.shift_px[0] as f64 * k - t.shift_px[0]).hypot(p.shift_px[1] as f64 * k - t.shift_px[1]);
-    Some((pe, 100.0 * pe / t.range_m, angle_diff_deg(p.roll_deg, t.roll_deg), attitude_err_deg(p.q_bc, t.q_bc), se, p.sector as u32 == t.sector))
+    let k = f.width as f64 / source_size.max(1) as f64;
+    let shift = [p.shift_px[0] as f64 * k, p.shift_px[1] as f64 * k];
+    Some(Errors::of(t, p.position_m, p.q_bc, p.roll_deg, shift, p.sector, posed))
 }
 
 pub fn summarise(frames: &[ReplayFrame], run: &ReplayRun, source_size: u32) -> Summary {
@@ -246,33 +226,23 @@ pub fn summarise(frames: &[ReplayFrame], run: &ReplayRun, source_size: u32) -> S
     let lat: Vec<f64> = answered.iter().map(|p| p.total_us as f64).collect();
     let errs: Vec<_> = frames.iter().zip(&run.poses).filter_map(|(f, p)| p.as_ref().and_then(|p| errors(f, p, source_size))).collect();
     let labelled = frames.iter().any(|f| f.truth.is_some());
-    let mp = |k: usize| -> Option<(f64, f64)> {
-        labelled.then(|| {
-            median_p95(errs.iter().map(|e| match k {
-                0 => e.0,
-                1 => e.1,
-                2 => e.2,
-                _ => e.3,
-            }))
-        })
-    };
-    let names = ["ok", "low_confidence", "target_not_found", "invalid_frame"];
+    let mp = |f: fn(&Errors) -> f64| -> Option<(f64, f64)> { labelled.then(|| median_p95(errs.iter().map(f))) };
     Summary {
         frames: frames.len(),
         answered: answered.len(),
         unanswered: frames.len() - answered.len(),
         frames_per_s: answered.len() as f64 / run.wall_s.max(1e-9),
-        latency_us_p50: pct(&lat, 0.5),
-        latency_us_p99: pct(&lat, 0.99),
+        latency_us_p50: percentile(lat.iter().copied(), 0.5),
+        latency_us_p99: percentile(lat.iter().copied(), 0.99),
         latency_us_max: lat.iter().cloned().fold(f64::NAN, f64::max),
         deadline_misses: answered.iter().filter(|p| p.flags & flags::DEADLINE_MISS != 0).count(),
         dropped: answered.iter().map(|p| p.dropped as u64).sum(),
-        status: std::array::from_fn(|k| (names[k].to_string(), answered.iter().filter(|p| p.status as usize == k).count())),
-        position_err_m: mp(0),
-        position_err_pct: mp(1),
-        roll_err_deg: mp(2),
-        attitude_err_deg: mp(3),
-        sector_top1: labelled.then(|| errs.iter().filter(|e| e.5).count() as f64 / frames.len().max(1) as f64),
+        status: Status::ALL.map(|s| (s.name().to_string(), answered.iter().filter(|p| p.status == s as u8).count())),
+        position_err_m: mp(|e| e.position_m),
+        position_err_pct: mp(|e| e.position_pct),
+        roll_err_deg: mp(|e| e.roll_deg),
+        attitude_err_deg: mp(|e| e.attitude_deg),
+        sector_top1: labelled.then(|| errs.iter().filter(|e| e.sector_ok).count() as f64 / frames.len().max(1) as f64),
     }
 }
 
@@ -309,11 +279,11 @@ pub fn write_report(out: &Path, frames: &[ReplayFrame], run: &ReplayRun, summary
                     tp[0],
                     tp[1],
                     tp[2],
-                    e.map_or(f64::NAN, |e| e.0),
+                    e.map_or(f64::NAN, |e| e.position_m),
                     p.roll_deg,
                     t.map_or(f64::NAN, |t| t.roll_deg),
-                    e.map_or(f64::NAN, |e| e.2),
-                    e.map_or(f64::NAN, |e| e.4),
+                    e.map_or(f64::NAN, |e| e.roll_deg),
+                    e.map_or(f64::NAN, |e| e.shift_px),
                     p.total_us
                 );
             }

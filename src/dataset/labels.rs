@@ -26,7 +26,8 @@ impl Split {
             Split::Test => "test",
         }
     }
-    fn parse(s: &str) -> Option<Split> {
+    /// `train`, `val` or `test`.
+    pub fn parse(s: &str) -> Option<Split> {
         match s {
             "train" => Some(Split::Train),
             "val" => Some(Split::Val),
@@ -172,6 +173,15 @@ impl LabelRow {
 }
 
 /// Reads a labels file; errors name the file and line.
+/// The rows of one split of the set in `set_dir`, in sequence order (sequence id, then
+/// frame index; file order for global sets), at most `limit`.
+pub fn read_split(set_dir: &Path, split: Split, limit: Option<usize>) -> Result<Vec<LabelRow>, DatasetError> {
+    let mut rows: Vec<LabelRow> = read(&set_dir.join("labels.csv"))?.into_iter().filter(|r| r.split == split).collect();
+    rows.sort_by_key(|r| (r.sequence_id, r.frame_index));
+    rows.truncate(limit.unwrap_or(usize::MAX));
+    Ok(rows)
+}
+
 pub fn read(path: &Path) -> Result<Vec<LabelRow>, DatasetError> {
     let text = std::fs::read_to_string(path).map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
     let mut lines = text.lines();

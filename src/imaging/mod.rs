@@ -116,6 +116,29 @@ impl GrayImage {
     }
 }
 
+/// A grey image file's pixels as stored: 8-bit files as 0..=255 words, 16-bit as 0..=65535.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Words {
+    pub width: u32,
+    pub height: u32,
+    /// 8 or 16.
+    pub bits: u32,
+    pub pixels: Vec<u16>,
+}
+
+/// Loads a PNG (or any `image` format) as pixel words at its own bit depth (colour is
+/// converted to luma), for frames that go to the estimator as they would from a camera.
+pub fn load_words(path: &Path) -> Result<Words, ImagingError> {
+    let img = image::open(path).map_err(|source| ImagingError::Read { path: path.to_path_buf(), source })?;
+    let (width, height) = (img.width(), img.height());
+    let sixteen = matches!(img.color(), image::ColorType::L16 | image::ColorType::La16 | image::ColorType::Rgb16 | image::ColorType::Rgba16);
+    Ok(if sixteen {
+        Words { width, height, bits: 16, pixels: img.to_luma16().into_raw() }
+    } else {
+        Words { width, height, bits: 8, pixels: img.to_luma8().into_raw().into_iter().map(u16::from).collect() }
+    })
+}
+
 /// Resamples a `width` x `height` image read through `get` into `out` (`out_w` x
 /// `out_h`, row-major): the area average for an integer factor (a copy at factor 1),
 /// bilinear otherwise. One rule for the ground tools and the flight estimator, which
