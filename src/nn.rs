@@ -136,6 +136,11 @@ impl Session {
         Ok(s)
     }
 
+    /// The network this session runs.
+    pub fn net(&self) -> &Net {
+        &self.net
+    }
+
     /// The input buffer `index` (f32, the model's fixed shape, row-major).
     pub fn input_mut(&mut self, index: usize) -> Result<&mut [f32], NnError> {
         let path = &self.net.path;

@@ -9,42 +9,38 @@ use bennunet::estimator::frame::Frame;
 use bennunet::estimator::{Estimator, EstimatorConfig, Status};
 use bennunet::nn::{Net, Session};
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::path::Path;
+use std::sync::atomic::Ordering::{Relaxed, SeqCst};
+use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64};
 
 struct Counting;
 
-thread_local! {
-    static ON: Cell<bool> = const { Cell::new(false) };
-    static ALLOCS: Cell<u64> = const { Cell::new(0) };
-    static LIVE: Cell<i64> = const { Cell::new(0) };
-}
+// Global, not per thread: with `lanes = 2` the roll nets run on the estimator's helper
+// thread, and their allocations belong to the frame too. One test in this binary, so
+// nothing else allocates while counting is on.
+static ON: AtomicBool = AtomicBool::new(false);
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+static LIVE: AtomicI64 = AtomicI64::new(0);
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        let _ = ON.try_with(|on| {
-            if on.get() {
-                ALLOCS.with(|a| a.set(a.get() + 1));
-                LIVE.with(|b| b.set(b.get() + l.size() as i64));
-            }
-        });
+        if ON.load(Relaxed) {
+            ALLOCS.fetch_add(1, Relaxed);
+            LIVE.fetch_add(l.size() as i64, Relaxed);
+        }
         unsafe { System.alloc(l) }
     }
     unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        let _ = ON.try_with(|on| {
-            if on.get() {
-                LIVE.with(|b| b.set(b.get() - l.size() as i64));
-            }
-        });
+        if ON.load(Relaxed) {
+            LIVE.fetch_sub(l.size() as i64, Relaxed);
+        }
         unsafe { System.dealloc(p, l) }
     }
     unsafe fn realloc(&self, p: *mut u8, l: Layout, new: usize) -> *mut u8 {
-        let _ = ON.try_with(|on| {
-            if on.get() {
-                ALLOCS.with(|a| a.set(a.get() + 1));
-                LIVE.with(|b| b.set(b.get() + new as i64 - l.size() as i64));
-            }
-        });
+        if ON.load(Relaxed) {
+            ALLOCS.fetch_add(1, Relaxed);
+            LIVE.fetch_add(new as i64 - l.size() as i64, Relaxed);
+        }
         unsafe { System.realloc(p, l, new) }
     }
 }
@@ -52,14 +48,14 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-/// (allocations, net bytes) of `f` on this thread.
+/// (allocations, net bytes) of `f`, on every thread.
 fn count<R>(f: impl FnOnce() -> R) -> (u64, i64, R) {
-    ALLOCS.with(|a| a.set(0));
-    LIVE.with(|b| b.set(0));
-    ON.with(|on| on.set(true));
+    ALLOCS.store(0, SeqCst);
+    LIVE.store(0, SeqCst);
+    ON.store(true, SeqCst);
     let r = f();
-    ON.with(|on| on.set(false));
-    (ALLOCS.with(|a| a.get()), LIVE.with(|b| b.get()), r)
+    ON.store(false, SeqCst);
+    (ALLOCS.load(SeqCst), LIVE.load(SeqCst), r)
 }
 
 /// A frame with a bright disc (a target for the nets) at `offset`.
@@ -74,9 +70,15 @@ fn disc(offset: f32) -> Vec<u8> {
 
 #[test]
 fn per_frame_path_allocates_only_inside_tract_and_frees_it_all() {
+    for lanes in [1, 2] {
+        check(lanes);
+    }
+}
+
+fn check(lanes: u8) {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
     let bundle = Bundle::load(&dir).unwrap();
-    let mut est = Estimator::new(&bundle, &EstimatorConfig::default()).unwrap();
+    let mut est = Estimator::new(&bundle, &EstimatorConfig { lanes, ..EstimatorConfig::default() }).unwrap();
     let frames: Vec<Vec<u8>> = (0..4).map(|k| disc(6.0 * k as f32)).collect();
     for f in &frames {
         est.estimate(&Frame::u8(224, 224, f));
@@ -88,7 +90,7 @@ fn per_frame_path_allocates_only_inside_tract_and_frees_it_all() {
         let n = if what == "short" { 224 * 224 } else { f.len() };
         let (allocs, live, e) = count(|| est.estimate(&Frame::u8(224, 224.min(n as u32 / 224), f)));
         assert!(!e.status.has_pose());
-        assert_eq!((allocs, live), (0, 0), "{what} frame allocated");
+        assert_eq!((allocs, live), (0, 0), "lanes {lanes}: {what} frame allocated");
     }
     // Full frames: what each net's run costs alone, in its own session.
     let mut sessions = std::collections::HashMap::new();
@@ -113,6 +115,6 @@ fn per_frame_path_allocates_only_inside_tract_and_frees_it_all() {
             want += per_run(Role::Position, Some(s as u32)) + per_run(Role::Roll, Some(s as u32));
         }
         assert_eq!(allocs, want, "the estimator's own code allocated {} times", allocs as i64 - want as i64);
-        eprintln!("frame: {allocs} allocations, all inside tract's plan runs, 0 bytes kept");
+        eprintln!("lanes {lanes}, frame: {allocs} allocations, all inside tract's plan runs, 0 bytes kept");
     }
 }

@@ -120,6 +120,12 @@ fn same_frames_give_bit_identical_poses() {
         assert_eq!(ra, run(&mut b), "{classifier:?}");
         a.reset();
         assert_eq!(ra, run(&mut a), "{classifier:?} after reset");
+        // The roll nets on the helper thread (lanes = 2, the default) or on the caller's:
+        // the same bits, border frames (two sectors' rolls in one job) included.
+        let mut one = Estimator::load(&models(), &EstimatorConfig { classifier, lanes: 1, ..EstimatorConfig::default() }).unwrap();
+        assert_eq!(ra, run(&mut one), "{classifier:?}: lanes 1 vs 2");
+        let borders = frames.iter().filter(|f| a.estimate(&Frame::u8(224, 224, f)).second_sector.is_some()).count();
+        assert!(borders > 0, "no border frame among the test frames: the two-sector job is not exercised");
     }
 }
 
@@ -224,6 +230,9 @@ fn startup_errors_name_the_file() {
     let cfg = EstimatorConfig { border_margin: 2.0, ..EstimatorConfig::default() };
     let e = Estimator::load(&d, &cfg).unwrap_err();
     assert!(e.to_string().contains("border_margin"), "{e}");
+    let cfg = EstimatorConfig { lanes: 3, ..EstimatorConfig::default() };
+    let e = Estimator::load(&d, &cfg).unwrap_err();
+    assert!(e.to_string().contains("lanes"), "{e}");
     // a corrupted model
     let first = manifest.lines().find_map(|l| l.strip_prefix("file = \"")).unwrap().trim_end_matches('"').to_string();
     std::fs::write(d.join(&first), b"garbage").unwrap();

@@ -11,6 +11,7 @@
 //! in buffers made then and takes the frame borrowed.
 
 pub mod frame;
+mod lane;
 pub mod preprocess;
 
 use crate::attitude::{Pointing, attitude, pitch_yaw_deg, quaternion};
@@ -19,6 +20,7 @@ use crate::camera::Camera;
 use crate::geometry::{LatLon, SECTOR_COUNT, extended_sector_mask};
 use crate::nn::{Net, NnError, Session};
 use frame::{Frame, FrameFault};
+use lane::{Lane, LaneFault};
 use nalgebra::Vector3;
 use preprocess::Stats;
 use serde::{Deserialize, Serialize};
@@ -87,6 +89,10 @@ pub struct EstimatorConfig {
     pub max_frame_side: u32,
     /// A shift beyond this fraction of the frame width puts the target out of view.
     pub max_shift_fraction: f32,
+    /// Threads of the estimator: 1 runs every net on the caller's thread; 2 runs the roll
+    /// nets on a helper thread beside the position nets (a dual-core flight computer).
+    /// The estimates are the same bits either way.
+    pub lanes: u8,
 }
 
 impl Default for EstimatorConfig {
@@ -101,6 +107,7 @@ impl Default for EstimatorConfig {
             max_saturated_fraction: 0.9,
             max_frame_side: 1024,
             max_shift_fraction: 0.75,
+            lanes: 2,
         }
     }
 }
@@ -125,6 +132,9 @@ impl EstimatorConfig {
         }
         if !(self.max_shift_fraction > 0.0) {
             return bad("max_shift_fraction", "must be positive");
+        }
+        if !(1..=2).contains(&self.lanes) {
+            return bad("lanes", "must be 1 (one thread) or 2 (roll nets on a helper thread)");
         }
         Ok(())
     }
@@ -284,6 +294,27 @@ impl Slot {
     }
 }
 
+/// A slot's net and how to feed it, without its session: what moves to another thread
+/// (tract's run state stays on the thread that made it).
+#[derive(Debug)]
+struct SlotSpec {
+    input_size: usize,
+    norm: Normalisation,
+    scale: [f64; 3],
+    offset: [f64; 3],
+    net: Net,
+}
+
+impl SlotSpec {
+    fn of(slot: &Slot) -> SlotSpec {
+        SlotSpec { input_size: slot.input_size, norm: slot.norm, scale: slot.scale, offset: slot.offset, net: slot.session.net().clone() }
+    }
+
+    fn build(self) -> Result<Slot, NnError> {
+        Ok(Slot { input_size: self.input_size, norm: self.norm, scale: self.scale, offset: self.offset, session: Session::new(self.net)? })
+    }
+}
+
 /// The centred image's net input, kept for the nets of a frame that share its input size
 /// and normalisation (sector, position, roll: the box filter and scaling run once).
 #[derive(Debug)]
@@ -316,6 +347,13 @@ struct Sequence {
     window: heapless::Deque<[f32; 256], MAX_WINDOW>,
 }
 
+/// Where the roll nets run.
+#[derive(Debug)]
+enum Rolls {
+    Here(Vec<Slot>),
+    Lane(Lane),
+}
+
 /// The estimator. Built once; `estimate` per frame.
 #[derive(Debug)]
 pub struct Estimator {
@@ -326,7 +364,7 @@ pub struct Estimator {
     sector: Option<Slot>,
     sequence: Option<Sequence>,
     position: Vec<Slot>,
-    roll: Vec<Slot>,
+    roll: Rolls,
     src: Vec<f32>,
     centred: Vec<f32>,
     centred_input: InputCache,
@@ -407,6 +445,13 @@ impl Estimator {
             position.push(slot(need(Role::Position, Some(s))?, 3)?);
             roll.push(slot(need(Role::Roll, Some(s))?, 2)?);
         }
+        let roll = match cfg.lanes {
+            1 => Rolls::Here(roll),
+            _ => Rolls::Lane(
+                Lane::spawn(roll.iter().map(SlotSpec::of).collect(), source_size)
+                    .map_err(|e| EstimatorError::Config { key: "lanes", message: format!("cannot start the roll thread: {e}; set lanes = 1") })?,
+            ),
+        };
         Ok(Estimator {
             cfg: cfg.clone(),
             camera,
@@ -566,8 +611,9 @@ impl Estimator {
 
         // (4) regressors of the chosen sector(s)
         let t = Instant::now();
-        let ca = self.regress(a, &cst)?;
-        let cb = if border { Some(self.regress(b, &cst)?) } else { None };
+        let Some((ca, cb)) = self.regress([a, b], if border { 2 } else { 1 }, &cst)? else {
+            return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::Inference)));
+        };
         lat.regress_us = micros(t);
 
         // (5) compose
@@ -660,20 +706,59 @@ impl Estimator {
         Ok(())
     }
 
-    /// Position (m, B) and roll (deg) of sector k's regressors on the centred frame.
-    fn regress(&mut self, k: usize, st: &Stats) -> Result<(Vector3<f64>, f64), NnError> {
+    /// Position (m, B) and roll (deg) of the regressors of `sectors[..count]` on the
+    /// centred frame; None when the roll lane is gone. With a lane the rolls run on the
+    /// helper thread while the position nets run here.
+    #[allow(clippy::type_complexity)]
+    fn regress(
+        &mut self,
+        sectors: [usize; 2],
+        count: usize,
+        st: &Stats,
+    ) -> Result<Option<((Vector3<f64>, f64), Option<(Vector3<f64>, f64)>)>, NnError> {
         let s = self.source_size;
-        let p = &mut self.position[k];
-        p.feed_centred(&self.centred, s, st, &mut self.centred_input)?;
-        let pos = Vector3::new(p.physical(0), p.physical(1), p.physical(2));
-        let r = &mut self.roll[k];
-        r.feed_centred(&self.centred, s, st, &mut self.centred_input)?;
-        let (sin, cos) = (r.output().first().copied().unwrap_or(0.0), r.output().get(1).copied().unwrap_or(1.0));
-        Ok((pos, (sin as f64).atan2(cos as f64).to_degrees()))
+        let mut rolls = [0.0; 2];
+        let lane_started = match &mut self.roll {
+            Rolls::Lane(lane) => lane.start(&self.centred, st, sectors, count).is_ok(),
+            Rolls::Here(_) => false,
+        };
+        let mut pos = [Vector3::zeros(); 2];
+        let mut run_err = None;
+        for i in 0..count {
+            let p = &mut self.position[sectors[i]];
+            if let Err(e) = p.feed_centred(&self.centred, s, st, &mut self.centred_input) {
+                run_err = Some(e);
+                break;
+            }
+            pos[i] = Vector3::new(p.physical(0), p.physical(1), p.physical(2));
+        }
+        match &mut self.roll {
+            Rolls::Lane(lane) => {
+                if !lane_started {
+                    return Ok(None);
+                }
+                // Always take the job back, even when a position net failed.
+                match lane.collect() {
+                    Ok(r) => rolls = r,
+                    Err(LaneFault::Net(e)) => return Err(e),
+                    Err(LaneFault::Gone) => return Ok(None),
+                }
+            }
+            Rolls::Here(roll) if run_err.is_none() => {
+                for i in 0..count {
+                    rolls[i] = lane::roll_deg(&mut roll[sectors[i]], &self.centred, s, st, &mut self.centred_input)?;
+                }
+            }
+            Rolls::Here(_) => {}
+        }
+        if let Some(e) = run_err {
+            return Err(e);
+        }
+        Ok(Some(((pos[0], rolls[0]), (count > 1).then_some((pos[1], rolls[1])))))
     }
 
     /// How many nets were built (for logs).
     pub fn net_count(&self) -> usize {
-        1 + self.sector.iter().count() + 2 * self.sequence.iter().count() + self.position.len() + self.roll.len()
+        1 + self.sector.iter().count() + 2 * self.sequence.iter().count() + 2 * self.position.len()
     }
 }

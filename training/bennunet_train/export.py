@@ -87,7 +87,9 @@ def quantize(fp32: Path, out: Path, calibration: np.ndarray, input_name: str = "
     # ReLU is quantized too, so onnxruntime folds it into the quantized convolutions and
     # tract's plan keeps activations in u8 between layers instead of dequantizing around a
     # float ReLU (measured: shift net under qemu-aarch64 48.4 -> 31.7 ms, 19.23 -> 19.46 px).
+    # Symmetric weights (zero point 128) spare tract the weight-side zero-point sums
+    # (compact 112 px net under qemu-aarch64: 17.5 -> 16.3 ms; docs/models.md).
     quantize_static(str(fp32), str(out), Reader(), quant_format=QuantFormat.QOperator, op_types_to_quantize=["Conv", "MatMul", "Relu"],
                     activation_type=QuantType.QUInt8, weight_type=QuantType.QUInt8, per_channel=False,
-                    calibrate_method=CalibrationMethod.Percentile, extra_options={"CalibPercentile": 99.99})
+                    calibrate_method=CalibrationMethod.Percentile, extra_options={"CalibPercentile": 99.99, "WeightSymmetric": True})
     return out
