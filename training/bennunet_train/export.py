@@ -15,7 +15,7 @@ OPSET = 17
 
 
 def load_trained(run_dir: Path, summary: dict) -> torch.nn.Module:
-    model = build(summary["role"], summary["arch"], summary["input_size"])
+    model = build(summary["role"], summary["arch"], summary["input_size"], summary.get("width", 16))
     ck = torch.load(Path(run_dir) / "best.pt", map_location="cpu", weights_only=False)
     model.load_state_dict(ck["model"])
     return model.eval()

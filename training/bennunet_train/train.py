@@ -182,7 +182,7 @@ def train(cfg: NetConfig, data_root: Path, out_root: Path, device: str | None = 
         log(f"{cfg.name} epoch {epoch + 1}/{cfg.epochs}: train {tl:.4f} val {vl:.4f} " + " ".join(f"{k} {v:.4g}" for k, v in vm.items()))
     plot_curves(curves, out / "curves.png", cfg.name)
     best_ck = torch.load(best_path, map_location="cpu", weights_only=False)
-    summary = {"name": cfg.name, "role": cfg.role, "arch": cfg.arch, "input_size": cfg.input_size, "normalisation": cfg.normalisation, "dataset": cfg.dataset_name(),
+    summary = {"name": cfg.name, "role": cfg.role, "arch": cfg.arch, "width": cfg.width, "input_size": cfg.input_size, "normalisation": cfg.normalisation, "dataset": cfg.dataset_name(),
                "dataset_seed": train_ds.manifest["seed"], "seed": cfg.seed, "sector": cfg.sector, "macs": macs, "params": params,
                "best_epoch": best_ck["epoch"] + 1, "val": best_ck["val"], "scaling": train_ds.scaling, "frames": train_ds.frames,
                "image_size": train_ds.image_size, "fov_deg": train_ds.fov_deg, "train_images": len(train_ds) * train_ds.frames}
