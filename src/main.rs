@@ -163,6 +163,10 @@ struct DatasetArgs {
     /// Only these sectors of regional specs.
     #[arg(long, value_delimiter = ',')]
     sectors: Option<Vec<u32>>,
+    /// Override any spec key before the others: KEY=VALUE with a dotted key and a TOML
+    /// value, e.g. --set 'augment.roll_deg=[-50, 50]' --set name=effects_rr (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
     /// Complete an interrupted set.
     #[arg(long)]
     resume: bool,
@@ -629,7 +633,7 @@ fn dataset(cfg: &ProjectConfig, dd: Option<&Path>, a: DatasetArgs) -> Result<()>
     // Load, override and validate every spec before rendering anything.
     let mut specs: Vec<(PathBuf, DatasetSpec)> = Vec::new();
     for p in &a.specs {
-        for (path, mut s) in DatasetSpec::load_all(p)? {
+        for (path, mut s) in DatasetSpec::load_all_with(p, &a.set)? {
             if let Some(c) = a.count {
                 s.count = c;
             }

@@ -225,6 +225,26 @@ fn bad_specs_fail_before_rendering_and_name_the_key() {
 }
 
 #[test]
+fn set_overrides_reach_nested_keys_and_are_validated() {
+    let p = spec_file("sr_rr_br_o10_se_ng.toml");
+    let sets = ["augment.roll_deg=[0, 100]", "name=effects_rr100", "count=12", "augment.eraser.probability=0.0"].map(String::from);
+    let s = DatasetSpec::load_with(&p, &sets).unwrap();
+    assert_eq!(s.augment.roll_deg, Some([0.0, 100.0]));
+    assert_eq!((s.name.as_str(), s.count), ("effects_rr100", 12));
+    // The same spec unchanged otherwise: only the overridden keys differ.
+    let base = DatasetSpec::load(&p).unwrap();
+    assert_eq!((base.camera.size, base.seed, base.augment.roll_deg), (s.camera.size, s.seed, Some([0.0, 360.0])));
+    // A bad value still fails validation, naming the file and the key; a malformed
+    // override names itself.
+    let e = DatasetSpec::load_with(&p, &["augment.roll_deg=[300, 10]".to_string()]).unwrap_err().to_string();
+    assert!(e.contains("sr_rr_br_o10_se_ng.toml") && e.contains("augment.roll_deg"), "{e}");
+    let e = DatasetSpec::load_with(&p, &["count".to_string()]).unwrap_err().to_string();
+    assert!(e.contains("--set 'count'"), "{e}");
+    let e = DatasetSpec::load_with(&p, &["count.x=1".to_string()]).unwrap_err().to_string();
+    assert!(e.contains("'count' is not a table"), "{e}");
+}
+
+#[test]
 fn labels_csv_round_trips() {
     let a = assets();
     let spec = small("sr_rr_br_o10_se_ng.toml", 10, 0);

@@ -162,22 +162,51 @@ pub struct DatasetSpec {
 
 impl DatasetSpec {
     pub fn load(path: &Path) -> Result<DatasetSpec, DatasetError> {
+        DatasetSpec::load_with(path, &[])
+    }
+
+    /// Loads `path` with `key=value` overrides applied to its TOML first (`--set` of
+    /// `bennunet dataset`): dotted keys reach into tables (`augment.roll_deg=[-50, 50]`,
+    /// `name="effects_rr"`); a value that is not TOML is taken as a string.
+    pub fn load_with(path: &Path, sets: &[String]) -> Result<DatasetSpec, DatasetError> {
+        let bad = |message: String| DatasetError::Spec { path: path.to_path_buf(), message };
         let text = std::fs::read_to_string(path).map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
-        let spec: DatasetSpec = toml::from_str(&text).map_err(|e| DatasetError::Spec { path: path.to_path_buf(), message: e.to_string() })?;
+        let mut table: toml::Table = toml::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        for set in sets {
+            let (key, value) = set.split_once('=').ok_or_else(|| bad(format!("--set '{set}': expected KEY=VALUE")))?;
+            let value: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {value}")) {
+                Ok(mut t) => t.remove("v").unwrap_or(toml::Value::String(value.to_string())),
+                Err(_) => toml::Value::String(value.trim().to_string()),
+            };
+            let mut keys: Vec<&str> = key.trim().split('.').collect();
+            let last = keys.pop().filter(|k| !k.is_empty()).ok_or_else(|| bad(format!("--set '{set}': empty key")))?;
+            let mut t = &mut table;
+            for k in keys {
+                let entry = t.entry(k.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+                t = entry.as_table_mut().ok_or_else(|| bad(format!("--set '{set}': '{k}' is not a table")))?;
+            }
+            t.insert(last.to_string(), value);
+        }
+        let spec: DatasetSpec = toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| bad(e.to_string()))?;
         spec.validate(path)?;
         Ok(spec)
     }
 
     /// Every spec file of a directory (sorted), or the one file.
     pub fn load_all(path: &Path) -> Result<Vec<(PathBuf, DatasetSpec)>, DatasetError> {
+        DatasetSpec::load_all_with(path, &[])
+    }
+
+    /// [`DatasetSpec::load_all`] with `--set` overrides applied to every file.
+    pub fn load_all_with(path: &Path, sets: &[String]) -> Result<Vec<(PathBuf, DatasetSpec)>, DatasetError> {
         if path.is_dir() {
             let rd = std::fs::read_dir(path).map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
             let mut files: Vec<PathBuf> =
                 rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|e| e == "toml")).collect();
             files.sort();
-            files.into_iter().map(|f| DatasetSpec::load(&f).map(|s| (f, s))).collect()
+            files.into_iter().map(|f| DatasetSpec::load_with(&f, sets).map(|s| (f, s))).collect()
         } else {
-            Ok(vec![(path.to_path_buf(), DatasetSpec::load(path)?)])
+            Ok(vec![(path.to_path_buf(), DatasetSpec::load_with(path, sets)?)])
         }
     }
 
