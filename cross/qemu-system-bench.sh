@@ -56,15 +56,21 @@ hz=100   # USER_HZ of the Debian arm64 kernel (busybox has no getconf)
 echo "== navd CPU: lockstep \$(( (c1 - c0) * 100 / hz / (t1 - t0 + 1) ))% of one core, at ${RATE}/s \$(( (c2 - c1) * 100 / hz / (t2 - t1 + 1) ))%"
 kill -TERM \$NAVD; wait \$NAVD
 bin/bennunet telemetry /tmp/telemetry.bin --csv /tmp/poses.csv | head -4
+stages() { awk -F, 'NR > 1 && \$4 <= 1 { n++; for (k = 21; k <= 25; k++) s[k] += \$k; if (\$9 != 255) b++ } END { if (n) printf "   %.1f %.1f %.1f %.1f %.1f over %d frames, %d with two sectors\n", s[21]/n/1e3, s[22]/n/1e3, s[23]/n/1e3, s[24]/n/1e3, s[25]/n/1e3, n, b }' \$1; }
 echo "== mean per-stage latency of posed frames, ms (preprocess, shift net, de-shift + sector net, regressors, pose; frames with two sectors' regressors):"
-awk -F, 'NR > 1 && \$4 <= 1 { n++; for (k = 21; k <= 25; k++) s[k] += \$k; if (\$9 != 255) b++ } END { if (n) printf "   %.1f %.1f %.1f %.1f %.1f over %d frames, %d with two sectors\n", s[21]/n/1e3, s[22]/n/1e3, s[23]/n/1e3, s[24]/n/1e3, s[25]/n/1e3, n, b }' /tmp/poses.csv
+stages /tmp/poses.csv
 echo "== lockstep with lanes = 1 (every net on navd's loop thread: what the second core gains)"
 sed 's/^lanes = 2/lanes = 1/' config/navd.toml > /tmp/navd1.toml
 grep -q '^lanes = 1' /tmp/navd1.toml || echo "   (config/navd.toml has no 'lanes = 2' line: this run is not one-lane)"
 bin/navd --config /tmp/navd1.toml --telemetry /tmp/telemetry1.bin --log-level warn &
 NAVD=\$!
 bin/bennunet replay --frames frames --navd-config /tmp/navd1.toml --models models --timeout-ms 60000 --out /tmp/lockstep1 2>/tmp/lockstep1.err | grep -E "frames/s|latency|deadline" || tail -3 /tmp/lockstep1.err
+echo "== lanes = 1 at ${RATE} frames/s, \$((60 * ${REPEAT})) frames"
+bin/bennunet replay --frames frames --rate ${RATE} --repeat ${REPEAT} --navd-config /tmp/navd1.toml --models models --timeout-ms 60000 --out /tmp/rate1 2>/tmp/rate1.err | grep -E "frames sent|frames/s|latency|deadline|dropped" || tail -3 /tmp/rate1.err
 kill -TERM \$NAVD; wait \$NAVD
+bin/bennunet telemetry /tmp/telemetry1.bin --csv /tmp/poses1.csv > /dev/null
+echo "== mean per-stage latency with lanes = 1, ms (same columns):"
+stages /tmp/poses1.csv
 echo "== one net alone (tract, one core), ms:"
 for m in models/shift.int8.onnx models/sector.int8.onnx models/position_s00.int8.onnx models/roll_s00.int8.onnx bench/shift.float.onnx; do
     [ -f \$m ] && echo "   \$m \$(bin/bennunet nn-check \$m --shape 1,1,112,112 --runs 20 | grep -o '"latency_ms":[0-9.]*' | cut -d: -f2)"
