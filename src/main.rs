@@ -863,6 +863,8 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         for c in &cases {
             for (name, est) in estimators.iter_mut() {
                 let r = ev::evaluate_real(est, c);
+                let overlay = a.out.join(format!("deshift_{}_{name}.png", c.name.replace(['/', ' ', '.'], "_")));
+                deshift_overlay(&c.image, est, r.estimate.shift_px).save_png(&overlay, 8)?;
                 println!(
                     "{:<48}{:>8}{:>10}{:>8}{:>12}{:>10.0}{:>10.2}{:>10.1}{:>10.1}",
                     c.name,
@@ -891,6 +893,36 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     ev::write(&a.out.join("summary.json"), &serde_json::to_string_pretty(&report)?)?;
     println!("\nwrote {} and summary.json; plots: training/py -m bennunet_train plot-eval {}", csv_path.display(), csv_path.display());
     Ok(())
+}
+
+/// The paper's Fig. 8 view of a real frame: the frame at the estimator's source size
+/// with a cross at the target centre the shift net found, beside the de-shifted frame the
+/// sector and regressor nets saw, with a cross at the image centre (each stretched to its
+/// own brightest pixel for display).
+fn deshift_overlay(frame: &bennunet::imaging::GrayImage, est: &bennunet::estimator::Estimator, shift_px: [f32; 2]) -> bennunet::imaging::GrayImage {
+    use bennunet::imaging::{GrayImage, side_by_side};
+    let s = est.source_size() as u32;
+    let stretch = |g: &mut GrayImage| {
+        let m = g.data.iter().copied().fold(0.0f32, f32::max).max(1e-6);
+        g.data.iter_mut().for_each(|v| *v = (*v / m).min(1.0));
+    };
+    let cross = |g: &mut GrayImage, cx: f32, cy: f32| {
+        for d in -8i32..=8 {
+            for (x, y) in [(cx as i32 + d, cy as i32), (cx as i32, cy as i32 + d)] {
+                if x >= 0 && y >= 0 && (x as u32) < g.width && (y as u32) < g.height {
+                    g.data[(y as u32 * g.width + x as u32) as usize] = if d.abs() < 2 { 0.0 } else { 1.0 };
+                }
+            }
+        }
+    };
+    let mut left = frame.resize(s, s);
+    stretch(&mut left);
+    cross(&mut left, s as f32 / 2.0 + shift_px[0], s as f32 / 2.0 + shift_px[1]);
+    let mut right = GrayImage::new(s, s);
+    right.data.copy_from_slice(&est.centred_image()[..(s * s) as usize]);
+    stretch(&mut right);
+    cross(&mut right, s as f32 / 2.0, s as f32 / 2.0);
+    side_by_side(&[&left, &right], 8)
 }
 
 fn replay(a: ReplayArgs) -> Result<()> {

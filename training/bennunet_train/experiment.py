@@ -173,7 +173,7 @@ def run_eval(exp: dict, base: Path, bennunet: str, log) -> dict:
     cmd = [bennunet, "eval", "--models", exp["bundle"], "--data", str(set_dir), "--limit", str(exp.get("limit", 300)), "--precision", "both", "--real", "--out", str(out)]
     log("$ " + " ".join(cmd))
     subprocess.run(cmd, check=True)
-    results = {"command": " ".join(cmd), "summary": json.loads((out / "summary.json").read_text())}
+    results = {"command": " ".join(cmd), "summary": json.loads((out / "summary.json").read_text()), "eval_dir": str(out)}
     (base / "results.json").write_text(json.dumps(results))
     return results
 

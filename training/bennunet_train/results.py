@@ -12,6 +12,7 @@ import csv
 import datetime
 import json
 import platform
+import shutil
 import tomllib
 from pathlib import Path
 
@@ -186,7 +187,7 @@ def section_bundle(exp: dict) -> list[str]:
     return lines
 
 
-def section_eval(exp: dict, results: dict) -> list[str]:
+def section_eval(exp: dict, results: dict, img: Path | None = None, rel: str = "img") -> list[str]:
     if not results:
         return [f"Not run yet: `training/py -m bennunet_train experiment {exp['path']}`.", ""]
     s = results["summary"]
@@ -202,6 +203,12 @@ def section_eval(exp: dict, results: dict) -> list[str]:
         lines.append(f"| real: {r['frame']} | {r['variant']} | 1 | {r['position_err_m']:.0f} | {r['position_err_pct']:.1f} | {r['roll_err_deg']:.1f} | {r['shift_err_px']:.1f} | "
                      f"{int(r['sector'] == r['true_sector'])} (sector {r['sector']}, true {r['true_sector']}) |")
     lines.append("")
+    ev = Path(results.get("eval_dir", ""))
+    for p in sorted(ev.glob("deshift_*_int8.png")) if img is not None and ev.is_dir() else []:
+        dst = img / f"results_{exp['name']}_{p.name}"
+        shutil.copyfile(p, dst)
+        lines += ["The de-shift on the real frame (the paper's Fig. 8): left, the frame with a cross where the shift net puts the target centre; "
+                  "right, the de-shifted frame the sector and regressor nets see (int8 bundle):", "", f"![de-shift]({rel}/{dst.name})", ""]
     return lines
 
 
@@ -231,7 +238,7 @@ def main(argv=None):
         if kind == "bundle":
             lines += section_bundle(exp)
         elif kind == "eval":
-            lines += section_eval(exp, results)
+            lines += section_eval(exp, results, img, rel)
         else:
             lines += section_train(exp, results, img, rel)
         notes = exp.get("notes")
