@@ -27,6 +27,9 @@ COLUMNS = {  # per role: (key in the test metrics, header, format)
 }
 
 
+SUMMARY: list[tuple[str, str, str, str]] = []  # (experiment, target, ours, verdict), filled while writing
+
+
 def role_of(net: str) -> str:
     return tomllib.loads(Path(net).read_text())["role"]
 
@@ -140,6 +143,7 @@ def section_train(exp: dict, results: dict, img: Path, rel: str) -> list[str]:
                 better = exp.get("better", "lower") == "lower"
                 best = v if best is None or (v < best if better else v > best) else best
     lines.append("")
+    SUMMARY.append((exp["title"], exp.get("target", ""), f"{exp['metric']} {best:.3g}" if best is not None else "not run", verdict(exp, best) or "(no single figure)"))
     if exp.get("target"):
         lines.append(f"Target: {exp['target']}; best arm {exp['metric']} = {best:.3g}: {verdict(exp, best)}." if best is not None else f"Target: {exp['target']}.")
         lines.append("")
@@ -182,6 +186,7 @@ def section_bundle(exp: dict) -> list[str]:
             lines.append(f"| {n['name']} | {n['role']} | {fi / 1e3:.0f} | {ff / 1e3 if ff else float('nan'):.0f} | {ff / fi if ff else float('nan'):.2f} | {k} | {f:.4g} | {q:.4g} | {ch:+.1f} % |")
         if not keys:
             lines.append(f"| {n['name']} | {n['role']} | {fi / 1e3:.0f} | {ff / 1e3 if ff else float('nan'):.0f} | | ({n['quantization']}) | | | |")
+    SUMMARY.append((exp["title"], exp.get("target", ""), f"worst int8 change {worst:+.1f} %", "met" if worst <= 5 else "**not met**"))
     lines += ["", f"Bundle: {len(m['net'])} nets, {tot_i / 1e6:.2f} MB flown (int8), float twins {tot_f / 1e6:.2f} MB ({tot_f / max(tot_i, 1):.2f}x); "
               f"largest int8 loss on an error metric {worst:+.1f} % (target: within 5 %: {'met' if worst <= 5 else '**not met**'}).", ""]
     return lines
@@ -191,6 +196,12 @@ def section_eval(exp: dict, results: dict, img: Path | None = None, rel: str = "
     if not results:
         return [f"Not run yet: `training/py -m bennunet_train experiment {exp['path']}`.", ""]
     s = results["summary"]
+    syn = [v for k, vs in s.items() if k != "real" for n, v in vs if n == "int8"]
+    real = [r for r in s.get("real", []) if r["variant"] == "int8"]
+    if syn and real:
+        worse = real[0]["position_err_pct"] > syn[0]["position_pct"][0]
+        SUMMARY.append((exp["title"], exp.get("target", ""), f"real {real[0]['position_err_pct']:.1f} % vs synthetic median {syn[0]['position_pct'][0]:.1f} % of range",
+                        "**not met** (real worse)" if worse else "met (on this one frame; both far from the accuracy targets)"))
     lines = [f"Command: `{results['command']}`", ""]
     lines += ["| frames | variant | n | position median / p95 m | % range median / p95 | roll median deg | shift MAE px | sector top-1 |", "|---|---|---:|---|---|---:|---:|---:|"]
     for set_name, variants in s.items():
@@ -228,6 +239,7 @@ def main(argv=None):
              f"`{a.experiments}/` and one resumable command (data sets, training, test scores): "
              "`training/py -m bennunet_train experiment CONFIG`. Test figures are on each set's held-out test split "
              "(own seed, never trained or validated on).", ""]
+    head = len(lines)
     for path in sorted(a.experiments.glob("*.toml")):
         exp = load(path)
         res_path = a.root / exp["name"] / "results.json"
@@ -244,5 +256,8 @@ def main(argv=None):
         notes = exp.get("notes")
         if notes:
             lines += [notes, ""]
+    summary = ["## Summary: where we stand", "", "| experiment | target | ours (best arm, held-out test) | verdict |", "|---|---|---|---|"]
+    summary += [f"| {t} | {g} | {o} | {v} |" for t, g, o, v in SUMMARY] + [""]
+    lines[head:head] = summary
     a.out.write_text("\n".join(lines))
     print(a.out)
