@@ -145,7 +145,10 @@ def section_train(exp: dict, results: dict, img: Path, rel: str) -> list[str]:
     lines.append("")
     SUMMARY.append((exp["title"], exp.get("target", ""), f"{exp['metric']} {best:.3g}" if best is not None else "not run", verdict(exp, best) or "(no single figure)"))
     if exp.get("target"):
-        lines.append(f"Target: {exp['target']}; best arm {exp['metric']} = {best:.3g}: {verdict(exp, best)}." if best is not None else f"Target: {exp['target']}.")
+        if best is not None and exp.get("target_value") is not None:
+            lines.append(f"Target: {exp['target']}; best arm {exp['metric']} = {best:.3g}: {verdict(exp, best)}.")
+        else:
+            lines.append(f"Target: {exp['target']} (compare the rows).")
         lines.append("")
     if missing:
         lines.append(f"Arms not run yet: {', '.join(missing)}.")
@@ -214,6 +217,9 @@ def section_eval(exp: dict, results: dict, img: Path | None = None, rel: str = "
         lines.append(f"| real: {r['frame']} | {r['variant']} | 1 | {r['position_err_m']:.0f} | {r['position_err_pct']:.1f} | {r['roll_err_deg']:.1f} | {r['shift_err_px']:.1f} | "
                      f"{int(r['sector'] == r['true_sector'])} (sector {r['sector']}, true {r['true_sector']}) |")
     lines.append("")
+    for r in s.get("real", []):
+        if r["variant"] == "int8" and r.get("note"):
+            lines += [f"{r['frame']}: {r['note']}", ""]
     ev = Path(results.get("eval_dir", ""))
     for p in sorted(ev.glob("deshift_*_int8.png")) if img is not None and ev.is_dir() else []:
         dst = img / f"results_{exp['name']}_{p.name}"
