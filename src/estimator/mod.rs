@@ -257,13 +257,20 @@ impl Estimate {
     }
 }
 
-/// A net of the bundle with its session and how to feed it.
-#[derive(Debug)]
-struct Slot {
+/// How a net of the bundle is fed and read: its input size and normalisation, and the
+/// per-output scale and offset to physical units (from its manifest entry).
+#[derive(Debug, Clone, Copy)]
+struct Io {
     input_size: usize,
     norm: Normalisation,
     scale: [f64; 3],
     offset: [f64; 3],
+}
+
+/// A net of the bundle with its session and how to feed it.
+#[derive(Debug)]
+struct Slot {
+    io: Io,
     session: Session,
 }
 
@@ -275,12 +282,12 @@ impl Slot {
     /// Physical output k = raw * scale + offset.
     fn physical(&self, k: usize) -> f64 {
         let raw = self.output().get(k).copied().unwrap_or(f32::NAN) as f64;
-        raw * self.scale[k.min(2)] + self.offset[k.min(2)]
+        raw * self.io.scale[k.min(2)] + self.io.offset[k.min(2)]
     }
 
     /// Runs on a source image, preparing the input in the session's own buffer.
     fn feed(&mut self, src: &[f32], s: usize, stats: &Stats) -> Result<(), NnError> {
-        let (n, norm) = (self.input_size, self.norm);
+        let (n, norm) = (self.io.input_size, self.io.norm);
         preprocess::net_input(src, s, n, norm, stats, self.session.input_mut(0)?);
         self.session.run()
     }
@@ -288,7 +295,7 @@ impl Slot {
     /// Runs on the centred image, whose input for this size and normalisation the
     /// cache computes once per frame for every net that shares it.
     fn feed_centred(&mut self, centred: &[f32], s: usize, stats: &Stats, cache: &mut InputCache) -> Result<(), NnError> {
-        let x = cache.get(centred, s, self.input_size, self.norm, stats);
+        let x = cache.get(centred, s, self.io.input_size, self.io.norm, stats);
         self.session.input_mut(0)?.copy_from_slice(x);
         self.session.run()
     }
@@ -298,20 +305,17 @@ impl Slot {
 /// (tract's run state stays on the thread that made it).
 #[derive(Debug)]
 struct SlotSpec {
-    input_size: usize,
-    norm: Normalisation,
-    scale: [f64; 3],
-    offset: [f64; 3],
+    io: Io,
     net: Net,
 }
 
 impl SlotSpec {
     fn of(slot: &Slot) -> SlotSpec {
-        SlotSpec { input_size: slot.input_size, norm: slot.norm, scale: slot.scale, offset: slot.offset, net: slot.session.net().clone() }
+        SlotSpec { io: slot.io, net: slot.session.net().clone() }
     }
 
     fn build(self) -> Result<Slot, NnError> {
-        Ok(Slot { input_size: self.input_size, norm: self.norm, scale: self.scale, offset: self.offset, session: Session::new(self.net)? })
+        Ok(Slot { io: self.io, session: Session::new(self.net)? })
     }
 }
 
@@ -494,7 +498,10 @@ impl Estimator {
             return Err(Estimator::net_err(bundle, n, format!("{:?} net gives {got} outputs, the estimator needs {outputs}", n.role)));
         }
         let three = |v: &[f64], d: f64| [v.first().copied().unwrap_or(d), v.get(1).copied().unwrap_or(d), v.get(2).copied().unwrap_or(d)];
-        Ok(Slot { input_size: s, norm: n.normalisation, scale: three(&n.output_scale, 1.0), offset: three(&n.output_offset, 0.0), session })
+        Ok(Slot {
+            io: Io { input_size: s, norm: n.normalisation, scale: three(&n.output_scale, 1.0), offset: three(&n.output_offset, 0.0) },
+            session,
+        })
     }
 
     fn sequence(bundle: &Bundle, c: &NetEntry, g: &NetEntry, precision: Precision) -> Result<Sequence, EstimatorError> {
