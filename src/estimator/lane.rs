@@ -3,35 +3,27 @@
 //!
 //! One job buffer, made at start-up, changes hands through a two-slot mailbox (a mutex
 //! and a condition variable, futex-based: no allocation and no per-thread state made on
-//! first use, unlike std's channels): the estimator puts the job in (centred image,
-//! statistics, sectors), runs the position nets, and waits for it to come back with the
-//! rolls. At most one job is in flight, and the rolls are the same bits as on one thread
-//! (the same sessions run on the same input; only the thread differs).
+//! first use, unlike std's channels): the estimator puts the job in (the roll nets'
+//! inputs, which it has already prepared for the position nets, and the sectors), runs
+//! the position nets, and waits for it to come back with the rolls. At most one job is in
+//! flight, and the rolls are the same bits as on one thread (the same sessions run on the
+//! same input; only the thread differs).
 
-use super::preprocess::Stats;
-use super::{InputCache, Slot, SlotSpec};
+use super::{Io, RunError, Slot, SlotSpec};
 use crate::nn::NnError;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 
-/// Why the lane gave no roll.
-#[derive(Debug)]
-pub(super) enum LaneFault {
-    /// A roll net's run failed (the error names its file).
-    Net(NnError),
-    /// The helper thread is gone (it cannot come back; the frame gets an inference fault).
-    Gone,
-}
-
-/// What travels: the input of a frame's roll nets and, on the way back, their outputs.
+/// What travels: the inputs of a frame's roll nets and, on the way back, their outputs.
 #[derive(Debug)]
 struct Job {
-    centred: Vec<f32>,
-    stats: Stats,
+    /// One per sector, each with capacity source_size^2 (made at start-up).
+    inputs: [Vec<f32>; 2],
     sectors: [usize; 2],
     count: usize,
     rolls: [f64; 2],
-    fault: Option<NnError>,
+    /// A roll net's run failed.
+    failed: bool,
 }
 
 #[derive(Debug, Default)]
@@ -78,6 +70,8 @@ impl Drop for GoneOnDrop {
 #[derive(Debug)]
 pub(super) struct Lane {
     shared: Arc<Shared>,
+    /// How each sector's roll net is fed (the helper holds the sessions).
+    io: Vec<Io>,
     /// Here between frames; with the helper while it works.
     job: Option<Box<Job>>,
     handle: Option<JoinHandle<()>>,
@@ -89,7 +83,8 @@ impl Lane {
     pub(super) fn spawn(roll: Vec<SlotSpec>, source_size: usize) -> Result<Lane, String> {
         let shared = Arc::new(Shared::default());
         let n = source_size * source_size;
-        let job = Box::new(Job { centred: vec![0.0; n], stats: Stats::default(), sectors: [0; 2], count: 0, rolls: [0.0; 2], fault: None });
+        let job = Box::new(Job { inputs: [Vec::with_capacity(n), Vec::with_capacity(n)], sectors: [0; 2], count: 0, rolls: [0.0; 2], failed: false });
+        let io = roll.iter().map(|r| r.io).collect();
         let sh = shared.clone();
         let handle = std::thread::Builder::new().name("bennunet-roll".into()).spawn(move || {
             let _gone = GoneOnDrop(sh.clone());
@@ -98,7 +93,6 @@ impl Lane {
             sh.lock().ready = Some(ok);
             sh.cv.notify_all();
             let Ok(mut roll) = built else { return };
-            let mut cache = InputCache { key: None, data: Vec::with_capacity(n) };
             loop {
                 let mut job = {
                     let mut g = sh.lock();
@@ -112,15 +106,13 @@ impl Lane {
                         g = sh.wait(g);
                     }
                 };
-                cache.key = None;
-                job.fault = None;
+                job.failed = false;
                 for i in 0..job.count.min(2) {
-                    let k = job.sectors[i];
-                    match roll.get_mut(k) {
-                        Some(r) => match roll_deg(r, &job.centred, source_size, &job.stats, &mut cache) {
-                            Ok(deg) => job.rolls[i] = deg,
-                            Err(e) => {
-                                job.fault = Some(e);
+                    match roll.get_mut(job.sectors[i]) {
+                        Some(r) => match r.run_on(&job.inputs[i]) {
+                            Ok(()) => job.rolls[i] = roll_deg(r),
+                            Err(_) => {
+                                job.failed = true;
                                 break;
                             }
                         },
@@ -133,7 +125,7 @@ impl Lane {
             }
         });
         let handle = handle.map_err(|e| e.to_string())?;
-        let lane = Lane { shared, job: Some(job), handle: Some(handle) };
+        let lane = Lane { shared, io, job: Some(job), handle: Some(handle) };
         let mut g = lane.shared.lock();
         let ready = loop {
             if let Some(r) = g.ready.take() {
@@ -148,18 +140,22 @@ impl Lane {
         ready.map(|()| lane)
     }
 
-    /// Hands sectors `sectors[..count]` to the helper; `collect` takes the rolls back.
-    pub(super) fn start(&mut self, centred: &[f32], stats: &Stats, sectors: [usize; 2], count: usize) -> Result<(), LaneFault> {
-        let Some(mut job) = self.job.take() else { return Err(LaneFault::Gone) };
-        job.centred.copy_from_slice(centred);
-        job.stats = *stats;
+    /// Hands sectors `sectors[..count]` to the helper, `fill` writing each one's roll-net
+    /// input (given how that net is fed) into the job; `collect` takes the rolls back.
+    pub(super) fn start(&mut self, sectors: [usize; 2], count: usize, mut fill: impl FnMut(Io, &mut Vec<f32>)) -> Result<(), RunError> {
+        let Some(mut job) = self.job.take() else { return Err(RunError::LaneGone) };
+        for (i, buf) in job.inputs.iter_mut().enumerate().take(count.min(2)) {
+            if let Some(&io) = self.io.get(sectors[i]) {
+                fill(io, buf);
+            }
+        }
         job.sectors = sectors;
         job.count = count;
         let mut g = self.shared.lock();
         if g.gone {
             drop(g);
             self.job = Some(job);
-            return Err(LaneFault::Gone);
+            return Err(RunError::LaneGone);
         }
         g.to_helper = Some(job);
         drop(g);
@@ -168,25 +164,21 @@ impl Lane {
     }
 
     /// Waits for the job handed over by `start` and returns its rolls (degrees).
-    pub(super) fn collect(&mut self) -> Result<[f64; 2], LaneFault> {
+    pub(super) fn collect(&mut self) -> Result<[f64; 2], RunError> {
         let mut g = self.shared.lock();
-        let mut job = loop {
+        let job = loop {
             if let Some(j) = g.to_caller.take() {
                 break j;
             }
             if g.gone {
-                return Err(LaneFault::Gone);
+                return Err(RunError::LaneGone);
             }
             g = self.shared.wait(g);
         };
         drop(g);
-        let out = job.rolls;
-        let fault = job.fault.take();
+        let (out, failed) = (job.rolls, job.failed);
         self.job = Some(job);
-        match fault {
-            Some(e) => Err(LaneFault::Net(e)),
-            None => Ok(out),
-        }
+        if failed { Err(RunError::Net) } else { Ok(out) }
     }
 }
 
@@ -200,9 +192,8 @@ impl Drop for Lane {
     }
 }
 
-/// Roll (deg) of a roll net on the centred image: atan2 of its (sin, cos) outputs.
-pub(super) fn roll_deg(r: &mut Slot, centred: &[f32], s: usize, st: &Stats, cache: &mut InputCache) -> Result<f64, NnError> {
-    r.feed_centred(centred, s, st, cache)?;
+/// Roll (deg) from a roll net's last outputs: atan2 of its (sin, cos).
+pub(super) fn roll_deg(r: &Slot) -> f64 {
     let (sin, cos) = (r.output().first().copied().unwrap_or(0.0), r.output().get(1).copied().unwrap_or(1.0));
-    Ok((sin as f64).atan2(cos as f64).to_degrees())
+    (sin as f64).atan2(cos as f64).to_degrees()
 }

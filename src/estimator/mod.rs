@@ -20,7 +20,7 @@ use crate::camera::Camera;
 use crate::geometry::{LatLon, SECTOR_COUNT, extended_sector_mask};
 use crate::nn::{Net, NnError, Session};
 use frame::{Frame, FrameFault};
-use lane::{Lane, LaneFault};
+use lane::Lane;
 use nalgebra::Vector3;
 use preprocess::Stats;
 use serde::{Deserialize, Serialize};
@@ -295,9 +295,36 @@ impl Slot {
     /// Runs on the centred image, whose input for this size and normalisation the
     /// cache computes once per frame for every net that shares it.
     fn feed_centred(&mut self, centred: &[f32], s: usize, stats: &Stats, cache: &mut InputCache) -> Result<(), NnError> {
-        let x = cache.get(centred, s, self.io.input_size, self.io.norm, stats);
+        self.run_on(cache.get(centred, s, self.io.input_size, self.io.norm, stats))
+    }
+
+    /// Runs on a prepared input (input_size^2 values); a wrong length is an error, not a
+    /// panic.
+    fn run_on(&mut self, x: &[f32]) -> Result<(), NnError> {
+        let want = self.session.input_mut(0)?.len();
+        if want != x.len() {
+            let net = self.session.net();
+            let shape = net.input_shapes.first().cloned().unwrap_or_default();
+            return Err(NnError::InputSize { path: net.path.clone(), index: 0, got: x.len(), want, shape });
+        }
         self.session.input_mut(0)?.copy_from_slice(x);
         self.session.run()
+    }
+}
+
+/// Why a frame's nets gave no answer: either way the frame gets an inference fault
+/// (start-up has already checked every file, so there is nothing more to name).
+#[derive(Debug)]
+enum RunError {
+    /// A net's run failed.
+    Net,
+    /// The roll lane's helper thread is gone.
+    LaneGone,
+}
+
+impl From<NnError> for RunError {
+    fn from(_: NnError) -> RunError {
+        RunError::Net
     }
 }
 
@@ -562,7 +589,7 @@ impl Estimator {
         }
     }
 
-    fn try_estimate(&mut self, frame: &Frame) -> Result<Estimate, NnError> {
+    fn try_estimate(&mut self, frame: &Frame) -> Result<Estimate, RunError> {
         let t0 = Instant::now();
         let mut lat = StageLatency::default();
         if let Err(f) = frame.check(self.cfg.max_frame_side) {
@@ -618,9 +645,8 @@ impl Estimator {
 
         // (4) regressors of the chosen sector(s)
         let t = Instant::now();
-        let Some((ca, cb)) = self.regress([a, b], if border { 2 } else { 1 }, &cst)? else {
-            return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::Inference)));
-        };
+        let [ca, cb] = self.regress([a, b], if border { 2 } else { 1 }, &cst)?;
+        let cb = border.then_some(cb);
         lat.regress_us = micros(t);
 
         // (5) compose
@@ -714,54 +740,46 @@ impl Estimator {
     }
 
     /// Position (m, B) and roll (deg) of the regressors of `sectors[..count]` on the
-    /// centred frame; None when the roll lane is gone. With a lane the rolls run on the
-    /// helper thread while the position nets run here.
-    #[allow(clippy::type_complexity)]
-    fn regress(
-        &mut self,
-        sectors: [usize; 2],
-        count: usize,
-        st: &Stats,
-    ) -> Result<Option<((Vector3<f64>, f64), Option<(Vector3<f64>, f64)>)>, NnError> {
+    /// centred frame. With a lane the roll nets run on the helper thread, on the inputs the
+    /// cache has made for the position nets, while the position nets run here.
+    fn regress(&mut self, sectors: [usize; 2], count: usize, st: &Stats) -> Result<[(Vector3<f64>, f64); 2], RunError> {
         let s = self.source_size;
-        let mut rolls = [0.0; 2];
-        let lane_started = match &mut self.roll {
-            Rolls::Lane(lane) => lane.start(&self.centred, st, sectors, count).is_ok(),
-            Rolls::Here(_) => false,
-        };
-        let mut pos = [Vector3::zeros(); 2];
-        let mut run_err = None;
-        for i in 0..count {
+        let (centred, cache) = (&self.centred, &mut self.centred_input);
+        if let Rolls::Lane(lane) = &mut self.roll {
+            lane.start(sectors, count, |io, buf| {
+                buf.clear();
+                buf.extend_from_slice(cache.get(centred, s, io.input_size, io.norm, st));
+            })?;
+        }
+        let mut out = [(Vector3::zeros(), 0.0); 2];
+        let mut ran = Ok(());
+        for i in 0..count.min(2) {
             let p = &mut self.position[sectors[i]];
-            if let Err(e) = p.feed_centred(&self.centred, s, st, &mut self.centred_input) {
-                run_err = Some(e);
+            if let Err(e) = p.feed_centred(centred, s, st, cache) {
+                ran = Err(e);
                 break;
             }
-            pos[i] = Vector3::new(p.physical(0), p.physical(1), p.physical(2));
+            out[i].0 = Vector3::new(p.physical(0), p.physical(1), p.physical(2));
         }
         match &mut self.roll {
             Rolls::Lane(lane) => {
-                if !lane_started {
-                    return Ok(None);
-                }
-                // Always take the job back, even when a position net failed.
-                match lane.collect() {
-                    Ok(r) => rolls = r,
-                    Err(LaneFault::Net(e)) => return Err(e),
-                    Err(LaneFault::Gone) => return Ok(None),
+                // The job comes back before any error returns: its buffers are the lane's.
+                let rolls = lane.collect()?;
+                ran?;
+                for i in 0..count.min(2) {
+                    out[i].1 = rolls[i];
                 }
             }
-            Rolls::Here(roll) if run_err.is_none() => {
-                for i in 0..count {
-                    rolls[i] = lane::roll_deg(&mut roll[sectors[i]], &self.centred, s, st, &mut self.centred_input)?;
+            Rolls::Here(roll) => {
+                ran?;
+                for i in 0..count.min(2) {
+                    let r = &mut roll[sectors[i]];
+                    r.feed_centred(centred, s, st, cache)?;
+                    out[i].1 = lane::roll_deg(r);
                 }
             }
-            Rolls::Here(_) => {}
         }
-        if let Some(e) = run_err {
-            return Err(e);
-        }
-        Ok(Some(((pos[0], rolls[0]), (count > 1).then_some((pos[1], rolls[1])))))
+        Ok(out)
     }
 
     /// How many nets were built (for logs).
