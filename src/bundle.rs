@@ -82,9 +82,6 @@ pub struct NetEntry {
     pub output_offset: Vec<f64>,
     pub quantization: Quantization,
     pub arch: String,
-    /// Channels of the first convolution of a compact net (older bundles: 16).
-    #[serde(default = "sixteen")]
-    pub width: u32,
     pub macs: u64,
     pub params: u64,
     pub dataset: String,
@@ -98,10 +95,6 @@ pub struct NetEntry {
 
 fn one() -> u32 {
     1
-}
-
-fn sixteen() -> u32 {
-    16
 }
 
 #[derive(Debug, Clone, Deserialize)]

@@ -633,7 +633,7 @@ fn dataset(cfg: &ProjectConfig, dd: Option<&Path>, a: DatasetArgs) -> Result<()>
     // Load, override and validate every spec before rendering anything.
     let mut specs: Vec<(PathBuf, DatasetSpec)> = Vec::new();
     for p in &a.specs {
-        for (path, mut s) in DatasetSpec::load_all_with(p, &a.set)? {
+        for (path, mut s) in DatasetSpec::load_all(p, &a.set)? {
             if let Some(c) = a.count {
                 s.count = c;
             }
@@ -902,10 +902,6 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
 fn deshift_overlay(frame: &bennunet::imaging::GrayImage, est: &bennunet::estimator::Estimator, shift_px: [f32; 2]) -> bennunet::imaging::GrayImage {
     use bennunet::imaging::{GrayImage, side_by_side};
     let s = est.source_size() as u32;
-    let stretch = |g: &mut GrayImage| {
-        let m = g.data.iter().copied().fold(0.0f32, f32::max).max(1e-6);
-        g.data.iter_mut().for_each(|v| *v = (*v / m).min(1.0));
-    };
     let cross = |g: &mut GrayImage, cx: f32, cy: f32| {
         for d in -8i32..=8 {
             for (x, y) in [(cx as i32 + d, cy as i32), (cx as i32, cy as i32 + d)] {
@@ -915,12 +911,9 @@ fn deshift_overlay(frame: &bennunet::imaging::GrayImage, est: &bennunet::estimat
             }
         }
     };
-    let mut left = frame.resize(s, s);
-    stretch(&mut left);
+    let mut left = frame.resize(s, s).stretched(1.0, 1.0);
     cross(&mut left, s as f32 / 2.0 + shift_px[0], s as f32 / 2.0 + shift_px[1]);
-    let mut right = GrayImage::new(s, s);
-    right.data.copy_from_slice(&est.centred_image()[..(s * s) as usize]);
-    stretch(&mut right);
+    let mut right = GrayImage { width: s, height: s, data: est.centred_image().to_vec() }.stretched(1.0, 1.0);
     cross(&mut right, s as f32 / 2.0, s as f32 / 2.0);
     side_by_side(&[&left, &right], 8)
 }

@@ -192,13 +192,9 @@ impl DatasetSpec {
         Ok(spec)
     }
 
-    /// Every spec file of a directory (sorted), or the one file.
-    pub fn load_all(path: &Path) -> Result<Vec<(PathBuf, DatasetSpec)>, DatasetError> {
-        DatasetSpec::load_all_with(path, &[])
-    }
-
-    /// [`DatasetSpec::load_all`] with `--set` overrides applied to every file.
-    pub fn load_all_with(path: &Path, sets: &[String]) -> Result<Vec<(PathBuf, DatasetSpec)>, DatasetError> {
+    /// Every spec file of a directory (sorted), or the one file, each with the `--set`
+    /// overrides of [`DatasetSpec::load_with`].
+    pub fn load_all(path: &Path, sets: &[String]) -> Result<Vec<(PathBuf, DatasetSpec)>, DatasetError> {
         if path.is_dir() {
             let rd = std::fs::read_dir(path).map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
             let mut files: Vec<PathBuf> =

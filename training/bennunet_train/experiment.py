@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import re
 import subprocess
 import sys
@@ -25,7 +24,7 @@ import torch
 from .config import NetConfig
 from .data import LabelledImages
 from .export import load_trained
-from .train import metrics, train
+from .train import item_errors, loss_fn, metrics, run_epoch, train
 
 ARM_KEYS = {"label", "spec", "set", "count", "test_count", "net", "train", "sector", "test_sets"}
 
@@ -98,28 +97,18 @@ def score(run_dir: Path, set_dir: Path, split: str = "test") -> dict:
     model = load_trained(run_dir, summary)
     role = summary["role"]
     ds = LabelledImages(set_dir, (split,), role, summary["input_size"], scaling=summary["scaling"], normalisation=summary.get("normalisation", "unit"))
-    loader = torch.utils.data.DataLoader(ds, batch_size=128)
-    preds, targets = [], []
-    with torch.no_grad():
-        for x, y in loader:
-            preds.append(model(x))
-            targets.append(y)
-    p, t = torch.cat(preds), torch.cat(targets)
+    _, p, t = run_epoch(model, torch.utils.data.DataLoader(ds, batch_size=128), loss_fn(role), None, "cpu")
     out = {"images": len(ds), **metrics(role, p, t, ds)}
     rows = [it[-1] for it in ds.items]
+    e = item_errors(role, p, t, ds)
     if role == "position":
-        s = torch.tensor(ds.scaling["output_scale"])
-        e = torch.linalg.vector_norm((p - t) * s, dim=1).numpy()
+        e = e.numpy()
         rng = np.array([float(r["range_m"]) for r in rows])
         out.update(p95_m=float(np.percentile(e, 95)), median_pct=float(np.median(100 * e / rng)), p95_pct=float(np.percentile(100 * e / rng, 95)))
     elif role == "roll":
-        a, b = torch.atan2(p[:, 0], p[:, 1]), torch.atan2(t[:, 0], t[:, 1])
-        d = torch.rad2deg(torch.remainder(a - b + math.pi, 2 * math.pi) - math.pi).abs().numpy()
-        out.update(p95_deg=float(np.percentile(d, 95)))
+        out.update(p95_deg=float(np.percentile(e.numpy(), 95)))
     elif role == "shift":
-        s = torch.tensor(ds.scaling["output_scale"])
-        e = ((p - t) * s).abs().mean(dim=1).numpy()
-        out.update(p95_px=float(np.percentile(e, 95)))
+        out.update(p95_px=float(np.percentile(e.numpy(), 95)))
     elif role in ("sector", "sector_td"):
         pred = p.argmax(1).numpy()
         lat = np.array([float(r["lat_deg"]) for r in rows])

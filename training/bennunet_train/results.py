@@ -27,9 +27,6 @@ COLUMNS = {  # per role: (key in the test metrics, header, format)
 }
 
 
-SUMMARY: list[tuple[str, str, str, str]] = []  # (experiment, target, ours, verdict), filled while writing
-
-
 def role_of(net: str) -> str:
     return tomllib.loads(Path(net).read_text())["role"]
 
@@ -121,7 +118,7 @@ def plot_sector_errors(exp: dict, results: dict, img: Path) -> Path | None:
     return out
 
 
-def section_train(exp: dict, results: dict, img: Path, rel: str) -> list[str]:
+def section_train(exp: dict, results: dict, img: Path, rel: str, summary: list) -> list[str]:
     lines = []
     arms = [a for a in exp["arms"] if a["slug"] in results]
     missing = [a["label"] for a in exp["arms"] if a["slug"] not in results]
@@ -143,7 +140,7 @@ def section_train(exp: dict, results: dict, img: Path, rel: str) -> list[str]:
                 better = exp.get("better", "lower") == "lower"
                 best = v if best is None or (v < best if better else v > best) else best
     lines.append("")
-    SUMMARY.append((exp["title"], exp.get("target", ""), f"{exp['metric']} {best:.3g}" if best is not None else "not run", verdict(exp, best) or "(no single figure)"))
+    summary.append((exp["title"], exp.get("target", ""), f"{exp['metric']} {best:.3g}" if best is not None else "not run", verdict(exp, best) or "(no single figure)"))
     if exp.get("target"):
         if best is not None and exp.get("target_value") is not None:
             lines.append(f"Target: {exp['target']}; best arm {exp['metric']} = {best:.3g}: {verdict(exp, best)}.")
@@ -167,7 +164,7 @@ def section_train(exp: dict, results: dict, img: Path, rel: str) -> list[str]:
     return lines
 
 
-def section_bundle(exp: dict) -> list[str]:
+def section_bundle(exp: dict, summary: list) -> list[str]:
     d = Path(exp["bundle"])
     m = tomllib.loads((d / "manifest.toml").read_text())
     lines = ["| net | role | int8 kB | float kB | ratio | metric | float | int8 | change |", "|---|---|---:|---:|---:|---|---:|---:|---:|"]
@@ -189,13 +186,13 @@ def section_bundle(exp: dict) -> list[str]:
             lines.append(f"| {n['name']} | {n['role']} | {fi / 1e3:.0f} | {ff / 1e3 if ff else float('nan'):.0f} | {ff / fi if ff else float('nan'):.2f} | {k} | {f:.4g} | {q:.4g} | {ch:+.1f} % |")
         if not keys:
             lines.append(f"| {n['name']} | {n['role']} | {fi / 1e3:.0f} | {ff / 1e3 if ff else float('nan'):.0f} | | ({n['quantization']}) | | | |")
-    SUMMARY.append((exp["title"], exp.get("target", ""), f"worst int8 change {worst:+.1f} %", "met" if worst <= 5 else "**not met**"))
+    summary.append((exp["title"], exp.get("target", ""), f"worst int8 change {worst:+.1f} %", "met" if worst <= 5 else "**not met**"))
     lines += ["", f"Bundle: {len(m['net'])} nets, {tot_i / 1e6:.2f} MB flown (int8), float twins {tot_f / 1e6:.2f} MB ({tot_f / max(tot_i, 1):.2f}x); "
               f"largest int8 loss on an error metric {worst:+.1f} % (target: within 5 %: {'met' if worst <= 5 else '**not met**'}).", ""]
     return lines
 
 
-def section_eval(exp: dict, results: dict, img: Path | None = None, rel: str = "img") -> list[str]:
+def section_eval(exp: dict, results: dict, img: Path, rel: str, summary: list) -> list[str]:
     if not results:
         return [f"Not run yet: `training/py -m bennunet_train experiment {exp['path']}`.", ""]
     s = results["summary"]
@@ -203,7 +200,7 @@ def section_eval(exp: dict, results: dict, img: Path | None = None, rel: str = "
     real = [r for r in s.get("real", []) if r["variant"] == "int8"]
     if syn and real:
         worse = real[0]["position_err_pct"] > syn[0]["position_pct"][0]
-        SUMMARY.append((exp["title"], exp.get("target", ""), f"real {real[0]['position_err_pct']:.1f} % vs synthetic median {syn[0]['position_pct'][0]:.1f} % of range",
+        summary.append((exp["title"], exp.get("target", ""), f"real {real[0]['position_err_pct']:.1f} % vs synthetic median {syn[0]['position_pct'][0]:.1f} % of range",
                         "**not met** (real worse)" if worse else "met (on this one frame; both far from the accuracy targets)"))
     lines = [f"Command: `{results['command']}`", ""]
     lines += ["| frames | variant | n | position median / p95 m | % range median / p95 | roll median deg | shift MAE px | sector top-1 |", "|---|---|---:|---|---|---:|---:|---:|"]
@@ -221,7 +218,7 @@ def section_eval(exp: dict, results: dict, img: Path | None = None, rel: str = "
         if r["variant"] == "int8" and r.get("note"):
             lines += [f"{r['frame']}: {r['note']}", ""]
     ev = Path(results.get("eval_dir", ""))
-    for p in sorted(ev.glob("deshift_*_int8.png")) if img is not None and ev.is_dir() else []:
+    for p in sorted(ev.glob("deshift_*_int8.png")) if ev.is_dir() else []:
         dst = img / f"results_{exp['name']}_{p.name}"
         shutil.copyfile(p, dst)
         lines += ["The de-shift on the real frame (the paper's Fig. 8): left, the frame with a cross where the shift net puts the target centre; "
@@ -246,6 +243,7 @@ def main(argv=None):
              "`training/py -m bennunet_train experiment CONFIG`. Test figures are on each set's held-out test split "
              "(own seed, never trained or validated on).", ""]
     head = len(lines)
+    summary: list[tuple[str, str, str, str]] = []  # (experiment, target, ours, verdict)
     for path in sorted(a.experiments.glob("*.toml")):
         exp = load(path)
         res_path = a.root / exp["name"] / "results.json"
@@ -254,16 +252,16 @@ def main(argv=None):
                   f"The paper: {exp.get('paper', '-')}", ""]
         kind = exp.get("kind", "train")
         if kind == "bundle":
-            lines += section_bundle(exp)
+            lines += section_bundle(exp, summary)
         elif kind == "eval":
-            lines += section_eval(exp, results, img, rel)
+            lines += section_eval(exp, results, img, rel, summary)
         else:
-            lines += section_train(exp, results, img, rel)
+            lines += section_train(exp, results, img, rel, summary)
         notes = exp.get("notes")
         if notes:
             lines += [notes, ""]
-    summary = ["## Summary: where we stand", "", "| experiment | target | ours (best arm, held-out test) | verdict |", "|---|---|---|---|"]
-    summary += [f"| {t} | {g} | {o} | {v} |" for t, g, o, v in SUMMARY] + [""]
-    lines[head:head] = summary
+    table = ["## Summary: where we stand", "", "| experiment | target | ours (best arm, held-out test) | verdict |", "|---|---|---|---|"]
+    table += [f"| {t} | {g} | {o} | {v} |" for t, g, o, v in summary] + [""]
+    lines[head:head] = table
     a.out.write_text("\n".join(lines))
     print(a.out)

@@ -42,24 +42,32 @@ def loss_fn(role: str):
     return nn.MSELoss()  # shift (normalised px), roll (sin, cos)
 
 
+def item_errors(role: str, pred: torch.Tensor, target: torch.Tensor, ds: LabelledImages) -> torch.Tensor | None:
+    """Each item's error in human units: shift px (mean of |dx|, |dy|), position m, roll
+    deg (the circular difference of the atan2 angles); None for classifiers."""
+    if role == "shift":
+        return ((pred - target) * torch.tensor(ds.scaling["output_scale"])).abs().mean(dim=1)
+    if role == "position":
+        return torch.linalg.vector_norm((pred - target) * torch.tensor(ds.scaling["output_scale"]), dim=1)
+    if role == "roll":
+        a = torch.atan2(pred[:, 0], pred[:, 1])
+        b = torch.atan2(target[:, 0], target[:, 1])
+        return torch.rad2deg(torch.remainder(a - b + math.pi, 2 * math.pi) - math.pi).abs()
+    return None
+
+
 def metrics(role: str, pred: torch.Tensor, target: torch.Tensor, ds: LabelledImages) -> dict:
     """Human-unit metrics of one pass."""
     if role in ("sector", "sector_td"):
         return {"top1": (pred.argmax(1) == target).float().mean().item()}
+    e = item_errors(role, pred, target, ds)
     if role == "shift":
-        s = torch.tensor(ds.scaling["output_scale"])
-        err_px = ((pred - target) * s).abs()
         f_px = ds.image_size / 2 / math.tan(math.radians(ds.fov_deg) / 2)
-        return {"mae_px": err_px.mean().item(), "mae_deg": math.degrees(math.atan(err_px.mean().item() / f_px))}
+        return {"mae_px": e.mean().item(), "mae_deg": math.degrees(math.atan(e.mean().item() / f_px))}
     if role == "position":
-        s = torch.tensor(ds.scaling["output_scale"])
-        e = torch.linalg.vector_norm((pred - target) * s, dim=1)
         return {"median_m": e.median().item(), "mean_m": e.mean().item()}
     if role == "roll":
-        a = torch.atan2(pred[:, 0], pred[:, 1])
-        b = torch.atan2(target[:, 0], target[:, 1])
-        d = torch.rad2deg(torch.remainder(a - b + math.pi, 2 * math.pi) - math.pi).abs()
-        return {"median_deg": d.median().item(), "mean_deg": d.mean().item()}
+        return {"median_deg": e.median().item(), "mean_deg": e.mean().item()}
     return {}
 
 
