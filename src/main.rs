@@ -913,7 +913,7 @@ fn deshift_overlay(frame: &bennunet::imaging::GrayImage, est: &bennunet::estimat
     };
     let mut left = frame.resize(s, s).stretched(1.0, 1.0);
     cross(&mut left, s as f32 / 2.0 + shift_px[0], s as f32 / 2.0 + shift_px[1]);
-    let mut right = GrayImage { width: s, height: s, data: est.centred_image().to_vec() }.stretched(1.0, 1.0);
+    let mut right = GrayImage { width: s, height: s, data: est.centred_image().iter().map(|&v| v as f32 / 255.0).collect() }.stretched(1.0, 1.0);
     cross(&mut right, s as f32 / 2.0, s as f32 / 2.0);
     side_by_side(&[&left, &right], 8)
 }

@@ -134,33 +134,66 @@ fn preprocessing_matches_independent_references() {
     let mut rng = SplitMix64::new(5);
     // peak level: nearest rank ceil(0.999 n) of the sorted levels.
     for n in [1usize, 7, 1000, 50176] {
-        let v: Vec<f32> = (0..n).map(|_| ((rng.next_u64() % 256) as f32 / 255.0) * if rng.next_u64() % 3 == 0 { 1.0 } else { 0.3 }).collect();
-        let mut lv: Vec<u8> = v.iter().map(|x| (x * 255.0 + 0.5) as u8).collect();
+        let v: Vec<u8> = (0..n).map(|_| ((rng.next_u64() % 256) as f64 * if rng.next_u64() % 3 == 0 { 1.0 } else { 0.3 }) as u8).collect();
+        let mut lv = v.clone();
         lv.sort();
         let want = lv[(999 * n).div_ceil(1000) - 1].max(1);
         assert_eq!(preprocess::stats(&v).peak_level, want, "n = {n}");
     }
-    // unit input = the box filter of GrayImage::resize; peak = unit * 255 / p, clamped.
+    // The source image: 8-bit frames at the source size are copied; 12- and 16-bit
+    // frames round to the nearest level; a frame of twice the side is the 2x2 area
+    // average (f64 references, no tie can occur for odd full scales and odd k).
     let img = render(5.0, 10.0, 15000.0, 0.0, [0.0, 0.0]);
-    let st = preprocess::stats(&img.data);
+    let px = img.to_u8();
+    let (mut scratch, mut src) = (vec![0.0f32; 224 * 224], vec![0u8; 224 * 224]);
+    preprocess::source_into(&Frame::u8(224, 224, &px), 224, &mut scratch, &mut src);
+    assert_eq!(src, px);
+    for bits in [12u32, 16] {
+        let max = ((1u32 << bits) - 1) as f64;
+        let words: Vec<u16> = img.data.iter().map(|&v| (v as f64 * max).round() as u16).collect();
+        preprocess::source_into(&Frame::u16_bits(224, 224, &words, bits), 224, &mut scratch, &mut src);
+        let want: Vec<u8> = words.iter().map(|&w| (w as f64 * 255.0 / max + 0.5).floor() as u8).collect();
+        assert_eq!(src, want, "{bits}-bit");
+    }
+    let big = render(5.0, 10.0, 15000.0, 0.0, [0.0, 0.0]).resize(672, 672).to_u8();
+    preprocess::source_into(&Frame::u8(672, 672, &big), 224, &mut scratch, &mut src);
+    for (i, &l) in src.iter().enumerate() {
+        let (x, y) = (i % 224 * 3, i / 224 * 3);
+        let sum: f64 = (0..9).map(|j| big[(y + j / 3) * 672 + x + j % 3] as f64).sum();
+        assert_eq!(l, (sum / 9.0 + 0.5).floor() as u8, "pixel {i}");
+    }
+    // unit input = the box filter of GrayImage::resize on the 8-bit frame; peak = unit *
+    // 255 / p, clamped.
+    let st = preprocess::stats(&px);
     let mut unit = vec![0.0; 112 * 112];
-    preprocess::net_input(&img.data, 224, 112, Normalisation::Unit, &st, &mut unit);
-    let small = img.resize(112, 112);
+    preprocess::net_input(&px, 224, 112, Normalisation::Unit, &st, &mut unit);
+    let as_float = GrayImage { width: 224, height: 224, data: px.iter().map(|&v| v as f32 / 255.0).collect() };
+    let small = as_float.resize(112, 112);
     assert!(unit.iter().zip(&small.data).all(|(a, b)| (a - b).abs() < 1e-6));
     let mut peak = vec![0.0; 112 * 112];
-    preprocess::net_input(&img.data, 224, 112, Normalisation::Peak, &st, &mut peak);
+    preprocess::net_input(&px, 224, 112, Normalisation::Peak, &st, &mut peak);
     let g = 255.0 / st.peak_level as f32;
     assert!(peak.iter().zip(&unit).all(|(p, u)| (p - (u * g).min(1.0)).abs() < 1e-6));
     // de-shift: a frame rendered with shift s, translated back by s, matches the centred
-    // render (the sign convention of the shift label, checked by re-rendering).
-    let shift = [31.0, -17.0];
-    let shifted = render(5.0, 10.0, 15000.0, 0.0, shift);
-    let mut back = vec![0.0; 224 * 224];
-    preprocess::deshift_into(&shifted.data, 224, [31.0, -17.0], &mut back);
-    let mut wrong = vec![0.0; 224 * 224];
-    preprocess::deshift_into(&shifted.data, 224, [-31.0, 17.0], &mut wrong);
-    let err = |a: &[f32]| a.iter().zip(&img.data).map(|(x, y)| (x - y).abs() as f64).sum::<f64>() / a.len() as f64;
+    // render (the sign convention of the shift label, checked by re-rendering) ...
+    let shifted = render(5.0, 10.0, 15000.0, 0.0, [31.0, -17.0]).to_u8();
+    let mut back = vec![0u8; 224 * 224];
+    preprocess::deshift_into(&shifted, 224, [31.0, -17.0], &mut back);
+    let mut wrong = vec![0u8; 224 * 224];
+    preprocess::deshift_into(&shifted, 224, [-31.0, 17.0], &mut wrong);
+    let err = |a: &[u8]| a.iter().zip(&px).map(|(&x, &y)| (x as f64 - y as f64).abs()).sum::<f64>() / a.len() as f64;
     assert!(err(&back) < 0.25 * err(&wrong), "de-shift error {} vs wrong sign {}", err(&back), err(&wrong));
+    // ... and is exactly the whole-pixel translation of the rounded shift, black outside,
+    // for shifts that leave the frame too.
+    for shift in [[30.6f32, -16.5], [-0.4, 0.4], [250.0, 3.0], [-223.2, -100.7]] {
+        preprocess::deshift_into(&shifted, 224, shift, &mut back);
+        let (dx, dy) = (shift[0].round() as i64, shift[1].round() as i64);
+        for (i, &v) in back.iter().enumerate() {
+            let (xs, ys) = ((i % 224) as i64 + dx, (i / 224) as i64 + dy);
+            let want = if (0..224).contains(&xs) && (0..224).contains(&ys) { shifted[(ys * 224 + xs) as usize] } else { 0 };
+            assert_eq!(v, want, "shift {shift:?}, pixel {i}");
+        }
+    }
 }
 
 #[test]

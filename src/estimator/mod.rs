@@ -286,7 +286,7 @@ impl Slot {
     }
 
     /// Runs on a source image, preparing the input in the session's own buffer.
-    fn feed(&mut self, src: &[f32], s: usize, stats: &Stats) -> Result<(), NnError> {
+    fn feed(&mut self, src: &[u8], s: usize, stats: &Stats) -> Result<(), NnError> {
         let (n, norm) = (self.io.input_size, self.io.norm);
         preprocess::net_input(src, s, n, norm, stats, self.session.input_mut(0)?);
         self.session.run()
@@ -294,7 +294,7 @@ impl Slot {
 
     /// Runs on the centred image, whose input for this size and normalisation the
     /// cache computes once per frame for every net that shares it.
-    fn feed_centred(&mut self, centred: &[f32], s: usize, stats: &Stats, cache: &mut InputCache) -> Result<(), NnError> {
+    fn feed_centred(&mut self, centred: &[u8], s: usize, stats: &Stats, cache: &mut InputCache) -> Result<(), NnError> {
         self.run_on(cache.get(centred, s, self.io.input_size, self.io.norm, stats))
     }
 
@@ -356,7 +356,7 @@ struct InputCache {
 }
 
 impl InputCache {
-    fn get(&mut self, centred: &[f32], s: usize, n: usize, norm: Normalisation, stats: &Stats) -> &[f32] {
+    fn get(&mut self, centred: &[u8], s: usize, n: usize, norm: Normalisation, stats: &Stats) -> &[f32] {
         if self.key != Some((n, norm)) {
             self.data.resize(n * n, 0.0);
             preprocess::net_input(centred, s, n, norm, stats, &mut self.data);
@@ -396,8 +396,12 @@ pub struct Estimator {
     sequence: Option<Sequence>,
     position: Vec<Slot>,
     roll: Rolls,
-    src: Vec<f32>,
-    centred: Vec<f32>,
+    /// The frame as the 8-bit source image (source_size^2).
+    src: Vec<u8>,
+    /// Float scratch for frames whose side is not a multiple of the source size.
+    scratch: Vec<f32>,
+    /// The de-shifted source image.
+    centred: Vec<u8>,
     centred_input: InputCache,
     probs: [f32; SECTOR_COUNT],
 }
@@ -492,8 +496,9 @@ impl Estimator {
             sequence,
             position,
             roll,
-            src: vec![0.0; source_size * source_size],
-            centred: vec![0.0; source_size * source_size],
+            src: vec![0; source_size * source_size],
+            scratch: vec![0.0; source_size * source_size],
+            centred: vec![0; source_size * source_size],
             centred_input: InputCache { key: None, data: Vec::with_capacity(source_size * source_size) },
             probs: [0.0; SECTOR_COUNT],
         })
@@ -569,8 +574,8 @@ impl Estimator {
         }
     }
 
-    /// The de-shifted source image of the last frame (for inspection).
-    pub fn centred_image(&self) -> &[f32] {
+    /// The de-shifted 8-bit source image of the last frame (for inspection).
+    pub fn centred_image(&self) -> &[u8] {
         &self.centred
     }
 
@@ -596,7 +601,7 @@ impl Estimator {
             return Ok(Estimate::empty(Status::InvalidFrame, Some(f)));
         }
         let s = self.source_size;
-        preprocess::resample_into(frame, s, &mut self.src);
+        preprocess::source_into(frame, s, &mut self.scratch, &mut self.src);
         let st = preprocess::stats(&self.src);
         lat.preprocess_us = micros(t0);
         if st.saturated_fraction > self.cfg.max_saturated_fraction {

@@ -1,9 +1,13 @@
-//! Frame to network inputs, into buffers made at start-up: resampling to the bundle's
-//! source size, frame statistics, the de-shift, and each net's normalisation. The rules
-//! match the training side (`bennunet_train.data.normalise`) exactly for 8-bit frames
-//! at the source size.
+//! Frame to network inputs, into buffers made at start-up: the 8-bit source image at the
+//! bundle's source size, its statistics, the de-shift, and each net's normalisation.
+//!
+//! Everything up to the nets' float inputs is integer work on 8-bit levels: the source
+//! image holds the same kind of values as every training image (8-bit PNGs), and on the
+//! flight CPU under emulation each float operation costs a helper call while integer
+//! operations run natively. The rules match the training side
+//! (`bennunet_train.data.normalise`) for 8-bit frames at the source size.
 
-use super::frame::Frame;
+use super::frame::{Frame, Pixels};
 use crate::bundle::Normalisation;
 use crate::imaging;
 
@@ -16,16 +20,65 @@ pub struct Stats {
     pub saturated_fraction: f32,
 }
 
-/// Resamples a checked frame to `s` x `s` values in [0, 1] (`imaging::resample_into`,
-/// reading the borrowed pixels in place).
-pub fn resample_into(frame: &Frame, s: usize, out: &mut [f32]) {
-    imaging::resample_into(frame.width, frame.height, |x, y| frame.value(x, y), s as u32, s as u32, out);
+/// round(255 * sum / (count * max)), exact in integers (the value sum / count in frame
+/// units as an 8-bit level, ties up).
+#[inline]
+fn level_of(sum: u64, count: u64, max: u64) -> u8 {
+    let d = 2 * count * max;
+    ((510 * sum + count * max) / d).min(255) as u8
 }
 
 /// The 8-bit level of a value in [0, 1] (round to nearest, saturate).
 #[inline]
-fn level(v: f32) -> usize {
-    (v.clamp(0.0, 1.0) * 255.0 + 0.5) as usize
+fn level(v: f32) -> u8 {
+    (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8
+}
+
+/// The checked frame as the `s` x `s` 8-bit source image: a copy (8-bit) or an exact
+/// rounding (other depths) at side s, the area average for a side that is a multiple of
+/// s, bilinear through `scratch` (s^2 floats) otherwise.
+pub fn source_into(frame: &Frame, s: usize, scratch: &mut [f32], out: &mut [u8]) {
+    let side = frame.width as usize;
+    if s == 0 {
+        return;
+    }
+    let out = &mut out[..s * s];
+    if side % s == 0 {
+        let k = side / s;
+        if k == 1
+            && let Pixels::U8(p) = frame.pixels
+            && let Some(p) = p.get(..s * s)
+        {
+            out.copy_from_slice(p);
+            return;
+        }
+        match frame.pixels {
+            Pixels::U8(p) => box_levels(|i| p.get(i).map_or(0, |&v| v as u64), 255, side, k, s, out),
+            Pixels::U16 { data, max } => box_levels(|i| data.get(i).map_or(0, |&v| v.min(max) as u64), max.max(1) as u64, side, k, s, out),
+        }
+        return;
+    }
+    let scratch = &mut scratch[..s * s];
+    imaging::resample_into(frame.width, frame.height, |x, y| frame.value(x, y), s as u32, s as u32, scratch);
+    for (o, &v) in out.iter_mut().zip(scratch.iter()) {
+        *o = level(v);
+    }
+}
+
+/// Area average of k x k blocks of a `side` x `side` frame (values up to `max`) as levels.
+fn box_levels(get: impl Fn(usize) -> u64, max: u64, side: usize, k: usize, s: usize, out: &mut [u8]) {
+    for y in 0..s {
+        for x in 0..s {
+            let mut sum = 0u64;
+            for dy in 0..k {
+                let row = (y * k + dy) * side + x * k;
+                for dx in 0..k {
+                    sum += get(row + dx);
+                }
+            }
+            out[y * s + x] = level_of(sum, (k * k) as u64, max);
+        }
+    }
 }
 
 /// The level at rank ceil(0.999 n) of a 256-bin histogram (at least 1); integer
@@ -44,40 +97,72 @@ pub fn peak_level(hist: &[u32; 256]) -> u8 {
 }
 
 /// Histogram statistics of a source image.
-pub fn stats(src: &[f32]) -> Stats {
+pub fn stats(src: &[u8]) -> Stats {
     let mut hist = [0u32; 256];
     for &v in src {
-        hist[level(v)] += 1;
+        hist[v as usize] += 1;
     }
     let n = src.len().max(1) as f32;
     Stats { peak_level: peak_level(&hist), saturated_fraction: hist[255] as f32 / n }
 }
 
+/// The whole-pixel translation a shift asks for (round to nearest, within +/- s).
+pub fn whole_pixels(shift_px: [f32; 2], s: usize) -> [i64; 2] {
+    let r = |v: f32| if v.is_finite() { (v.round() as i64).clamp(-(s as i64), s as i64) } else { 0 };
+    [r(shift_px[0]), r(shift_px[1])]
+}
+
 /// Translates the source so that a target seen at (centre + shift) moves to the centre:
-/// out(x, y) = src(x + dx, y + dy), bilinear, black outside.
-pub fn deshift_into(src: &[f32], s: usize, shift_px: [f32; 2], out: &mut [f32]) {
-    let get = |x: i64, y: i64| -> f32 { if x < 0 || y < 0 || x >= s as i64 || y >= s as i64 { 0.0 } else { src[y as usize * s + x as usize] } };
-    let (ix, iy) = (shift_px[0].floor(), shift_px[1].floor());
-    let (tx, ty) = (shift_px[0] - ix, shift_px[1] - iy);
-    let (ix, iy) = (ix as i64, iy as i64);
-    for y in 0..s as i64 {
-        for x in 0..s as i64 {
-            let (xs, ys) = (x + ix, y + iy);
-            let top = get(xs, ys) * (1.0 - tx) + get(xs + 1, ys) * tx;
-            let bot = get(xs, ys + 1) * (1.0 - tx) + get(xs + 1, ys + 1) * tx;
-            out[y as usize * s + x as usize] = top * (1.0 - ty) + bot * ty;
+/// out(x, y) = src(x + dx, y + dy) with (dx, dy) the shift rounded to whole pixels, black
+/// outside. Whole pixels keep every value a training level (no interpolated levels) and
+/// cost only copies; the half pixel given up is a quarter pixel at the nets' input size,
+/// far below the shift net's error.
+pub fn deshift_into(src: &[u8], s: usize, shift_px: [f32; 2], out: &mut [u8]) {
+    let [dx, dy] = whole_pixels(shift_px, s);
+    let si = s as i64;
+    // Columns x with 0 <= x + dx < s.
+    let (x0, x1) = ((-dx).max(0), (si - dx).min(si));
+    for y in 0..si {
+        let row = &mut out[(y * si) as usize..((y + 1) * si) as usize];
+        let ys = y + dy;
+        if ys < 0 || ys >= si || x0 >= x1 {
+            row.fill(0);
+            continue;
         }
+        row[..x0 as usize].fill(0);
+        row[x1 as usize..].fill(0);
+        let from = (ys * si + x0 + dx) as usize;
+        row[x0 as usize..x1 as usize].copy_from_slice(&src[from..from + (x1 - x0) as usize]);
     }
 }
 
-/// A net's input from a source image: box filter `s` -> `n` (n divides s), then the
-/// normalisation.
-pub fn net_input(src: &[f32], s: usize, n: usize, norm: Normalisation, stats: &Stats, out: &mut [f32]) {
-    imaging::resample_into(s as u32, s as u32, |x, y| src[y as usize * s + x as usize], n as u32, n as u32, out);
-    if norm == Normalisation::Peak {
-        let gain = 255.0 / stats.peak_level.max(1) as f32;
-        for v in out[..n * n].iter_mut() {
-            *v = (*v * gain).min(1.0);
+/// A net's input from a source image: box filter `s` -> `n` as integer sums, then one
+/// scaling per value: `unit` sum / (255 k^2), `peak` min(sum / (p k^2), 1). An `n` that
+/// does not divide `s` (no bundle has one) takes the bilinear float path.
+pub fn net_input(src: &[u8], s: usize, n: usize, norm: Normalisation, stats: &Stats, out: &mut [f32]) {
+    let out = &mut out[..n * n];
+    let full = match norm {
+        Normalisation::Unit => 255.0,
+        Normalisation::Peak => stats.peak_level.max(1) as f32,
+    };
+    if n > 0 && s % n == 0 {
+        let k = s / n;
+        let scale = 1.0 / (full * (k * k) as f32);
+        for y in 0..n {
+            for x in 0..n {
+                let mut sum = 0u32;
+                for dy in 0..k {
+                    let row = &src[(y * k + dy) * s + x * k..][..k];
+                    sum += row.iter().map(|&v| v as u32).sum::<u32>();
+                }
+                out[y * n + x] = (sum as f32 * scale).min(1.0);
+            }
         }
+        return;
+    }
+    imaging::resample_into(s as u32, s as u32, |x, y| src[y as usize * s + x as usize] as f32 / 255.0, n as u32, n as u32, out);
+    let gain = 255.0 / full;
+    for v in out.iter_mut() {
+        *v = (*v * gain).min(1.0);
     }
 }
