@@ -96,3 +96,26 @@ pub fn pitch_yaw_deg(camera: &Camera, shift_px: [f64; 2]) -> (f64, f64) {
 pub fn quaternion(r_bc: &Rotation3<f64>) -> UnitQuaternion<f64> {
     UnitQuaternion::from_rotation_matrix(r_bc)
 }
+
+/// The attitude system's roll from north-up as ground runs simulate it (eval, replay):
+/// the true roll plus a Gaussian error of `sigma_deg` (star tracker and spin-axis
+/// knowledge), the same draw for the same seed and frame index, so runs repeat.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RollPriorSim {
+    pub sigma_deg: f64,
+    pub seed: u64,
+}
+
+impl Default for RollPriorSim {
+    fn default() -> Self {
+        RollPriorSim { sigma_deg: 1.0, seed: 0x005E_ED0F_A771 }
+    }
+}
+
+impl RollPriorSim {
+    /// The prior (deg, wrapped to (-180, 180]) of frame `index` whose true roll is given.
+    pub fn prior_deg(&self, true_roll_deg: f64, index: u64) -> f64 {
+        let err = if self.sigma_deg > 0.0 { crate::rng::SplitMix64::stream(self.seed, index).normal() * self.sigma_deg } else { 0.0 };
+        crate::geometry::wrap_lon(true_roll_deg + err)
+    }
+}

@@ -89,12 +89,28 @@ pub struct NetEntry {
     pub seed: u64,
     #[serde(default = "one")]
     pub frames: u32,
+    /// Boresight roll range (deg) of the frames the net was trained on: its data set's
+    /// `augment.roll_deg`, [0, 0] for a set without rotation. Narrower than a turn: the
+    /// net expects frames de-rotated to north-up (docs/estimator.md). Default a turn.
+    #[serde(default = "full_turn")]
+    pub roll_deg: [f64; 2],
     #[serde(default)]
     pub metrics: BTreeMap<String, f64>,
 }
 
 fn one() -> u32 {
     1
+}
+
+fn full_turn() -> [f64; 2] {
+    [0.0, 360.0]
+}
+
+impl NetEntry {
+    /// Trained on frames whose roll spans less than a turn, i.e. on north-up frames.
+    pub fn north_up(&self) -> bool {
+        self.roll_deg[1] - self.roll_deg[0] < 359.0
+    }
 }
 
 #[derive(Debug, Clone, Deserialize)]

@@ -3,7 +3,7 @@
 //! stage. `bennunet eval` prints the tables and writes the per-image CSV; the plots come
 //! from `training/py -m bennunet_train plot-eval` on that CSV.
 
-use crate::attitude::pointing_of;
+use crate::attitude::{RollPriorSim, pointing_of};
 use crate::camera::Camera;
 use crate::dataset::DatasetError;
 use crate::dataset::labels::{self, LabelRow, Split};
@@ -162,6 +162,7 @@ pub fn evaluate_set(
     set_dir: &Path,
     split: Split,
     limit: Option<usize>,
+    prior: Option<RollPriorSim>,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<Vec<Row>, EvalError> {
     let rows = labels::read_split(set_dir, split, limit)?;
@@ -180,7 +181,8 @@ pub fn evaluate_set(
             est.reset();
             last_seq = r.sequence_id;
         }
-        let e = est.estimate(&Frame::u16_bits(img.width, img.height, &img.pixels, img.bits));
+        let roll = prior.map(|p| p.prior_deg(r.roll_deg, k as u64) as f32);
+        let e = est.estimate(&Frame::u16_bits(img.width, img.height, &img.pixels, img.bits).with_roll_prior(roll));
         let camera = Camera::new(r.fov_deg, r.size, r.size).map_err(|e| EvalError::Pose { path: p.clone(), message: e.to_string() })?;
         let scale = r.size as f64 / est.source_size() as f64;
         out.push(compare(&r.file, (r.sequence_id, r.frame_index), Truth::of_label(r), e, scale, &camera));
@@ -235,10 +237,11 @@ pub fn real_cases(data_dir: &Path) -> (Vec<RealCase>, Vec<(String, String)>) {
 }
 
 /// Runs the estimator on a real case (the frame is resampled to the bundle's source size).
-pub fn evaluate_real(est: &mut Estimator, case: &RealCase) -> Row {
+pub fn evaluate_real(est: &mut Estimator, case: &RealCase, prior: Option<RollPriorSim>) -> Row {
     est.reset();
     let px = case.image.to_u16();
-    let e = est.estimate(&Frame::u16(case.image.width, case.image.height, &px));
+    let roll = prior.map(|p| p.prior_deg(case.truth.roll_deg, 0) as f32);
+    let e = est.estimate(&Frame::u16(case.image.width, case.image.height, &px).with_roll_prior(roll));
     let scale = case.image.width as f64 / est.source_size() as f64;
     compare(&case.name, (-1, 0), case.truth.clone(), e, scale, &case.camera)
 }

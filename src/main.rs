@@ -77,6 +77,13 @@ struct ReplayArgs {
     /// The bundle navd runs (for its source size, to compare shifts).
     #[arg(long, default_value = "models")]
     models: PathBuf,
+    /// The simulated attitude system's roll error (deg): each frame carries its true roll
+    /// plus this Gaussian error as the roll prior (north-up bundles need it).
+    #[arg(long, default_value_t = 1.0)]
+    roll_prior_sigma_deg: f64,
+    /// Send no roll prior (a north-up bundle then answers every frame no_roll_prior).
+    #[arg(long)]
+    no_roll_prior: bool,
     #[arg(long, default_value = "out/replay")]
     out: PathBuf,
 }
@@ -115,6 +122,13 @@ struct EvalArgs {
     /// Also evaluate the real frames of the data directory.
     #[arg(long)]
     real: bool,
+    /// The simulated attitude system's roll error (deg): each frame carries its true roll
+    /// plus this Gaussian error as the roll prior (north-up bundles need it).
+    #[arg(long, default_value_t = 1.0)]
+    roll_prior_sigma_deg: f64,
+    /// Send no roll prior (a north-up bundle then answers every frame no_roll_prior).
+    #[arg(long)]
+    no_roll_prior: bool,
     /// Output directory for eval.csv and summary.json.
     #[arg(long, default_value = "out/eval")]
     out: PathBuf,
@@ -827,6 +841,13 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
             Err(e) => return Err(e.into()),
         }
     }
+    let prior = roll_prior(a.no_roll_prior, a.roll_prior_sigma_deg)?;
+    if bundle.nets.iter().any(|n| n.role != bennunet::bundle::Role::Shift && n.north_up()) {
+        match prior {
+            Some(p) => eprintln!("north-up bundle: each frame's roll prior is its true roll + N(0, {} deg)", p.sigma_deg),
+            None => eprintln!("north-up bundle without --roll-prior: every frame is answered no_roll_prior"),
+        }
+    }
     let mut csv = String::from(ev::CSV_HEADER);
     csv.push('\n');
     let mut report = serde_json::Map::new();
@@ -837,7 +858,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
             bar.set_style(indicatif::ProgressStyle::with_template(&format!(
                 "{name:>5} {{bar:40}} {{pos}}/{{len}} frames, {{per_sec}}, eta {{eta}}"
             ))?);
-            let rows = ev::evaluate_set(est, set, split, a.limit, |k, n| {
+            let rows = ev::evaluate_set(est, set, split, a.limit, prior, |k, n| {
                 bar.set_length(n as u64);
                 bar.set_position(k as u64);
             })?;
@@ -862,7 +883,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         let mut real = Vec::new();
         for c in &cases {
             for (name, est) in estimators.iter_mut() {
-                let r = ev::evaluate_real(est, c);
+                let r = ev::evaluate_real(est, c, prior);
                 let overlay = a.out.join(format!("deshift_{}_{name}.png", c.name.replace(['/', ' ', '.'], "_")));
                 deshift_overlay(&c.image, est, r.estimate.shift_px).save_png(&overlay, 8)?;
                 println!(
@@ -918,6 +939,14 @@ fn deshift_overlay(frame: &bennunet::imaging::GrayImage, est: &bennunet::estimat
     side_by_side(&[&left, &right], 8)
 }
 
+/// The simulated roll prior of the ground tools' flags.
+fn roll_prior(none: bool, sigma_deg: f64) -> Result<Option<bennunet::attitude::RollPriorSim>> {
+    if !(sigma_deg.is_finite() && sigma_deg >= 0.0) {
+        bail!("--roll-prior-sigma-deg must be a non-negative number of degrees, got {sigma_deg}");
+    }
+    Ok((!none).then_some(bennunet::attitude::RollPriorSim { sigma_deg, ..Default::default() }))
+}
+
 fn replay(a: ReplayArgs) -> Result<()> {
     use bennunet::dataset::labels::Split;
     use bennunet::flight::navd::NavdConfig;
@@ -939,7 +968,14 @@ fn replay(a: ReplayArgs) -> Result<()> {
     let (_node, cam, sink) = rp::ports(&format!("replay-{}", std::process::id()), &ncfg.services)?;
     let timeout = std::time::Duration::from_millis(a.timeout_ms);
     rp::wait_for_navd(&sink, &ncfg.services, timeout.max(std::time::Duration::from_secs(2)))?;
-    let opt = rp::ReplayOptions { rate_hz: a.rate, timeout, start_sequence: a.start_seq, camera_id: 1, exposure_us: 1000 };
+    let opt = rp::ReplayOptions {
+        rate_hz: a.rate,
+        timeout,
+        start_sequence: a.start_seq,
+        camera_id: 1,
+        exposure_us: 1000,
+        roll_prior: roll_prior(a.no_roll_prior, a.roll_prior_sigma_deg)?,
+    };
     let bar = indicatif::ProgressBar::new(frames.len() as u64);
     bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames, {per_sec}, eta {eta}")?);
     let run = rp::run(&cam, &sink, &frames, &opt, |k| bar.set_position(k as u64))?;

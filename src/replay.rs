@@ -2,6 +2,7 @@
 //! to a running navd, its pose messages collected and compared with the labels when
 //! the directory is a labelled data set. `bennunet replay` is the command.
 
+use crate::attitude::RollPriorSim;
 use crate::dataset::DatasetError;
 use crate::dataset::labels::{self, Split};
 use crate::estimator::Status;
@@ -98,6 +99,9 @@ pub struct ReplayOptions {
     pub start_sequence: u64,
     pub camera_id: u32,
     pub exposure_us: u32,
+    /// The attitude system's roll sent with each labelled frame (its true roll plus the
+    /// simulated error); None: headers carry no roll prior.
+    pub roll_prior: Option<RollPriorSim>,
 }
 
 /// What came back.
@@ -163,7 +167,9 @@ pub fn run(
             bit_depth: f.bit_depth,
             exposure_us: opt.exposure_us,
             crc32: 0,
-        };
+            ..FrameHeader::default()
+        }
+        .with_roll_prior(opt.roll_prior.zip(f.truth.as_ref()).map(|(p, t)| p.prior_deg(t.roll_deg, k as u64)));
         camera.send(h, &f.pixels)?;
         if opt.rate_hz.is_none() {
             let t = Instant::now();

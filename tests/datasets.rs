@@ -200,6 +200,7 @@ fn bad_specs_fail_before_rendering_and_name_the_key() {
     let cases = [
         (base.replace("preset = \"mapcam\"", "preset = \"polycam\""), "polycam"),
         (base.replace("roll_deg = [0.0, 360.0]", "roll_deg = [300.0, 10.0]"), "augment.roll_deg"),
+        (base.replace("roll_deg = [0.0, 360.0]", "roll_deg = [-200.0, 200.0]"), "more than one turn"),
         (base.replace("count = 40000", "count = 0"), "count"),
         (base.replace("max_fraction = 0.5", "max_fraction = 0.9"), "augment.eraser.max_fraction"),
         (base.replace("size = 224 ", "size = 2 "), "camera"),

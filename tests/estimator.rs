@@ -272,3 +272,119 @@ fn startup_errors_name_the_file() {
     let e = Estimator::load(&d, &EstimatorConfig::default()).unwrap_err();
     assert!(e.to_string().contains(&first), "{e}");
 }
+
+/// A copy of the committed bundle whose nets after the shift net claim the north-up roll
+/// window `window` (all of them, or only those `pick` selects).
+fn north_up_bundle(tag: &str, pick: impl Fn(&str) -> bool) -> PathBuf {
+    let d = common::temp_dir(tag);
+    for entry in std::fs::read_dir(models()).unwrap() {
+        let p = entry.unwrap().path();
+        if p.is_file() {
+            std::fs::copy(&p, d.join(p.file_name().unwrap())).unwrap();
+        }
+    }
+    let manifest = std::fs::read_to_string(models().join("manifest.toml")).unwrap();
+    let mut out = String::new();
+    for block in manifest.split("[[net]]\n") {
+        let name = block.lines().find_map(|l| l.strip_prefix("name = \"")).map(|n| n.trim_end_matches('"').to_string());
+        match name {
+            Some(n) => {
+                out.push_str("[[net]]\n");
+                if n != "shift" && pick(&n) {
+                    out.push_str("roll_deg = [-5.0, 5.0]\n");
+                }
+                out.push_str(block);
+            }
+            None => out.push_str(block),
+        }
+    }
+    std::fs::write(d.join("manifest.toml"), out).unwrap();
+    d
+}
+
+#[test]
+fn derotation_matches_a_re_render_and_exact_quarter_turns() {
+    let mut rng = SplitMix64::new(11);
+    let img: Vec<u8> = (0..224 * 224).map(|_| (rng.next_u64() & 0xff) as u8).collect();
+    let mut out = vec![0u8; 224 * 224];
+    preprocess::derotate_into(&img, 224, 0.0, &mut out);
+    assert_eq!(out, img, "roll 0 is the identity");
+    // A camera rolled by +90 deg: the north-up image is its content turned back, which on
+    // an even grid is an exact index map: out(x, y) = in(y, s - 1 - x).
+    preprocess::derotate_into(&img, 224, 90.0, &mut out);
+    for (i, &v) in out.iter().enumerate() {
+        let (x, y) = (i % 224, i / 224);
+        assert_eq!(v, img[(223 - x) * 224 + y], "pixel ({x}, {y})");
+    }
+    // The re-render: a frame taken at roll 35 deg, de-rotated by 35, is the roll-0 frame
+    // (up to nearest-pixel resampling), and far from it de-rotated the wrong way.
+    let north = render(10.0, 60.0, 9000.0, 0.0, [0.0, 0.0]).to_u8();
+    let rolled = render(10.0, 60.0, 9000.0, 35.0, [0.0, 0.0]).to_u8();
+    let err = |a: &[u8]| a.iter().zip(&north).map(|(&x, &y)| (x as f64 - y as f64).abs()).sum::<f64>() / a.len() as f64;
+    let mut back = vec![0u8; 224 * 224];
+    preprocess::derotate_into(&rolled, 224, 35.0, &mut back);
+    let mut wrong = vec![0u8; 224 * 224];
+    preprocess::derotate_into(&rolled, 224, -35.0, &mut wrong);
+    assert!(err(&back) < 0.3 * err(&wrong), "de-rotation error {} vs wrong sign {}", err(&back), err(&wrong));
+    // Against the data sets' own (bilinear, float) rotation of the same frame.
+    let mut label = bennunet::augment::AugmentLabel::new(35.0, [0.0, 0.0]);
+    let as_float = GrayImage { width: 224, height: 224, data: rolled.iter().map(|&v| v as f32 / 255.0).collect() };
+    let bilinear = bennunet::augment::rotate(&as_float, -35.0, &mut label).to_u8();
+    assert!(label.roll_deg.abs() < 1e-9, "the augment's convention: roll 35 - 35 = 0");
+    let near = back.iter().zip(&bilinear).map(|(&x, &y)| (x as f64 - y as f64).abs()).sum::<f64>() / back.len() as f64;
+    eprintln!("de-rotation vs re-render {:.2}, vs wrong sign {:.2}, vs bilinear rotation {near:.2} levels", err(&back), err(&wrong));
+    assert!(near < 0.6 * err(&back), "nearest vs bilinear {near} vs the re-render error {}", err(&back));
+}
+
+#[test]
+fn north_up_bundle_de_rotates_by_the_prior_and_adds_it_to_the_roll() {
+    // Free-roll bundle: the prior changes nothing.
+    let px = render(-15.0, 200.0, 11000.0, 70.0, [5.0, -3.0]).to_u8();
+    let mut free = estimator(Classifier::Single);
+    assert!(!free.needs_roll_prior());
+    let a = free.estimate(&Frame::u8(224, 224, &px)).pose_bits();
+    assert_eq!(a, free.estimate(&Frame::u8(224, 224, &px).with_roll_prior(Some(70.0))).pose_bits());
+
+    let dir = north_up_bundle("estimator-north-up", |_| true);
+    let cfg = EstimatorConfig { border_margin: 0.0, ..EstimatorConfig::default() };
+    let mut est = Estimator::load(&dir, &cfg).unwrap();
+    assert!(est.needs_roll_prior());
+    let e = est.estimate(&Frame::u8(224, 224, &px));
+    assert_eq!((e.status, e.fault), (Status::InvalidFrame, Some(FrameFault::NoRollPrior)));
+    let e = est.estimate(&Frame::u8(224, 224, &px).with_roll_prior(Some(f32::NAN)));
+    assert_eq!(e.fault, Some(FrameFault::NoRollPrior), "a non-finite prior is none");
+
+    // The same frame with priors 0 and 90 deg: the nets see the de-shifted image as it is
+    // and turned back by exactly a quarter (an index map), and the roll is the prior plus what the chosen
+    // sector's roll net says about the image it saw (checked by running that net here).
+    let b = Bundle::load(&dir).unwrap();
+    let sector_net = b.net(Role::Sector, None).unwrap();
+    let n = sector_net.input_size as usize;
+    let load = |e: &bennunet::bundle::NetEntry| Net::load(&dir.join(&e.file), &[vec![1, 1, n, n]]).unwrap();
+    let mut centred = Vec::new();
+    for prior in [0.0f32, 90.0] {
+        let e = est.estimate(&Frame::u8(224, 224, &px).with_roll_prior(Some(prior)));
+        assert!(e.status.has_pose(), "{e:?}");
+        assert!(e.second_sector.is_none());
+        let c = est.centred_image().to_vec();
+        let st = preprocess::stats(&c);
+        let roll_net = b.net(Role::Roll, Some(e.sector as u32)).unwrap();
+        let mut x = vec![0.0; n * n];
+        preprocess::net_input(&c, 224, n, roll_net.normalisation, &st, &mut x);
+        let out = load(roll_net).run(&[&x]).unwrap().remove(0);
+        let residual = (out[0] as f64).atan2(out[1] as f64).to_degrees();
+        let want = bennunet::geometry::wrap_lon(prior as f64 + residual);
+        let d = bennunet::geometry::wrap_lon(e.roll_deg - want);
+        assert!(d.min(360.0 - d) < 1e-3, "prior {prior}: roll {} vs {want}", e.roll_deg);
+        centred.push(c);
+    }
+    for (i, &v) in centred[1].iter().enumerate() {
+        let (x, y) = (i % 224, i / 224);
+        assert_eq!(v, centred[0][(223 - x) * 224 + y], "pixel ({x}, {y})");
+    }
+
+    // A bundle that mixes north-up and free-roll nets is refused, naming a net.
+    let mixed = north_up_bundle("estimator-mixed-roll", |n| n.starts_with("position"));
+    let err = Estimator::load(&mixed, &EstimatorConfig::default()).unwrap_err().to_string();
+    assert!(err.contains("north-up") && err.contains("(free roll)") && err.contains("retrain"), "{err}");
+}

@@ -5,7 +5,7 @@
 
 mod common;
 
-use bennunet::attitude::{self, Pointing};
+use bennunet::attitude::{self, Pointing, RollPriorSim};
 use bennunet::camera::Camera;
 use bennunet::config::{PROCEDURAL, ProjectConfig};
 use bennunet::dataset::labels::Split;
@@ -128,7 +128,10 @@ fn replay_through_navd_matches_the_estimator_in_process_bit_for_bit() {
     // The same frames through the same code in this process.
     let est = Estimator::load(&root().join("models"), &cfg.estimator).unwrap();
     let mut proc = Processor::new(est, cfg.deadline_ms);
-    for (f, p) in replay::load_frames(&fdir, Split::Test, None).unwrap().iter().zip(&got) {
+    for (k, (f, p)) in replay::load_frames(&fdir, Split::Test, None).unwrap().iter().zip(&got).enumerate() {
+        // The roll prior the replay sends with labelled frames (its default simulation of
+        // the attitude system); these PNGs have no labels, so none.
+        let prior = f.truth.as_ref().map(|t| RollPriorSim::default().prior_deg(t.roll_deg, k as u64));
         let h = FrameHeader {
             sequence: p.frame_sequence,
             capture_time_ns: p.capture_time_ns,
@@ -138,7 +141,9 @@ fn replay_through_navd_matches_the_estimator_in_process_bit_for_bit() {
             bit_depth: f.bit_depth,
             exposure_us: 1000,
             crc32: pixels_crc32(&f.pixels),
-        };
+            ..FrameHeader::default()
+        }
+        .with_roll_prior(prior);
         let want = proc.process(&h, &f.pixels, 0, Instant::now());
         assert!(p.status <= Status::LowConfidence as u8, "{p:?}");
         assert_eq!(p.pose_bits(), want.pose_bits(), "frame {}", p.frame_sequence);
@@ -193,8 +198,17 @@ fn malformed_frames_get_an_invalid_frame_status() {
     wait_ready(&sink);
     let good: Vec<u16> =
         (0..224 * 224).map(|i| if (i % 224 as usize) > 80 && (i / 224) > 80 && (i % 224) < 150 && (i / 224) < 150 { 180 } else { 0 }).collect();
-    let h =
-        |seq: u64| FrameHeader { sequence: seq, capture_time_ns: 1, camera_id: 7, width: 224, height: 224, bit_depth: 8, exposure_us: 500, crc32: 0 };
+    let h = |seq: u64| FrameHeader {
+        sequence: seq,
+        capture_time_ns: 1,
+        camera_id: 7,
+        width: 224,
+        height: 224,
+        bit_depth: 8,
+        exposure_us: 500,
+        crc32: 0,
+        ..FrameHeader::default()
+    };
     let mut hot = good.clone();
     hot[5] = 300;
     let black = vec![0u16; 224 * 224];
@@ -207,6 +221,7 @@ fn malformed_frames_get_an_invalid_frame_status() {
         (FrameHeader { bit_depth: 4, ..h(4) }, good.clone(), true, Status::InvalidFrame as u8, fault::BIT_DEPTH),
         (h(5), black, true, Status::TargetNotFound as u8, fault::NONE),
         (h(6), vec![0u16; 100], true, Status::InvalidFrame as u8, fault::SIZE),
+        (FrameHeader { roll_prior_valid: 3, ..h(7) }, good.clone(), true, Status::InvalidFrame as u8, fault::ROLL_PRIOR),
     ];
     for (hd, px, crc, status, fault) in cases {
         if crc {

@@ -69,7 +69,8 @@ pub struct EraserSpec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct AugmentSpec {
-    /// Boresight rotation range (deg), e.g. [0, 360].
+    /// Boresight rotation range (deg), at most one turn: [0, 360] (free roll), or a
+    /// window about north-up such as [-5, 5] (the roll error of the attitude system).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub roll_deg: Option<[f64; 2]>,
     /// Brightness offset b range; the factor is 1 + b (the paper: [-0.98, 2.60]).
@@ -286,7 +287,14 @@ impl DatasetSpec {
             }
             Ok(())
         };
-        range("augment.roll_deg", a.roll_deg, 0.0, 360.0)?;
+        // Any window of at most one turn: [0, 360] for free roll, [-5, 5] for frames
+        // de-rotated to north-up by the attitude system's roll (docs/estimator.md).
+        range("augment.roll_deg", a.roll_deg, -360.0, 360.0)?;
+        if let Some([lo, hi]) = a.roll_deg
+            && hi - lo > 360.0
+        {
+            return key("augment.roll_deg", format!("[{lo}, {hi}] spans more than one turn (360 deg)"));
+        }
         range("augment.brightness", a.brightness, -0.999, 100.0)?;
         range("augment.noise_sigma", a.noise_sigma, 0.0, 0.5)?;
         if !(a.max_shift_px_at_224.is_finite() && (0.0..=224.0).contains(&a.max_shift_px_at_224)) {

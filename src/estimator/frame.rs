@@ -14,12 +14,17 @@ pub enum Pixels<'a> {
     },
 }
 
-/// A borrowed grey frame.
+/// A borrowed grey frame, with what the attitude system knows about it.
 #[derive(Debug, Clone, Copy)]
 pub struct Frame<'a> {
     pub width: u32,
     pub height: u32,
     pub pixels: Pixels<'a>,
+    /// The camera's roll about the boresight from north-up (deg, the convention of
+    /// `attitude::Pointing::roll_deg`) at capture, from the star tracker and the body's
+    /// spin axis; `None` when the attitude system gives none. A north-up bundle needs it
+    /// (docs/estimator.md), a free-roll bundle ignores it.
+    pub roll_prior_deg: Option<f32>,
 }
 
 /// Why a frame cannot be used (answered with an invalid-frame status).
@@ -40,21 +45,29 @@ pub enum FrameFault {
     NonFinite,
     /// A network run failed (not expected after start-up with fixed shapes).
     Inference,
+    /// The bundle's nets expect north-up frames and the frame came without the attitude
+    /// system's roll (`roll_prior_deg`).
+    NoRollPrior,
 }
 
 impl<'a> Frame<'a> {
     pub fn u8(width: u32, height: u32, pixels: &'a [u8]) -> Frame<'a> {
-        Frame { width, height, pixels: Pixels::U8(pixels) }
+        Frame { width, height, pixels: Pixels::U8(pixels), roll_prior_deg: None }
     }
 
     pub fn u16(width: u32, height: u32, pixels: &'a [u16]) -> Frame<'a> {
-        Frame { width, height, pixels: Pixels::U16 { data: pixels, max: u16::MAX } }
+        Frame { width, height, pixels: Pixels::U16 { data: pixels, max: u16::MAX }, roll_prior_deg: None }
     }
 
     /// `bits`-bit pixels (1..=16) in 16-bit words.
     pub fn u16_bits(width: u32, height: u32, pixels: &'a [u16], bits: u32) -> Frame<'a> {
         let max = ((1u32 << bits.clamp(1, 16)) - 1) as u16;
-        Frame { width, height, pixels: Pixels::U16 { data: pixels, max } }
+        Frame { width, height, pixels: Pixels::U16 { data: pixels, max }, roll_prior_deg: None }
+    }
+
+    /// The same frame with the attitude system's roll (deg); a non-finite value is none.
+    pub fn with_roll_prior(self, roll_deg: Option<f32>) -> Frame<'a> {
+        Frame { roll_prior_deg: roll_deg.filter(|r| r.is_finite()), ..self }
     }
 
     fn len(&self) -> usize {

@@ -400,8 +400,12 @@ pub struct Estimator {
     src: Vec<u8>,
     /// Float scratch for frames whose side is not a multiple of the source size.
     scratch: Vec<f32>,
-    /// The de-shifted source image.
+    /// The de-shifted (and, north-up, de-rotated) source image.
     centred: Vec<u8>,
+    /// The de-shifted image before de-rotation (north-up bundles).
+    spare: Vec<u8>,
+    /// The sector and regressor nets expect north-up frames (a roll prior per frame).
+    north_up: bool,
     centred_input: InputCache,
     probs: [f32; SECTOR_COUNT],
 }
@@ -480,6 +484,7 @@ impl Estimator {
             position.push(slot(need(Role::Position, Some(s))?, 3)?);
             roll.push(slot(need(Role::Roll, Some(s))?, 2)?);
         }
+        let north_up = Estimator::roll_reference(bundle)?;
         let roll = match cfg.lanes {
             1 => Rolls::Here(roll),
             _ => Rolls::Lane(
@@ -499,9 +504,33 @@ impl Estimator {
             src: vec![0; source_size * source_size],
             scratch: vec![0.0; source_size * source_size],
             centred: vec![0; source_size * source_size],
+            spare: vec![0; source_size * source_size],
+            north_up,
             centred_input: InputCache { key: None, data: Vec::with_capacity(source_size * source_size) },
             probs: [0.0; SECTOR_COUNT],
         })
+    }
+
+    /// Whether the nets after the shift net expect north-up frames (trained on a roll
+    /// window narrower than a turn); a bundle that mixes the two is refused.
+    fn roll_reference(bundle: &Bundle) -> Result<bool, EstimatorError> {
+        let mut after_shift = bundle.nets.iter().filter(|n| n.role != Role::Shift);
+        let Some(first) = after_shift.next() else { return Ok(false) };
+        let north_up = first.north_up();
+        match after_shift.find(|n| n.north_up() != north_up) {
+            None => Ok(north_up),
+            Some(n) => {
+                let (nu, free) = if north_up { (first, n) } else { (n, first) };
+                Err(Estimator::net_err(
+                    bundle,
+                    free,
+                    format!(
+                        "trained on roll {:?} deg (free roll) while {} expects north-up frames (roll {:?} deg): retrain one of them so that every net after the shift net sees the same roll",
+                        free.roll_deg, nu.name, nu.roll_deg
+                    ),
+                ))
+            }
+        }
     }
 
     fn net_err(bundle: &Bundle, n: &NetEntry, message: String) -> EstimatorError {
@@ -574,7 +603,14 @@ impl Estimator {
         }
     }
 
-    /// The de-shifted 8-bit source image of the last frame (for inspection).
+    /// Whether frames need the attitude system's roll (`Frame::roll_prior_deg`): the
+    /// bundle's nets were trained on north-up frames.
+    pub fn needs_roll_prior(&self) -> bool {
+        self.north_up
+    }
+
+    /// The de-shifted (north-up: and de-rotated) 8-bit source image of the last frame
+    /// (for inspection).
     pub fn centred_image(&self) -> &[u8] {
         &self.centred
     }
@@ -600,6 +636,11 @@ impl Estimator {
         if let Err(f) = frame.check(self.cfg.max_frame_side) {
             return Ok(Estimate::empty(Status::InvalidFrame, Some(f)));
         }
+        let prior = match (self.north_up, frame.roll_prior_deg) {
+            (false, _) => None,
+            (true, Some(r)) if r.is_finite() => Some(r),
+            (true, _) => return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NoRollPrior))),
+        };
         let s = self.source_size;
         preprocess::source_into(frame, s, &mut self.scratch, &mut self.src);
         let st = preprocess::stats(&self.src);
@@ -637,6 +678,10 @@ impl Estimator {
         let t = Instant::now();
         let shift_f = [shift[0] as f32, shift[1] as f32];
         preprocess::deshift_into(&self.src, s, shift_f, &mut self.centred);
+        if let Some(r) = prior {
+            std::mem::swap(&mut self.centred, &mut self.spare);
+            preprocess::derotate_into(&self.spare, s, r, &mut self.centred);
+        }
         self.centred_input.key = None;
         let cst = preprocess::stats(&self.centred);
         self.classify(&cst)?;
@@ -650,7 +695,12 @@ impl Estimator {
 
         // (4) regressors of the chosen sector(s)
         let t = Instant::now();
-        let [ca, cb] = self.regress([a, b], if border { 2 } else { 1 }, &cst)?;
+        let [mut ca, mut cb] = self.regress([a, b], if border { 2 } else { 1 }, &cst)?;
+        if let Some(r) = prior {
+            // North-up nets answer the roll left after the de-rotation.
+            ca.1 += r as f64;
+            cb.1 += r as f64;
+        }
         let cb = border.then_some(cb);
         lat.regress_us = micros(t);
 

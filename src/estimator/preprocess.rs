@@ -166,3 +166,31 @@ pub fn net_input(src: &[u8], s: usize, n: usize, norm: Normalisation, stats: &St
         *v = (*v * gain).min(1.0);
     }
 }
+
+/// Turns a centred source image taken at camera roll `roll_deg` into the image at roll 0
+/// (north-up), about the image centre, nearest pixel, black outside: the inverse of
+/// `augment::rotate` by `roll_deg`. Per row two float products set 16.16 fixed-point
+/// coordinates; per pixel only integer adds and a copy.
+pub fn derotate_into(src: &[u8], s: usize, roll_deg: f32, out: &mut [u8]) {
+    const ONE: f64 = 65536.0;
+    let (sn, c) = (-roll_deg as f64).to_radians().sin_cos();
+    let (sn, c) = if sn.is_finite() { (sn, c) } else { (0.0, 1.0) };
+    let half = s as f64 / 2.0;
+    let (step_x, step_y) = ((c * ONE).round() as i64, (sn * ONE).round() as i64);
+    let si = s as i64;
+    for j in 0..s {
+        // Output pixel centre q = (i + 0.5 - half, j + 0.5 - half) samples the input at
+        // R(-roll) q + half.
+        let qy = j as f64 + 0.5 - half;
+        let q0 = 0.5 - half;
+        let mut px = ((c * q0 - sn * qy + half) * ONE).round() as i64;
+        let mut py = ((sn * q0 + c * qy + half) * ONE).round() as i64;
+        let row = &mut out[j * s..(j + 1) * s];
+        for o in row.iter_mut() {
+            let (x, y) = (px >> 16, py >> 16);
+            *o = if x >= 0 && y >= 0 && x < si && y < si { src[(y * si + x) as usize] } else { 0 };
+            px += step_x;
+            py += step_y;
+        }
+    }
+}

@@ -24,6 +24,30 @@ pub struct FrameHeader {
     pub exposure_us: u32,
     /// CRC-32 (IEEE) of the pixel words as little-endian bytes.
     pub crc32: u32,
+    /// 1 when `roll_prior_mdeg` holds the attitude system's roll, 0 when it has none.
+    pub roll_prior_valid: u32,
+    /// The camera's roll about the boresight from north-up at capture (millidegrees),
+    /// from the star tracker and the body's spin axis (`Frame::roll_prior_deg`).
+    pub roll_prior_mdeg: i32,
+}
+
+impl FrameHeader {
+    /// The attitude system's roll (deg), if the header carries one.
+    pub fn roll_prior_deg(&self) -> Option<f32> {
+        (self.roll_prior_valid == 1).then_some(self.roll_prior_mdeg as f32 / 1000.0)
+    }
+
+    /// The header with a roll (deg, wrapped to [-180, 180)) or none (also for a
+    /// non-finite value).
+    pub fn with_roll_prior(self, roll_deg: Option<f64>) -> FrameHeader {
+        match roll_deg.filter(|r| r.is_finite()) {
+            Some(r) => {
+                let mdeg = ((crate::geometry::wrap_lon(r + 180.0) - 180.0) * 1000.0).round() as i32;
+                FrameHeader { roll_prior_valid: 1, roll_prior_mdeg: mdeg.clamp(-180_000, 180_000), ..self }
+            }
+            None => FrameHeader { roll_prior_valid: 0, roll_prior_mdeg: 0, ..self },
+        }
+    }
 }
 
 /// CRC-32 of pixel words (little-endian bytes), as the frame header carries it.
@@ -70,6 +94,9 @@ pub mod fault {
     pub const BIT_DEPTH: u8 = 5;
     /// The estimator's own frame faults (empty, not square, saturated, ...).
     pub const ESTIMATOR: u8 = 6;
+    /// The header's roll prior is malformed (valid flag not 0/1, beyond +/-180 deg), or
+    /// missing while the bundle's nets expect north-up frames.
+    pub const ROLL_PRIOR: u8 = 7;
 }
 
 /// The answer to one frame (also the telemetry's pose record).

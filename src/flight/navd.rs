@@ -7,7 +7,7 @@
 use super::messages::{FrameHeader, HealthMessage, PoseMessage, fault, flags, scan_pixels};
 use super::services::{self, FramePort, PosePort, ServiceConfig, ServiceError};
 use super::telemetry::{self, Record, TelemetryError};
-use crate::estimator::frame::Frame;
+use crate::estimator::frame::{Frame, FrameFault};
 use crate::estimator::{Estimator, EstimatorConfig, EstimatorError, Status};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -130,6 +130,9 @@ impl Processor {
         if h.exposure_us == 0 {
             return Some(fault::EXPOSURE);
         }
+        if h.roll_prior_valid > 1 || h.roll_prior_mdeg.unsigned_abs() > 180_000 {
+            return Some(fault::ROLL_PRIOR);
+        }
         let (crc, max) = scan_pixels(px);
         if crc != h.crc32 {
             return Some(fault::CRC);
@@ -158,9 +161,13 @@ impl Processor {
         if let Some(f) = Processor::check(h, px) {
             m.fault = f;
         } else {
-            let e = self.estimator.estimate(&Frame::u16_bits(h.width, h.height, px, h.bit_depth));
+            let e = self.estimator.estimate(&Frame::u16_bits(h.width, h.height, px, h.bit_depth).with_roll_prior(h.roll_prior_deg()));
             m.status = e.status as u8;
-            m.fault = if e.fault.is_some() { fault::ESTIMATOR } else { fault::NONE };
+            m.fault = match e.fault {
+                None => fault::NONE,
+                Some(FrameFault::NoRollPrior) => fault::ROLL_PRIOR,
+                Some(_) => fault::ESTIMATOR,
+            };
             m.position_m = e.position_m;
             m.q_bc = e.q_bc;
             m.roll_deg = e.roll_deg;
@@ -340,7 +347,17 @@ mod tests {
     use crate::flight::messages::pixels_crc32;
 
     fn header(px: &[u16]) -> FrameHeader {
-        FrameHeader { sequence: 1, capture_time_ns: 1, camera_id: 1, width: 4, height: 4, bit_depth: 8, exposure_us: 10, crc32: pixels_crc32(px) }
+        FrameHeader {
+            sequence: 1,
+            capture_time_ns: 1,
+            camera_id: 1,
+            width: 4,
+            height: 4,
+            bit_depth: 8,
+            exposure_us: 10,
+            crc32: pixels_crc32(px),
+            ..FrameHeader::default()
+        }
     }
 
     #[test]
@@ -352,6 +369,12 @@ mod tests {
         assert_eq!(Processor::check(&FrameHeader { exposure_us: 0, ..h }, &px), Some(fault::EXPOSURE));
         assert_eq!(Processor::check(&FrameHeader { width: 5, ..h }, &px), Some(fault::SIZE));
         assert_eq!(Processor::check(&FrameHeader { bit_depth: 17, ..h }, &px), Some(fault::BIT_DEPTH));
+        assert_eq!(Processor::check(&FrameHeader { roll_prior_valid: 2, ..h }, &px), Some(fault::ROLL_PRIOR));
+        assert_eq!(Processor::check(&h.with_roll_prior(Some(-179.5)), &px), None);
+        assert_eq!(h.roll_prior_deg(), None);
+        assert_eq!(h.with_roll_prior(Some(350.25)).roll_prior_deg(), Some(-9.75));
+        assert_eq!(h.with_roll_prior(Some(f64::NAN)).roll_prior_deg(), None);
+        assert_eq!(Processor::check(&FrameHeader { roll_prior_mdeg: 180_001, ..h.with_roll_prior(Some(0.0)) }, &px), Some(fault::ROLL_PRIOR));
         let mut hot = px;
         hot[3] = 256;
         assert_eq!(Processor::check(&header(&hot), &hot), Some(fault::PIXEL_RANGE));

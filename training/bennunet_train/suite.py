@@ -33,8 +33,27 @@ def onnx_eval(path: Path, ds: LabelledImages, role: str) -> dict:
     return metrics(role, torch.tensor(np.array(preds)), torch.tensor(np.array(targets)), ds)
 
 
+def roll_window(set_dir: Path) -> list[float]:
+    """The roll range (deg) of a data set's frames: its spec's augment.roll_deg, [0, 0]
+    without rotation. The estimator de-rotates frames to north-up for nets trained on a
+    window narrower than a turn (docs/estimator.md)."""
+    from .data import read_manifest
+
+    r = read_manifest(set_dir)["spec"].get("augment", {}).get("roll_deg")
+    return [float(r[0]), float(r[1])] if r else [0.0, 0.0]
+
+
 def export_net(run_dir: Path, data_root: Path, out_dir: Path, calib: int = 256, log=print) -> list[dict]:
     """Float ONNX, int8 ONNX (single-frame nets and the TD CNN), manifest entries."""
+    entries = _export_net(run_dir, data_root, out_dir, calib, log)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    window = roll_window(Path(data_root) / summary["dataset"])
+    for e in entries:
+        e["roll_deg"] = window
+    return entries
+
+
+def _export_net(run_dir: Path, data_root: Path, out_dir: Path, calib: int, log) -> list[dict]:
     summary = json.loads((run_dir / "summary.json").read_text())
     model = load_trained(run_dir, summary)
     fp32 = export(model, summary, out_dir / "float")
