@@ -45,12 +45,25 @@ echo "== guest: \$(uname -m), \$(nproc) cpus, \$(grep -m1 'CPU part' /proc/cpuin
 bin/navd --config config/navd.toml --telemetry /tmp/telemetry.bin --log-level warn &
 NAVD=\$!
 cpu() { awk '{print \$14 + \$15}' /proc/\$NAVD/stat; }
+# One replay, bounded: its report on stdout; if it fails or outlives 300 s, why (its
+# stderr, and what navd is doing) instead of a guest that waits forever.
+replay() {
+    out=\$1; shift
+    timeout 300 bin/bennunet replay "\$@" --models models --timeout-ms 60000 --out \$out 2>\$out.err > \$out.txt
+    rc=\$?
+    cat \$out.txt
+    if [ \$rc -ne 0 ]; then {
+        echo "   replay exit \$rc (143: timed out); its stderr:"; tail -5 \$out.err
+        echo "   navd: \$(grep State /proc/\$NAVD/status 2>/dev/null || echo gone), wchan \$(cat /proc/\$NAVD/wchan 2>/dev/null)"
+        for t in /proc/\$NAVD/task/*; do echo "   thread \$(cat \$t/comm 2>/dev/null): \$(grep State \$t/status 2>/dev/null) \$(cat \$t/wchan 2>/dev/null)"; done
+    } >&2; fi
+}
 c0=\$(cpu); t0=\$(date +%s)
 echo "== lockstep, \$(grep -c ',test,' frames/labels.csv) frames"
-bin/bennunet replay --frames frames --navd-config config/navd.toml --models models --timeout-ms 60000 --out /tmp/lockstep 2>/tmp/lockstep.err | grep -v "^wrote" || tail -3 /tmp/lockstep.err
+replay /tmp/lockstep --frames frames --navd-config config/navd.toml | grep -v "^wrote"
 c1=\$(cpu); t1=\$(date +%s)
 echo "== ${RATE} frames/s, \$((60 * ${REPEAT})) frames"
-bin/bennunet replay --frames frames --rate ${RATE} --repeat ${REPEAT} --navd-config config/navd.toml --models models --timeout-ms 60000 --out /tmp/rate 2>/tmp/rate.err | grep -v "^wrote" || tail -3 /tmp/rate.err
+replay /tmp/rate --frames frames --rate ${RATE} --repeat ${REPEAT} --navd-config config/navd.toml | grep -v "^wrote"
 c2=\$(cpu); t2=\$(date +%s)
 hz=100   # USER_HZ of the Debian arm64 kernel (busybox has no getconf)
 echo "== navd CPU: lockstep \$(( (c1 - c0) * 100 / hz / (t1 - t0 + 1) ))% of one core, at ${RATE}/s \$(( (c2 - c1) * 100 / hz / (t2 - t1 + 1) ))%"
@@ -64,9 +77,9 @@ sed 's/^lanes = 2/lanes = 1/' config/navd.toml > /tmp/navd1.toml
 grep -q '^lanes = 1' /tmp/navd1.toml || echo "   (config/navd.toml has no 'lanes = 2' line: this run is not one-lane)"
 bin/navd --config /tmp/navd1.toml --telemetry /tmp/telemetry1.bin --log-level warn &
 NAVD=\$!
-bin/bennunet replay --frames frames --navd-config /tmp/navd1.toml --models models --timeout-ms 60000 --out /tmp/lockstep1 2>/tmp/lockstep1.err | grep -E "frames/s|latency|deadline" || tail -3 /tmp/lockstep1.err
+replay /tmp/lockstep1 --frames frames --navd-config /tmp/navd1.toml | grep -E "frames/s|latency|deadline"
 echo "== lanes = 1 at ${RATE} frames/s, \$((60 * ${REPEAT})) frames"
-bin/bennunet replay --frames frames --rate ${RATE} --repeat ${REPEAT} --navd-config /tmp/navd1.toml --models models --timeout-ms 60000 --out /tmp/rate1 2>/tmp/rate1.err | grep -E "frames sent|frames/s|latency|deadline|dropped" || tail -3 /tmp/rate1.err
+replay /tmp/rate1 --frames frames --rate ${RATE} --repeat ${REPEAT} --navd-config /tmp/navd1.toml | grep -E "frames sent|frames/s|latency|deadline|dropped"
 kill -TERM \$NAVD; wait \$NAVD
 bin/bennunet telemetry /tmp/telemetry1.bin --csv /tmp/poses1.csv > /dev/null
 echo "== mean per-stage latency with lanes = 1, ms (same columns):"
@@ -81,5 +94,5 @@ INIT
 chmod +x "$rd/init"
 (cd "$rd" && find . | cpio -o -H newc --quiet | gzip -1) > "$work/initramfs.gz"
 echo "qemu: $(qemu-system-aarch64 --version | head -1); kernel $(basename "$kernel")"
-timeout 3600 qemu-system-aarch64 -M virt -cpu cortex-a72 -smp 2 -m 2048 -nographic -nic none -no-reboot \
+timeout 1500 qemu-system-aarch64 -M virt -cpu cortex-a72 -smp 2 -m 2048 -nographic -nic none -no-reboot \
     -kernel "$kernel" -initrd "$work/initramfs.gz" -append "console=ttyAMA0 rdinit=/init quiet loglevel=3" | tee "$work/bench.log"
