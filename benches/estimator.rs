@@ -63,8 +63,10 @@ fn bench(c: &mut Criterion) {
         let mut cfg1 = cfg.clone();
         cfg1.border_margin = 0.0;
         let mut one = Estimator::new(&bundle, &cfg1).expect("same bundle");
-        g.bench_function(format!("frame/{precision:?}/single-sector"), |b| b.iter(|| one.estimate(&Frame::u8(224, 224, &px))));
-        g.bench_function(format!("frame/{precision:?}/as-configured"), |b| b.iter(|| est.estimate(&Frame::u8(224, 224, &px))));
+        // With a roll prior, which a north-up bundle needs (a free-roll one ignores it).
+        let frame = Frame::u8(224, 224, &px).with_roll_prior(Some(10.0));
+        g.bench_function(format!("frame/{precision:?}/single-sector"), |b| b.iter(|| one.estimate(&frame)));
+        g.bench_function(format!("frame/{precision:?}/as-configured"), |b| b.iter(|| est.estimate(&frame)));
     }
     g.finish();
 }

@@ -80,15 +80,17 @@ fn check(lanes: u8) {
     let bundle = Bundle::load(&dir).unwrap();
     let mut est = Estimator::new(&bundle, &EstimatorConfig { lanes, ..EstimatorConfig::default() }).unwrap();
     let frames: Vec<Vec<u8>> = (0..4).map(|k| disc(6.0 * k as f32)).collect();
+    // A roll prior on every frame: a north-up bundle needs it, a free-roll one ignores it.
+    let prior = Some(12.5f32);
     for f in &frames {
-        est.estimate(&Frame::u8(224, 224, f));
+        est.estimate(&Frame::u8(224, 224, f).with_roll_prior(prior));
     }
     // Frames answered before any net runs: nothing at all.
     let black = vec![0u8; 224 * 224];
     let white = vec![255u8; 224 * 224];
     for (what, f) in [("black", &black), ("saturated", &white), ("short", &black[..100].to_vec())] {
         let n = if what == "short" { 224 * 224 } else { f.len() };
-        let (allocs, live, e) = count(|| est.estimate(&Frame::u8(224, 224.min(n as u32 / 224), f)));
+        let (allocs, live, e) = count(|| est.estimate(&Frame::u8(224, 224.min(n as u32 / 224), f).with_roll_prior(prior)));
         assert!(!e.status.has_pose());
         assert_eq!((allocs, live), (0, 0), "lanes {lanes}: {what} frame allocated");
     }
@@ -107,7 +109,7 @@ fn check(lanes: u8) {
         a
     };
     for f in &frames {
-        let (allocs, live, e) = count(|| est.estimate(&Frame::u8(224, 224, f)));
+        let (allocs, live, e) = count(|| est.estimate(&Frame::u8(224, 224, f).with_roll_prior(prior)));
         assert!(e.status == Status::Ok || e.status == Status::LowConfidence, "{e:?}");
         assert_eq!(live, 0, "a frame kept {live} bytes");
         let mut want = per_run(Role::Shift, None) + per_run(Role::Sector, None);

@@ -69,7 +69,7 @@ fn bad_frames_get_a_status_never_a_panic() {
     assert_eq!(e.fault, Some(FrameFault::TooLarge));
     let mut rng = SplitMix64::new(9);
     let noise: Vec<u8> = (0..224 * 224).map(|_| (rng.next_u64() & 0xff) as u8).collect();
-    let e = est.estimate(&Frame::u8(224, 224, &noise));
+    let e = est.estimate(&Frame::u8(224, 224, &noise).with_roll_prior(Some(0.0)));
     assert!(finite(&e), "{e:?}");
     for e in [est.estimate(&Frame::u8(224, 224, &black)), est.estimate(&Frame::u8(224, 224, &white))] {
         assert!(!e.status.has_pose() && e.position_m == [0.0; 3] && e.q_bc == [1.0, 0.0, 0.0, 0.0]);
@@ -85,7 +85,8 @@ fn pose_is_composed_by_the_conventions() {
     {
         let img = render(lat, lon, 9000.0, roll, shift);
         let px = img.to_u8();
-        let e = est.estimate(&Frame::u8(224, 224, &px));
+        // The true roll as the prior (a north-up bundle needs one; a free-roll one ignores it).
+        let e = est.estimate(&Frame::u8(224, 224, &px).with_roll_prior(Some(roll as f32)));
         assert!(e.status.has_pose(), "frame {k}: {e:?}");
         let q = UnitQuaternion::from_quaternion(Quaternion::new(e.q_bc[0], e.q_bc[1], e.q_bc[2], e.q_bc[3]));
         assert!((Quaternion::new(e.q_bc[0], e.q_bc[1], e.q_bc[2], e.q_bc[3]).norm() - 1.0).abs() < 1e-9);
@@ -113,8 +114,9 @@ fn same_frames_give_bit_identical_poses() {
     let frames: Vec<Vec<u8>> = (0..4)
         .map(|k| render(-20.0 + 15.0 * k as f64, 40.0 * k as f64, 8000.0 + 1500.0 * k as f64, 30.0 * k as f64, [6.0 * k as f64, -4.0]).to_u8())
         .collect();
+    let frame = |k: usize| Frame::u8(224, 224, &frames[k]).with_roll_prior(Some(30.0 * k as f32));
     for classifier in [Classifier::Single, Classifier::Sequence] {
-        let run = |est: &mut Estimator| -> Vec<[u64; 11]> { frames.iter().map(|f| est.estimate(&Frame::u8(224, 224, f)).pose_bits()).collect() };
+        let run = |est: &mut Estimator| -> Vec<[u64; 11]> { (0..frames.len()).map(|k| est.estimate(&frame(k)).pose_bits()).collect() };
         let (mut a, mut b) = (estimator(classifier), estimator(classifier));
         let ra = run(&mut a);
         assert_eq!(ra, run(&mut b), "{classifier:?}");
@@ -124,7 +126,7 @@ fn same_frames_give_bit_identical_poses() {
         // the same bits, border frames (two sectors' rolls in one job) included.
         let mut one = Estimator::load(&models(), &EstimatorConfig { classifier, lanes: 1, ..EstimatorConfig::default() }).unwrap();
         assert_eq!(ra, run(&mut one), "{classifier:?}: lanes 1 vs 2");
-        let borders = frames.iter().filter(|f| a.estimate(&Frame::u8(224, 224, f)).second_sector.is_some()).count();
+        let borders = (0..frames.len()).filter(|&k| a.estimate(&frame(k)).second_sector.is_some()).count();
         assert!(borders > 0, "no border frame among the test frames: the two-sector job is not exercised");
     }
 }
@@ -209,9 +211,10 @@ fn sequence_classifier_runs_the_gru_over_the_window() {
     let mut est = estimator(Classifier::Sequence);
     let mut feats = Vec::new();
     for k in 0..c.frames as usize + 1 {
-        let img = render(20.0, 100.0 + k as f64, 9000.0, 45.0 + 2.0 * k as f64, [0.0, 0.0]);
+        let roll = 45.0 + 2.0 * k as f64;
+        let img = render(20.0, 100.0 + k as f64, 9000.0, roll, [0.0, 0.0]);
         let px = img.to_u8();
-        let e = est.estimate(&Frame::u8(224, 224, &px));
+        let e = est.estimate(&Frame::u8(224, 224, &px).with_roll_prior(Some(roll as f32)));
         assert!(e.status.has_pose());
         // The manual reference: the estimator's own de-shifted image through the CNN.
         let centred = est.centred_image().to_vec();
@@ -273,8 +276,8 @@ fn startup_errors_name_the_file() {
     assert!(e.to_string().contains(&first), "{e}");
 }
 
-/// A copy of the committed bundle whose nets after the shift net claim the north-up roll
-/// window `window` (all of them, or only those `pick` selects).
+/// A copy of the committed bundle whose nets after the shift net that `pick` selects
+/// claim the north-up roll window [-5, 5] and every other net a full turn.
 fn north_up_bundle(tag: &str, pick: impl Fn(&str) -> bool) -> PathBuf {
     let d = common::temp_dir(tag);
     for entry in std::fs::read_dir(models()).unwrap() {
@@ -293,7 +296,10 @@ fn north_up_bundle(tag: &str, pick: impl Fn(&str) -> bool) -> PathBuf {
                 if n != "shift" && pick(&n) {
                     out.push_str("roll_deg = [-5.0, 5.0]\n");
                 }
-                out.push_str(block);
+                for l in block.lines().filter(|l| !l.starts_with("roll_deg =")) {
+                    out.push_str(l);
+                    out.push('\n');
+                }
             }
             None => out.push_str(block),
         }
@@ -340,7 +346,7 @@ fn derotation_matches_a_re_render_and_exact_quarter_turns() {
 fn north_up_bundle_de_rotates_by_the_prior_and_adds_it_to_the_roll() {
     // Free-roll bundle: the prior changes nothing.
     let px = render(-15.0, 200.0, 11000.0, 70.0, [5.0, -3.0]).to_u8();
-    let mut free = estimator(Classifier::Single);
+    let mut free = Estimator::load(&north_up_bundle("estimator-free-roll", |_| false), &EstimatorConfig::default()).unwrap();
     assert!(!free.needs_roll_prior());
     let a = free.estimate(&Frame::u8(224, 224, &px)).pose_bits();
     assert_eq!(a, free.estimate(&Frame::u8(224, 224, &px).with_roll_prior(Some(70.0))).pose_bits());

@@ -5,21 +5,14 @@
 
 mod common;
 
-use bennunet::attitude::{self, Pointing, RollPriorSim};
-use bennunet::camera::Camera;
-use bennunet::config::{PROCEDURAL, ProjectConfig};
+use bennunet::attitude::RollPriorSim;
 use bennunet::dataset::labels::Split;
 use bennunet::estimator::{Estimator, Status};
 use bennunet::flight::messages::{FrameHeader, PoseMessage, fault, pixels_crc32};
 use bennunet::flight::navd::{NavdConfig, Processor};
 use bennunet::flight::services::{self, CameraPort, PoseSink};
 use bennunet::flight::telemetry::{self, Record};
-use bennunet::geometry::LatLon;
-use bennunet::render::{RenderSettings, Renderer, View};
 use bennunet::replay;
-use bennunet::scene::SceneAssets;
-use bennunet::shape::LengthUnit;
-use nalgebra::Vector3;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -79,20 +72,30 @@ impl Drop for Daemon {
     }
 }
 
-/// PNG frames of the procedural asteroid.
+/// A labelled set of the procedural asteroid (its test split holds `n` frames), made by
+/// the CLI: the replay sends each frame's roll prior from its labels, which a north-up
+/// bundle needs and a free-roll one ignores.
 fn frames(dir: &Path, n: usize) -> PathBuf {
     let out = dir.join("frames");
-    std::fs::create_dir_all(&out).unwrap();
-    let assets = SceneAssets::load(&ProjectConfig::default(), None, PROCEDURAL, LengthUnit::Auto, true).unwrap();
-    let camera = Camera::new(3.97, 224, 224).unwrap();
-    let mut r = Renderer::new();
-    for k in 0..n {
-        let pos = LatLon { lat_deg: -30.0 + 9.0 * k as f64, lon_deg: 25.0 * k as f64 }.at_range(8000.0 + 700.0 * k as f64);
-        let att = attitude::attitude(&pos, &Pointing { roll_deg: 20.0 * k as f64, shift_px: [3.0 * k as f64, -2.0] }, &camera).unwrap();
-        let view = View { camera, position_b: pos, attitude_bc: att, sun_b: pos + Vector3::new(0.0, 2000.0, 3000.0), brightness: 1.0 };
-        r.render(&assets.scene(), &view, &RenderSettings::default()).unwrap().image.save_png(&out.join(format!("f{k:03}.png")), 8).unwrap();
-    }
-    out
+    let spec = root().join("config/datasets/sr_rr.toml");
+    let st = Command::new(env!("CARGO_BIN_EXE_bennunet"))
+        .args([
+            "dataset",
+            spec.to_str().unwrap(),
+            "--shape",
+            "procedural",
+            "--count",
+            "2",
+            "--test-count",
+            &n.to_string(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .stdout(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(st.success(), "bennunet dataset failed");
+    out.join("sr_rr")
 }
 
 fn wait_ready(sink: &PoseSink) {
@@ -129,9 +132,9 @@ fn replay_through_navd_matches_the_estimator_in_process_bit_for_bit() {
     let est = Estimator::load(&root().join("models"), &cfg.estimator).unwrap();
     let mut proc = Processor::new(est, cfg.deadline_ms);
     for (k, (f, p)) in replay::load_frames(&fdir, Split::Test, None).unwrap().iter().zip(&got).enumerate() {
-        // The roll prior the replay sends with labelled frames (its default simulation of
-        // the attitude system); these PNGs have no labels, so none.
+        // The roll prior the replay sent (its default simulation of the attitude system).
         let prior = f.truth.as_ref().map(|t| RollPriorSim::default().prior_deg(t.roll_deg, k as u64));
+        assert!(prior.is_some(), "labelled frames carry a roll prior");
         let h = FrameHeader {
             sequence: p.frame_sequence,
             capture_time_ns: p.capture_time_ns,

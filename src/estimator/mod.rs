@@ -636,11 +636,6 @@ impl Estimator {
         if let Err(f) = frame.check(self.cfg.max_frame_side) {
             return Ok(Estimate::empty(Status::InvalidFrame, Some(f)));
         }
-        let prior = match (self.north_up, frame.roll_prior_deg) {
-            (false, _) => None,
-            (true, Some(r)) if r.is_finite() => Some(r),
-            (true, _) => return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NoRollPrior))),
-        };
         let s = self.source_size;
         preprocess::source_into(frame, s, &mut self.scratch, &mut self.src);
         let st = preprocess::stats(&self.src);
@@ -656,6 +651,17 @@ impl Estimator {
             e.latency = lat;
             return Ok(e);
         }
+
+        // A frame with a target that a north-up bundle cannot use without the roll.
+        let prior = match (self.north_up, frame.roll_prior_deg) {
+            (false, _) => None,
+            (true, Some(r)) if r.is_finite() => Some(r),
+            (true, _) => {
+                let mut e = Estimate::empty(Status::InvalidFrame, Some(FrameFault::NoRollPrior));
+                e.peak_level = st.peak_level;
+                return Ok(e);
+            }
+        };
 
         // (1) shift
         let t = Instant::now();

@@ -74,6 +74,10 @@ def test_manifest_lists_every_role_with_checksums(tiny):
         assert hashlib.sha256((b / n["file"]).read_bytes()).hexdigest() == n["sha256"]
         assert hashlib.sha256((b / n["float_file"]).read_bytes()).hexdigest() == n["float_sha256"]
         assert n["input_size"] == 32 and n["source_size"] == 64
+        # The roll window of the frames each net saw: every committed spec turns a full
+        # circle (the estimator treats a narrower window as a north-up bundle).
+        spec = json.loads((tiny / "data" / n["dataset"] / "manifest.json").read_text())["spec"]
+        assert n["roll_deg"] == spec["augment"]["roll_deg"] == [0.0, 360.0], n["name"]
     pos = next(n for n in m["net"] if n["role"] == "position")
     assert pos["sector"] == 0 and len(pos["output_offset"]) == 3 and pos["output_scale"][0] > 100
 
