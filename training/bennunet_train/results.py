@@ -198,7 +198,15 @@ def section_eval(exp: dict, results: dict, img: Path, rel: str, summary: list) -
     s = results["summary"]
     syn = [v for k, vs in s.items() if k != "real" for n, v in vs if n == "int8"]
     real = [r for r in s.get("real", []) if r["variant"] == "int8"]
-    if syn and real:
+    versus = Path(exp.get("_root", "data/experiments")) / exp.get("versus", "-") / "results.json"
+    if exp.get("versus") and syn and versus.exists():
+        o = json.loads(versus.read_text())["summary"]
+        theirs = [v for k, vs in o.items() if k != "real" for n, v in vs if n == "int8"]
+        if theirs:
+            a, b = syn[0]["position_pct"][0], theirs[0]["position_pct"][0]
+            summary.append((exp["title"], exp.get("target", ""), f"synthetic median {a:.1f} % of range here vs {b:.1f} % in {exp['versus']} (int8)",
+                            "met" if b < a else "**not met**"))
+    elif syn and real:
         worse = real[0]["position_err_pct"] > syn[0]["position_pct"][0]
         summary.append((exp["title"], exp.get("target", ""), f"real {real[0]['position_err_pct']:.1f} % vs synthetic median {syn[0]['position_pct'][0]:.1f} % of range",
                         "**not met** (real worse)" if worse else "met (on this one frame; both far from the accuracy targets)"))
@@ -246,6 +254,7 @@ def main(argv=None):
     summary: list[tuple[str, str, str, str]] = []  # (experiment, target, ours, verdict)
     for path in sorted(a.experiments.glob("*.toml")):
         exp = load(path)
+        exp["_root"] = str(a.root)
         res_path = a.root / exp["name"] / "results.json"
         results = json.loads(res_path.read_text()) if res_path.exists() else {}
         lines += [f"## {exp['title']}", "", f"Config: `{path}`; command: `training/py -m bennunet_train experiment {path}`.", "",
