@@ -117,14 +117,18 @@ fn same_frames_give_bit_identical_poses() {
     let frame = |k: usize| Frame::u8(224, 224, &frames[k]).with_roll_prior(Some(30.0 * k as f32));
     for classifier in [Classifier::Single, Classifier::Sequence] {
         let run = |est: &mut Estimator| -> Vec<[u64; 11]> { (0..frames.len()).map(|k| est.estimate(&frame(k)).pose_bits()).collect() };
-        let (mut a, mut b) = (estimator(classifier), estimator(classifier));
+        // A wide border margin, so that some frames run two sectors whatever the bundle's
+        // confidence.
+        let cfg = |lanes: u8| EstimatorConfig { classifier, lanes, border_margin: 0.6, ..EstimatorConfig::default() };
+        let load = |lanes: u8| Estimator::load(&models(), &cfg(lanes)).unwrap();
+        let (mut a, mut b) = (load(2), load(2));
         let ra = run(&mut a);
         assert_eq!(ra, run(&mut b), "{classifier:?}");
         a.reset();
         assert_eq!(ra, run(&mut a), "{classifier:?} after reset");
         // The roll nets on the helper thread (lanes = 2, the default) or on the caller's:
         // the same bits, border frames (two sectors' rolls in one job) included.
-        let mut one = Estimator::load(&models(), &EstimatorConfig { classifier, lanes: 1, ..EstimatorConfig::default() }).unwrap();
+        let mut one = load(1);
         assert_eq!(ra, run(&mut one), "{classifier:?}: lanes 1 vs 2");
         let borders = (0..frames.len()).filter(|&k| a.estimate(&frame(k)).second_sector.is_some()).count();
         assert!(borders > 0, "no border frame among the test frames: the two-sector job is not exercised");
