@@ -33,6 +33,11 @@ class NetConfig:
     normalisation: str = "unit"  # unit | peak (data.normalise)
     online_brightness: tuple[float, float] | None = None
     online_noise: float = 0.0
+    # Random whole-pixel translation (up to this many source px per axis, black fill) of
+    # each training image: the residual of the flight de-shift, which the nets after the
+    # shift net see (the shift net errs by ~20-30 px at 224). Label-preserving for every
+    # role but the shift net's own.
+    online_shift_px: float = 0.0
     max_train: int | None = None  # cap on training images (quick runs)
     sector: int | None = None
     num_workers: int = 0
@@ -74,6 +79,10 @@ class NetConfig:
             bad("normalisation", f"'{self.normalisation}' is not unit or peak")
         if self.normalisation == "peak" and self.online_brightness is not None:
             bad("online_brightness", "has no effect after the peak normalisation (it removes the exposure); drop one of them")
+        if not (0.0 <= self.online_shift_px <= 112.0):
+            bad("online_shift_px", f"{self.online_shift_px} is not in [0, 112]")
+        if self.role == "shift" and self.online_shift_px > 0:
+            bad("online_shift_px", "would change the shift net's own labels; it is for the nets after the de-shift")
         if self.schedule not in ("cosine", "step", "constant"):
             bad("schedule", f"'{self.schedule}' is not cosine, step or constant")
         if self.role in ("position", "roll") and self.sector is None and "{sector" not in self.dataset:

@@ -77,6 +77,16 @@ def normalise(pixels_u8: np.ndarray, size: int, normalisation: str) -> np.ndarra
     return a.astype(np.float32)
 
 
+def translate(x: np.ndarray, dx: int, dy: int) -> np.ndarray:
+    """Moves the content of (..., H, W) images by (dx, dy) whole pixels, black where
+    nothing comes in (the flight de-shift's rule, estimator::preprocess::deshift_into)."""
+    h, w = x.shape[-2:]
+    out = np.zeros_like(x)
+    if abs(dx) < w and abs(dy) < h:
+        out[..., max(dy, 0):h + min(dy, 0), max(dx, 0):w + min(dx, 0)] = x[..., max(-dy, 0):h - max(dy, 0), max(-dx, 0):w - max(dx, 0)]
+    return out
+
+
 def load_image(path: Path, size: int, normalisation: str = "unit") -> np.ndarray:
     """8-bit PNG -> float32 in [0, 1] at `size` (box filter, then the normalisation)."""
     return normalise(np.asarray(Image.open(path).convert("L"), dtype=np.uint8), size, normalisation)
@@ -95,7 +105,8 @@ class LabelledImages(torch.utils.data.Dataset):
 
     def __init__(self, set_dir: Path, splits: tuple[str, ...], role: str, input_size: int,
                  max_items: int | None = None, scaling: dict | None = None,
-                 online_brightness=None, online_noise: float = 0.0, seed: int = 0, normalisation: str = "unit"):
+                 online_brightness=None, online_noise: float = 0.0, seed: int = 0, normalisation: str = "unit",
+                 online_shift_px: float = 0.0):
         self.dir = Path(set_dir)
         self.normalisation = normalisation
         self.manifest = read_manifest(self.dir)
@@ -128,6 +139,8 @@ class LabelledImages(torch.utils.data.Dataset):
         self.frames = len(items[0])
         self.online_brightness = online_brightness
         self.online_noise = online_noise
+        # in input pixels (the images are cached at the net's input size)
+        self.online_shift = int(round(online_shift_px * input_size / self.image_size))
         self.rng = np.random.default_rng(seed)
 
     def default_scaling(self, rows):
@@ -162,6 +175,8 @@ class LabelledImages(torch.utils.data.Dataset):
             x = self.images[i].astype(np.float32)[None] / 255.0
         if self.online_brightness is not None:
             x = np.minimum(x * (1.0 + self.rng.uniform(*self.online_brightness)), 1.0)
+        if self.online_shift > 0:
+            x = translate(x, *self.rng.integers(-self.online_shift, self.online_shift + 1, size=2))
         if self.online_noise > 0:
             x = np.clip(x + self.rng.normal(0, self.rng.uniform(0, self.online_noise), x.shape), 0, 1)
         return torch.from_numpy(x.astype(np.float32)), torch.from_numpy(np.asarray(self.targets[i]))

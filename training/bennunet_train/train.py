@@ -126,7 +126,7 @@ def train(cfg: NetConfig, data_root: Path, out_root: Path, device: str | None = 
     set_dir = Path(data_root) / cfg.dataset_name()
     train_ds = LabelledImages(set_dir, ("train",), cfg.role, cfg.input_size, cfg.max_train,
                               online_brightness=cfg.online_brightness, online_noise=cfg.online_noise, seed=cfg.seed,
-                              normalisation=cfg.normalisation)
+                              normalisation=cfg.normalisation, online_shift_px=cfg.online_shift_px)
     val_ds = LabelledImages(set_dir, ("val",), cfg.role, cfg.input_size, scaling=train_ds.scaling, normalisation=cfg.normalisation)
     g = torch.Generator().manual_seed(cfg.seed)
     train_dl = torch.utils.data.DataLoader(train_ds, batch_size=cfg.batch_size, shuffle=True, generator=g, num_workers=cfg.num_workers)
