@@ -244,3 +244,24 @@ fn malformed_frames_get_an_invalid_frame_status() {
     }
     assert!(navd.stop().success());
 }
+
+#[test]
+fn waits_with_no_time_left_return_at_once() {
+    // A timeout that rounds to zero microseconds is "no timeout" to the socket under the
+    // listener; with no event coming, such a wait would never return.
+    let dir = common::temp_dir("navd-zero-wait");
+    let (_, c) = config(&dir, "zero-wait");
+    let (tx, rx) = std::sync::mpsc::channel();
+    let services = c.services.clone();
+    std::thread::spawn(move || {
+        let node = services::node("zero-wait").unwrap();
+        let sink = PoseSink::open(&node, &services).unwrap();
+        let frames = services::FramePort::open(&node, &services).unwrap();
+        for t in [Duration::ZERO, Duration::from_nanos(500), Duration::from_micros(999)] {
+            assert!(sink.next(t).unwrap().is_none());
+            frames.wait(t).unwrap();
+        }
+        tx.send(()).unwrap();
+    });
+    assert!(rx.recv_timeout(Duration::from_secs(20)).is_ok(), "a wait with no time left blocked");
+}

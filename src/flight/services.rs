@@ -208,6 +208,13 @@ pub struct FramePort {
     service: String,
 }
 
+/// The shortest timed wait on an event listener. iceoryx2's listener waits on a unix
+/// datagram socket with SO_RCVTIMEO set to the timeout, and a timeout that rounds to zero
+/// microseconds means *no* timeout to the kernel: the wait would block until the next
+/// event, which may never come (a replay once hung so at the end of its sending window,
+/// under qemu-system). Shorter waits are skipped or lengthened to this.
+pub const SHORTEST_WAIT: Duration = Duration::from_millis(1);
+
 impl FramePort {
     pub fn open(node: &Node<ipc::Service>, c: &ServiceConfig) -> Result<FramePort, ServiceError> {
         let subscriber = frame_service(node, c)?
@@ -219,10 +226,11 @@ impl FramePort {
         Ok(FramePort { subscriber, listener, service: c.frames.clone() })
     }
 
-    /// Blocks until a frame-ready event or the timeout (no busy spin).
-    /// A signal ends the wait early (the caller then sees the stop request).
+    /// Blocks until a frame-ready event or the timeout (no busy spin; at least
+    /// [`SHORTEST_WAIT`], see there). A signal ends the wait early (the caller then sees
+    /// the stop request).
     pub fn wait(&self, timeout: Duration) -> Result<(), ServiceError> {
-        match self.listener.timed_wait(|_| {}, timeout) {
+        match self.listener.timed_wait(|_| {}, timeout.max(SHORTEST_WAIT)) {
             Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(()),
             Err(e) => Err(ServiceError::Io { service: self.service.clone(), message: format!("wait: {e:?}") }),
         }
@@ -286,6 +294,10 @@ impl PoseSink {
         let io = |m: String| ServiceError::Io { service: self.service.clone(), message: m };
         if let Some(p) = self.subscriber.receive().map_err(|e| io(format!("receive: {e:?}")))? {
             return Ok(Some(*p));
+        }
+        if timeout < SHORTEST_WAIT {
+            // Nothing queued and no time left: no wait at all (see SHORTEST_WAIT).
+            return Ok(None);
         }
         match self.listener.timed_wait(|_| {}, timeout) {
             Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
