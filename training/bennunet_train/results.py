@@ -205,7 +205,7 @@ def section_eval(exp: dict, results: dict, img: Path, rel: str, summary: list) -
         if theirs:
             a, b = syn[0]["position_pct"][0], theirs[0]["position_pct"][0]
             summary.append((exp["title"], exp.get("target", ""), f"synthetic median {a:.1f} % of range here vs {b:.1f} % in {exp['versus']} (int8)",
-                            "met" if b < a else "**not met**"))
+                            "met" if ((b < a) if exp.get("lower", "this") == "versus" else (a < b)) else "**not met**"))
     elif syn and real:
         worse = real[0]["position_err_pct"] > syn[0]["position_pct"][0]
         summary.append((exp["title"], exp.get("target", ""), f"real {real[0]['position_err_pct']:.1f} % vs synthetic median {syn[0]['position_pct'][0]:.1f} % of range",

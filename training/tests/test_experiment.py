@@ -11,7 +11,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def test_committed_experiments_load_and_name_their_sets():
     paths = sorted((ROOT / "config/experiments").glob("*.toml"))
-    assert len(paths) == 8
+    assert len(paths) == 10
     for p in paths:
         exp = load(p)
         for arm in exp["arms"]:
