@@ -77,6 +77,10 @@ struct ReplayArgs {
     /// The bundle navd runs (for its source size, to compare shifts).
     #[arg(long, default_value = "models")]
     models: PathBuf,
+    /// The roll prior (deg from north-up) sent with frames that have no labels, e.g. a
+    /// directory of real frames whose roll is known (a north-up bundle needs one).
+    #[arg(long)]
+    unlabelled_roll_deg: Option<f64>,
     /// The simulated attitude system's roll error (deg): each frame carries its true roll
     /// plus this Gaussian error as the roll prior (north-up bundles need it).
     #[arg(long, default_value_t = 1.0)]
@@ -965,6 +969,11 @@ fn replay(a: ReplayArgs) -> Result<()> {
     }
     let frames: Vec<rp::ReplayFrame> = (0..a.repeat).flat_map(|_| one.iter().cloned()).collect();
     eprintln!("{} frames from {} ({} x {})", frames.len(), a.frames.display(), one.len(), a.repeat);
+    if let Some(r) = a.unlabelled_roll_deg
+        && !r.is_finite()
+    {
+        bail!("--unlabelled-roll-deg must be a number of degrees, got {r}");
+    }
     let (_node, cam, sink) = rp::ports(&format!("replay-{}", std::process::id()), &ncfg.services)?;
     let timeout = std::time::Duration::from_millis(a.timeout_ms);
     rp::wait_for_navd(&sink, &ncfg.services, timeout.max(std::time::Duration::from_secs(2)))?;
@@ -975,6 +984,7 @@ fn replay(a: ReplayArgs) -> Result<()> {
         camera_id: 1,
         exposure_us: 1000,
         roll_prior: roll_prior(a.no_roll_prior, a.roll_prior_sigma_deg)?,
+        unlabelled_roll_deg: a.unlabelled_roll_deg,
     };
     let bar = indicatif::ProgressBar::new(frames.len() as u64);
     bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames, {per_sec}, eta {eta}")?);

@@ -102,6 +102,9 @@ pub struct ReplayOptions {
     /// The attitude system's roll sent with each labelled frame (its true roll plus the
     /// simulated error); None: headers carry no roll prior.
     pub roll_prior: Option<RollPriorSim>,
+    /// The roll prior (deg) sent with frames that have no labels (real frames whose roll
+    /// the operator knows); None: such frames carry none.
+    pub unlabelled_roll_deg: Option<f64>,
 }
 
 /// What came back.
@@ -169,7 +172,10 @@ pub fn run(
             crc32: 0,
             ..FrameHeader::default()
         }
-        .with_roll_prior(opt.roll_prior.zip(f.truth.as_ref()).map(|(p, t)| p.prior_deg(t.roll_deg, k as u64)));
+        .with_roll_prior(match &f.truth {
+            Some(t) => opt.roll_prior.map(|p| p.prior_deg(t.roll_deg, k as u64)),
+            None => opt.unlabelled_roll_deg,
+        });
         camera.send(h, &f.pixels)?;
         if opt.rate_hz.is_none() {
             let t = Instant::now();

@@ -7,7 +7,7 @@ mod common;
 
 use bennunet::attitude::RollPriorSim;
 use bennunet::dataset::labels::Split;
-use bennunet::estimator::{Estimator, Status};
+use bennunet::estimator::{Estimator, EstimatorConfig, Status};
 use bennunet::flight::messages::{FrameHeader, PoseMessage, fault, pixels_crc32};
 use bennunet::flight::navd::{NavdConfig, Processor};
 use bennunet::flight::services::{self, CameraPort, PoseSink};
@@ -264,4 +264,41 @@ fn waits_with_no_time_left_return_at_once() {
         tx.send(()).unwrap();
     });
     assert!(rx.recv_timeout(Duration::from_secs(20)).is_ok(), "a wait with no time left blocked");
+}
+
+#[test]
+fn unlabelled_frames_carry_the_given_roll_prior() {
+    let dir = common::temp_dir("navd-unlabelled");
+    let (cfg_path, _) = config(&dir, "unlabelled");
+    // A directory of bare PNGs (no labels): the frames of a small labelled set.
+    let set = frames(&dir, 3);
+    let bare = dir.join("bare");
+    std::fs::create_dir_all(&bare).unwrap();
+    for e in std::fs::read_dir(set.join("images")).unwrap() {
+        let p = e.unwrap().path();
+        std::fs::copy(&p, bare.join(p.file_name().unwrap())).unwrap();
+    }
+    let needs = Estimator::load(&root().join("models"), &EstimatorConfig::default()).unwrap().needs_roll_prior();
+    let navd = Daemon::start(&cfg_path);
+    let run = |tag: &str, extra: &[&str]| -> Vec<PoseMessage> {
+        let out = dir.join(tag);
+        let st = replay_cmd(&cfg_path, &bare, &out).args(["--timeout-ms", "20000"]).args(extra).stdout(Stdio::null()).status().unwrap();
+        assert!(st.success(), "replay {tag} failed");
+        poses_of(&out.join("poses.bin"))
+    };
+    let none = run("none", &[]);
+    let given = run("given", &["--unlabelled-roll-deg", "20"]);
+    assert!(navd.stop().success());
+    assert_eq!((none.len(), given.len()), (5, 5), "every frame answered");
+    // Without a prior a north-up bundle refuses every frame with a target; with one, or
+    // with a free-roll bundle, frames get poses.
+    let refused = |p: &PoseMessage| p.status == Status::InvalidFrame as u8 && p.fault == fault::ROLL_PRIOR;
+    let posed = |ps: &[PoseMessage]| ps.iter().filter(|p| p.status <= Status::LowConfidence as u8).count();
+    if needs {
+        assert!(none.iter().all(|p| refused(p) || p.status == Status::TargetNotFound as u8), "{none:?}");
+        assert_eq!(posed(&none), 0);
+    } else {
+        assert!(!none.iter().any(refused));
+    }
+    assert!(!given.iter().any(refused) && posed(&given) > 0, "{given:?}");
 }
