@@ -317,14 +317,28 @@ fn derotation_matches_a_re_render_and_exact_quarter_turns() {
     let mut rng = SplitMix64::new(11);
     let img: Vec<u8> = (0..224 * 224).map(|_| (rng.next_u64() & 0xff) as u8).collect();
     let mut out = vec![0u8; 224 * 224];
-    preprocess::derotate_into(&img, 224, 0.0, &mut out);
+    preprocess::derotate_into(&img, 224, [0.0, 0.0], 0.0, &mut out);
     assert_eq!(out, img, "roll 0 is the identity");
     // A camera rolled by +90 deg: the north-up image is its content turned back, which on
     // an even grid is an exact index map: out(x, y) = in(y, s - 1 - x).
-    preprocess::derotate_into(&img, 224, 90.0, &mut out);
+    preprocess::derotate_into(&img, 224, [0.0, 0.0], 90.0, &mut out);
     for (i, &v) in out.iter().enumerate() {
         let (x, y) = (i % 224, i / 224);
         assert_eq!(v, img[(223 - x) * 224 + y], "pixel ({x}, {y})");
+    }
+    // With a shift, one pass is the de-shift (at roll 0 exactly `deshift_into`) and then the
+    // turn, sampling the frame itself: out(x, y) = in(y + dx, s - 1 - x + dy), black only
+    // outside the frame.
+    let mut shifted = vec![0u8; 224 * 224];
+    preprocess::deshift_into(&img, 224, [30.6, -17.2], &mut shifted);
+    preprocess::derotate_into(&img, 224, [30.6, -17.2], 0.0, &mut out);
+    assert_eq!(out, shifted, "roll 0 is the de-shift");
+    preprocess::derotate_into(&img, 224, [30.6, -17.2], 90.0, &mut out);
+    for (i, &v) in out.iter().enumerate() {
+        let (x, y) = ((i % 224) as i64, (i / 224) as i64);
+        let (xs, ys) = (y + 31, 223 - x - 17);
+        let want = if (0..224).contains(&xs) && (0..224).contains(&ys) { img[(ys * 224 + xs) as usize] } else { 0 };
+        assert_eq!(v, want, "shifted, pixel ({x}, {y})");
     }
     // The re-render: a frame taken at roll 35 deg, de-rotated by 35, is the roll-0 frame
     // (up to nearest-pixel resampling), and far from it de-rotated the wrong way.
@@ -332,9 +346,9 @@ fn derotation_matches_a_re_render_and_exact_quarter_turns() {
     let rolled = render(10.0, 60.0, 9000.0, 35.0, [0.0, 0.0]).to_u8();
     let err = |a: &[u8]| a.iter().zip(&north).map(|(&x, &y)| (x as f64 - y as f64).abs()).sum::<f64>() / a.len() as f64;
     let mut back = vec![0u8; 224 * 224];
-    preprocess::derotate_into(&rolled, 224, 35.0, &mut back);
+    preprocess::derotate_into(&rolled, 224, [0.0, 0.0], 35.0, &mut back);
     let mut wrong = vec![0u8; 224 * 224];
-    preprocess::derotate_into(&rolled, 224, -35.0, &mut wrong);
+    preprocess::derotate_into(&rolled, 224, [0.0, 0.0], -35.0, &mut wrong);
     assert!(err(&back) < 0.3 * err(&wrong), "de-rotation error {} vs wrong sign {}", err(&back), err(&wrong));
     // Against the data sets' own (bilinear, float) rotation of the same frame.
     let mut label = bennunet::augment::AugmentLabel::new(35.0, [0.0, 0.0]);

@@ -65,9 +65,10 @@ impl<'a> Frame<'a> {
         Frame { width, height, pixels: Pixels::U16 { data: pixels, max }, roll_prior_deg: None }
     }
 
-    /// The same frame with the attitude system's roll (deg); a non-finite value is none.
+    /// The same frame with the attitude system's roll (deg); the estimator takes a
+    /// non-finite one as none.
     pub fn with_roll_prior(self, roll_deg: Option<f32>) -> Frame<'a> {
-        Frame { roll_prior_deg: roll_deg.filter(|r| r.is_finite()), ..self }
+        Frame { roll_prior_deg: roll_deg, ..self }
     }
 
     fn len(&self) -> usize {

@@ -402,8 +402,6 @@ pub struct Estimator {
     scratch: Vec<f32>,
     /// The de-shifted (and, north-up, de-rotated) source image.
     centred: Vec<u8>,
-    /// The de-shifted image before de-rotation (north-up bundles).
-    spare: Vec<u8>,
     /// The sector and regressor nets expect north-up frames (a roll prior per frame).
     north_up: bool,
     centred_input: InputCache,
@@ -504,7 +502,6 @@ impl Estimator {
             src: vec![0; source_size * source_size],
             scratch: vec![0.0; source_size * source_size],
             centred: vec![0; source_size * source_size],
-            spare: vec![0; source_size * source_size],
             north_up,
             centred_input: InputCache { key: None, data: Vec::with_capacity(source_size * source_size) },
             probs: [0.0; SECTOR_COUNT],
@@ -683,10 +680,9 @@ impl Estimator {
         // (2) de-shift, (3) classify
         let t = Instant::now();
         let shift_f = [shift[0] as f32, shift[1] as f32];
-        preprocess::deshift_into(&self.src, s, shift_f, &mut self.centred);
-        if let Some(r) = prior {
-            std::mem::swap(&mut self.centred, &mut self.spare);
-            preprocess::derotate_into(&self.spare, s, r, &mut self.centred);
+        match prior {
+            None => preprocess::deshift_into(&self.src, s, shift_f, &mut self.centred),
+            Some(r) => preprocess::derotate_into(&self.src, s, shift_f, r, &mut self.centred),
         }
         self.centred_input.key = None;
         let cst = preprocess::stats(&self.centred);

@@ -107,7 +107,7 @@ pub fn stats(src: &[u8]) -> Stats {
 }
 
 /// The whole-pixel translation a shift asks for (round to nearest, within +/- s).
-pub fn whole_pixels(shift_px: [f32; 2], s: usize) -> [i64; 2] {
+fn whole_pixels(shift_px: [f32; 2], s: usize) -> [i64; 2] {
     let r = |v: f32| if v.is_finite() { (v.round() as i64).clamp(-(s as i64), s as i64) } else { 0 };
     [r(shift_px[0]), r(shift_px[1])]
 }
@@ -167,12 +167,17 @@ pub fn net_input(src: &[u8], s: usize, n: usize, norm: Normalisation, stats: &St
     }
 }
 
-/// Turns a centred source image taken at camera roll `roll_deg` into the image at roll 0
-/// (north-up), about the image centre, nearest pixel, black outside: the inverse of
-/// `augment::rotate` by `roll_deg`. Per row two float products set 16.16 fixed-point
-/// coordinates; per pixel only integer adds and a copy.
-pub fn derotate_into(src: &[u8], s: usize, roll_deg: f32, out: &mut [u8]) {
+/// De-shift and de-rotation in one pass, for north-up bundles: out(q) = src(R(-roll) q +
+/// c + d), with c the image centre and d the shift rounded to whole pixels as
+/// [`deshift_into`] takes it, nearest pixel, black outside the frame. That is the
+/// de-shifted image turned from camera roll `roll_deg` to roll 0 (north-up) about its
+/// centre (the inverse of `augment::rotate` by `roll_deg`), except that corners the
+/// de-shift alone would have left black keep the frame's pixels, as in a rendered
+/// training frame. Per row two float products set 16.16 fixed-point coordinates; per
+/// pixel only integer adds and a copy.
+pub fn derotate_into(src: &[u8], s: usize, shift_px: [f32; 2], roll_deg: f32, out: &mut [u8]) {
     const ONE: f64 = 65536.0;
+    let [dx, dy] = whole_pixels(shift_px, s);
     let (sn, c) = (-roll_deg as f64).to_radians().sin_cos();
     let (sn, c) = if sn.is_finite() { (sn, c) } else { (0.0, 1.0) };
     let half = s as f64 / 2.0;
@@ -180,11 +185,11 @@ pub fn derotate_into(src: &[u8], s: usize, roll_deg: f32, out: &mut [u8]) {
     let si = s as i64;
     for j in 0..s {
         // Output pixel centre q = (i + 0.5 - half, j + 0.5 - half) samples the input at
-        // R(-roll) q + half.
+        // R(-roll) q + half + d.
         let qy = j as f64 + 0.5 - half;
         let q0 = 0.5 - half;
-        let mut px = ((c * q0 - sn * qy + half) * ONE).round() as i64;
-        let mut py = ((sn * q0 + c * qy + half) * ONE).round() as i64;
+        let mut px = ((c * q0 - sn * qy + half) * ONE).round() as i64 + (dx << 16);
+        let mut py = ((sn * q0 + c * qy + half) * ONE).round() as i64 + (dy << 16);
         let row = &mut out[j * s..(j + 1) * s];
         for o in row.iter_mut() {
             let (x, y) = (px >> 16, py >> 16);
