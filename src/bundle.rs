@@ -173,7 +173,35 @@ impl Bundle {
         }
         let bundle = Bundle { dir: dir.to_path_buf(), nets: raw.net };
         bundle.check_complete(&path)?;
+        bundle.check_roll(&path)?;
         Ok(bundle)
+    }
+
+    /// Every net after the shift net must expect the same frames: all free roll or all
+    /// north-up (the shift net runs before the de-rotation, so it may be either).
+    fn check_roll(&self, path: &Path) -> Result<(), BundleError> {
+        let mut after_shift = self.nets.iter().filter(|n| n.role != Role::Shift);
+        let Some(first) = after_shift.next() else { return Ok(()) };
+        match after_shift.find(|n| n.north_up() != first.north_up()) {
+            None => Ok(()),
+            Some(n) => {
+                let (nu, free) = if first.north_up() { (first, n) } else { (n, first) };
+                Err(BundleError::Net {
+                    path: path.to_path_buf(),
+                    name: free.name.clone(),
+                    message: format!(
+                        "trained on roll {:?} deg (free roll) while {} expects north-up frames (roll {:?} deg): retrain one of them so that every net after the shift net sees the same roll",
+                        free.roll_deg, nu.name, nu.roll_deg
+                    ),
+                })
+            }
+        }
+    }
+
+    /// The nets after the shift net expect north-up frames: each frame needs the attitude
+    /// system's roll (docs/estimator.md "North-up bundles"). Uniform across them by `load`.
+    pub fn north_up(&self) -> bool {
+        self.nets.iter().any(|n| n.role != Role::Shift && n.north_up())
     }
 
     fn check_complete(&self, path: &Path) -> Result<(), BundleError> {

@@ -846,10 +846,10 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         }
     }
     let prior = roll_prior(a.no_roll_prior, a.roll_prior_sigma_deg)?;
-    if bundle.nets.iter().any(|n| n.role != bennunet::bundle::Role::Shift && n.north_up()) {
+    if bundle.north_up() {
         match prior {
             Some(p) => eprintln!("north-up bundle: each frame's roll prior is its true roll + N(0, {} deg)", p.sigma_deg),
-            None => eprintln!("north-up bundle without --roll-prior: every frame is answered no_roll_prior"),
+            None => eprintln!("north-up bundle with --no-roll-prior: every frame with a target is answered no_roll_prior"),
         }
     }
     let mut csv = String::from(ev::CSV_HEADER);

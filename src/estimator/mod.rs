@@ -482,7 +482,6 @@ impl Estimator {
             position.push(slot(need(Role::Position, Some(s))?, 3)?);
             roll.push(slot(need(Role::Roll, Some(s))?, 2)?);
         }
-        let north_up = Estimator::roll_reference(bundle)?;
         let roll = match cfg.lanes {
             1 => Rolls::Here(roll),
             _ => Rolls::Lane(
@@ -502,32 +501,10 @@ impl Estimator {
             src: vec![0; source_size * source_size],
             scratch: vec![0.0; source_size * source_size],
             centred: vec![0; source_size * source_size],
-            north_up,
+            north_up: bundle.north_up(),
             centred_input: InputCache { key: None, data: Vec::with_capacity(source_size * source_size) },
             probs: [0.0; SECTOR_COUNT],
         })
-    }
-
-    /// Whether the nets after the shift net expect north-up frames (trained on a roll
-    /// window narrower than a turn); a bundle that mixes the two is refused.
-    fn roll_reference(bundle: &Bundle) -> Result<bool, EstimatorError> {
-        let mut after_shift = bundle.nets.iter().filter(|n| n.role != Role::Shift);
-        let Some(first) = after_shift.next() else { return Ok(false) };
-        let north_up = first.north_up();
-        match after_shift.find(|n| n.north_up() != north_up) {
-            None => Ok(north_up),
-            Some(n) => {
-                let (nu, free) = if north_up { (first, n) } else { (n, first) };
-                Err(Estimator::net_err(
-                    bundle,
-                    free,
-                    format!(
-                        "trained on roll {:?} deg (free roll) while {} expects north-up frames (roll {:?} deg): retrain one of them so that every net after the shift net sees the same roll",
-                        free.roll_deg, nu.name, nu.roll_deg
-                    ),
-                ))
-            }
-        }
     }
 
     fn net_err(bundle: &Bundle, n: &NetEntry, message: String) -> EstimatorError {
