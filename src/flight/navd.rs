@@ -272,7 +272,8 @@ impl Navd {
         );
         while self.node.wait(Duration::ZERO).is_ok() && !stop() {
             let until_beat = next_beat.saturating_duration_since(Instant::now());
-            self.frames.wait(until_beat.max(Duration::from_millis(1)))?;
+            // At least the shortest real wait: the loop must not spin.
+            self.frames.wait(until_beat.max(services::SHORTEST_WAIT))?;
             // Newest frame only: the older ones are released unprocessed and counted.
             let mut newest = None;
             let mut drained = 0u32;

@@ -212,8 +212,21 @@ pub struct FramePort {
 /// datagram socket with SO_RCVTIMEO set to the timeout, and a timeout that rounds to zero
 /// microseconds means *no* timeout to the kernel: the wait would block until the next
 /// event, which may never come (a replay once hung so at the end of its sending window,
-/// under qemu-system). Shorter waits are skipped or lengthened to this.
+/// under qemu-system). [`wait_event`] returns at once for shorter waits.
 pub const SHORTEST_WAIT: Duration = Duration::from_millis(1);
+
+/// Blocks until an event on `listener` or the timeout (no busy spin); a signal ends the
+/// wait early (the caller then sees the stop request). A timeout under [`SHORTEST_WAIT`]
+/// returns at once: a caller that must not spin asks for at least that.
+fn wait_event(listener: &Listener<ipc::Service>, timeout: Duration, service: &str) -> Result<(), ServiceError> {
+    if timeout < SHORTEST_WAIT {
+        return Ok(());
+    }
+    match listener.timed_wait(|_| {}, timeout) {
+        Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(()),
+        Err(e) => Err(ServiceError::Io { service: service.to_string(), message: format!("wait: {e:?}") }),
+    }
+}
 
 impl FramePort {
     pub fn open(node: &Node<ipc::Service>, c: &ServiceConfig) -> Result<FramePort, ServiceError> {
@@ -226,14 +239,9 @@ impl FramePort {
         Ok(FramePort { subscriber, listener, service: c.frames.clone() })
     }
 
-    /// Blocks until a frame-ready event or the timeout (no busy spin; at least
-    /// [`SHORTEST_WAIT`], see there). A signal ends the wait early (the caller then sees
-    /// the stop request).
+    /// Blocks until a frame-ready event or the timeout ([`wait_event`]).
     pub fn wait(&self, timeout: Duration) -> Result<(), ServiceError> {
-        match self.listener.timed_wait(|_| {}, timeout.max(SHORTEST_WAIT)) {
-            Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(()),
-            Err(e) => Err(ServiceError::Io { service: self.service.clone(), message: format!("wait: {e:?}") }),
-        }
+        wait_event(&self.listener, timeout, &self.service)
     }
 
     pub fn receive(&self) -> Result<Option<FrameSample>, ServiceError> {
@@ -295,14 +303,7 @@ impl PoseSink {
         if let Some(p) = self.subscriber.receive().map_err(|e| io(format!("receive: {e:?}")))? {
             return Ok(Some(*p));
         }
-        if timeout < SHORTEST_WAIT {
-            // Nothing queued and no time left: no wait at all (see SHORTEST_WAIT).
-            return Ok(None);
-        }
-        match self.listener.timed_wait(|_| {}, timeout) {
-            Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
-            Err(e) => return Err(io(format!("wait: {e:?}"))),
-        }
+        wait_event(&self.listener, timeout, &self.service)?;
         Ok(self.subscriber.receive().map_err(|e| io(format!("receive: {e:?}")))?.map(|p| *p))
     }
 
