@@ -113,7 +113,7 @@ impl Default for RollPriorSim {
 }
 
 impl RollPriorSim {
-    /// The prior (deg, wrapped to (-180, 180]) of frame `index` whose true roll is given.
+    /// The prior (deg, wrapped to [0, 360)) of frame `index` whose true roll is given.
     pub fn prior_deg(&self, true_roll_deg: f64, index: u64) -> f64 {
         let err = if self.sigma_deg > 0.0 { crate::rng::SplitMix64::stream(self.seed, index).normal() * self.sigma_deg } else { 0.0 };
         crate::geometry::wrap_lon(true_roll_deg + err)

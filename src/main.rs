@@ -81,15 +81,32 @@ struct ReplayArgs {
     /// directory of real frames whose roll is known (a north-up bundle needs one).
     #[arg(long)]
     unlabelled_roll_deg: Option<f64>,
-    /// The simulated attitude system's roll error (deg): each frame carries its true roll
-    /// plus this Gaussian error as the roll prior (north-up bundles need it).
+    #[command(flatten)]
+    prior: RollPriorArgs,
+    #[arg(long, default_value = "out/replay")]
+    out: PathBuf,
+}
+
+/// The simulated attitude system's roll prior of the ground tools (eval, replay).
+#[derive(Args)]
+struct RollPriorArgs {
+    /// The simulated attitude system's roll error (deg): each labelled frame carries its
+    /// true roll plus this Gaussian error as the roll prior (north-up bundles need it).
     #[arg(long, default_value_t = 1.0)]
     roll_prior_sigma_deg: f64,
     /// Send no roll prior (a north-up bundle then answers every frame no_roll_prior).
     #[arg(long)]
     no_roll_prior: bool,
-    #[arg(long, default_value = "out/replay")]
-    out: PathBuf,
+}
+
+impl RollPriorArgs {
+    fn sim(&self) -> Result<Option<bennunet::attitude::RollPriorSim>> {
+        let sigma_deg = self.roll_prior_sigma_deg;
+        if !(sigma_deg.is_finite() && sigma_deg >= 0.0) {
+            bail!("--roll-prior-sigma-deg must be a non-negative number of degrees, got {sigma_deg}");
+        }
+        Ok((!self.no_roll_prior).then_some(bennunet::attitude::RollPriorSim { sigma_deg, ..Default::default() }))
+    }
 }
 
 #[derive(Args)]
@@ -126,13 +143,8 @@ struct EvalArgs {
     /// Also evaluate the real frames of the data directory.
     #[arg(long)]
     real: bool,
-    /// The simulated attitude system's roll error (deg): each frame carries its true roll
-    /// plus this Gaussian error as the roll prior (north-up bundles need it).
-    #[arg(long, default_value_t = 1.0)]
-    roll_prior_sigma_deg: f64,
-    /// Send no roll prior (a north-up bundle then answers every frame no_roll_prior).
-    #[arg(long)]
-    no_roll_prior: bool,
+    #[command(flatten)]
+    prior: RollPriorArgs,
     /// Output directory for eval.csv and summary.json.
     #[arg(long, default_value = "out/eval")]
     out: PathBuf,
@@ -845,7 +857,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
             Err(e) => return Err(e.into()),
         }
     }
-    let prior = roll_prior(a.no_roll_prior, a.roll_prior_sigma_deg)?;
+    let prior = a.prior.sim()?;
     if bundle.north_up() {
         match prior {
             Some(p) => eprintln!("north-up bundle: each frame's roll prior is its true roll + N(0, {} deg)", p.sigma_deg),
@@ -938,17 +950,9 @@ fn deshift_overlay(frame: &bennunet::imaging::GrayImage, est: &bennunet::estimat
     };
     let mut left = frame.resize(s, s).stretched(1.0, 1.0);
     cross(&mut left, s as f32 / 2.0 + shift_px[0], s as f32 / 2.0 + shift_px[1]);
-    let mut right = GrayImage { width: s, height: s, data: est.centred_image().iter().map(|&v| v as f32 / 255.0).collect() }.stretched(1.0, 1.0);
+    let mut right = GrayImage::from_u8(s, s, est.centred_image()).stretched(1.0, 1.0);
     cross(&mut right, s as f32 / 2.0, s as f32 / 2.0);
     side_by_side(&[&left, &right], 8)
-}
-
-/// The simulated roll prior of the ground tools' flags.
-fn roll_prior(none: bool, sigma_deg: f64) -> Result<Option<bennunet::attitude::RollPriorSim>> {
-    if !(sigma_deg.is_finite() && sigma_deg >= 0.0) {
-        bail!("--roll-prior-sigma-deg must be a non-negative number of degrees, got {sigma_deg}");
-    }
-    Ok((!none).then_some(bennunet::attitude::RollPriorSim { sigma_deg, ..Default::default() }))
 }
 
 fn replay(a: ReplayArgs) -> Result<()> {
@@ -983,7 +987,7 @@ fn replay(a: ReplayArgs) -> Result<()> {
         start_sequence: a.start_seq,
         camera_id: 1,
         exposure_us: 1000,
-        roll_prior: roll_prior(a.no_roll_prior, a.roll_prior_sigma_deg)?,
+        roll_prior: a.prior.sim()?,
         unlabelled_roll_deg: a.unlabelled_roll_deg,
     };
     let bar = indicatif::ProgressBar::new(frames.len() as u64);

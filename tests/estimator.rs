@@ -173,7 +173,7 @@ fn preprocessing_matches_independent_references() {
     let st = preprocess::stats(&px);
     let mut unit = vec![0.0; 112 * 112];
     preprocess::net_input(&px, 224, 112, Normalisation::Unit, &st, &mut unit);
-    let as_float = GrayImage { width: 224, height: 224, data: px.iter().map(|&v| v as f32 / 255.0).collect() };
+    let as_float = GrayImage::from_u8(224, 224, &px);
     let small = as_float.resize(112, 112);
     assert!(unit.iter().zip(&small.data).all(|(a, b)| (a - b).abs() < 1e-6));
     let mut peak = vec![0.0; 112 * 112];
@@ -244,15 +244,21 @@ fn sequence_classifier_runs_the_gru_over_the_window() {
     }
 }
 
-#[test]
-fn startup_errors_name_the_file() {
-    let d = common::temp_dir("estimator-bundle");
+/// A copy of the committed bundle's files (not its float twins) in a fresh directory.
+fn bundle_copy(tag: &str) -> PathBuf {
+    let d = common::temp_dir(tag);
     for entry in std::fs::read_dir(models()).unwrap() {
         let p = entry.unwrap().path();
         if p.is_file() {
             std::fs::copy(&p, d.join(p.file_name().unwrap())).unwrap();
         }
     }
+    d
+}
+
+#[test]
+fn startup_errors_name_the_file() {
+    let d = bundle_copy("estimator-bundle");
     let manifest = std::fs::read_to_string(d.join("manifest.toml")).unwrap();
     // a wrong input size: tract cannot build the dense layer for it
     let bad = manifest.replacen("input_size = 112\nsource_size = 224", "input_size = 56\nsource_size = 224", 1);
@@ -283,13 +289,7 @@ fn startup_errors_name_the_file() {
 /// A copy of the committed bundle whose nets after the shift net that `pick` selects
 /// claim the north-up roll window [-5, 5] and every other net a full turn.
 fn north_up_bundle(tag: &str, pick: impl Fn(&str) -> bool) -> PathBuf {
-    let d = common::temp_dir(tag);
-    for entry in std::fs::read_dir(models()).unwrap() {
-        let p = entry.unwrap().path();
-        if p.is_file() {
-            std::fs::copy(&p, d.join(p.file_name().unwrap())).unwrap();
-        }
-    }
+    let d = bundle_copy(tag);
     let manifest = std::fs::read_to_string(models().join("manifest.toml")).unwrap();
     let mut out = String::new();
     for block in manifest.split("[[net]]\n") {
@@ -352,7 +352,7 @@ fn derotation_matches_a_re_render_and_exact_quarter_turns() {
     assert!(err(&back) < 0.3 * err(&wrong), "de-rotation error {} vs wrong sign {}", err(&back), err(&wrong));
     // Against the data sets' own (bilinear, float) rotation of the same frame.
     let mut label = bennunet::augment::AugmentLabel::new(35.0, [0.0, 0.0]);
-    let as_float = GrayImage { width: 224, height: 224, data: rolled.iter().map(|&v| v as f32 / 255.0).collect() };
+    let as_float = GrayImage::from_u8(224, 224, &rolled);
     let bilinear = bennunet::augment::rotate(&as_float, -35.0, &mut label).to_u8();
     assert!(label.roll_deg.abs() < 1e-9, "the augment's convention: roll 35 - 35 = 0");
     let near = back.iter().zip(&bilinear).map(|(&x, &y)| (x as f64 - y as f64).abs()).sum::<f64>() / back.len() as f64;

@@ -28,12 +28,6 @@ fn level_of(sum: u64, count: u64, max: u64) -> u8 {
     ((510 * sum + count * max) / d).min(255) as u8
 }
 
-/// The 8-bit level of a value in [0, 1] (round to nearest, saturate).
-#[inline]
-fn level(v: f32) -> u8 {
-    (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8
-}
-
 /// The checked frame as the `s` x `s` 8-bit source image: a copy (8-bit) or an exact
 /// rounding (other depths) at side s, the area average for a side that is a multiple of
 /// s, bilinear through `scratch` (s^2 floats) otherwise.
@@ -61,7 +55,7 @@ pub fn source_into(frame: &Frame, s: usize, scratch: &mut [f32], out: &mut [u8])
     let scratch = &mut scratch[..s * s];
     imaging::resample_into(frame.width, frame.height, |x, y| frame.value(x, y), s as u32, s as u32, scratch);
     for (o, &v) in out.iter_mut().zip(scratch.iter()) {
-        *o = level(v);
+        *o = imaging::level_u8(v);
     }
 }
 

@@ -43,7 +43,7 @@ impl FrameHeader {
         match roll_deg.filter(|r| r.is_finite()) {
             Some(r) => {
                 let mdeg = ((crate::geometry::wrap_lon(r + 180.0) - 180.0) * 1000.0).round() as i32;
-                FrameHeader { roll_prior_valid: 1, roll_prior_mdeg: mdeg.clamp(-180_000, 180_000), ..self }
+                FrameHeader { roll_prior_valid: 1, roll_prior_mdeg: mdeg, ..self }
             }
             None => FrameHeader { roll_prior_valid: 0, roll_prior_mdeg: 0, ..self },
         }

@@ -47,9 +47,14 @@ impl GrayImage {
         Ok(GrayImage { width, height, data: g.into_raw() })
     }
 
-    /// 8-bit quantization (round to nearest, saturate).
+    /// 8-bit quantization (round to nearest, saturate: [`level_u8`]).
     pub fn to_u8(&self) -> Vec<u8> {
-        self.data.iter().map(|&v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8).collect()
+        self.data.iter().map(|&v| level_u8(v)).collect()
+    }
+
+    /// An image of 8-bit levels (value = level / 255; the inverse of `to_u8`).
+    pub fn from_u8(width: u32, height: u32, levels: &[u8]) -> GrayImage {
+        GrayImage { width, height, data: levels.iter().map(|&v| v as f32 / 255.0).collect() }
     }
 
     /// 16-bit quantization (round to nearest, saturate).
@@ -174,6 +179,12 @@ pub fn resample_into(width: u32, height: u32, get: impl Fn(u32, u32) -> f32, out
             out[(y * out_w + x) as usize] = top * (1.0 - ty) + bot * ty;
         }
     }
+}
+
+/// The 8-bit level of a value in [0, 1] (round to nearest, saturate).
+#[inline]
+pub fn level_u8(v: f32) -> u8 {
+    (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8
 }
 
 /// Places images side by side (same height) with a gap, for documentation.
