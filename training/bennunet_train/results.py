@@ -192,16 +192,21 @@ def section_bundle(exp: dict, summary: list) -> list[str]:
     return lines
 
 
+def int8_synthetic(summary: dict) -> list[dict]:
+    """The int8 rows of an eval summary's synthetic sets (everything but the real frames)."""
+    return [v for k, vs in summary.items() if k != "real" for n, v in vs if n == "int8"]
+
+
 def section_eval(exp: dict, results: dict, img: Path, rel: str, summary: list) -> list[str]:
     if not results:
         return [f"Not run yet: `training/py -m bennunet_train experiment {exp['path']}`.", ""]
     s = results["summary"]
-    syn = [v for k, vs in s.items() if k != "real" for n, v in vs if n == "int8"]
+    syn = int8_synthetic(s)
     real = [r for r in s.get("real", []) if r["variant"] == "int8"]
     versus = Path(exp.get("_root", "data/experiments")) / exp.get("versus", "-") / "results.json"
     if exp.get("versus") and syn and versus.exists():
         o = json.loads(versus.read_text())["summary"]
-        theirs = [v for k, vs in o.items() if k != "real" for n, v in vs if n == "int8"]
+        theirs = int8_synthetic(o)
         if theirs:
             a, b = syn[0]["position_pct"][0], theirs[0]["position_pct"][0]
             summary.append((exp["title"], exp.get("target", ""), f"synthetic median {a:.1f} % of range here vs {b:.1f} % in {exp['versus']} (int8)",

@@ -33,27 +33,16 @@ def onnx_eval(path: Path, ds: LabelledImages, role: str) -> dict:
     return metrics(role, torch.tensor(np.array(preds)), torch.tensor(np.array(targets)), ds)
 
 
-def roll_window(set_dir: Path) -> list[float]:
-    """The roll range (deg) of a data set's frames: its spec's augment.roll_deg, [0, 0]
-    without rotation. The estimator de-rotates frames to north-up for nets trained on a
-    window narrower than a turn (docs/estimator.md)."""
-    from .data import read_manifest
-
-    r = read_manifest(set_dir)["spec"].get("augment", {}).get("roll_deg")
+def roll_window(manifest: dict) -> list[float]:
+    """The roll range (deg) of a data set's frames, from its manifest: the spec's
+    augment.roll_deg, [0, 0] without rotation. The estimator de-rotates frames to north-up
+    for nets trained on a window narrower than a turn (docs/estimator.md)."""
+    r = manifest["spec"].get("augment", {}).get("roll_deg")
     return [float(r[0]), float(r[1])] if r else [0.0, 0.0]
 
 
 def export_net(run_dir: Path, data_root: Path, out_dir: Path, calib: int = 256, log=print) -> list[dict]:
     """Float ONNX, int8 ONNX (single-frame nets and the TD CNN), manifest entries."""
-    entries = _export_net(run_dir, data_root, out_dir, calib, log)
-    summary = json.loads((run_dir / "summary.json").read_text())
-    window = roll_window(Path(data_root) / summary["dataset"])
-    for e in entries:
-        e["roll_deg"] = window
-    return entries
-
-
-def _export_net(run_dir: Path, data_root: Path, out_dir: Path, calib: int, log) -> list[dict]:
     summary = json.loads((run_dir / "summary.json").read_text())
     model = load_trained(run_dir, summary)
     fp32 = export(model, summary, out_dir / "float")
@@ -70,16 +59,18 @@ def _export_net(run_dir: Path, data_root: Path, out_dir: Path, calib: int, log) 
         g = out_dir / gru.name
         g.write_bytes(gru.read_bytes())
         entries.append(bundle.entry(g, summary, "sector_td_gru", "float32", ["features", "state"], ["logits", "next_state"], float_path=gru))
-        return entries
-    (f,) = fp32
-    train_ds = LabelledImages(set_dir, ("train",), role, s, max_items=calib, normalisation=norm)
-    q = quantize(f, out_dir / f"{f.stem}.int8.onnx", train_ds.images[:calib, None].astype(np.float32) / 255.0)
-    val = LabelledImages(set_dir, ("val",), role, s, scaling=summary["scaling"], normalisation=norm)
-    mf, mq = onnx_eval(f, val, role), onnx_eval(q, val, role)
-    log(f"{summary['name']}: float {mf} int8 {mq}")
-    e = bundle.entry(q, summary, role, "int8-qoperator", ["image"], ["output"], float_path=f)
-    e["metrics"] = {**{f"float_{k}": v for k, v in mf.items()}, **{f"int8_{k}": v for k, v in mq.items()}}
-    entries.append(e)
+    else:
+        (f,) = fp32
+        train_ds = LabelledImages(set_dir, ("train",), role, s, max_items=calib, normalisation=norm)
+        q = quantize(f, out_dir / f"{f.stem}.int8.onnx", train_ds.images[:calib, None].astype(np.float32) / 255.0)
+        val = LabelledImages(set_dir, ("val",), role, s, scaling=summary["scaling"], normalisation=norm)
+        mf, mq = onnx_eval(f, val, role), onnx_eval(q, val, role)
+        log(f"{summary['name']}: float {mf} int8 {mq}")
+        e = bundle.entry(q, summary, role, "int8-qoperator", ["image"], ["output"], float_path=f)
+        e["metrics"] = {**{f"float_{k}": v for k, v in mf.items()}, **{f"int8_{k}": v for k, v in mq.items()}}
+        entries.append(e)
+    for e in entries:
+        e["roll_deg"] = roll_window(train_ds.manifest)
     return entries
 
 
