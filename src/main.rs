@@ -140,6 +140,9 @@ struct EvalArgs {
     /// Border margin (overrides [estimator] border_margin; 0 = never run a second sector).
     #[arg(long)]
     border_margin: Option<f32>,
+    /// Where the roll comes from: auto, nets or prior (overrides [estimator] roll_source).
+    #[arg(long)]
+    roll_source: Option<String>,
     /// Also evaluate the real frames of the data directory.
     #[arg(long)]
     real: bool,
@@ -819,7 +822,7 @@ fn nn_check(a: NnCheckArgs) -> Result<()> {
 
 fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     use bennunet::dataset::labels::Split;
-    use bennunet::estimator::{Classifier, Estimator, Precision};
+    use bennunet::estimator::{Classifier, Estimator, Precision, RollSource};
     use bennunet::eval as ev;
     let Some(split) = Split::parse(&a.split) else { bail!("--split must be test, val or train, got '{}'", a.split) };
     let precisions: Vec<Precision> = match a.precision.as_str() {
@@ -838,6 +841,13 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     if let Some(m) = a.border_margin {
         ecfg.border_margin = m;
     }
+    match a.roll_source.as_deref() {
+        None => {}
+        Some("auto") => ecfg.roll_source = RollSource::Auto,
+        Some("nets") => ecfg.roll_source = RollSource::Nets,
+        Some("prior") => ecfg.roll_source = RollSource::Prior,
+        Some(r) => bail!("--roll-source must be auto, nets or prior, got '{r}'"),
+    }
     if a.data.is_empty() && !a.real {
         bail!("nothing to evaluate: give --data <set> and/or --real");
     }
@@ -850,7 +860,8 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         let t = std::time::Instant::now();
         match Estimator::new(&bundle, &c) {
             Ok(e) => {
-                eprintln!("estimator {p:?}: {} nets built in {:.1} s", bundle.nets.len(), t.elapsed().as_secs_f64());
+                let roll = if e.roll_from_prior() { "the roll prior alone" } else { "the roll nets" };
+                eprintln!("estimator {p:?}: {} nets built in {:.1} s; roll from {roll}", bundle.nets.len(), t.elapsed().as_secs_f64());
                 estimators.push((format!("{p:?}").to_lowercase(), e));
             }
             Err(e) if a.precision == "both" && *p == Precision::Float => eprintln!("float variant skipped: {e}"),

@@ -6,7 +6,7 @@
 
 use bennunet::bundle::{Bundle, Role};
 use bennunet::estimator::frame::Frame;
-use bennunet::estimator::{Estimator, EstimatorConfig, Status};
+use bennunet::estimator::{Estimator, EstimatorConfig, RollSource, Status};
 use bennunet::nn::{Net, Session};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::Path;
@@ -70,15 +70,18 @@ fn disc(offset: f32) -> Vec<u8> {
 
 #[test]
 fn per_frame_path_allocates_only_inside_tract_and_frees_it_all() {
-    for lanes in [1, 2] {
-        check(lanes);
+    // The roll from the prior (the committed north-up bundle's default) and from the nets.
+    for roll_source in [RollSource::Auto, RollSource::Nets] {
+        for lanes in [1, 2] {
+            check(lanes, roll_source);
+        }
     }
 }
 
-fn check(lanes: u8) {
+fn check(lanes: u8, roll_source: RollSource) {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
     let bundle = Bundle::load(&dir).unwrap();
-    let mut est = Estimator::new(&bundle, &EstimatorConfig { lanes, ..EstimatorConfig::default() }).unwrap();
+    let mut est = Estimator::new(&bundle, &EstimatorConfig { lanes, roll_source, ..EstimatorConfig::default() }).unwrap();
     let frames: Vec<Vec<u8>> = (0..4).map(|k| disc(6.0 * k as f32)).collect();
     // A roll prior on every frame: a north-up bundle needs it, a free-roll one ignores it.
     let prior = Some(12.5f32);
@@ -114,9 +117,12 @@ fn check(lanes: u8) {
         assert_eq!(live, 0, "a frame kept {live} bytes");
         let mut want = per_run(Role::Shift, None) + per_run(Role::Sector, None);
         for s in [Some(e.sector), e.second_sector].into_iter().flatten() {
-            want += per_run(Role::Position, Some(s as u32)) + per_run(Role::Roll, Some(s as u32));
+            want += per_run(Role::Position, Some(s as u32));
+            if !est.roll_from_prior() {
+                want += per_run(Role::Roll, Some(s as u32));
+            }
         }
         assert_eq!(allocs, want, "the estimator's own code allocated {} times", allocs as i64 - want as i64);
-        eprintln!("lanes {lanes}, frame: {allocs} allocations, all inside tract's plan runs, 0 bytes kept");
+        eprintln!("lanes {lanes}, roll {roll_source:?}, frame: {allocs} allocations, all inside tract's plan runs, 0 bytes kept");
     }
 }

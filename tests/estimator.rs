@@ -10,7 +10,7 @@ use bennunet::camera::Camera;
 use bennunet::config::{PROCEDURAL, ProjectConfig};
 use bennunet::estimator::frame::{Frame, FrameFault};
 use bennunet::estimator::preprocess;
-use bennunet::estimator::{Classifier, Estimator, EstimatorConfig, EstimatorError, Status};
+use bennunet::estimator::{Classifier, Estimator, EstimatorConfig, EstimatorError, RollSource, Status};
 use bennunet::geometry::LatLon;
 use bennunet::imaging::GrayImage;
 use bennunet::nn::Net;
@@ -115,21 +115,27 @@ fn same_frames_give_bit_identical_poses() {
         .map(|k| render(-20.0 + 15.0 * k as f64, 40.0 * k as f64, 8000.0 + 1500.0 * k as f64, 30.0 * k as f64, [6.0 * k as f64, -4.0]).to_u8())
         .collect();
     let frame = |k: usize| Frame::u8(224, 224, &frames[k]).with_roll_prior(Some(30.0 * k as f32));
-    for classifier in [Classifier::Single, Classifier::Sequence] {
+    // The committed bundle is north-up: `auto` takes the roll from the prior (the lane runs
+    // a border frame's second position net), `nets` runs the roll nets (on the lane).
+    for (classifier, roll_source) in
+        [(Classifier::Single, RollSource::Auto), (Classifier::Sequence, RollSource::Auto), (Classifier::Single, RollSource::Nets)]
+    {
+        let what = format!("{classifier:?}, roll {roll_source:?}");
         let run = |est: &mut Estimator| -> Vec<[u64; 11]> { (0..frames.len()).map(|k| est.estimate(&frame(k)).pose_bits()).collect() };
         // A wide border margin, so that some frames run two sectors whatever the bundle's
         // confidence.
-        let cfg = |lanes: u8| EstimatorConfig { classifier, lanes, border_margin: 0.6, ..EstimatorConfig::default() };
+        let cfg = |lanes: u8| EstimatorConfig { classifier, lanes, roll_source, border_margin: 0.6, ..EstimatorConfig::default() };
         let load = |lanes: u8| Estimator::load(&models(), &cfg(lanes)).unwrap();
         let (mut a, mut b) = (load(2), load(2));
+        assert_eq!(a.roll_from_prior(), roll_source == RollSource::Auto, "{what}");
         let ra = run(&mut a);
-        assert_eq!(ra, run(&mut b), "{classifier:?}");
+        assert_eq!(ra, run(&mut b), "{what}");
         a.reset();
-        assert_eq!(ra, run(&mut a), "{classifier:?} after reset");
-        // The roll nets on the helper thread (lanes = 2, the default) or on the caller's:
-        // the same bits, border frames (two sectors' rolls in one job) included.
+        assert_eq!(ra, run(&mut a), "{what} after reset");
+        // The lane's nets on the helper thread (lanes = 2, the default) or on the caller's:
+        // the same bits, border frames (two sectors in one job) included.
         let mut one = load(1);
-        assert_eq!(ra, run(&mut one), "{classifier:?}: lanes 1 vs 2");
+        assert_eq!(ra, run(&mut one), "{what}: lanes 1 vs 2");
         let borders = (0..frames.len()).filter(|&k| a.estimate(&frame(k)).second_sector.is_some()).count();
         assert!(borders > 0, "no border frame among the test frames: the two-sector job is not exercised");
     }
@@ -369,9 +375,18 @@ fn north_up_bundle_de_rotates_by_the_prior_and_adds_it_to_the_roll() {
     let a = free.estimate(&Frame::u8(224, 224, &px)).pose_bits();
     assert_eq!(a, free.estimate(&Frame::u8(224, 224, &px).with_roll_prior(Some(70.0))).pose_bits());
 
+    let e = Estimator::load(
+        &north_up_bundle("estimator-free-roll-prior", |_| false),
+        &EstimatorConfig { roll_source: RollSource::Prior, ..EstimatorConfig::default() },
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("roll_source") && e.contains("north-up"), "{e}");
+
     let dir = north_up_bundle("estimator-north-up", |_| true);
-    let cfg = EstimatorConfig { border_margin: 0.0, ..EstimatorConfig::default() };
+    let cfg = EstimatorConfig { border_margin: 0.0, roll_source: RollSource::Nets, ..EstimatorConfig::default() };
     let mut est = Estimator::load(&dir, &cfg).unwrap();
+    let mut prior_only = Estimator::load(&dir, &EstimatorConfig { roll_source: RollSource::Prior, ..cfg.clone() }).unwrap();
     assert!(est.needs_roll_prior());
     let e = est.estimate(&Frame::u8(224, 224, &px));
     assert_eq!((e.status, e.fault), (Status::InvalidFrame, Some(FrameFault::NoRollPrior)));
@@ -400,6 +415,12 @@ fn north_up_bundle_de_rotates_by_the_prior_and_adds_it_to_the_roll() {
         let want = bennunet::geometry::wrap_lon(prior as f64 + residual);
         let d = bennunet::geometry::wrap_lon(e.roll_deg - want);
         assert!(d.min(360.0 - d) < 1e-3, "prior {prior}: roll {} vs {want}", e.roll_deg);
+        // The roll from the prior alone: the same position (the same nets on the same
+        // image), the prior as the roll.
+        let p = prior_only.estimate(&Frame::u8(224, 224, &px).with_roll_prior(Some(prior)));
+        assert_eq!((p.position_m, p.sector), (e.position_m, e.sector), "prior {prior}");
+        let d = bennunet::geometry::wrap_lon(p.roll_deg - prior as f64);
+        assert!(d.min(360.0 - d) < 1e-9, "prior {prior}: roll {} from the prior alone", p.roll_deg);
         centred.push(c);
     }
     for (i, &v) in centred[1].iter().enumerate() {

@@ -1,28 +1,34 @@
-//! The roll lane: the roll nets on a helper thread, so that on a dual-core flight computer
-//! a frame's position and roll regressions run at the same time (`lanes = 2`).
+//! The lane: one role's per-sector regressors on a helper thread, so that on a dual-core
+//! flight computer two regressions of a frame run at the same time (`lanes = 2`): the
+//! roll nets beside the position nets, or, when the roll comes from the prior, a border
+//! frame's second position net beside the first.
 //!
 //! One job buffer, made at start-up, changes hands through a two-slot mailbox (a mutex
 //! and a condition variable, futex-based: no allocation and no per-thread state made on
-//! first use, unlike std's channels): the estimator puts the job in (the roll nets'
-//! inputs, which it has already prepared for the position nets, and the sectors), runs
-//! the position nets, and waits for it to come back with the rolls. At most one job is in
-//! flight, and the rolls are the same bits as on one thread (the same sessions run on the
-//! same input; only the thread differs).
+//! first use, unlike std's channels): the estimator puts the job in (the nets' inputs,
+//! which it has already prepared for its own nets, and the sectors), runs its own nets,
+//! and waits for the job to come back with the outputs. At most one job is in flight, and
+//! the outputs are the same bits as on one thread (the same sessions run on the same
+//! input; only the thread differs).
 
 use super::{Io, RunError, Slot, SlotSpec};
 use crate::nn::NnError;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 
-/// What travels: the inputs of a frame's roll nets and, on the way back, their outputs.
+/// Raw outputs kept per net (position 3, roll 2).
+pub(super) const OUTPUTS: usize = 3;
+
+/// What travels: the inputs of a frame's lane nets and, on the way back, their raw outputs.
 #[derive(Debug)]
 struct Job {
     /// One per sector, each with capacity source_size^2 (made at start-up).
     inputs: [Vec<f32>; 2],
     sectors: [usize; 2],
     count: usize,
-    rolls: [f64; 2],
-    /// A roll net's run failed.
+    /// The first OUTPUTS outputs of each net (NaN where a net has fewer).
+    outputs: [[f32; OUTPUTS]; 2],
+    /// A net's run failed.
     failed: bool,
 }
 
@@ -70,7 +76,7 @@ impl Drop for GoneOnDrop {
 #[derive(Debug)]
 pub(super) struct Lane {
     shared: Arc<Shared>,
-    /// How each sector's roll net is fed (the helper holds the sessions).
+    /// How each sector's net is fed (the helper holds the sessions).
     io: Vec<Io>,
     /// Here between frames; with the helper while it works.
     job: Option<Box<Job>>,
@@ -78,21 +84,27 @@ pub(super) struct Lane {
 }
 
 impl Lane {
-    /// Starts the helper thread with sessions of the roll nets `roll` (one per sector) and
-    /// waits until it has built them.
-    pub(super) fn spawn(roll: Vec<SlotSpec>, source_size: usize) -> Result<Lane, String> {
+    /// Starts the helper thread with sessions of `nets` (one per sector) and waits until
+    /// it has built them.
+    pub(super) fn spawn(nets: Vec<SlotSpec>, source_size: usize) -> Result<Lane, String> {
         let shared = Arc::new(Shared::default());
         let n = source_size * source_size;
-        let job = Box::new(Job { inputs: [Vec::with_capacity(n), Vec::with_capacity(n)], sectors: [0; 2], count: 0, rolls: [0.0; 2], failed: false });
-        let io = roll.iter().map(|r| r.io).collect();
+        let job = Box::new(Job {
+            inputs: [Vec::with_capacity(n), Vec::with_capacity(n)],
+            sectors: [0; 2],
+            count: 0,
+            outputs: [[f32::NAN; OUTPUTS]; 2],
+            failed: false,
+        });
+        let io = nets.iter().map(|r| r.io).collect();
         let sh = shared.clone();
-        let handle = std::thread::Builder::new().name("bennunet-roll".into()).spawn(move || {
+        let handle = std::thread::Builder::new().name("bennunet-lane".into()).spawn(move || {
             let _gone = GoneOnDrop(sh.clone());
-            let built: Result<Vec<Slot>, NnError> = roll.into_iter().map(SlotSpec::build).collect();
+            let built: Result<Vec<Slot>, NnError> = nets.into_iter().map(SlotSpec::build).collect();
             let ok = built.as_ref().map(|_| ()).map_err(|e| e.to_string());
             sh.lock().ready = Some(ok);
             sh.cv.notify_all();
-            let Ok(mut roll) = built else { return };
+            let Ok(mut nets) = built else { return };
             loop {
                 let mut job = {
                     let mut g = sh.lock();
@@ -108,16 +120,22 @@ impl Lane {
                 };
                 job.failed = false;
                 for i in 0..job.count.min(2) {
-                    match roll.get_mut(job.sectors[i]) {
+                    job.outputs[i] = [f32::NAN; OUTPUTS];
+                    match nets.get_mut(job.sectors[i]) {
                         Some(r) => match r.run_on(&job.inputs[i]) {
-                            Ok(()) => job.rolls[i] = roll_deg(r),
+                            Ok(()) => {
+                                for (o, &v) in job.outputs[i].iter_mut().zip(r.output()) {
+                                    *o = v;
+                                }
+                            }
                             Err(_) => {
                                 job.failed = true;
                                 break;
                             }
                         },
-                        // Sectors come from top2 over SECTOR_COUNT nets: cannot happen.
-                        None => job.rolls[i] = f64::NAN,
+                        // Sectors come from top2 over SECTOR_COUNT nets: cannot happen
+                        // (and NaN outputs become a non-finite fault).
+                        None => {}
                     }
                 }
                 sh.lock().to_caller = Some(job);
@@ -132,7 +150,7 @@ impl Lane {
                 break r;
             }
             if g.gone {
-                break Err("the roll thread ended while building its nets".into());
+                break Err("the lane thread ended while building its nets".into());
             }
             g = lane.shared.wait(g);
         };
@@ -140,8 +158,8 @@ impl Lane {
         ready.map(|()| lane)
     }
 
-    /// Hands sectors `sectors[..count]` to the helper, `fill` writing each one's roll-net
-    /// input (given how that net is fed) into the job; `collect` takes the rolls back.
+    /// Hands sectors `sectors[..count]` to the helper, `fill` writing each one's net input
+    /// (given how that net is fed) into the job; `collect` takes the outputs back.
     pub(super) fn start(&mut self, sectors: [usize; 2], count: usize, mut fill: impl FnMut(Io, &mut Vec<f32>)) -> Result<(), RunError> {
         let Some(mut job) = self.job.take() else { return Err(RunError::LaneGone) };
         for (i, buf) in job.inputs.iter_mut().enumerate().take(count.min(2)) {
@@ -163,8 +181,8 @@ impl Lane {
         Ok(())
     }
 
-    /// Waits for the job handed over by `start` and returns its rolls (degrees).
-    pub(super) fn collect(&mut self) -> Result<[f64; 2], RunError> {
+    /// Waits for the job handed over by `start` and returns its nets' raw outputs.
+    pub(super) fn collect(&mut self) -> Result<[[f32; OUTPUTS]; 2], RunError> {
         let mut g = self.shared.lock();
         let job = loop {
             if let Some(j) = g.to_caller.take() {
@@ -176,7 +194,7 @@ impl Lane {
             g = self.shared.wait(g);
         };
         drop(g);
-        let (out, failed) = (job.rolls, job.failed);
+        let (out, failed) = (job.outputs, job.failed);
         self.job = Some(job);
         if failed { Err(RunError::Net) } else { Ok(out) }
     }
@@ -192,8 +210,8 @@ impl Drop for Lane {
     }
 }
 
-/// Roll (deg) from a roll net's last outputs: atan2 of its (sin, cos).
-pub(super) fn roll_deg(r: &Slot) -> f64 {
-    let (sin, cos) = (r.output().first().copied().unwrap_or(0.0), r.output().get(1).copied().unwrap_or(1.0));
+/// Roll (deg) from a roll net's raw outputs: atan2 of its (sin, cos).
+pub(super) fn roll_deg(out: &[f32]) -> f64 {
+    let (sin, cos) = (out.first().copied().unwrap_or(0.0), out.get(1).copied().unwrap_or(1.0));
     (sin as f64).atan2(cos as f64).to_degrees()
 }

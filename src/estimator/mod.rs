@@ -59,6 +59,19 @@ pub enum Classifier {
     Sequence,
 }
 
+/// Where the reported roll comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RollSource {
+    /// The prior for a north-up bundle (its roll nets are not run), the roll nets for a
+    /// free-roll bundle.
+    Auto,
+    /// The roll nets (north-up: the prior plus the net's residual).
+    Nets,
+    /// The frame's roll prior alone; a north-up bundle only.
+    Prior,
+}
+
 /// Which weights fly.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -89,9 +102,11 @@ pub struct EstimatorConfig {
     pub max_frame_side: u32,
     /// A shift beyond this fraction of the frame width puts the target out of view.
     pub max_shift_fraction: f32,
+    pub roll_source: RollSource,
     /// Threads of the estimator: 1 runs every net on the caller's thread; 2 runs the roll
-    /// nets on a helper thread beside the position nets (a dual-core flight computer).
-    /// The estimates are the same bits either way.
+    /// nets on a helper thread beside the position nets (a dual-core flight computer), or,
+    /// with the roll from the prior, a border frame's second position net. The estimates
+    /// are the same bits either way.
     pub lanes: u8,
 }
 
@@ -107,6 +122,7 @@ impl Default for EstimatorConfig {
             max_saturated_fraction: 0.9,
             max_frame_side: 1024,
             max_shift_fraction: 0.75,
+            roll_source: RollSource::Auto,
             lanes: 2,
         }
     }
@@ -134,7 +150,7 @@ impl EstimatorConfig {
             return bad("max_shift_fraction", "must be positive");
         }
         if !(1..=2).contains(&self.lanes) {
-            return bad("lanes", "must be 1 (one thread) or 2 (roll nets on a helper thread)");
+            return bad("lanes", "must be 1 (one thread) or 2 (regressors on a helper thread too)");
         }
         Ok(())
     }
@@ -267,6 +283,18 @@ struct Io {
     offset: [f64; 3],
 }
 
+impl Io {
+    /// Physical output k of raw outputs = raw * scale + offset (NaN when missing).
+    fn physical(&self, raw: &[f32], k: usize) -> f64 {
+        let v = raw.get(k).copied().unwrap_or(f32::NAN) as f64;
+        v * self.scale[k.min(2)] + self.offset[k.min(2)]
+    }
+
+    fn position(&self, raw: &[f32]) -> Vector3<f64> {
+        Vector3::new(self.physical(raw, 0), self.physical(raw, 1), self.physical(raw, 2))
+    }
+}
+
 /// A net of the bundle with its session and how to feed it.
 #[derive(Debug)]
 struct Slot {
@@ -281,8 +309,7 @@ impl Slot {
 
     /// Physical output k = raw * scale + offset.
     fn physical(&self, k: usize) -> f64 {
-        let raw = self.output().get(k).copied().unwrap_or(f32::NAN) as f64;
-        raw * self.io.scale[k.min(2)] + self.io.offset[k.min(2)]
+        self.io.physical(self.output(), k)
     }
 
     /// Runs on a source image, preparing the input in the session's own buffer.
@@ -318,7 +345,7 @@ impl Slot {
 enum RunError {
     /// A net's run failed.
     Net,
-    /// The roll lane's helper thread is gone.
+    /// The lane's helper thread is gone.
     LaneGone,
 }
 
@@ -378,11 +405,16 @@ struct Sequence {
     window: heapless::Deque<[f32; 256], MAX_WINDOW>,
 }
 
-/// Where the roll nets run.
+/// Which regressors run where, beside the position nets on the caller's thread.
 #[derive(Debug)]
-enum Rolls {
-    Here(Vec<Slot>),
-    Lane(Lane),
+enum Work {
+    /// Every net on the caller's thread: the roll nets, or none when the roll is the prior.
+    Here(Option<Vec<Slot>>),
+    /// The roll nets on the lane.
+    RollLane(Lane),
+    /// No roll nets (the roll is the prior); a border frame's second position net on the
+    /// lane (its own sessions of the position nets).
+    PositionLane(Lane),
 }
 
 /// The estimator. Built once; `estimate` per frame.
@@ -395,7 +427,7 @@ pub struct Estimator {
     sector: Option<Slot>,
     sequence: Option<Sequence>,
     position: Vec<Slot>,
-    roll: Rolls,
+    work: Work,
     /// The frame as the 8-bit source image (source_size^2).
     src: Vec<u8>,
     /// Float scratch for frames whose side is not a multiple of the source size.
@@ -476,18 +508,37 @@ impl Estimator {
             Classifier::Sequence if sequence.is_none() => return Err(EstimatorError::NoClassifier("sequence (sector_td_cnn + sector_td_gru)")),
             _ => {}
         }
+        let north_up = bundle.north_up();
+        let roll_from_prior = match (cfg.roll_source, north_up) {
+            (RollSource::Auto, n) => n,
+            (RollSource::Nets, _) => false,
+            (RollSource::Prior, true) => true,
+            (RollSource::Prior, false) => {
+                return Err(EstimatorError::Config {
+                    key: "roll_source",
+                    message: "\"prior\" needs a north-up bundle; this one's nets take free-roll frames, so its roll nets give the roll: set \"auto\" or \"nets\"".into(),
+                });
+            }
+        };
         let mut position = Vec::with_capacity(SECTOR_COUNT);
         let mut roll = Vec::with_capacity(SECTOR_COUNT);
         for s in 0..SECTOR_COUNT as u32 {
             position.push(slot(need(Role::Position, Some(s))?, 3)?);
-            roll.push(slot(need(Role::Roll, Some(s))?, 2)?);
+            // Checked even when not run: the bundle stays whole for the other setting.
+            let r = need(Role::Roll, Some(s))?;
+            if !roll_from_prior {
+                roll.push(slot(r, 2)?);
+            }
         }
-        let roll = match cfg.lanes {
-            1 => Rolls::Here(roll),
-            _ => Rolls::Lane(
-                Lane::spawn(roll.iter().map(SlotSpec::of).collect(), source_size)
-                    .map_err(|e| EstimatorError::Config { key: "lanes", message: format!("cannot start the roll thread: {e}; set lanes = 1") })?,
-            ),
+        let lane = |nets: &[Slot]| {
+            Lane::spawn(nets.iter().map(SlotSpec::of).collect(), source_size)
+                .map_err(|e| EstimatorError::Config { key: "lanes", message: format!("cannot start the lane thread: {e}; set lanes = 1") })
+        };
+        let work = match (cfg.lanes, roll_from_prior) {
+            (1, true) => Work::Here(None),
+            (1, false) => Work::Here(Some(roll)),
+            (_, true) => Work::PositionLane(lane(&position)?),
+            (_, false) => Work::RollLane(lane(&roll)?),
         };
         Ok(Estimator {
             cfg: cfg.clone(),
@@ -497,11 +548,11 @@ impl Estimator {
             sector,
             sequence,
             position,
-            roll,
+            work,
             src: vec![0; source_size * source_size],
             scratch: vec![0.0; source_size * source_size],
             centred: vec![0; source_size * source_size],
-            north_up: bundle.north_up(),
+            north_up,
             centred_input: InputCache { key: None, data: Vec::with_capacity(source_size * source_size) },
             probs: [0.0; SECTOR_COUNT],
         })
@@ -773,51 +824,79 @@ impl Estimator {
         Ok(())
     }
 
-    /// Position (m, B) and roll (deg) of the regressors of `sectors[..count]` on the
-    /// centred frame. With a lane the roll nets run on the helper thread, on the inputs the
-    /// cache has made for the position nets, while the position nets run here.
+    /// Position (m, B) and roll (deg; 0 when the roll is the prior alone) of the
+    /// regressors of `sectors[..count]` on the centred frame. A lane runs its nets on the
+    /// inputs the cache has made for this thread's nets, while these run: the roll nets
+    /// beside the position nets, or a border frame's second position net beside the first.
     fn regress(&mut self, sectors: [usize; 2], count: usize, st: &Stats) -> Result<[(Vector3<f64>, f64); 2], RunError> {
         let s = self.source_size;
+        let count = count.min(2);
         let (centred, cache) = (&self.centred, &mut self.centred_input);
-        if let Rolls::Lane(lane) = &mut self.roll {
-            lane.start(sectors, count, |io, buf| {
+        // Which of `sectors[..count]` run here (the position nets) and on the lane.
+        let (here, lane_job) = match &self.work {
+            Work::Here(_) => (count, None),
+            Work::RollLane(_) => (count, Some((sectors, count))),
+            Work::PositionLane(_) if count == 2 => (1, Some(([sectors[1], 0], 1))),
+            Work::PositionLane(_) => (count, None),
+        };
+        if let (Some((job_sectors, job_count)), Work::RollLane(lane) | Work::PositionLane(lane)) = (lane_job, &mut self.work) {
+            lane.start(job_sectors, job_count, |io, buf| {
                 buf.clear();
                 buf.extend_from_slice(cache.get(centred, s, io.input_size, io.norm, st));
             })?;
         }
         let mut out = [(Vector3::zeros(), 0.0); 2];
         let mut ran = Ok(());
-        for i in 0..count.min(2) {
+        for i in 0..here {
             let p = &mut self.position[sectors[i]];
             if let Err(e) = p.feed_centred(centred, s, st, cache) {
                 ran = Err(e);
                 break;
             }
-            out[i].0 = Vector3::new(p.physical(0), p.physical(1), p.physical(2));
+            out[i].0 = p.io.position(p.output());
         }
-        match &mut self.roll {
-            Rolls::Lane(lane) => {
+        match &mut self.work {
+            Work::RollLane(lane) => {
                 // The job comes back before any error returns: its buffers are the lane's.
-                let rolls = lane.collect()?;
+                let raw = lane.collect()?;
                 ran?;
-                for i in 0..count.min(2) {
-                    out[i].1 = rolls[i];
+                for i in 0..count {
+                    out[i].1 = lane::roll_deg(&raw[i]);
                 }
             }
-            Rolls::Here(roll) => {
+            Work::PositionLane(lane) => {
+                let raw = if here < count { Some(lane.collect()?) } else { None };
                 ran?;
-                for i in 0..count.min(2) {
+                if let Some(raw) = raw {
+                    out[1].0 = self.position[sectors[1]].io.position(&raw[0]);
+                }
+            }
+            Work::Here(Some(roll)) => {
+                ran?;
+                for i in 0..count {
                     let r = &mut roll[sectors[i]];
                     r.feed_centred(centred, s, st, cache)?;
-                    out[i].1 = lane::roll_deg(r);
+                    out[i].1 = lane::roll_deg(r.output());
                 }
             }
+            Work::Here(None) => ran?,
         }
         Ok(out)
     }
 
-    /// How many nets were built (for logs).
+    /// How many nets run in flight (for logs; the lane's copies of the position nets
+    /// not counted twice).
     pub fn net_count(&self) -> usize {
-        1 + self.sector.iter().count() + 2 * self.sequence.iter().count() + 2 * self.position.len()
+        let roll = match &self.work {
+            Work::Here(Some(r)) => r.len(),
+            Work::RollLane(_) => self.position.len(),
+            Work::Here(None) | Work::PositionLane(_) => 0,
+        };
+        1 + self.sector.iter().count() + 2 * self.sequence.iter().count() + self.position.len() + roll
+    }
+
+    /// Whether the reported roll is the frame's prior alone (the roll nets do not run).
+    pub fn roll_from_prior(&self) -> bool {
+        matches!(self.work, Work::Here(None) | Work::PositionLane(_))
     }
 }

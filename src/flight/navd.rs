@@ -267,8 +267,12 @@ impl Navd {
         let mut last = PoseMessage::default();
         tracing::info!(
             frames = %self.cfg.services.frames, poses = %self.cfg.services.poses, deadline_ms = self.cfg.deadline_ms,
-            "navd ready: {} nets, classifier {:?}, precision {:?}",
-            self.processor.estimator.net_count(), self.cfg.estimator.classifier, self.cfg.estimator.precision
+            "navd ready: {} nets, classifier {:?}, precision {:?}, roll from {}, {} lane(s)",
+            self.processor.estimator.net_count(),
+            self.cfg.estimator.classifier,
+            self.cfg.estimator.precision,
+            if self.processor.estimator.roll_from_prior() { "the frames' prior" } else { "the roll nets" },
+            self.cfg.estimator.lanes
         );
         while self.node.wait(Duration::ZERO).is_ok() && !stop() {
             let until_beat = next_beat.saturating_duration_since(Instant::now());

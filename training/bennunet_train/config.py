@@ -38,6 +38,14 @@ class NetConfig:
     # shift net see (the shift net errs by ~20-30 px at 224). Label-preserving for every
     # role but the shift net's own.
     online_shift_px: float = 0.0
+    # A random one of the 8 quarter-turn/mirror symmetries of each training image, its
+    # label mapped with it (data.dihedral): exact for the shift net only, whose labels are
+    # pixel offsets; the others' labels (sector, position, roll) do not map so.
+    online_dihedral: bool = False
+    # Regression loss of the shift and roll nets: "mse", or "l1" (the MAE the shift net
+    # is judged by; less pull from the frames whose centre is ambiguous). Position nets
+    # use the translation loss, classifiers cross-entropy.
+    loss: str = "mse"
     max_train: int | None = None  # cap on training images (quick runs)
     sector: int | None = None
     num_workers: int = 0
@@ -83,6 +91,12 @@ class NetConfig:
             bad("online_shift_px", f"{self.online_shift_px} is not in [0, 112]")
         if self.role == "shift" and self.online_shift_px > 0:
             bad("online_shift_px", "would change the shift net's own labels; it is for the nets after the de-shift")
+        if self.online_dihedral and self.role != "shift":
+            bad("online_dihedral", f"keeps only the shift net's labels exact; the {self.role} net's labels do not mirror")
+        if self.loss not in ("mse", "l1"):
+            bad("loss", f"'{self.loss}' is not mse or l1")
+        if self.loss != "mse" and self.role not in ("shift", "roll"):
+            bad("loss", f"applies to the shift and roll nets; the {self.role} net's loss is fixed")
         if self.schedule not in ("cosine", "step", "constant"):
             bad("schedule", f"'{self.schedule}' is not cosine, step or constant")
         if self.role in ("position", "roll") and self.sector is None and "{sector" not in self.dataset:

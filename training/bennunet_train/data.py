@@ -87,6 +87,22 @@ def translate(x: np.ndarray, dx: int, dy: int) -> np.ndarray:
     return out
 
 
+def dihedral(x: np.ndarray, shift: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """One of the 8 symmetries of the square (k in 0..8) applied to (..., H, W) images and
+    to the target's offset from the image centre (dx along columns, dy along rows):
+    bit 2 transposes (dx <-> dy), bit 1 flips the rows (dy -> -dy), bit 0 the columns
+    (dx -> -dx). Exact for the shift net's labels: the centre maps to itself and a body seen
+    mirrored or turned by quarter turns is still a body at the mapped offset."""
+    dx, dy = float(shift[0]), float(shift[1])
+    if k & 4:
+        x, dx, dy = np.swapaxes(x, -1, -2), dy, dx
+    if k & 2:
+        x, dy = x[..., ::-1, :], -dy
+    if k & 1:
+        x, dx = x[..., :, ::-1], -dx
+    return np.ascontiguousarray(x), np.array([dx, dy], dtype=np.asarray(shift).dtype)
+
+
 def load_image(path: Path, size: int, normalisation: str = "unit") -> np.ndarray:
     """8-bit PNG -> float32 in [0, 1] at `size` (box filter, then the normalisation)."""
     return normalise(np.asarray(Image.open(path).convert("L"), dtype=np.uint8), size, normalisation)
@@ -106,7 +122,10 @@ class LabelledImages(torch.utils.data.Dataset):
     def __init__(self, set_dir: Path, splits: tuple[str, ...], role: str, input_size: int,
                  max_items: int | None = None, scaling: dict | None = None,
                  online_brightness=None, online_noise: float = 0.0, seed: int = 0, normalisation: str = "unit",
-                 online_shift_px: float = 0.0):
+                 online_shift_px: float = 0.0, online_dihedral: bool = False):
+        if online_dihedral and role != "shift":
+            raise DataError(f"online_dihedral keeps only the shift net's labels exact, not {role}'s")
+        self.online_dihedral = online_dihedral
         self.dir = Path(set_dir)
         self.normalisation = normalisation
         self.manifest = read_manifest(self.dir)
@@ -179,4 +198,7 @@ class LabelledImages(torch.utils.data.Dataset):
             x = translate(x, *self.rng.integers(-self.online_shift, self.online_shift + 1, size=2))
         if self.online_noise > 0:
             x = np.clip(x + self.rng.normal(0, self.rng.uniform(0, self.online_noise), x.shape), 0, 1)
-        return torch.from_numpy(x.astype(np.float32)), torch.from_numpy(np.asarray(self.targets[i]))
+        y = np.asarray(self.targets[i])
+        if self.online_dihedral:
+            x, y = dihedral(x, y, int(self.rng.integers(0, 8)))
+        return torch.from_numpy(x.astype(np.float32)), torch.from_numpy(y)

@@ -34,12 +34,13 @@ def translation_loss(pred, target):
     return torch.linalg.vector_norm(pred - target, dim=1).mean()
 
 
-def loss_fn(role: str):
+def loss_fn(role: str, kind: str = "mse"):
     if role in ("sector", "sector_td"):
         return nn.CrossEntropyLoss()
     if role == "position":
         return translation_loss
-    return nn.MSELoss()  # shift (normalised px), roll (sin, cos)
+    # shift (normalised px), roll (sin, cos)
+    return nn.L1Loss() if kind == "l1" else nn.MSELoss()
 
 
 def item_errors(role: str, pred: torch.Tensor, target: torch.Tensor, ds: LabelledImages) -> torch.Tensor | None:
@@ -126,7 +127,8 @@ def train(cfg: NetConfig, data_root: Path, out_root: Path, device: str | None = 
     set_dir = Path(data_root) / cfg.dataset_name()
     train_ds = LabelledImages(set_dir, ("train",), cfg.role, cfg.input_size, cfg.max_train,
                               online_brightness=cfg.online_brightness, online_noise=cfg.online_noise, seed=cfg.seed,
-                              normalisation=cfg.normalisation, online_shift_px=cfg.online_shift_px)
+                              normalisation=cfg.normalisation, online_shift_px=cfg.online_shift_px,
+                              online_dihedral=cfg.online_dihedral)
     val_ds = LabelledImages(set_dir, ("val",), cfg.role, cfg.input_size, scaling=train_ds.scaling, normalisation=cfg.normalisation)
     g = torch.Generator().manual_seed(cfg.seed)
     train_dl = torch.utils.data.DataLoader(train_ds, batch_size=cfg.batch_size, shuffle=True, generator=g, num_workers=cfg.num_workers)
@@ -139,7 +141,7 @@ def train(cfg: NetConfig, data_root: Path, out_root: Path, device: str | None = 
         sched = torch.optim.lr_scheduler.StepLR(opt, step_size=max(cfg.epochs // 3, 1), gamma=0.2)
     else:
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 1.0)
-    loss = loss_fn(cfg.role)
+    loss = loss_fn(cfg.role, cfg.loss)
     ckpt_path, best_path = out / "checkpoint.pt", out / "best.pt"
     curves = out / "curves.csv"
     start, best, since_best = 0, float("inf"), 0

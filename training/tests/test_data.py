@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from bennunet_train.config import ConfigError, NetConfig
-from bennunet_train.data import translate
+from bennunet_train.data import dihedral, translate
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[2]
 
@@ -28,3 +28,33 @@ def test_online_shift_is_refused_for_the_shift_net_and_out_of_range():
     with pytest.raises(ConfigError, match="online_shift_px"):
         NetConfig.load(ROOT / "config" / "training" / "sector.toml", online_shift_px=500.0)
     assert NetConfig.load(ROOT / "config" / "training" / "sector.toml", online_shift_px=24.0).online_shift_px == 24.0
+
+
+def test_dihedral_maps_the_label_where_the_pixel_went():
+    # A lone bright pixel at a known place: after each symmetry the label must be the
+    # offset from the centre of wherever that pixel now is (found by search, not by formula).
+    h = w = 12
+    for r, c in ((0, 0), (2, 8), (7, 3), (11, 5)):
+        x = np.zeros((1, h, w), dtype=np.float32)
+        x[0, r, c] = 1.0
+        label = np.array([c + 0.5 - w / 2, r + 0.5 - h / 2], dtype=np.float32)
+        seen = set()
+        for k in range(8):
+            y, got = dihedral(x, label, k)
+            rr, cc = np.argwhere(y[0] == 1.0)[0]
+            assert y.sum() == 1.0 and y.shape == x.shape
+            assert np.allclose(got, [cc + 0.5 - w / 2, rr + 0.5 - h / 2]), (r, c, k)
+            seen.add((int(rr), int(cc)))
+        if (r, c) == (2, 8):
+            assert len(seen) == 8  # a generic point has 8 distinct images
+
+
+def test_dihedral_and_loss_are_refused_where_labels_or_losses_do_not_fit():
+    cfg = NetConfig.load(ROOT / "config" / "training" / "shift.toml", online_dihedral=True, loss="l1")
+    assert cfg.online_dihedral and cfg.loss == "l1"
+    with pytest.raises(ConfigError, match="online_dihedral"):
+        NetConfig.load(ROOT / "config" / "training" / "position.toml", sector=3, online_dihedral=True)
+    with pytest.raises(ConfigError, match="loss"):
+        NetConfig.load(ROOT / "config" / "training" / "sector.toml", loss="l1")
+    with pytest.raises(ConfigError, match="loss"):
+        NetConfig.load(ROOT / "config" / "training" / "shift.toml", loss="huber")
