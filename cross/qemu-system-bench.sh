@@ -5,7 +5,9 @@
 # and the replay bench inside the guest on the committed sample (cross/frames) and
 # prints frames/s, latency p50/p99/max, deadline misses and navd's CPU use:
 #   1. lockstep (each frame waits for its pose): the loop's full speed;
-#   2. 1,000 frames at 12 frames/s (the sample 17 times over): deadline misses.
+#   2. 1,000 frames at 12 frames/s (the sample 17 times over): deadline misses;
+# for config/navd.toml as committed, then with the roll nets (roll_source = "nets"), then
+# with every net on one thread (lanes = 1).
 # Usage: cross/qemu-system-bench.sh [--frames N] [--rate HZ]; output in target/qemu-system/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -42,8 +44,6 @@ mount -t proc proc /proc; mount -t sysfs sys /sys; mount -t devtmpfs dev /dev
 mkdir -p /dev/shm; mount -t tmpfs -o size=768m tmpfs /dev/shm; mount -t tmpfs -o size=256m tmpfs /tmp
 cd /opt/bennunet
 echo "== guest: \$(uname -m), \$(nproc) cpus, \$(grep -m1 'CPU part' /proc/cpuinfo)"
-bin/navd --config config/navd.toml --telemetry /tmp/telemetry.bin --log-level warn &
-NAVD=\$!
 cpu() { awk '{print \$14 + \$15}' /proc/\$NAVD/stat; }
 # One replay, bounded: its report on stdout; if it fails or outlives 300 s, why (its
 # stderr, and what navd is doing) instead of a guest that waits forever.
@@ -58,32 +58,34 @@ replay() {
         for t in /proc/\$NAVD/task/*; do echo "   thread \$(cat \$t/comm 2>/dev/null): \$(grep State \$t/status 2>/dev/null) \$(cat \$t/wchan 2>/dev/null)"; done
     } >&2; fi
 }
-c0=\$(cpu); t0=\$(date +%s)
-echo "== lockstep, \$(grep -c ',test,' frames/labels.csv) frames"
-replay /tmp/lockstep --frames frames --navd-config config/navd.toml | grep -v "^wrote"
-c1=\$(cpu); t1=\$(date +%s)
-echo "== ${RATE} frames/s, \$((60 * ${REPEAT})) frames"
-replay /tmp/rate --frames frames --rate ${RATE} --repeat ${REPEAT} --navd-config config/navd.toml | grep -v "^wrote"
-c2=\$(cpu); t2=\$(date +%s)
-hz=100   # USER_HZ of the Debian arm64 kernel (busybox has no getconf)
-echo "== navd CPU: lockstep \$(( (c1 - c0) * 100 / hz / (t1 - t0 + 1) ))% of one core, at ${RATE}/s \$(( (c2 - c1) * 100 / hz / (t2 - t1 + 1) ))%"
-kill -TERM \$NAVD; wait \$NAVD
-bin/bennunet telemetry /tmp/telemetry.bin --csv /tmp/poses.csv | head -4
 stages() { awk -F, 'NR > 1 && \$4 <= 1 { n++; for (k = 21; k <= 25; k++) s[k] += \$k; if (\$9 != 255) b++ } END { if (n) printf "   %.1f %.1f %.1f %.1f %.1f over %d frames, %d with two sectors\n", s[21]/n/1e3, s[22]/n/1e3, s[23]/n/1e3, s[24]/n/1e3, s[25]/n/1e3, n, b }' \$1; }
-echo "== mean per-stage latency of posed frames, ms (preprocess, shift net, de-shift + sector net, regressors, pose; frames with two sectors' regressors):"
-stages /tmp/poses.csv
-echo "== lockstep with lanes = 1 (every net on navd's loop thread: what the second core gains)"
+hz=100   # USER_HZ of the Debian arm64 kernel (busybox has no getconf)
+# One configuration: navd with config \$2, lockstep over the sample, then ${RATE} frames/s
+# over \$((60 * ${REPEAT})) frames, navd's CPU use and the mean per-stage latency.
+variant() {
+    tag=\$1; conf=\$2
+    echo "==== \$3"
+    bin/navd --config \$conf --telemetry /tmp/telemetry\$tag.bin --log-level warn &
+    NAVD=\$!
+    c0=\$(cpu); t0=\$(date +%s)
+    echo "== lockstep, \$(grep -c ',test,' frames/labels.csv) frames"
+    replay /tmp/lockstep\$tag --frames frames --navd-config \$conf | grep -v "^wrote"
+    c1=\$(cpu); t1=\$(date +%s)
+    echo "== ${RATE} frames/s, \$((60 * ${REPEAT})) frames"
+    replay /tmp/rate\$tag --frames frames --rate ${RATE} --repeat ${REPEAT} --navd-config \$conf | grep -v "^wrote"
+    c2=\$(cpu); t2=\$(date +%s)
+    echo "== navd CPU: lockstep \$(( (c1 - c0) * 100 / hz / (t1 - t0 + 1) ))% of one core, at ${RATE}/s \$(( (c2 - c1) * 100 / hz / (t2 - t1 + 1) ))%"
+    kill -TERM \$NAVD; wait \$NAVD
+    bin/bennunet telemetry /tmp/telemetry\$tag.bin --csv /tmp/poses\$tag.csv > /dev/null
+    echo "== mean per-stage latency of posed frames at ${RATE} frames/s and in lockstep, ms (preprocess, shift net, de-shift + sector net, regressors, pose; frames with two sectors' regressors):"
+    stages /tmp/poses\$tag.csv
+}
+variant 0 config/navd.toml "config/navd.toml as committed (\$(grep -E '^(roll_source|lanes)' config/navd.toml | cut -d'#' -f1 | tr -s ' ' | tr '\\n' ' '))"
+sed 's/^roll_source = .*/roll_source = "nets"/' config/navd.toml > /tmp/navd_nets.toml
+variant 1 /tmp/navd_nets.toml "roll_source = nets (the roll nets on the helper thread beside the position nets)"
 sed 's/^lanes = 2/lanes = 1/' config/navd.toml > /tmp/navd1.toml
 grep -q '^lanes = 1' /tmp/navd1.toml || echo "   (config/navd.toml has no 'lanes = 2' line: this run is not one-lane)"
-bin/navd --config /tmp/navd1.toml --telemetry /tmp/telemetry1.bin --log-level warn &
-NAVD=\$!
-replay /tmp/lockstep1 --frames frames --navd-config /tmp/navd1.toml | grep -E "frames/s|latency|deadline"
-echo "== lanes = 1 at ${RATE} frames/s, \$((60 * ${REPEAT})) frames"
-replay /tmp/rate1 --frames frames --rate ${RATE} --repeat ${REPEAT} --navd-config /tmp/navd1.toml | grep -E "frames sent|frames/s|latency|deadline|dropped"
-kill -TERM \$NAVD; wait \$NAVD
-bin/bennunet telemetry /tmp/telemetry1.bin --csv /tmp/poses1.csv > /dev/null
-echo "== mean per-stage latency with lanes = 1, ms (same columns):"
-stages /tmp/poses1.csv
+variant 2 /tmp/navd1.toml "lanes = 1 (every net on navd's loop thread: what the second core gains)"
 echo "== one net alone (tract, one core), ms:"
 for m in models/shift.int8.onnx models/sector.int8.onnx models/position_s00.int8.onnx models/roll_s00.int8.onnx bench/shift.float.onnx; do
     [ -f \$m ] && echo "   \$m \$(bin/bennunet nn-check \$m --shape 1,1,112,112 --runs 20 | grep -o '"latency_ms":[0-9.]*' | cut -d: -f2)"
