@@ -77,10 +77,14 @@ struct ReplayArgs {
     /// The bundle navd runs (for its source size, to compare shifts).
     #[arg(long, default_value = "models")]
     models: PathBuf,
-    /// The roll prior (deg from north-up) sent with frames that have no labels, e.g. a
+    /// The roll prior (deg from north-up) sent with every frame that has no labels, e.g. a
     /// directory of real frames whose roll is known (a north-up bundle needs one).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "roll_priors")]
     unlabelled_roll_deg: Option<f64>,
+    /// Per-frame roll priors of an unlabelled frame directory: a CSV of
+    /// `file,roll_prior_deg` lines (the attitude system's log beside the images).
+    #[arg(long)]
+    roll_priors: Option<PathBuf>,
     #[command(flatten)]
     prior: RollPriorArgs,
     #[arg(long, default_value = "out/replay")]
@@ -978,29 +982,28 @@ fn replay(a: ReplayArgs) -> Result<()> {
     }
     let ncfg = if a.navd_config.exists() { NavdConfig::load(&a.navd_config)? } else { NavdConfig::default() };
     let source_size = bennunet::bundle::Bundle::load(&a.models).ok().and_then(|b| b.nets.first().map(|n| n.source_size)).unwrap_or(224);
-    let one = rp::load_frames(&a.frames, split, a.limit)?;
+    let mut one = rp::load_frames(&a.frames, split, a.limit)?;
+    if let Some(r) = a.unlabelled_roll_deg {
+        if !r.is_finite() {
+            bail!("--unlabelled-roll-deg must be a number of degrees, got {r}");
+        }
+        for f in one.iter_mut().filter(|f| f.truth.is_none()) {
+            f.roll_prior_deg = Some(r);
+        }
+    }
+    if let Some(p) = &a.roll_priors {
+        rp::attach_roll_priors(&mut one, p)?;
+    }
     if a.repeat == 0 {
         bail!("--repeat must be at least 1");
     }
     let frames: Vec<rp::ReplayFrame> = (0..a.repeat).flat_map(|_| one.iter().cloned()).collect();
     eprintln!("{} frames from {} ({} x {})", frames.len(), a.frames.display(), one.len(), a.repeat);
-    if let Some(r) = a.unlabelled_roll_deg
-        && !r.is_finite()
-    {
-        bail!("--unlabelled-roll-deg must be a number of degrees, got {r}");
-    }
     let (_node, cam, sink) = rp::ports(&format!("replay-{}", std::process::id()), &ncfg.services)?;
     let timeout = std::time::Duration::from_millis(a.timeout_ms);
     rp::wait_for_navd(&sink, &ncfg.services, timeout.max(std::time::Duration::from_secs(2)))?;
-    let opt = rp::ReplayOptions {
-        rate_hz: a.rate,
-        timeout,
-        start_sequence: a.start_seq,
-        camera_id: 1,
-        exposure_us: 1000,
-        roll_prior: a.prior.sim()?,
-        unlabelled_roll_deg: a.unlabelled_roll_deg,
-    };
+    let opt =
+        rp::ReplayOptions { rate_hz: a.rate, timeout, start_sequence: a.start_seq, camera_id: 1, exposure_us: 1000, roll_prior: a.prior.sim()? };
     let bar = indicatif::ProgressBar::new(frames.len() as u64);
     bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames, {per_sec}, eta {eta}")?);
     let run = rp::run(&cam, &sink, &frames, &opt, |k| bar.set_position(k as u64))?;

@@ -35,6 +35,12 @@ pub enum ReplayError {
     NoNavd { service: String, seconds: f64 },
     #[error("cannot write {path}: {source}")]
     Write { path: PathBuf, source: std::io::Error },
+    #[error("{path}: line {line}: {message}")]
+    Priors { path: PathBuf, line: usize, message: String },
+    #[error("{path}: no roll prior for frame {frame}; add a line '{frame},<deg>'")]
+    NoPrior { path: PathBuf, frame: String },
+    #[error("{path}: the frames have labels, whose roll gives each frame's prior (--roll-prior-sigma-deg); a priors file is for unlabelled frames")]
+    PriorsForLabelled { path: PathBuf },
 }
 
 /// One frame to replay.
@@ -46,6 +52,40 @@ pub struct ReplayFrame {
     pub pixels: Vec<u16>,
     /// From the labels; its shift is at this frame's pixel scale (`width`).
     pub truth: Option<Truth>,
+    /// The roll prior (deg) sent with an unlabelled frame (`attach_roll_priors`, or one
+    /// value for all); a labelled frame's comes from its label and the simulated error.
+    pub roll_prior_deg: Option<f64>,
+}
+
+/// Gives each unlabelled frame its roll prior from a CSV file of `file,roll_prior_deg`
+/// lines (a header line is allowed; `file` is the PNG's name in the frame directory), as
+/// the attitude system logged it beside the images. Every frame must have one.
+pub fn attach_roll_priors(frames: &mut [ReplayFrame], path: &Path) -> Result<(), ReplayError> {
+    let text = std::fs::read_to_string(path).map_err(|e| ReplayError::Priors { path: path.to_path_buf(), line: 0, message: e.to_string() })?;
+    let mut priors = std::collections::HashMap::new();
+    for (i, l) in text.lines().enumerate() {
+        let bad = |message: String| ReplayError::Priors { path: path.to_path_buf(), line: i + 1, message };
+        let l = l.trim();
+        if l.is_empty() || l.starts_with('#') || (i == 0 && l.starts_with("file,")) {
+            continue;
+        }
+        let (file, deg) = l.split_once(',').ok_or_else(|| bad(format!("'{l}' is not 'file,roll_prior_deg'")))?;
+        let deg: f64 = deg.trim().parse().map_err(|_| bad(format!("roll prior '{}' is not a number of degrees", deg.trim())))?;
+        if !deg.is_finite() {
+            return Err(bad(format!("roll prior {deg} is not finite")));
+        }
+        if priors.insert(file.trim().to_string(), deg).is_some() {
+            return Err(bad(format!("frame {} listed twice", file.trim())));
+        }
+    }
+    for f in frames.iter_mut() {
+        if f.truth.is_some() {
+            return Err(ReplayError::PriorsForLabelled { path: path.to_path_buf() });
+        }
+        let deg = priors.get(&f.file).ok_or_else(|| ReplayError::NoPrior { path: path.to_path_buf(), frame: f.file.clone() })?;
+        f.roll_prior_deg = Some(*deg);
+    }
+    Ok(())
 }
 
 fn load(path: &Path) -> Result<imaging::Words, ReplayError> {
@@ -67,7 +107,14 @@ pub fn load_frames(dir: &Path, split: Split, limit: Option<usize>) -> Result<Vec
             if w.width != r.size {
                 return Err(ReplayError::FrameShape { path, width: w.width, height: w.height });
             }
-            out.push(ReplayFrame { file: r.file.clone(), width: w.width, bit_depth: w.bits, pixels: w.pixels, truth: Some(Truth::of_label(&r)) });
+            out.push(ReplayFrame {
+                file: r.file.clone(),
+                width: w.width,
+                bit_depth: w.bits,
+                pixels: w.pixels,
+                truth: Some(Truth::of_label(&r)),
+                roll_prior_deg: None,
+            });
         }
     } else {
         let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
@@ -80,7 +127,7 @@ pub fn load_frames(dir: &Path, split: Split, limit: Option<usize>) -> Result<Vec
         for p in files {
             let w = load(&p)?;
             let file = p.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default();
-            out.push(ReplayFrame { file, width: w.width, bit_depth: w.bits, pixels: w.pixels, truth: None });
+            out.push(ReplayFrame { file, width: w.width, bit_depth: w.bits, pixels: w.pixels, truth: None, roll_prior_deg: None });
         }
     }
     if out.is_empty() {
@@ -100,11 +147,9 @@ pub struct ReplayOptions {
     pub camera_id: u32,
     pub exposure_us: u32,
     /// The attitude system's roll sent with each labelled frame (its true roll plus the
-    /// simulated error); None: headers carry no roll prior.
+    /// simulated error); None: headers carry no roll prior. Unlabelled frames carry their
+    /// own (`ReplayFrame::roll_prior_deg`).
     pub roll_prior: Option<RollPriorSim>,
-    /// The roll prior (deg) sent with frames that have no labels (real frames whose roll
-    /// the operator knows); None: such frames carry none.
-    pub unlabelled_roll_deg: Option<f64>,
 }
 
 /// What came back.
@@ -174,7 +219,7 @@ pub fn run(
         }
         .with_roll_prior(match &f.truth {
             Some(t) => opt.roll_prior.map(|p| p.prior_deg(t.roll_deg, k as u64)),
-            None => opt.unlabelled_roll_deg,
+            None => f.roll_prior_deg,
         });
         camera.send(h, &f.pixels)?;
         if opt.rate_hz.is_none() {

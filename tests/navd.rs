@@ -288,8 +288,22 @@ fn unlabelled_frames_carry_the_given_roll_prior() {
     };
     let none = run("none", &[]);
     let given = run("given", &["--unlabelled-roll-deg", "20"]);
+    // One prior per frame from the attitude system's log (file name order = send order).
+    let mut names: Vec<String> = std::fs::read_dir(&bare).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    names.sort();
+    let want: Vec<f64> = (0..names.len()).map(|k| 10.0 + 37.5 * k as f64).collect();
+    let log = dir.join("roll_priors.csv");
+    let lines: String = names.iter().zip(&want).map(|(n, d)| format!("{n},{d}\n")).collect();
+    std::fs::write(&log, format!("file,roll_prior_deg\n{lines}")).unwrap();
+    let logged = run("logged", &["--roll-priors", log.to_str().unwrap()]);
+    // A frame missing from the log: refused before anything is sent, naming the frame.
+    let short = dir.join("short_priors.csv");
+    std::fs::write(&short, names[1..].iter().map(|n| format!("{n},5\n")).collect::<String>()).unwrap();
+    let out = replay_cmd(&cfg_path, &bare, &dir.join("short")).args(["--roll-priors", short.to_str().unwrap()]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains(&names[0]) && err.contains("short_priors.csv"), "{err}");
     assert!(navd.stop().success());
-    assert_eq!((none.len(), given.len()), (5, 5), "every frame answered");
+    assert_eq!((none.len(), given.len(), logged.len()), (5, 5, 5), "every frame answered");
     // Without a prior a north-up bundle refuses every frame with a target; with one, or
     // with a free-roll bundle, frames get poses.
     let refused = |p: &PoseMessage| p.status == Status::InvalidFrame as u8 && p.fault == fault::ROLL_PRIOR;
@@ -301,4 +315,13 @@ fn unlabelled_frames_carry_the_given_roll_prior() {
         assert!(!none.iter().any(refused));
     }
     assert!(!given.iter().any(refused) && posed(&given) > 0, "{given:?}");
+    assert!(posed(&logged) > 0, "{logged:?}");
+    if needs && Estimator::load(&root().join("models"), &EstimatorConfig::default()).unwrap().roll_from_prior() {
+        // The roll of a north-up bundle is the frame's own prior: each pose says which one
+        // it was sent.
+        for (p, w) in logged.iter().zip(&want).filter(|(p, _)| p.status <= Status::LowConfidence as u8) {
+            let d = (p.roll_deg - w).rem_euclid(360.0);
+            assert!(d.min(360.0 - d) < 1e-3, "frame {}: roll {} for the logged prior {w}", p.frame_sequence, p.roll_deg);
+        }
+    }
 }
