@@ -79,6 +79,8 @@ variant() {
     bin/bennunet telemetry /tmp/telemetry\$tag.bin --csv /tmp/poses\$tag.csv > /dev/null
     echo "== mean per-stage latency of posed frames at ${RATE} frames/s and in lockstep, ms (preprocess, shift net, de-shift + sector net, regressors, pose; frames with two sectors' regressors):"
     stages /tmp/poses\$tag.csv
+    echo "== the 3 slowest frames: sequence, stage ms as above, total ms (one stage or all of them slower?):"
+    awk -F, 'NR > 1 && \$1 == "pose" { printf "%s %.1f %.1f %.1f %.1f %.1f %.1f\n", \$2, \$21/1e3, \$22/1e3, \$23/1e3, \$24/1e3, \$25/1e3, \$26/1e3 }' /tmp/poses\$tag.csv | sort -k7 -n -r | head -3 | sed 's/^/   /'
 }
 variant 0 config/navd.toml "config/navd.toml as committed (\$(grep -E '^(roll_source|lanes)' config/navd.toml | cut -d'#' -f1 | tr -s ' ' | tr '\\n' ' '))"
 sed 's/^roll_source = .*/roll_source = "nets"/' config/navd.toml > /tmp/navd_nets.toml
