@@ -136,6 +136,11 @@ fn same_frames_give_bit_identical_poses() {
         // the same bits, border frames (two sectors in one job) included.
         let mut one = load(1);
         assert_eq!(ra, run(&mut one), "{what}: lanes 1 vs 2");
+        // The start-up warm-up frame runs the regressors (both threads') and leaves no trace.
+        let mut warm = load(2);
+        let lat = warm.warm_up();
+        assert!(lat.shift_us > 0 && lat.sector_us > 0 && lat.regress_us > 0, "{what}: the warm-up skipped a stage: {lat:?}");
+        assert_eq!(ra, run(&mut warm), "{what}: after the warm-up");
         let borders = (0..frames.len()).filter(|&k| a.estimate(&frame(k)).second_sector.is_some()).count();
         assert!(borders > 0, "no border frame among the test frames: the two-sector job is not exercised");
     }

@@ -645,9 +645,39 @@ impl Estimator {
         &self.probs
     }
 
+    /// Runs every per-frame path once on a synthetic frame (a lit disc), whatever the
+    /// nets make of it: the shift limit is not applied and two sectors' regressors run, so
+    /// both threads' nets and the pose composition run; then forgets it (`reset`). The
+    /// first real frame then finds its code and memory touched: under emulation each code
+    /// path is translated on its first run, on hardware it page-faults in, and either made
+    /// navd's first frame tens of milliseconds late. Estimates afterwards are the same bits
+    /// as without it. Start-up only (it allocates the frame). Returns its stage times.
+    pub fn warm_up(&mut self) -> StageLatency {
+        let s = self.source_size;
+        let c = s as f32 / 2.0;
+        let disc: Vec<u8> = (0..s * s)
+            .map(|i| {
+                let (x, y) = ((i % s) as f32 - c, (i / s) as f32 - c);
+                if x * x + y * y < (0.3 * s as f32).powi(2) { (140.0 + 0.3 * x) as u8 } else { 0 }
+            })
+            .collect();
+        let frame = Frame::u8(s as u32, s as u32, &disc).with_roll_prior(Some(0.0));
+        // A sequence classifier runs its GRU once its window is full.
+        let runs = self.sequence.as_ref().map_or(1, |q| q.frames.max(1));
+        let mut lat = StageLatency::default();
+        for _ in 0..runs {
+            lat = match self.try_estimate_as(&frame, true) {
+                Ok(e) => e.latency,
+                Err(_) => StageLatency::default(),
+            };
+        }
+        self.reset();
+        lat
+    }
+
     /// One frame. Never panics on bad input: a frame that cannot be used gets a status.
     pub fn estimate(&mut self, frame: &Frame) -> Estimate {
-        match self.try_estimate(frame) {
+        match self.try_estimate_as(frame, false) {
             Ok(e) => e,
             // A run error after start-up (which tract does not produce for fixed
             // shapes) is answered like a bad frame.
@@ -655,7 +685,9 @@ impl Estimator {
         }
     }
 
-    fn try_estimate(&mut self, frame: &Frame) -> Result<Estimate, RunError> {
+    /// `warm_up`: every stage runs (no shift limit, two sectors) and the latency is kept
+    /// on every return.
+    fn try_estimate_as(&mut self, frame: &Frame, warm_up: bool) -> Result<Estimate, RunError> {
         let t0 = Instant::now();
         let mut lat = StageLatency::default();
         if let Err(f) = frame.check(self.cfg.max_frame_side) {
@@ -697,7 +729,7 @@ impl Estimator {
             return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite)));
         }
         let limit = self.cfg.max_shift_fraction as f64 * s as f64;
-        if shift[0].hypot(shift[1]) > limit {
+        if shift[0].hypot(shift[1]) > limit && !warm_up {
             let mut e = Estimate::empty(Status::TargetNotFound, None);
             e.shift_px = [shift[0] as f32, shift[1] as f32];
             e.peak_level = st.peak_level;
@@ -721,7 +753,7 @@ impl Estimator {
         }
         let (a, b) = top2(&self.probs);
         let (pa, pb) = (self.probs[a], self.probs[b]);
-        let border = pa - pb < self.cfg.border_margin;
+        let border = pa - pb < self.cfg.border_margin || warm_up;
 
         // (4) regressors of the chosen sector(s)
         let t = Instant::now();

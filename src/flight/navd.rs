@@ -219,7 +219,16 @@ impl Navd {
     /// Builds the estimator and opens the services (start-up; allocation allowed).
     pub fn new(cfg: NavdConfig, config_dir: &Path) -> Result<Navd, NavdError> {
         let models = config_dir.join(&cfg.models);
-        let estimator = Estimator::load(&models, &cfg.estimator)?;
+        let mut estimator = Estimator::load(&models, &cfg.estimator)?;
+        let t = Instant::now();
+        let warm = estimator.warm_up();
+        tracing::info!(
+            "warm-up frame: {:.1} ms (shift {:.1}, de-shift + sector {:.1}, regressors {:.1}); the first real frame finds every path run",
+            t.elapsed().as_secs_f64() * 1e3,
+            warm.shift_us as f64 / 1e3,
+            warm.sector_us as f64 / 1e3,
+            warm.regress_us as f64 / 1e3
+        );
         let node = services::node(&cfg.node_name)?;
         let frames = FramePort::open(&node, &cfg.services)?;
         let poses = PosePort::open(&node, &cfg.services)?;
