@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import random
@@ -118,6 +119,13 @@ def plot_curves(csv_path: Path, png_path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def saved_config(saved: dict) -> dict:
+    """A checkpoint's config with the keys added to NetConfig since it was written set to
+    their defaults (what that run used): a new option does not orphan older runs."""
+    defaults = {f.name: f.default for f in dataclasses.fields(NetConfig) if f.default is not dataclasses.MISSING}
+    return {**{k: v for k, v in defaults.items() if k not in saved}, **saved}
+
+
 def train(cfg: NetConfig, data_root: Path, out_root: Path, device: str | None = None, log=print) -> dict:
     """Trains (or resumes) one net into out_root/<name>/; returns its summary."""
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
@@ -147,7 +155,7 @@ def train(cfg: NetConfig, data_root: Path, out_root: Path, device: str | None = 
     start, best, since_best = 0, float("inf"), 0
     if ckpt_path.exists():
         ck = torch.load(ckpt_path, map_location=device, weights_only=False)
-        if ck["config"] != cfg.__dict__:
+        if saved_config(ck["config"]) != cfg.__dict__:
             raise SystemExit(f"{ckpt_path}: checkpoint was made with another config; remove {out} to start over")
         model.load_state_dict(ck["model"]), opt.load_state_dict(ck["opt"]), sched.load_state_dict(ck["sched"])
         torch.set_rng_state(ck["rng"]), g.set_state(ck["gen"])

@@ -58,3 +58,14 @@ def test_dihedral_and_loss_are_refused_where_labels_or_losses_do_not_fit():
         NetConfig.load(ROOT / "config" / "training" / "sector.toml", loss="l1")
     with pytest.raises(ConfigError, match="loss"):
         NetConfig.load(ROOT / "config" / "training" / "shift.toml", loss="huber")
+
+
+def test_runs_saved_before_a_new_option_still_resume():
+    from bennunet_train.train import saved_config
+
+    cfg = NetConfig.load(ROOT / "config" / "training" / "shift.toml")
+    old = {k: v for k, v in cfg.__dict__.items() if k not in ("online_dihedral", "loss")}
+    assert saved_config(old) == cfg.__dict__
+    assert saved_config({**old, "lr": cfg.lr * 2}) != cfg.__dict__
+    changed = NetConfig.load(ROOT / "config" / "training" / "shift.toml", loss="l1")
+    assert saved_config(old) != changed.__dict__  # the old run used the default loss
