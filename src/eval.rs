@@ -331,8 +331,8 @@ pub fn table(columns: &[(&str, &Summary)]) -> String {
     };
     let pair = |p: (f64, f64), d: usize| format!("{:.d$} / {:.d$}", p.0, p.1);
     line("frames", &|c| c.frames.to_string());
-    line("shift MAE px", &|c| format!("{:.2}", c.shift_mae_px));
-    line("shift MAE deg", &|c| format!("{:.4}", c.shift_mae_deg));
+    line("shift error px (mean length)", &|c| format!("{:.2}", c.shift_mae_px));
+    line("shift error deg (mean)", &|c| format!("{:.4}", c.shift_mae_deg));
     line("sector top-1", &|c| format!("{:.3}", c.sector_top1));
     line("sector top-1, full window", &|c| c.sector_top1_full_window.map_or("-".into(), |v| format!("{v:.3}")));
     line("position error m (median / p95)", &|c| pair(c.position_m, 0));

@@ -216,7 +216,7 @@ def section_eval(exp: dict, results: dict, img: Path, rel: str, summary: list) -
         summary.append((exp["title"], exp.get("target", ""), f"real {real[0]['position_err_pct']:.1f} % vs synthetic median {syn[0]['position_pct'][0]:.1f} % of range",
                         "**not met** (real worse)" if worse else "met (on this one frame; both far from the accuracy targets)"))
     lines = [f"Command: `{results['command']}`", ""]
-    lines += ["| frames | variant | n | position median / p95 m | % range median / p95 | roll median deg | shift MAE px | sector top-1 |", "|---|---|---:|---|---|---:|---:|---:|"]
+    lines += ["| frames | variant | n | position median / p95 m | % range median / p95 | roll median deg | shift error px (mean length of the error vector) | sector top-1 |", "|---|---|---:|---|---|---:|---:|---:|"]
     for set_name, variants in s.items():
         if set_name == "real":
             continue
