@@ -361,6 +361,13 @@ fn parse_floats<const N: usize>(s: &str) -> Result<[f64; N], String> {
     Ok(out)
 }
 
+/// A command-line value named as in the config files (the enum's serde name), so the flag
+/// and the `[estimator]` key accept the same words; the error lists them.
+fn config_name<T: serde::de::DeserializeOwned>(flag: &str, v: &str) -> Result<T> {
+    use serde::de::IntoDeserializer;
+    T::deserialize(v.into_deserializer()).map_err(|e: serde::de::value::Error| anyhow::anyhow!("{flag} {v}: {e}"))
+}
+
 fn parse_vec3(s: &str) -> Result<Vector3<f64>, String> {
     let v = parse_floats::<3>(s)?;
     Ok(Vector3::new(v[0], v[1], v[2]))
@@ -826,7 +833,7 @@ fn nn_check(a: NnCheckArgs) -> Result<()> {
 
 fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     use bennunet::dataset::labels::Split;
-    use bennunet::estimator::{Classifier, Estimator, Precision, RollSource};
+    use bennunet::estimator::{Estimator, Precision};
     use bennunet::eval as ev;
     let Some(split) = Split::parse(&a.split) else { bail!("--split must be test, val or train, got '{}'", a.split) };
     let precisions: Vec<Precision> = match a.precision.as_str() {
@@ -836,21 +843,14 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         p => bail!("--precision must be int8, float or both, got '{p}'"),
     };
     let mut ecfg = cfg.estimator.clone();
-    match a.classifier.as_deref() {
-        None => {}
-        Some("single") => ecfg.classifier = Classifier::Single,
-        Some("sequence") => ecfg.classifier = Classifier::Sequence,
-        Some(c) => bail!("--classifier must be single or sequence, got '{c}'"),
+    if let Some(c) = &a.classifier {
+        ecfg.classifier = config_name("--classifier", c)?;
     }
     if let Some(m) = a.border_margin {
         ecfg.border_margin = m;
     }
-    match a.roll_source.as_deref() {
-        None => {}
-        Some("auto") => ecfg.roll_source = RollSource::Auto,
-        Some("nets") => ecfg.roll_source = RollSource::Nets,
-        Some("prior") => ecfg.roll_source = RollSource::Prior,
-        Some(r) => bail!("--roll-source must be auto, nets or prior, got '{r}'"),
+    if let Some(r) = &a.roll_source {
+        ecfg.roll_source = config_name("--roll-source", r)?;
     }
     if a.data.is_empty() && !a.real {
         bail!("nothing to evaluate: give --data <set> and/or --real");

@@ -158,6 +158,11 @@ impl Lane {
         ready.map(|()| lane)
     }
 
+    /// How many nets the helper holds (one per sector).
+    pub(super) fn nets(&self) -> usize {
+        self.io.len()
+    }
+
     /// Hands sectors `sectors[..count]` to the helper, `fill` writing each one's net input
     /// (given how that net is fed) into the job; `collect` takes the outputs back.
     pub(super) fn start(&mut self, sectors: [usize; 2], count: usize, mut fill: impl FnMut(Io, &mut Vec<f32>)) -> Result<(), RunError> {

@@ -102,6 +102,7 @@ pub struct EstimatorConfig {
     pub max_frame_side: u32,
     /// A shift beyond this fraction of the frame width puts the target out of view.
     pub max_shift_fraction: f32,
+    /// Where the reported roll comes from (north-up bundles: the prior by default).
     pub roll_source: RollSource,
     /// Threads of the estimator: 1 runs every net on the caller's thread; 2 runs the roll
     /// nets on a helper thread beside the position nets (a dual-core flight computer), or,
@@ -524,10 +525,10 @@ impl Estimator {
         let mut roll = Vec::with_capacity(SECTOR_COUNT);
         for s in 0..SECTOR_COUNT as u32 {
             position.push(slot(need(Role::Position, Some(s))?, 3)?);
-            // Checked even when not run: the bundle stays whole for the other setting.
-            let r = need(Role::Roll, Some(s))?;
+            // Bundle::load has checked that every sector has its roll net; build it only
+            // when it runs.
             if !roll_from_prior {
-                roll.push(slot(r, 2)?);
+                roll.push(slot(need(Role::Roll, Some(s))?, 2)?);
             }
         }
         let lane = |nets: &[Slot]| {
@@ -685,8 +686,8 @@ impl Estimator {
         }
     }
 
-    /// `warm_up`: every stage runs (no shift limit, two sectors) and the latency is kept
-    /// on every return.
+    /// `warm_up`: the shift limit is not applied and two sectors' regressors run, so that
+    /// every stage runs whatever the nets make of the frame.
     fn try_estimate_as(&mut self, frame: &Frame, warm_up: bool) -> Result<Estimate, RunError> {
         let t0 = Instant::now();
         let mut lat = StageLatency::default();
@@ -921,7 +922,7 @@ impl Estimator {
     pub fn net_count(&self) -> usize {
         let roll = match &self.work {
             Work::Here(Some(r)) => r.len(),
-            Work::RollLane(_) => self.position.len(),
+            Work::RollLane(lane) => lane.nets(),
             Work::Here(None) | Work::PositionLane(_) => 0,
         };
         1 + self.sector.iter().count() + 2 * self.sequence.iter().count() + self.position.len() + roll

@@ -123,8 +123,7 @@ class LabelledImages(torch.utils.data.Dataset):
                  max_items: int | None = None, scaling: dict | None = None,
                  online_brightness=None, online_noise: float = 0.0, seed: int = 0, normalisation: str = "unit",
                  online_shift_px: float = 0.0, online_dihedral: bool = False):
-        if online_dihedral and role != "shift":
-            raise DataError(f"online_dihedral keeps only the shift net's labels exact, not {role}'s")
+        # Which roles these augmentations keep exact is NetConfig.validate's to check.
         self.online_dihedral = online_dihedral
         self.dir = Path(set_dir)
         self.normalisation = normalisation
