@@ -46,6 +46,9 @@ class NetConfig:
     # is judged by; less pull from the frames whose centre is ambiguous). Position nets
     # use the translation loss, classifiers cross-entropy.
     loss: str = "mse"
+    # "sgd" (Nesterov momentum) or "adamw" (lr ~1e-3..2e-3): on the per-sector position
+    # nets AdamW reached a lower validation error in the same epochs (docs/models.md).
+    optimizer: str = "sgd"
     max_train: int | None = None  # cap on training images (quick runs)
     sector: int | None = None
     num_workers: int = 0
@@ -97,6 +100,10 @@ class NetConfig:
             bad("loss", f"'{self.loss}' is not mse or l1")
         if self.loss != "mse" and self.role not in ("shift", "roll"):
             bad("loss", f"applies to the shift and roll nets; the {self.role} net's loss is fixed")
+        if self.optimizer not in ("sgd", "adamw"):
+            bad("optimizer", f"'{self.optimizer}' is not sgd or adamw")
+        if self.optimizer == "adamw" and self.lr > 0.01:
+            bad("lr", f"{self.lr} looks like an SGD learning rate; AdamW wants about 1e-3 to 4e-3 (set lr with optimizer)")
         if self.schedule not in ("cosine", "step", "constant"):
             bad("schedule", f"'{self.schedule}' is not cosine, step or constant")
         if self.role in ("position", "roll") and self.sector is None and "{sector" not in self.dataset:

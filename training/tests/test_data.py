@@ -60,6 +60,16 @@ def test_dihedral_and_loss_are_refused_where_labels_or_losses_do_not_fit():
         NetConfig.load(ROOT / "config" / "training" / "shift.toml", loss="huber")
 
 
+def test_optimizer_is_checked_by_name_and_learning_rate():
+    cfg = NetConfig.load(ROOT / "config" / "training" / "position.toml", sector=3, optimizer="adamw", lr=2e-3)
+    assert cfg.optimizer == "adamw"
+    with pytest.raises(ConfigError, match="'optimizer'"):
+        NetConfig.load(ROOT / "config" / "training" / "position.toml", sector=3, optimizer="adam")
+    # position.toml's SGD rate (0.02) left in place under AdamW: refused, naming the key
+    with pytest.raises(ConfigError, match="'lr'.*AdamW"):
+        NetConfig.load(ROOT / "config" / "training" / "position.toml", sector=3, optimizer="adamw")
+
+
 def test_runs_saved_before_a_new_option_still_resume():
     from bennunet_train.train import saved_config
 

@@ -113,9 +113,10 @@ def test_int8_models_use_integer_kernels_and_keep_accuracy(tiny):
                 assert abs(q - v) <= 0.05 * abs(v) + 1e-6, f"{n['name']} {k[6:]}: float {v}, int8 {q}"
 
 
-def test_training_resumes_to_the_same_weights(tmp_path):
+@pytest.mark.parametrize("optimizer,lr", [("sgd", None), ("adamw", 2e-3)])
+def test_training_resumes_to_the_same_weights(tmp_path, optimizer, lr):
     data = make_data(tmp_path / "data") if not (tmp_path / "data").exists() else tmp_path / "data"
-    cfg = NetConfig.load(CFG / "sector.toml", epochs=3, input_size=32)
+    cfg = NetConfig.load(CFG / "sector.toml", epochs=3, input_size=32, optimizer=optimizer, lr=lr)
 
     class Stop(Exception):
         pass
