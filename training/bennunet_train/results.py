@@ -12,6 +12,7 @@ import csv
 import datetime
 import json
 import platform
+import re
 import shutil
 import tomllib
 from pathlib import Path
@@ -25,6 +26,12 @@ COLUMNS = {  # per role: (key in the test metrics, header, format)
     "position": [("median_m", "median m", ".0f"), ("p95_m", "p95 m", ".0f"), ("median_pct", "median % range", ".2f"), ("p95_pct", "p95 % range", ".2f")],
     "roll": [("median_deg", "median deg", ".1f"), ("p95_deg", "p95 deg", ".1f")],
 }
+
+
+def experiment_order(path: Path) -> tuple:
+    """e2_x before e10_y: by the number after the leading "e", then by name."""
+    m = re.match(r"e(\d+)", path.stem)
+    return (int(m.group(1)) if m else 10**9, path.stem)
 
 
 def role_of(net: str) -> str:
@@ -257,7 +264,7 @@ def main(argv=None):
              "(own seed, never trained or validated on).", ""]
     head = len(lines)
     summary: list[tuple[str, str, str, str]] = []  # (experiment, target, ours, verdict)
-    for path in sorted(a.experiments.glob("*.toml")):
+    for path in sorted(a.experiments.glob("*.toml"), key=experiment_order):
         exp = load(path)
         exp["_root"] = str(a.root)
         res_path = a.root / exp["name"] / "results.json"

@@ -11,7 +11,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def test_committed_experiments_load_and_name_their_sets():
     paths = sorted((ROOT / "config/experiments").glob("*.toml"))
-    assert len(paths) == 10
+    # the seven experiments are all there (later ones may be added beside them)
+    assert {f"e{k}" for k in range(1, 8)} <= {p.stem.split("_")[0] for p in paths}, paths
     for p in paths:
         exp = load(p)
         for arm in exp["arms"]:
@@ -21,6 +22,14 @@ def test_committed_experiments_load_and_name_their_sets():
             assert name.endswith(f"_s{arm['sector']:02}") if "sector" in arm else name == f"{exp['name']}_{arm['slug']}"
         slugs = [a["slug"] for a in exp["arms"]]
         assert len(slugs) == len(set(slugs)), f"{p}: two arms share a directory"
+
+
+def test_results_order_experiments_by_number():
+    from bennunet_train.results import experiment_order
+
+    names = ["e10_position_recipe", "e2_sector", "e9a_centred_north_up", "e1_shift", "e9b_centred_free_roll", "notes"]
+    got = [p.stem for p in sorted((Path(n + ".toml") for n in names), key=experiment_order)]
+    assert got == ["e1_shift", "e2_sector", "e9a_centred_north_up", "e9b_centred_free_roll", "e10_position_recipe", "notes"]
 
 
 def test_bad_experiments_name_file_and_key(tmp_path):
