@@ -46,8 +46,8 @@ class NetConfig:
     # is judged by; less pull from the frames whose centre is ambiguous). Position nets
     # use the translation loss, classifiers cross-entropy.
     loss: str = "mse"
-    # "sgd" (Nesterov momentum) or "adamw" (lr ~1e-3..2e-3): on the per-sector position
-    # nets AdamW reached a lower validation error in the same epochs (docs/models.md).
+    # "sgd" (Nesterov momentum) or "adamw" (lr about 1e-3 to 4e-3): on the per-sector
+    # position nets AdamW reached a lower error in the same epochs (position.toml).
     optimizer: str = "sgd"
     max_train: int | None = None  # cap on training images (quick runs)
     sector: int | None = None

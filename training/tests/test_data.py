@@ -65,9 +65,9 @@ def test_optimizer_is_checked_by_name_and_learning_rate():
     assert cfg.optimizer == "adamw"
     with pytest.raises(ConfigError, match="'optimizer'"):
         NetConfig.load(ROOT / "config" / "training" / "position.toml", sector=3, optimizer="adam")
-    # position.toml's SGD rate (0.02) left in place under AdamW: refused, naming the key
+    # an SGD rate (0.02, the other configs') left in place under AdamW: refused, naming the key
     with pytest.raises(ConfigError, match="'lr'.*AdamW"):
-        NetConfig.load(ROOT / "config" / "training" / "position.toml", sector=3, optimizer="adamw")
+        NetConfig.load(ROOT / "config" / "training" / "sector.toml", optimizer="adamw")
 
 
 def test_runs_saved_before_a_new_option_still_resume():
