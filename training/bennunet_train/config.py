@@ -49,6 +49,11 @@ class NetConfig:
     # "sgd" (Nesterov momentum) or "adamw" (lr about 1e-3 to 4e-3): on the per-sector
     # position nets AdamW reached a lower error in the same epochs (position.toml).
     optimizer: str = "sgd"
+    # A run (a directory holding best.pt) or a runs directory holding a run of this net's
+    # name, whose best weights seed this net (fine-tuning; optimizer and schedule start
+    # fresh): a net trained on a small set goes on learning on a larger one without
+    # paying again for the epochs it has had.
+    init_from: str | None = None
     max_train: int | None = None  # cap on training images (quick runs)
     sector: int | None = None
     num_workers: int = 0

@@ -26,7 +26,7 @@ from .data import LabelledImages
 from .export import load_trained
 from .train import item_errors, loss_fn, metrics, run_epoch, train
 
-ARM_KEYS = {"label", "spec", "set", "count", "test_count", "net", "train", "sector", "test_sets"}
+ARM_KEYS = {"label", "spec", "set", "count", "test_count", "net", "train", "sector", "test_sets", "init_arm"}
 
 
 class ExperimentError(ValueError):
@@ -56,6 +56,9 @@ def load(path: Path) -> dict:
             if k not in a:
                 raise ExperimentError(f"{path}: arm {i}: key '{k}' is missing (in the arm or [defaults])")
         a["slug"] = slug(a["label"])
+        # init_arm: the label of an earlier arm whose trained net this arm fine-tunes
+        if "init_arm" in a and a["init_arm"] not in [b["label"] for b in arms]:
+            raise ExperimentError(f"{path}: arm {i}: key 'init_arm': '{a['init_arm']}' is not the label of an earlier arm")
         arms.append(a)
     if not arms and exp.get("kind", "train") != "bundle":
         raise ExperimentError(f"{path}: no [[arm]]")
@@ -135,6 +138,8 @@ def run(path: Path, root: Path, bennunet: str, log=print) -> dict:
         over = dict(arm["train"])
         if "sector" in arm:
             over["sector"] = int(arm["sector"])
+        if "init_arm" in arm:
+            over["init_from"] = str(runs / f"{exp['name']}_{slug(arm['init_arm'])}")
         cfg = NetConfig.load(Path(arm["net"]), dataset=set_dir.name, **over)
         cfg.name = f"{exp['name']}_{arm['slug']}"
         summary = train(cfg, data_dir, runs, log=log)

@@ -126,6 +126,24 @@ def saved_config(saved: dict) -> dict:
     return {**{k: v for k, v in defaults.items() if k not in saved}, **saved}
 
 
+def init_path(cfg: NetConfig) -> Path:
+    """init_from names a run (holding best.pt) or a runs directory holding a run of this
+    net's name."""
+    run = Path(cfg.init_from)
+    return run / "best.pt" if (run / "best.pt").exists() else run / cfg.name / "best.pt"
+
+
+def init_weights(model: nn.Module, path: Path, device) -> None:
+    """Loads a finished run's best weights into a fresh net of the same shape (init_from)."""
+    if not path.exists():
+        raise SystemExit(f"{path}: no such run to start from (init_from); train that run first or drop init_from")
+    state = torch.load(path, map_location=device, weights_only=False)["model"]
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as e:
+        raise SystemExit(f"{path}: its net does not fit this config's (arch, width, input_size, role): {e}") from e
+
+
 def train(cfg: NetConfig, data_root: Path, out_root: Path, device: str | None = None, log=print) -> dict:
     """Trains (or resumes) one net into out_root/<name>/; returns its summary."""
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
@@ -142,6 +160,8 @@ def train(cfg: NetConfig, data_root: Path, out_root: Path, device: str | None = 
     train_dl = torch.utils.data.DataLoader(train_ds, batch_size=cfg.batch_size, shuffle=True, generator=g, num_workers=cfg.num_workers)
     val_dl = torch.utils.data.DataLoader(val_ds, batch_size=128)
     model = build(cfg.role, cfg.arch, cfg.input_size, cfg.width).to(device)
+    if cfg.init_from is not None:
+        init_weights(model, init_path(cfg), device)
     if cfg.optimizer == "adamw":
         opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     else:

@@ -43,3 +43,7 @@ def test_bad_experiments_name_file_and_key(tmp_path):
     p.write_text('title = "t"\n')
     with pytest.raises(ExperimentError, match=r"bad.toml.*'name'"):
         load(p)
+    arm = '[[arm]]\nlabel = "{}"\nspec = "s"\nnet = "n"\ncount = 1\n'
+    p.write_text('name = "x"\ntitle = "t"\nmetric = "m"\n' + arm.format("a") + 'init_arm = "b"\n' + arm.format("b"))
+    with pytest.raises(ExperimentError, match=r"bad.toml.*init_arm.*'b'.*earlier arm"):
+        load(p)

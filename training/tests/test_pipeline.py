@@ -134,3 +134,25 @@ def test_training_resumes_to_the_same_weights(tmp_path, optimizer, lr):
     a = torch.load(tmp_path / "a" / "sector" / "checkpoint.pt", weights_only=False)["model"]
     b = torch.load(tmp_path / "b" / "sector" / "checkpoint.pt", weights_only=False)["model"]
     assert all(torch.equal(a[k], b[k]) for k in a), "resumed training differs from uninterrupted training"
+
+
+def test_fine_tuning_starts_from_the_named_runs_weights(tmp_path):
+    data = make_data(tmp_path / "data")
+    src = NetConfig.load(CFG / "sector.toml", epochs=2, input_size=32)
+    train(src, data, tmp_path / "src", log=lambda m: None)
+    a = torch.load(tmp_path / "src" / "sector" / "best.pt", weights_only=False)["model"]
+    # a learning rate too small to move the weights: what comes out is what went in
+    still = dict(epochs=1, input_size=32, lr=1e-12, seed=7)
+    tuned = NetConfig.load(CFG / "sector.toml", init_from=str(tmp_path / "src"), **still)
+    train(tuned, data, tmp_path / "tuned", log=lambda m: None)
+    fresh = NetConfig.load(CFG / "sector.toml", **still)
+    train(fresh, data, tmp_path / "fresh", log=lambda m: None)
+    t = torch.load(tmp_path / "tuned" / "sector" / "checkpoint.pt", weights_only=False)["model"]
+    f = torch.load(tmp_path / "fresh" / "sector" / "checkpoint.pt", weights_only=False)["model"]
+    weights = [k for k in a if k.endswith("weight")]
+    assert weights
+    assert all(torch.allclose(t[k], a[k], atol=1e-6) for k in weights), "fine-tuning did not start from the source run"
+    assert not all(torch.allclose(f[k], a[k], atol=1e-6) for k in weights), "a fresh net should not equal the source run"
+    missing = NetConfig.load(CFG / "sector.toml", init_from=str(tmp_path / "nowhere"), **still)
+    with pytest.raises(SystemExit, match="init_from"):
+        train(missing, data, tmp_path / "m", log=lambda m: None)
