@@ -3,7 +3,9 @@
 `experiment CONFIG...` runs each arm of each experiment: its data set with `bennunet
 dataset` (a spec plus `--set` overrides; an interrupted set is resumed, a complete one
 kept), its net with `train` (resumed from its checkpoint), and a score on the held-out
-test split of its own set (and of any `test_sets` it names). Results go to
+test split of its own set (and of any `test_sets` it names). An arm's `init_arm` (the
+label of an earlier arm) fine-tunes that arm's net; its `slug` (default: from the label)
+names its directories. Results go to
 <root>/<experiment>/results.json. `results` writes docs/results.md from those files, the
 committed bundle's manifest and `bennunet eval` output: no number in it is typed in.
 """
@@ -26,7 +28,7 @@ from .data import LabelledImages
 from .export import load_trained
 from .train import item_errors, loss_fn, metrics, run_epoch, train
 
-ARM_KEYS = {"label", "spec", "set", "count", "test_count", "net", "train", "sector", "test_sets", "init_arm"}
+ARM_KEYS = {"label", "spec", "set", "count", "test_count", "net", "train", "sector", "test_sets", "init_arm", "slug"}
 
 
 class ExperimentError(ValueError):
@@ -55,10 +57,15 @@ def load(path: Path) -> dict:
         for k in ("label", "spec", "net", "count"):
             if k not in a:
                 raise ExperimentError(f"{path}: arm {i}: key '{k}' is missing (in the arm or [defaults])")
-        a["slug"] = slug(a["label"])
+        # slug: the arm's directory name, from its label unless given (a label can then be
+        # reworded without orphaning the arm's data set and runs)
+        a["slug"] = slug(a.get("slug", a["label"]))
         # init_arm: the label of an earlier arm whose trained net this arm fine-tunes
-        if "init_arm" in a and a["init_arm"] not in [b["label"] for b in arms]:
-            raise ExperimentError(f"{path}: arm {i}: key 'init_arm': '{a['init_arm']}' is not the label of an earlier arm")
+        if "init_arm" in a:
+            earlier = {b["label"]: b["slug"] for b in arms}
+            if a["init_arm"] not in earlier:
+                raise ExperimentError(f"{path}: arm {i}: key 'init_arm': '{a['init_arm']}' is not the label of an earlier arm")
+            a["init_slug"] = earlier[a["init_arm"]]
         arms.append(a)
     if not arms and exp.get("kind", "train") != "bundle":
         raise ExperimentError(f"{path}: no [[arm]]")
@@ -139,7 +146,7 @@ def run(path: Path, root: Path, bennunet: str, log=print) -> dict:
         if "sector" in arm:
             over["sector"] = int(arm["sector"])
         if "init_arm" in arm:
-            over["init_from"] = str(runs / f"{exp['name']}_{slug(arm['init_arm'])}")
+            over["init_from"] = str(runs / f"{exp['name']}_{arm['init_slug']}")
         cfg = NetConfig.load(Path(arm["net"]), dataset=set_dir.name, **over)
         cfg.name = f"{exp['name']}_{arm['slug']}"
         summary = train(cfg, data_dir, runs, log=log)

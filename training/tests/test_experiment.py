@@ -47,3 +47,7 @@ def test_bad_experiments_name_file_and_key(tmp_path):
     p.write_text('name = "x"\ntitle = "t"\nmetric = "m"\n' + arm.format("a") + 'init_arm = "b"\n' + arm.format("b"))
     with pytest.raises(ExperimentError, match=r"bad.toml.*init_arm.*'b'.*earlier arm"):
         load(p)
+    # a reworded label keeps its directory through slug, and init_arm finds it by label
+    p.write_text('name = "x"\ntitle = "t"\nmetric = "m"\n' + arm.format("a (new words)") + 'slug = "a"\n' + arm.format("b") + 'init_arm = "a (new words)"\n')
+    a, b = load(p)["arms"]
+    assert (a["slug"], b["slug"], b["init_slug"]) == ("a", "b", "a")
