@@ -160,7 +160,8 @@ def train(cfg: NetConfig, data_root: Path, out_root: Path, device: str | None = 
     train_dl = torch.utils.data.DataLoader(train_ds, batch_size=cfg.batch_size, shuffle=True, generator=g, num_workers=cfg.num_workers)
     val_dl = torch.utils.data.DataLoader(val_ds, batch_size=128)
     model = build(cfg.role, cfg.arch, cfg.input_size, cfg.width).to(device)
-    if cfg.init_from is not None:
+    ckpt_path, best_path = out / "checkpoint.pt", out / "best.pt"
+    if cfg.init_from is not None and not ckpt_path.exists():  # a resumed run has its own weights
         init_weights(model, init_path(cfg), device)
     if cfg.optimizer == "adamw":
         opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -173,7 +174,6 @@ def train(cfg: NetConfig, data_root: Path, out_root: Path, device: str | None = 
     else:
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 1.0)
     loss = loss_fn(cfg.role, cfg.loss)
-    ckpt_path, best_path = out / "checkpoint.pt", out / "best.pt"
     curves = out / "curves.csv"
     start, best, since_best = 0, float("inf"), 0
     if ckpt_path.exists():

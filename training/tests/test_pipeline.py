@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import subprocess
 import tomllib
 from pathlib import Path
@@ -156,3 +157,6 @@ def test_fine_tuning_starts_from_the_named_runs_weights(tmp_path):
     missing = NetConfig.load(CFG / "sector.toml", init_from=str(tmp_path / "nowhere"), **still)
     with pytest.raises(SystemExit, match="init_from"):
         train(missing, data, tmp_path / "m", log=lambda m: None)
+    # a fine-tuning run resumes from its own checkpoint, even once its source is gone
+    shutil.rmtree(tmp_path / "src")
+    train(tuned, data, tmp_path / "tuned", log=lambda m: None)
