@@ -74,14 +74,19 @@ def load(path: Path) -> dict:
     return exp
 
 
+def arm_name(exp_name: str, arm_slug: str) -> str:
+    """An arm's data set and run are named <experiment>_<slug>."""
+    return f"{exp_name}_{arm_slug}"
+
+
 def set_dir_name(arm: dict, exp_name: str) -> str:
     """A regional set (an arm with a sector) is written as <name>_sNN."""
-    name = f"{exp_name}_{arm['slug']}"
+    name = arm_name(exp_name, arm["slug"])
     return f"{name}_s{int(arm['sector']):02}" if "sector" in arm else name
 
 
 def make_dataset(arm: dict, exp_name: str, data_dir: Path, bennunet: str, log) -> Path:
-    name = f"{exp_name}_{arm['slug']}"
+    name = arm_name(exp_name, arm["slug"])
     d = data_dir / set_dir_name(arm, exp_name)
     m = d / "manifest.json"
     if m.exists() and json.loads(m.read_text()).get("status") == "complete":
@@ -146,9 +151,9 @@ def run(path: Path, root: Path, bennunet: str, log=print) -> dict:
         if "sector" in arm:
             over["sector"] = int(arm["sector"])
         if "init_arm" in arm:
-            over["init_from"] = str(runs / f"{exp['name']}_{arm['init_slug']}")
+            over["init_from"] = str(runs / arm_name(exp["name"], arm["init_slug"]))
         cfg = NetConfig.load(Path(arm["net"]), dataset=set_dir.name, **over)
-        cfg.name = f"{exp['name']}_{arm['slug']}"
+        cfg.name = arm_name(exp["name"], arm["slug"])
         summary = train(cfg, data_dir, runs, log=log)
         run_dir = runs / cfg.name
         entry = {"label": arm["label"], "dataset": set_dir.name, "net": arm["net"], "train": over, "set": arm["set"],

@@ -74,12 +74,27 @@ def export_net(run_dir: Path, data_root: Path, out_dir: Path, calib: int = 256, 
     return entries
 
 
+def suite_items(suite_path: Path) -> list[dict]:
+    """A suite's [[net]] items, each `config` resolved against the file that names it. With
+    `base = "<suite>.toml"` the items are the base suite's, each item here that names the
+    same config laid over it key by key (items for other configs are added): a suite that
+    continues another states only what it changes."""
+    suite_path = Path(suite_path)
+    suite = tomllib.loads(suite_path.read_text())
+    items = [{**i, "config": str(suite_path.parent / i["config"])} for i in suite.get("net", [])]
+    if "base" not in suite:
+        return items
+    over = {Path(i["config"]).resolve(): i for i in items}
+    merged = []
+    for b in suite_items(suite_path.parent / suite["base"]):
+        merged.append({**b, **over.pop(Path(b["config"]).resolve(), {})})
+    return merged + list(over.values())
+
+
 def expand_suite(suite_path: Path, overrides: dict) -> list[NetConfig]:
-    suite = tomllib.loads(Path(suite_path).read_text())
-    base = Path(suite_path).parent
     cfgs = []
-    for item in suite.get("net", []):
-        path = base / item["config"]
+    for item in suite_items(suite_path):
+        path = Path(item["config"])
         sectors = item.get("sectors", [None])
         # keys beside config/sectors override the net config (command-line overrides win)
         local = {k: v for k, v in item.items() if k not in ("config", "sectors")}

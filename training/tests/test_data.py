@@ -79,3 +79,27 @@ def test_runs_saved_before_a_new_option_still_resume():
     assert saved_config({**old, "lr": cfg.lr * 2}) != cfg.__dict__
     changed = NetConfig.load(ROOT / "config" / "training" / "shift.toml", loss="l1")
     assert saved_config(old) != changed.__dict__  # the old run used the default loss
+
+
+def test_a_suite_on_a_base_changes_only_what_it_states(tmp_path):
+    from bennunet_train.suite import expand_suite
+
+    cfg = ROOT / "config" / "training"
+    (tmp_path / "base.toml").write_text(
+        f'[[net]]\nconfig = "{cfg / "shift.toml"}"\nepochs = 3\nwidth = 8\n'
+        f'[[net]]\nconfig = "{cfg / "position.toml"}"\nwidth = 8\nsectors = [1, 2]\n')
+    (tmp_path / "next.toml").write_text(
+        f'base = "base.toml"\n[[net]]\nconfig = "{cfg / "position.toml"}"\nepochs = 5\n'
+        f'[[net]]\nconfig = "{cfg / "sector.toml"}"\n')
+    base = {c.name: c for c in expand_suite(tmp_path / "base.toml", {})}
+    got = {c.name: c for c in expand_suite(tmp_path / "next.toml", {})}
+    assert list(got) == ["shift", "position_s01", "position_s02", "sector"]
+    assert got["shift"] == base["shift"]
+    assert (got["position_s02"].epochs, got["position_s02"].width) == (5, 8)  # laid over, key by key
+    # bundle 7's suite: bundle 6's nets but for the fine-tuned sector and position nets
+    b6 = {c.name: c.__dict__ for c in expand_suite(cfg / "suite_cpu_w8_nu.toml", {})}
+    b7 = {c.name: c.__dict__ for c in expand_suite(cfg / "suite_cpu_w8_nu_ft.toml", {})}
+    assert b6.keys() == b7.keys()
+    changed = {n for n in b6 if b6[n] != b7[n]}
+    assert changed == {"sector"} | {f"position_s{k:02}" for k in range(32)}
+    assert all({k for k in b6[n] if b6[n][k] != b7[n][k]} == {"init_from", "epochs", "lr"} for n in changed)
