@@ -38,6 +38,16 @@ class NetConfig:
     # shift net see (the shift net errs by ~20-30 px at 224). Label-preserving for every
     # role but the shift net's own.
     online_shift_px: float = 0.0
+    # What the de-shift makes of an off-nadir frame: with probability online_cut, the
+    # centred training image is seen through the frame of a camera pointed up to
+    # online_cut_px source px off per axis (uniform, the data sets' max_shift_px_at_224
+    # rule), and, with probability online_cut_eraser, with a shift eraser's bands on one
+    # or two contiguous sides of that frame (up to half of it each): black wherever that
+    # frame does not reach once de-shifted (data.cut_window). For the nets after the
+    # de-shift (sector, position, roll), which otherwise train on whole centred targets.
+    online_cut: float = 0.0
+    online_cut_px: float = 120.0
+    online_cut_eraser: float = 0.0
     # A random one of the 8 quarter-turn/mirror symmetries of each training image, its
     # label mapped with it (data.dihedral): exact for the shift net only, whose labels are
     # pixel offsets; the others' labels (sector, position, roll) do not map so.
@@ -99,6 +109,13 @@ class NetConfig:
             bad("online_shift_px", f"{self.online_shift_px} is not in [0, 112]")
         if self.role == "shift" and self.online_shift_px > 0:
             bad("online_shift_px", "would change the shift net's own labels; it is for the nets after the de-shift")
+        for k in ("online_cut", "online_cut_eraser"):
+            if not (0.0 <= getattr(self, k) <= 1.0):
+                bad(k, f"{getattr(self, k)} is a probability: it must be in [0, 1]")
+        if not (0.0 <= self.online_cut_px <= 224.0):
+            bad("online_cut_px", f"{self.online_cut_px} is not in [0, 224]")
+        if self.role == "shift" and self.online_cut > 0:
+            bad("online_cut", "is for the nets after the de-shift; the shift net sees the off-nadir frames themselves")
         if self.online_dihedral and self.role != "shift":
             bad("online_dihedral", f"keeps only the shift net's labels exact; the {self.role} net's labels do not mirror")
         if self.loss not in ("mse", "l1"):

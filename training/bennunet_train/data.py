@@ -103,6 +103,37 @@ def dihedral(x: np.ndarray, shift: np.ndarray, k: int) -> tuple[np.ndarray, np.n
     return np.ascontiguousarray(x), np.array([dx, dy], dtype=np.asarray(shift).dtype)
 
 
+def cut_window(x: np.ndarray, rng: np.random.Generator, max_shift: float, eraser_p: float, max_fraction: float = 0.5) -> np.ndarray:
+    """A centred image (..., S, S) as the de-shift (and de-rotation) returns it from a frame
+    whose camera pointed (sx, sy) px off (uniform in [-max_shift, max_shift] per axis,
+    input px) and, with probability `eraser_p`, that frame's shift eraser (one side, or two
+    contiguous sides, each cut by up to `max_fraction` of it; augment::Eraser::random):
+    black wherever that frame did not reach. The frame is turned by a uniform random angle
+    about the target's centre, as a north-up bundle's de-rotation turns it (for a
+    free-roll bundle, whose frames are not turned, a superset of what it sees)."""
+    s = x.shape[-1]
+    sx, sy = rng.uniform(-max_shift, max_shift, size=2)
+    band = [0.0, 0.0, 0.0, 0.0]  # left, top, right, bottom of the frame
+    if rng.uniform() < eraser_p:
+        side = int(rng.integers(0, 4))
+        sides = [side, (side + 1) % 4] if rng.integers(0, 2) else [side]
+        for k in sides:
+            band[k] = max(1.0, round(rng.uniform(0, max_fraction) * s))
+    keep = cut_mask(s, sx, sy, rng.uniform(0, 2 * np.pi), band)
+    return np.where(keep, x, 0).astype(x.dtype)
+
+
+def cut_mask(s: int, sx: float, sy: float, turn: float, band) -> np.ndarray:
+    """(S, S) bool: the centred pixels whose frame pixel (the centred offset turned by
+    `turn` rad about the centre, plus (sx, sy)) lies in the frame less its eraser bands
+    (left, top, right, bottom, px)."""
+    c = (np.arange(s) + 0.5) - s / 2.0
+    qx, qy = np.meshgrid(c, c)  # offsets from the centre, [row j, column i]
+    fx = np.cos(turn) * qx - np.sin(turn) * qy + s / 2.0 + sx
+    fy = np.sin(turn) * qx + np.cos(turn) * qy + s / 2.0 + sy
+    return (fx >= band[0]) & (fx < s - band[2]) & (fy >= band[1]) & (fy < s - band[3])
+
+
 def load_image(path: Path, size: int, normalisation: str = "unit") -> np.ndarray:
     """8-bit PNG -> float32 in [0, 1] at `size` (box filter, then the normalisation)."""
     return normalise(np.asarray(Image.open(path).convert("L"), dtype=np.uint8), size, normalisation)
@@ -122,7 +153,8 @@ class LabelledImages(torch.utils.data.Dataset):
     def __init__(self, set_dir: Path, splits: tuple[str, ...], role: str, input_size: int,
                  max_items: int | None = None, scaling: dict | None = None,
                  online_brightness=None, online_noise: float = 0.0, seed: int = 0, normalisation: str = "unit",
-                 online_shift_px: float = 0.0, online_dihedral: bool = False):
+                 online_shift_px: float = 0.0, online_dihedral: bool = False,
+                 online_cut: float = 0.0, online_cut_px: float = 0.0, online_cut_eraser: float = 0.0):
         # Which roles these augmentations keep exact is NetConfig.validate's to check.
         self.online_dihedral = online_dihedral
         self.dir = Path(set_dir)
@@ -159,6 +191,8 @@ class LabelledImages(torch.utils.data.Dataset):
         self.online_noise = online_noise
         # in input pixels (the images are cached at the net's input size)
         self.online_shift = int(round(online_shift_px * input_size / self.image_size))
+        self.online_cut, self.online_cut_eraser = online_cut, online_cut_eraser
+        self.online_cut_px = online_cut_px * input_size / self.image_size
         self.rng = np.random.default_rng(seed)
 
     def default_scaling(self, rows):
@@ -193,6 +227,8 @@ class LabelledImages(torch.utils.data.Dataset):
             x = self.images[i].astype(np.float32)[None] / 255.0
         if self.online_brightness is not None:
             x = np.minimum(x * (1.0 + self.rng.uniform(*self.online_brightness)), 1.0)
+        if self.online_cut > 0 and self.rng.uniform() < self.online_cut:
+            x = cut_window(x, self.rng, self.online_cut_px, self.online_cut_eraser)
         if self.online_shift > 0:
             x = translate(x, *self.rng.integers(-self.online_shift, self.online_shift + 1, size=2))
         if self.online_noise > 0:

@@ -154,7 +154,8 @@ def train(cfg: NetConfig, data_root: Path, out_root: Path, device: str | None = 
     train_ds = LabelledImages(set_dir, ("train",), cfg.role, cfg.input_size, cfg.max_train,
                               online_brightness=cfg.online_brightness, online_noise=cfg.online_noise, seed=cfg.seed,
                               normalisation=cfg.normalisation, online_shift_px=cfg.online_shift_px,
-                              online_dihedral=cfg.online_dihedral)
+                              online_dihedral=cfg.online_dihedral, online_cut=cfg.online_cut, online_cut_px=cfg.online_cut_px,
+                              online_cut_eraser=cfg.online_cut_eraser)
     val_ds = LabelledImages(set_dir, ("val",), cfg.role, cfg.input_size, scaling=train_ds.scaling, normalisation=cfg.normalisation)
     g = torch.Generator().manual_seed(cfg.seed)
     train_dl = torch.utils.data.DataLoader(train_ds, batch_size=cfg.batch_size, shuffle=True, generator=g, num_workers=cfg.num_workers)

@@ -1,10 +1,10 @@
-"""The on-the-fly de-shift residual (online_shift_px) against an independent reference."""
+"""The on-the-fly augmentations (de-shift residual, cut window, dihedral) against independent references."""
 
 import numpy as np
 import pytest
 
 from bennunet_train.config import ConfigError, NetConfig
-from bennunet_train.data import dihedral, translate
+from bennunet_train.data import cut_mask, cut_window, dihedral, translate
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[2]
 
@@ -103,3 +103,48 @@ def test_a_suite_on_a_base_changes_only_what_it_states(tmp_path):
     changed = {n for n in b6 if b6[n] != b7[n]}
     assert changed == {"sector"} | {f"position_s{k:02}" for k in range(32)}
     assert all({k for k in b6[n] if b6[n][k] != b7[n][k]} == {"init_from", "epochs", "lr"} for n in changed)
+
+
+def test_cut_mask_is_the_deshift_of_a_shifted_erased_frame():
+    # Reference by composition: the frame holds the centred content moved by (sx, sy)
+    # (translate), the eraser blackens its bands, the de-shift moves it back (translate,
+    # black where nothing comes in); the pixels still lit are the mask.
+    s = 16
+    ones = np.ones((s, s))
+    for sx, sy, band in [(0, 0, (0, 0, 0, 0)), (5, -3, (0, 0, 0, 0)), (-7, 9, (4, 0, 0, 0)), (3, 2, (0, 6, 5, 0)),
+                         (0, 0, (0, 0, 0, 8)), (20, 0, (0, 0, 0, 0))]:
+        frame = translate(ones, sx, sy)
+        l, t, r, b = band
+        frame[:, :l] = 0
+        frame[:t, :] = 0
+        frame[:, s - r:] = 0
+        frame[s - b:, :] = 0
+        want = translate(frame, -sx, -sy) > 0
+        assert np.array_equal(cut_mask(s, sx, sy, 0.0, band), want), (sx, sy, band)
+
+
+def test_cut_mask_turned_half_a_turn_is_the_unturned_mask_rotated():
+    # The frame pixel of centred offset q is R q + shift: with R = -1 the mask is the
+    # unturned one's point reflection through the centre.
+    s = 20
+    for sx, sy, band in [(4, -6, (0, 3, 0, 0)), (-9, 2, (5, 0, 0, 7))]:
+        assert np.array_equal(cut_mask(s, sx, sy, np.pi, band), np.rot90(cut_mask(s, sx, sy, 0.0, band), 2))
+    # Unshifted and unerased, any turn keeps the inscribed disc and loses at most the corners.
+    rng = np.random.default_rng(4)
+    c = np.arange(s) + 0.5 - s / 2
+    disc = np.hypot(*np.meshgrid(c, c)) < s / 2 - 1
+    for turn in rng.uniform(0, 2 * np.pi, 5):
+        m = cut_mask(s, 0.0, 0.0, turn, (0, 0, 0, 0))
+        assert m[disc].all() and m.mean() >= np.pi / 4 - 0.05
+
+
+def test_cut_window_only_blackens_and_is_refused_where_it_does_not_fit():
+    rng = np.random.default_rng(5)
+    x = rng.random((1, 24, 24)) + 0.1
+    for _ in range(20):
+        y = cut_window(x, rng, 10.0, 0.5)
+        assert ((y == x) | (y == 0)).all() and (y > 0).any()
+    with pytest.raises(ConfigError, match="online_cut"):
+        NetConfig.load(ROOT / "config" / "training" / "shift.toml", online_cut=0.5)
+    with pytest.raises(ConfigError, match="online_cut_eraser"):
+        NetConfig.load(ROOT / "config" / "training" / "sector.toml", online_cut_eraser=1.5)
