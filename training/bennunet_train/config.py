@@ -62,7 +62,8 @@ class NetConfig:
     # A run (a directory holding best.pt) or a runs directory holding a run of this net's
     # name, whose best weights seed this net (fine-tuning; optimizer and schedule start
     # fresh): a net trained on a small set goes on learning on a larger one without
-    # paying again for the epochs it has had.
+    # paying again for the epochs it has had. "" : none (a suite item that trains from
+    # scratch where its base suite's item fine-tunes).
     init_from: str | None = None
     max_train: int | None = None  # cap on training images (quick runs)
     sector: int | None = None
@@ -80,6 +81,8 @@ class NetConfig:
         if unknown:
             raise ConfigError(f"{path}: unknown key(s) {unknown}; known: {sorted(fields)}")
         raw.setdefault("name", Path(path).stem)
+        if raw.get("init_from") == "":  # a suite item dropping its base suite's source
+            raw["init_from"] = None
         if isinstance(raw.get("online_brightness"), list):
             raw["online_brightness"] = tuple(raw["online_brightness"])
         cfg = NetConfig(**raw)

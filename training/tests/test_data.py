@@ -103,6 +103,10 @@ def test_a_suite_on_a_base_changes_only_what_it_states(tmp_path):
     changed = {n for n in b6 if b6[n] != b7[n]}
     assert changed == {"sector"} | {f"position_s{k:02}" for k in range(32)}
     assert all({k for k in b6[n] if b6[n][k] != b7[n][k]} == {"init_from", "epochs", "lr"} for n in changed)
+    # the width-12 candidate's sector net drops bundle 7's fine-tuning source ("" = none)
+    w12 = {c.name: c for c in expand_suite(cfg / "suite_cpu_w8_nu_cut12.toml", {})}
+    assert (w12["sector"].init_from, w12["sector"].width, w12["sector"].online_cut) == (None, 12, 0.5)
+    assert w12["position_s05"].__dict__ == b7["position_s05"]
 
 
 def test_cut_mask_is_the_deshift_of_a_shifted_erased_frame():
