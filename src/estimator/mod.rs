@@ -17,7 +17,7 @@ pub mod preprocess;
 use crate::attitude::{Pointing, attitude, pitch_yaw_deg, quaternion};
 use crate::bundle::{Bundle, BundleError, NetEntry, Normalisation, Role};
 use crate::camera::Camera;
-use crate::geometry::{LatLon, SECTOR_COUNT, extended_sector_mask};
+use crate::geometry::{LatLon, SECTOR_COUNT, SectorId};
 use crate::nn::{Net, NnError, Session};
 use frame::{Frame, FrameFault};
 use lane::Lane;
@@ -466,7 +466,11 @@ type SectorAnswer = ((Vector3<f64>, f64), usize, f32);
 /// (roll as a circular mean) when the blend itself lies in either extended sector and
 /// is not pulled into the body (docs/estimator.md "Border frames").
 fn compose(top: SectorAnswer, second: Option<SectorAnswer>) -> (Vector3<f64>, f64, f32, bool) {
-    let inside = |c: &(Vector3<f64>, f64), k: usize| LatLon::of(&c.0).map(|ll| extended_sector_mask(ll) >> k & 1 == 1).unwrap_or(false);
+    // Sector k's extended bounds alone (not every sector's, as extended_sector_mask would).
+    let inside = |c: &(Vector3<f64>, f64), k: usize| match (LatLon::of(&c.0), SectorId::new(k as u32)) {
+        (Ok(ll), Ok(s)) => s.extended_bounds().contains(ll),
+        _ => false,
+    };
     let (ca, a, pa) = top;
     let Some((cb, b, pb)) = second else {
         return (ca.0, ca.1, if inside(&ca, a) { pa } else { pa * 0.5 }, false);
@@ -963,7 +967,7 @@ mod tests {
     /// A position at the centre of `sector` (10 km from the body origin), pushed `dlon`
     /// degrees east.
     fn at(sector: u32, dlon: f64) -> Vector3<f64> {
-        let c = crate::geometry::SectorId::new(sector).unwrap().centre();
+        let c = SectorId::new(sector).unwrap().centre();
         LatLon { lat_deg: c.lat_deg, lon_deg: c.lon_deg + dlon }.at_range(10_000.0)
     }
 
