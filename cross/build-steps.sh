@@ -1,18 +1,22 @@
 #!/usr/bin/env bash
 # The build steps of the aarch64 flight image, shared by cross/build-image.sh (tarball)
-# and Dockerfile.aarch64 (container image): cross-compile navd and the bennunet tool
-# with the flight profile, and lay out OUT/opt/bennunet/{bin,config,models,frames}.
+# and Dockerfile.aarch64 (container image): cross-compile navd (flight build, no ground
+# feature) and the bennunet tool (replay bench) with the flight profile, and lay out OUT/opt/bennunet/{bin,config,models,frames}.
 # Usage: cross/build-steps.sh OUT [PROFILE]
 set -euo pipefail
 out=${1:?usage: cross/build-steps.sh OUT [PROFILE]}
 profile=${2:-flight}
 cd "$(dirname "$0")/.."
 target=aarch64-unknown-linux-gnu
-cargo build --locked --profile "$profile" --target $target --bin navd --bin bennunet
 root="$out/opt/bennunet"
 rm -rf "$root"
 mkdir -p "$root/bin" "$root/config" "$root/frames"
-cp target/$target/$profile/navd target/$target/$profile/bennunet "$root/bin/"
+# navd flies without the ground feature (no renderer, data sets or PNG I/O in it); it is
+# copied before the ground tool's build relinks the library with that feature.
+cargo build --locked --profile "$profile" --target $target --no-default-features --bin navd
+cp target/$target/$profile/navd "$root/bin/"
+cargo build --locked --profile "$profile" --target $target --bin bennunet
+cp target/$target/$profile/bennunet "$root/bin/"
 aarch64-linux-gnu-strip "$root/bin/navd" "$root/bin/bennunet"
 cp config/navd.toml config/navd.service config/bennunet.toml "$root/config/"
 # the flown bundle: manifest and int8 files (float twins stay on the ground)

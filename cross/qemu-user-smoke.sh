@@ -11,8 +11,11 @@ cross/setup.sh
 T=aarch64-unknown-linux-gnu
 PROFILE=${PROFILE:-release}
 cargo test --profile "$PROFILE" --target $T --no-default-features --lib
-cargo build --profile "$PROFILE" --target $T --bin navd --bin bennunet
+# navd as it flies (no ground feature), kept aside before the ground tool relinks the lib
 A=target/$T/$PROFILE
+cargo build --profile "$PROFILE" --target $T --no-default-features --bin navd
+mkdir -p "$A/flight" && cp "$A/navd" "$A/flight/navd"
+cargo build --profile "$PROFILE" --target $T --bin bennunet
 Q=(qemu-aarch64 -cpu cortex-a72 -L /usr/aarch64-linux-gnu)
 tmp=$(mktemp -d)
 tag="ci-$$"
@@ -29,7 +32,7 @@ poses = "bennunet-ci/$tag/poses"
 pose_ready = "bennunet-ci/$tag/pose-ready"
 health = "bennunet-ci/$tag/health"
 TOML
-"${Q[@]}" $A/navd --config "$tmp/navd.toml" &
+"${Q[@]}" $A/flight/navd --config "$tmp/navd.toml" &
 navd=$!
 trap 'kill $navd 2>/dev/null || true' EXIT
 "${Q[@]}" $A/bennunet replay --frames cross/frames --limit 24 --navd-config "$tmp/navd.toml" --models models --timeout-ms 120000 --out "$tmp/replay" 2>/dev/null

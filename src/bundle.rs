@@ -2,6 +2,7 @@
 //! docs/models.md). Loading checks every file's sha256 and that the roles make a
 //! complete estimator, and errors name the file and what is wrong.
 
+use crate::geometry::SECTOR_COUNT;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
@@ -39,6 +40,36 @@ pub enum Role {
     Roll,
 }
 
+/// The table of roles: what each role's net gives and whether there is one per sector.
+/// The bundle checks and the estimator's stages read it, so a new role is one row here
+/// (and its stage), not edits across the crate.
+impl Role {
+    pub const ALL: [Role; 6] = [Role::Shift, Role::Sector, Role::SectorTdCnn, Role::SectorTdGru, Role::Position, Role::Roll];
+
+    /// Length of the net's first output: `None` where any length is taken (the
+    /// time-distributed CNN's features, which the GRU step's input must match).
+    pub fn outputs(self) -> Option<usize> {
+        match self {
+            Role::Shift => Some(2),
+            Role::Sector | Role::SectorTdGru => Some(SECTOR_COUNT),
+            Role::SectorTdCnn => None,
+            Role::Position => Some(3),
+            Role::Roll => Some(2),
+        }
+    }
+
+    /// Whether the manifest's `output_scale` / `output_offset` map each output to physical
+    /// units (shift: px; position: m in B).
+    pub fn scaled(self) -> bool {
+        matches!(self, Role::Shift | Role::Position)
+    }
+
+    /// One net per sector (0..SECTOR_COUNT) rather than one for the bundle.
+    pub fn per_sector(self) -> bool {
+        matches!(self, Role::Position | Role::Roll)
+    }
+}
+
 /// How a network's weights are stored.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Quantization {
@@ -61,8 +92,9 @@ pub enum Normalisation {
     Peak,
 }
 
-/// One `[[net]]` entry.
+/// One `[[net]]` entry (an unknown key is an error: a misspelt key must not be ignored).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct NetEntry {
     pub name: String,
     pub role: Role,
@@ -82,6 +114,9 @@ pub struct NetEntry {
     pub output_offset: Vec<f64>,
     pub quantization: Quantization,
     pub arch: String,
+    /// The architecture's width (channels of its first convolution; 0 when not recorded).
+    #[serde(default)]
+    pub width: u32,
     pub macs: u64,
     pub params: u64,
     pub dataset: String,
@@ -143,19 +178,18 @@ impl Bundle {
         }
         for n in &raw.net {
             let bad = |message: String| BundleError::Net { path: path.clone(), name: n.name.clone(), message };
-            let per_sector = matches!(n.role, Role::Position | Role::Roll);
-            if per_sector && !(0..32).contains(&n.sector) {
-                return Err(bad(format!("a {:?} net needs a sector in 0..=31, got {}", n.role, n.sector)));
+            if n.role.per_sector() && !(0..SECTOR_COUNT as i32).contains(&n.sector) {
+                return Err(bad(format!("a {:?} net needs a sector in 0..={}, got {}", n.role, SECTOR_COUNT - 1, n.sector)));
             }
             if n.input_size == 0 || n.source_size == 0 || n.source_size % n.input_size != 0 {
                 return Err(bad(format!("input_size {} must divide source_size {}", n.input_size, n.source_size)));
             }
-            let want_out = match n.role {
-                Role::Shift => 2,
-                Role::Position => 3,
-                _ => 0,
-            };
-            if want_out > 0 && (n.output_scale.len() != want_out || n.output_offset.len() != want_out) {
+            if let Some(v) = n.output_scale.iter().chain(&n.output_offset).find(|v| !v.is_finite()) {
+                return Err(bad(format!("output_scale and output_offset must be finite numbers, found {v}")));
+            }
+            if let (true, Some(want_out)) = (n.role.scaled(), n.role.outputs())
+                && (n.output_scale.len() != want_out || n.output_offset.len() != want_out)
+            {
                 return Err(bad(format!("output_scale and output_offset need {want_out} values")));
             }
             // The flown file must be there; the float twin (ground evaluation only) is
@@ -216,13 +250,13 @@ impl Bundle {
         if count(Role::SectorTdCnn) != count(Role::SectorTdGru) {
             return inc("sector_td_cnn and sector_td_gru come in pairs".into());
         }
-        for role in [Role::Position, Role::Roll] {
-            let mut seen = [0usize; 32];
+        for role in Role::ALL.into_iter().filter(|r| r.per_sector()) {
+            let mut seen = [0usize; SECTOR_COUNT];
             for n in self.nets.iter().filter(|n| n.role == role) {
                 seen[n.sector as usize] += 1;
             }
-            let missing: Vec<usize> = (0..32).filter(|&s| seen[s] == 0).collect();
-            let dup: Vec<usize> = (0..32).filter(|&s| seen[s] > 1).collect();
+            let missing: Vec<usize> = (0..SECTOR_COUNT).filter(|&s| seen[s] == 0).collect();
+            let dup: Vec<usize> = (0..SECTOR_COUNT).filter(|&s| seen[s] > 1).collect();
             if !missing.is_empty() {
                 return inc(format!("{role:?} nets missing for sectors {missing:?}"));
             }

@@ -5,7 +5,6 @@
 //! asteroid). The data directory resolves, first match wins: command line, the
 //! `BENNUNET_DATA` environment variable, the config key `data_dir`, `../shared/data`.
 
-use crate::estimator::EstimatorConfig;
 use crate::photometry::Photometry;
 use crate::render::RenderSettings;
 use crate::shape::procedural::ProceduralSpec;
@@ -65,7 +64,10 @@ pub struct ProjectConfig {
     pub render: RenderSettings,
     pub photometry: Photometry,
     pub procedural: ProceduralSpec,
-    pub estimator: EstimatorConfig,
+    /// The navd config whose `[estimator]` section the ground tools (`eval`) use, so the
+    /// estimator settings have one source, the flight daemon's (relative to the working
+    /// directory).
+    pub navd_config: String,
 }
 
 impl Default for ProjectConfig {
@@ -87,7 +89,7 @@ impl Default for ProjectConfig {
             render: RenderSettings::default(),
             photometry: Photometry::default(),
             procedural: ProceduralSpec::default(),
-            estimator: EstimatorConfig::default(),
+            navd_config: "config/navd.toml".into(),
         }
     }
 }

@@ -6,27 +6,41 @@
 //! - [`imaging`]: images, PNG input/output and similarity metrics;
 //! - [`sumfile`]: SPC SUMFILE geometry of real frames;
 //! - [`config`]: configuration files and the data directory.
+//!
+//! The flight build (`--no-default-features`: navd) compiles only what flies: the
+//! conventions, shape and SUMFILE readers, images without PNG I/O, the bundle, tract nets,
+//! the estimator and the flight services. The renderer, data sets, evaluation, replay
+//! and PNG I/O (the `image` crate) are the `ground` feature's.
 
+#[cfg(feature = "ground")]
 pub mod albedo;
 pub mod attitude;
+#[cfg(feature = "ground")]
 pub mod augment;
 pub mod bundle;
 pub mod camera;
+#[cfg(feature = "ground")]
 pub mod config;
+#[cfg(feature = "ground")]
 pub mod dataset;
 pub mod estimator;
+#[cfg(feature = "ground")]
 pub mod eval;
 pub mod flight;
 pub mod geometry;
 pub mod imaging;
 pub mod nn;
 pub mod photometry;
+#[cfg(feature = "ground")]
 pub mod render;
+#[cfg(feature = "ground")]
 pub mod replay;
 pub mod rng;
+#[cfg(feature = "ground")]
 pub mod scene;
 pub mod shape;
 pub mod sumfile;
 #[cfg(feature = "ground")]
 pub mod throughput;
+#[cfg(feature = "ground")]
 pub mod validate;

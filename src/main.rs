@@ -135,18 +135,22 @@ struct EvalArgs {
     /// Evaluate at most this many images per set.
     #[arg(long)]
     limit: Option<usize>,
-    /// int8, float or both (float needs the bundle's float/ twins).
-    #[arg(long, default_value = "both")]
-    precision: String,
-    /// Sector classifier: single or sequence (overrides [estimator] classifier).
+    /// Which weights: int8, float or both (float needs the bundle's float/ twins).
+    #[arg(long, value_enum, default_value_t = EvalPrecision::Both)]
+    precision: EvalPrecision,
+    /// The navd config whose [estimator] section to use (default: navd_config of the
+    /// project config, config/navd.toml).
     #[arg(long)]
-    classifier: Option<String>,
+    navd_config: Option<PathBuf>,
+    /// Sector classifier (overrides [estimator] classifier).
+    #[arg(long, value_enum)]
+    classifier: Option<bennunet::estimator::Classifier>,
     /// Border margin (overrides [estimator] border_margin; 0 = never run a second sector).
     #[arg(long)]
     border_margin: Option<f32>,
-    /// Where the roll comes from: auto, nets or prior (overrides [estimator] roll_source).
-    #[arg(long)]
-    roll_source: Option<String>,
+    /// Where the roll comes from (overrides [estimator] roll_source).
+    #[arg(long, value_enum)]
+    roll_source: Option<bennunet::estimator::RollSource>,
     /// Also evaluate the real frames of the data directory.
     #[arg(long)]
     real: bool,
@@ -155,6 +159,15 @@ struct EvalArgs {
     /// Output directory for eval.csv and summary.json.
     #[arg(long, default_value = "out/eval")]
     out: PathBuf,
+}
+
+/// `bennunet eval --precision`.
+#[derive(Clone, Copy, PartialEq, Eq, Debug, clap::ValueEnum)]
+enum EvalPrecision {
+    Int8,
+    Float,
+    /// int8, then float when the bundle has its float twins.
+    Both,
 }
 
 #[derive(Args)]
@@ -363,11 +376,6 @@ fn parse_floats<const N: usize>(s: &str) -> Result<[f64; N], String> {
 
 /// A command-line value named as in the config files (the enum's serde name), so the flag
 /// and the `[estimator]` key accept the same words; the error lists them.
-fn config_name<T: serde::de::DeserializeOwned>(flag: &str, v: &str) -> Result<T> {
-    use serde::de::IntoDeserializer;
-    T::deserialize(v.into_deserializer()).map_err(|e: serde::de::value::Error| anyhow::anyhow!("{flag} {v}: {e}"))
-}
-
 fn parse_vec3(s: &str) -> Result<Vector3<f64>, String> {
     let v = parse_floats::<3>(s)?;
     Ok(Vector3::new(v[0], v[1], v[2]))
@@ -836,21 +844,21 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     use bennunet::estimator::{Estimator, Precision};
     use bennunet::eval as ev;
     let Some(split) = Split::parse(&a.split) else { bail!("--split must be test, val or train, got '{}'", a.split) };
-    let precisions: Vec<Precision> = match a.precision.as_str() {
-        "int8" => vec![Precision::Int8],
-        "float" => vec![Precision::Float],
-        "both" => vec![Precision::Int8, Precision::Float],
-        p => bail!("--precision must be int8, float or both, got '{p}'"),
+    let precisions: Vec<Precision> = match a.precision {
+        EvalPrecision::Int8 => vec![Precision::Int8],
+        EvalPrecision::Float => vec![Precision::Float],
+        EvalPrecision::Both => vec![Precision::Int8, Precision::Float],
     };
-    let mut ecfg = cfg.estimator.clone();
-    if let Some(c) = &a.classifier {
-        ecfg.classifier = config_name("--classifier", c)?;
+    let navd_config = a.navd_config.clone().unwrap_or_else(|| PathBuf::from(&cfg.navd_config));
+    let mut ecfg = bennunet::flight::navd::NavdConfig::load(&navd_config)?.estimator;
+    if let Some(c) = a.classifier {
+        ecfg.classifier = c;
     }
     if let Some(m) = a.border_margin {
         ecfg.border_margin = m;
     }
-    if let Some(r) = &a.roll_source {
-        ecfg.roll_source = config_name("--roll-source", r)?;
+    if let Some(r) = a.roll_source {
+        ecfg.roll_source = r;
     }
     if a.data.is_empty() && !a.real {
         bail!("nothing to evaluate: give --data <set> and/or --real");
@@ -868,7 +876,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
                 eprintln!("estimator {p:?}: {} nets built in {:.1} s; roll from {roll}", bundle.nets.len(), t.elapsed().as_secs_f64());
                 estimators.push((format!("{p:?}").to_lowercase(), e));
             }
-            Err(e) if a.precision == "both" && *p == Precision::Float => eprintln!("float variant skipped: {e}"),
+            Err(e) if a.precision == EvalPrecision::Both && *p == Precision::Float => eprintln!("float variant skipped: {e}"),
             Err(e) => return Err(e.into()),
         }
     }
@@ -970,18 +978,28 @@ fn deshift_overlay(frame: &bennunet::imaging::GrayImage, est: &bennunet::estimat
     side_by_side(&[&left, &right], 8)
 }
 
+/// `replay --rate` bounds: below, a frame's due time overflows; above, no camera.
+const MIN_RATE_HZ: f64 = 0.001;
+const MAX_RATE_HZ: f64 = 10_000.0;
+/// The most frames one replay sends: it keeps every pose for its report (~150 bytes each).
+const MAX_REPLAY_FRAMES: usize = 2_000_000;
+
 fn replay(a: ReplayArgs) -> Result<()> {
     use bennunet::dataset::labels::Split;
     use bennunet::flight::navd::NavdConfig;
     use bennunet::replay as rp;
     let Some(split) = Split::parse(&a.split) else { bail!("--split must be test, val or train, got '{}'", a.split) };
     if let Some(r) = a.rate
-        && !(r > 0.0 && r.is_finite())
+        && !(MIN_RATE_HZ..=MAX_RATE_HZ).contains(&r)
     {
-        bail!("--rate must be a positive number of frames per second, got {r}");
+        bail!("--rate must be in [{MIN_RATE_HZ}, {MAX_RATE_HZ}] frames per second, got {r}");
+    }
+    if a.timeout_ms == 0 || a.timeout_ms > 3_600_000 {
+        bail!("--timeout-ms must be in 1..=3600000 (the longest wait for one pose), got {}", a.timeout_ms);
     }
     let ncfg = if a.navd_config.exists() { NavdConfig::load(&a.navd_config)? } else { NavdConfig::default() };
-    let source_size = bennunet::bundle::Bundle::load(&a.models).ok().and_then(|b| b.nets.first().map(|n| n.source_size)).unwrap_or(224);
+    let bundle = bennunet::bundle::Bundle::load(&a.models).with_context(|| format!("--models {}: the bundle navd runs", a.models.display()))?;
+    let source_size = bundle.nets.first().map_or(224, |n| n.source_size);
     let mut one = rp::load_frames(&a.frames, split, a.limit)?;
     if let Some(r) = a.unlabelled_roll_deg {
         if !r.is_finite() {
@@ -994,8 +1012,12 @@ fn replay(a: ReplayArgs) -> Result<()> {
     if let Some(p) = &a.roll_priors {
         rp::attach_roll_priors(&mut one, p)?;
     }
-    if a.repeat == 0 {
-        bail!("--repeat must be at least 1");
+    if a.repeat == 0 || a.repeat.saturating_mul(one.len()) > MAX_REPLAY_FRAMES {
+        bail!(
+            "--repeat must be at least 1 and send at most {MAX_REPLAY_FRAMES} frames in all ({} frames x {} asked); split a longer soak into runs",
+            one.len(),
+            a.repeat
+        );
     }
     let frames: Vec<rp::ReplayFrame> = (0..a.repeat).flat_map(|_| one.iter().cloned()).collect();
     eprintln!("{} frames from {} ({} x {})", frames.len(), a.frames.display(), one.len(), a.repeat);
@@ -1036,13 +1058,20 @@ fn telemetry(a: TelemetryArgs) -> Result<()> {
     }
     if let Some(h) = health.last() {
         println!(
-            "last heartbeat: uptime {:.1} s, received {}, processed {}, dropped {}, deadline misses {}, invalid {}",
+            "last heartbeat: uptime {:.1} s, received {}, processed {}, dropped {}, missed {}, camera restarts {}, deadline misses {}, invalid {}, telemetry {}",
             h.uptime_ms as f64 / 1e3,
             h.frames_received,
             h.frames_processed,
             h.frames_dropped,
+            h.frames_missed,
+            h.camera_restarts,
             h.deadline_misses,
-            h.invalid_frames
+            h.invalid_frames,
+            match h.telemetry_state {
+                1 => "writing",
+                2 => "FAILED (a write error: see navd's log)",
+                _ => "off",
+            }
         );
     }
     let counts: Vec<String> =

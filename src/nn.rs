@@ -10,14 +10,24 @@ use tract_onnx::prelude::*;
 /// Errors of the nn module; each names the model file.
 #[derive(Debug, Error)]
 pub enum NnError {
-    #[error("cannot load ONNX model {path}: {message}")]
-    Load { path: PathBuf, message: String },
+    #[error("cannot load ONNX model {path}")]
+    Load {
+        path: PathBuf,
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
     #[error("{path}: input {index} has {got} values, the model takes {want} (shape {shape:?})")]
     InputSize { path: PathBuf, index: usize, got: usize, want: usize, shape: Vec<usize> },
     #[error("{path}: {want} inputs expected, {got} given")]
     InputCount { path: PathBuf, want: usize, got: usize },
+    #[error("running {path}")]
+    Run {
+        path: PathBuf,
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
     #[error("running {path}: {message}")]
-    Run { path: PathBuf, message: String },
+    Session { path: PathBuf, message: String },
 }
 
 /// Multiply-accumulate nodes of an optimized plan by arithmetic.
@@ -43,7 +53,7 @@ pub struct Net {
 impl Net {
     /// Loads `path` with the given input shapes (f32), optimized for this CPU.
     pub fn load(path: &Path, input_shapes: &[Vec<usize>]) -> Result<Net, NnError> {
-        let err = |e: TractError| NnError::Load { path: path.to_path_buf(), message: format!("{e:#}") };
+        let err = |e: TractError| NnError::Load { path: path.to_path_buf(), source: e.into() };
         let mut model = tract_onnx::onnx().model_for_path(path).map_err(err)?;
         for (i, s) in input_shapes.iter().enumerate() {
             model = model.with_input_fact(i, f32::fact(s).into()).map_err(err)?;
@@ -66,14 +76,14 @@ impl Net {
                 return Err(NnError::InputSize { path: self.path.clone(), index, got: data.len(), want, shape: shape.clone() });
             }
             let t = tract_ndarray::ArrayD::from_shape_vec(shape.as_slice(), data.to_vec())
-                .map_err(|e| NnError::Run { path: self.path.clone(), message: e.to_string() })?;
+                .map_err(|e| NnError::Run { path: self.path.clone(), source: e.into() })?;
             tv.push(Tensor::from(t).into());
         }
-        let out = self.plan.run(tv).map_err(|e| NnError::Run { path: self.path.clone(), message: format!("{e:#}") })?;
+        let out = self.plan.run(tv).map_err(|e| NnError::Run { path: self.path.clone(), source: e.into() })?;
         out.iter()
             .map(|t| {
-                let t = t.cast_to::<f32>().map_err(|e| NnError::Run { path: self.path.clone(), message: format!("{e:#}") })?;
-                Ok(t.as_slice::<f32>().map_err(|e| NnError::Run { path: self.path.clone(), message: format!("{e:#}") })?.to_vec())
+                let t = t.cast_to::<f32>().map_err(|e| NnError::Run { path: self.path.clone(), source: e.into() })?;
+                Ok(t.as_slice::<f32>().map_err(|e| NnError::Run { path: self.path.clone(), source: e.into() })?.to_vec())
             })
             .collect()
     }
@@ -126,7 +136,7 @@ pub struct Session {
 impl Session {
     /// Builds the state and buffers, and runs once on zeros to learn the output sizes.
     pub fn new(net: Net) -> Result<Session, NnError> {
-        let err = |e: TractError| NnError::Run { path: net.path.clone(), message: format!("{e:#}") };
+        let err = |e: TractError| NnError::Run { path: net.path.clone(), source: e.into() };
         let state = SimpleState::new(net.plan.clone()).map_err(err)?;
         let inputs = net.input_shapes.iter().map(|s| Tensor::zero::<f32>(s).map(Arc::new)).collect::<TractResult<Vec<_>>>().map_err(err)?;
         let mut s = Session { net, state, inputs, outputs: Vec::new() };
@@ -147,8 +157,8 @@ impl Session {
         let n = self.inputs.len();
         let t = self.inputs.get_mut(index).ok_or_else(|| NnError::InputCount { path: path.clone(), want: n, got: index + 1 })?;
         // Unique between runs: the state's references are dropped after each run.
-        let t = Arc::get_mut(t).ok_or_else(|| NnError::Run { path: path.clone(), message: "input tensor still shared after a run".into() })?;
-        t.as_slice_mut::<f32>().map_err(|e| NnError::Run { path: path.clone(), message: format!("{e:#}") })
+        let t = Arc::get_mut(t).ok_or_else(|| NnError::Session { path: path.clone(), message: "input tensor still shared after a run".into() })?;
+        t.as_slice_mut::<f32>().map_err(|e| NnError::Run { path: path.clone(), source: e.into() })
     }
 
     /// The output buffer `index` of the last run.
@@ -163,7 +173,7 @@ impl Session {
 
     fn run_raw(&mut self, first: bool) -> Result<(), NnError> {
         let path = &self.net.path;
-        let err = |e: TractError| NnError::Run { path: path.clone(), message: format!("{e:#}") };
+        let err = |e: TractError| NnError::Run { path: path.clone(), source: e.into() };
         let tv: TVec<TValue> = self.inputs.iter().map(|t| TValue::Const(t.clone())).collect();
         let out = self.state.run(tv);
         // tract keeps the inputs in its session state; drop them so the buffers are
@@ -180,7 +190,7 @@ impl Session {
                 buf.resize(src.len(), 0.0);
             }
             if buf.len() != src.len() {
-                return Err(NnError::Run { path: path.clone(), message: format!("output {k} changed size from {} to {}", buf.len(), src.len()) });
+                return Err(NnError::Session { path: path.clone(), message: format!("output {k} changed size from {} to {}", buf.len(), src.len()) });
             }
             buf.copy_from_slice(src);
         }
@@ -190,7 +200,7 @@ impl Session {
 
 /// The input shapes an ONNX file declares (fixed dimensions only; a symbolic one is 0).
 pub fn declared_input_shapes(path: &Path) -> Result<Vec<Vec<usize>>, NnError> {
-    let err = |e: TractError| NnError::Load { path: path.to_path_buf(), message: format!("{e:#}") };
+    let err = |e: TractError| NnError::Load { path: path.to_path_buf(), source: e.into() };
     let model = tract_onnx::onnx().model_for_path(path).map_err(err)?;
     let mut out = Vec::new();
     for i in 0..model.inputs.len() {

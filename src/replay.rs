@@ -193,11 +193,12 @@ pub fn run(
         }
     };
     // poses of an earlier run still queued
-    while let Ok(Some(_)) = sink.subscriber.receive() {}
+    sink.drain();
     let t0 = Instant::now();
     for (k, f) in frames.iter().enumerate() {
         if let Some(rate) = opt.rate_hz {
-            let due = t0 + Duration::from_secs_f64(k as f64 / rate);
+            // A rate the caller did not bound would overflow the due time: then no waiting.
+            let due = Duration::try_from_secs_f64(k as f64 / rate).ok().and_then(|d| t0.checked_add(d)).unwrap_or_else(Instant::now);
             while Instant::now() < due {
                 let left = due.saturating_duration_since(Instant::now());
                 if let Some(p) = sink.next(left.min(Duration::from_millis(5)))? {
@@ -257,7 +258,10 @@ pub struct Summary {
     pub latency_us_p99: f64,
     pub latency_us_max: f64,
     pub deadline_misses: usize,
+    /// Frames navd took and released unprocessed (a newer one was waiting).
     pub dropped: u64,
+    /// Frames sent that navd never received (overwritten in its frame buffer).
+    pub missed: u64,
     pub status: [(String, usize); 4],
     pub position_err_m: Option<(f64, f64)>,
     pub position_err_pct: Option<(f64, f64)>,
@@ -294,6 +298,7 @@ pub fn summarise(frames: &[ReplayFrame], run: &ReplayRun, source_size: u32) -> S
         latency_us_max: lat.iter().cloned().fold(f64::NAN, f64::max),
         deadline_misses: answered.iter().filter(|p| p.flags & flags::DEADLINE_MISS != 0).count(),
         dropped: answered.iter().map(|p| p.dropped as u64).sum(),
+        missed: answered.iter().map(|p| p.missed as u64).sum(),
         status: Status::ALL.map(|s| (s.name().to_string(), answered.iter().filter(|p| p.status == s as u8).count())),
         position_err_m: mp(|e| e.position_m),
         position_err_pct: mp(|e| e.position_pct),
@@ -355,7 +360,7 @@ pub fn write_report(out: &Path, frames: &[ReplayFrame], run: &ReplayRun, summary
     std::fs::write(out.join("summary.json"), json).map_err(werr(out.join("summary.json")))?;
     let mut w = telemetry::Writer::create(&out.join("poses.bin"))?;
     for p in run.poses.iter().flatten() {
-        w.append(&Record::Pose(*p))?;
+        w.append_record(&Record::Pose(*p))?;
     }
     w.flush()?;
     Ok(())
@@ -376,6 +381,7 @@ pub fn table(s: &Summary) -> String {
     );
     let _ = writeln!(t, "deadline misses                       {}", s.deadline_misses);
     let _ = writeln!(t, "frames dropped by navd                {}", s.dropped);
+    let _ = writeln!(t, "frames navd never received            {}", s.missed);
     for (k, v) in &s.status {
         let _ = writeln!(t, "status {k:<31}{v}");
     }

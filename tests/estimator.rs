@@ -216,9 +216,9 @@ fn preprocessing_matches_independent_references() {
 #[test]
 fn sequence_classifier_runs_the_gru_over_the_window() {
     let b = Bundle::load(&models()).unwrap();
+    // The committed bundle carries the time-distributed pair: its absence is a failure.
     let (Some(c), Some(g)) = (b.net(Role::SectorTdCnn, None), b.net(Role::SectorTdGru, None)) else {
-        eprintln!("the bundle has no time-distributed classifier");
-        return;
+        panic!("the committed bundle has no time-distributed classifier (sector_td_cnn + sector_td_gru)");
     };
     let s = c.input_size as usize;
     let cnn = Net::load(&b.dir.join(&c.file), &[vec![1, 1, s, s]]).unwrap();

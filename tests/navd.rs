@@ -7,8 +7,9 @@ mod common;
 
 use bennunet::attitude::RollPriorSim;
 use bennunet::dataset::labels::Split;
+use bennunet::estimator::frame::FrameFault;
 use bennunet::estimator::{Estimator, EstimatorConfig, Status};
-use bennunet::flight::messages::{FrameHeader, PoseMessage, fault, pixels_crc32};
+use bennunet::flight::messages::{FrameHeader, PoseMessage, pixels_crc32};
 use bennunet::flight::navd::{NavdConfig, Processor};
 use bennunet::flight::services::{self, CameraPort, PoseSink};
 use bennunet::flight::telemetry::{self, Record};
@@ -130,7 +131,7 @@ fn replay_through_navd_matches_the_estimator_in_process_bit_for_bit() {
     assert_eq!(got.iter().map(|p| p.frame_sequence).collect::<Vec<_>>(), (0..6).collect::<Vec<u64>>(), "every frame answered, in order");
     // The same frames through the same code in this process.
     let est = Estimator::load(&root().join("models"), &cfg.estimator).unwrap();
-    let mut proc = Processor::new(est, cfg.deadline_ms);
+    let mut proc = Processor::new(est, cfg.deadline_ms, cfg.estimator.max_frame_side);
     for (k, (f, p)) in replay::load_frames(&fdir, Split::Test, None).unwrap().iter().zip(&got).enumerate() {
         // The roll prior the replay sent (its default simulation of the attitude system).
         let prior = f.truth.as_ref().map(|t| RollPriorSim::default().prior_deg(t.roll_deg, k as u64));
@@ -161,7 +162,7 @@ fn replay_through_navd_matches_the_estimator_in_process_bit_for_bit() {
     assert_eq!((last.state, last.frames_processed), (2, 6), "final heartbeat after a clean stop");
     // A truncated telemetry file still reads up to its last whole record.
     let bytes = std::fs::read(dir.join("telemetry.bin")).unwrap();
-    let cut = telemetry::parse(&bytes[..bytes.len() - 3]);
+    let cut = telemetry::parse(&bytes[..bytes.len() - 3]).unwrap();
     assert_eq!(cut.records.len(), log.records.len() - 1);
     assert!(cut.trailing_bytes > 0 && cut.corrupt_at.is_none());
 }
@@ -217,14 +218,20 @@ fn malformed_frames_get_an_invalid_frame_status() {
     let black = vec![0u16; 224 * 224];
     let cases: Vec<(FrameHeader, Vec<u16>, bool, u8, u8)> = vec![
         // header, pixels, compute CRC, expected status, expected fault
-        (h(0), good.clone(), false, Status::InvalidFrame as u8, fault::CRC),
-        (FrameHeader { exposure_us: 0, ..h(1) }, good.clone(), true, Status::InvalidFrame as u8, fault::EXPOSURE),
-        (FrameHeader { width: 300, ..h(2) }, good.clone(), true, Status::InvalidFrame as u8, fault::SIZE),
-        (h(3), hot, true, Status::InvalidFrame as u8, fault::PIXEL_RANGE),
-        (FrameHeader { bit_depth: 4, ..h(4) }, good.clone(), true, Status::InvalidFrame as u8, fault::BIT_DEPTH),
-        (h(5), black, true, Status::TargetNotFound as u8, fault::NONE),
-        (h(6), vec![0u16; 100], true, Status::InvalidFrame as u8, fault::SIZE),
-        (FrameHeader { roll_prior_valid: 3, ..h(7) }, good.clone(), true, Status::InvalidFrame as u8, fault::ROLL_PRIOR),
+        (h(0), good.clone(), false, Status::InvalidFrame as u8, FrameFault::code(Some(FrameFault::Crc))),
+        (FrameHeader { exposure_us: 0, ..h(1) }, good.clone(), true, Status::InvalidFrame as u8, FrameFault::code(Some(FrameFault::Exposure))),
+        (FrameHeader { width: 300, ..h(2) }, good.clone(), true, Status::InvalidFrame as u8, FrameFault::code(Some(FrameFault::NotSquare))),
+        (h(3), hot, true, Status::InvalidFrame as u8, FrameFault::code(Some(FrameFault::PixelRange))),
+        (FrameHeader { bit_depth: 4, ..h(4) }, good.clone(), true, Status::InvalidFrame as u8, FrameFault::code(Some(FrameFault::BitDepth))),
+        (h(5), black, true, Status::TargetNotFound as u8, FrameFault::code(None)),
+        (h(6), vec![0u16; 100], true, Status::InvalidFrame as u8, FrameFault::code(Some(FrameFault::PixelCount))),
+        (
+            FrameHeader { roll_prior_valid: 3, ..h(7) },
+            good.clone(),
+            true,
+            Status::InvalidFrame as u8,
+            FrameFault::code(Some(FrameFault::NoRollPrior)),
+        ),
     ];
     for (hd, px, crc, status, fault) in cases {
         if crc {
@@ -306,7 +313,7 @@ fn unlabelled_frames_carry_the_given_roll_prior() {
     assert_eq!((none.len(), given.len(), logged.len()), (5, 5, 5), "every frame answered");
     // Without a prior a north-up bundle refuses every frame with a target; with one, or
     // with a free-roll bundle, frames get poses.
-    let refused = |p: &PoseMessage| p.status == Status::InvalidFrame as u8 && p.fault == fault::ROLL_PRIOR;
+    let refused = |p: &PoseMessage| p.status == Status::InvalidFrame as u8 && p.fault == FrameFault::code(Some(FrameFault::NoRollPrior));
     let posed = |ps: &[PoseMessage]| ps.iter().filter(|p| p.status <= Status::LowConfidence as u8).count();
     if needs {
         assert!(none.iter().all(|p| refused(p) || p.status == Status::TargetNotFound as u8), "{none:?}");

@@ -2,7 +2,7 @@
 
 mod common;
 
-use bennunet::shape::{self, LengthUnit, Mesh, ShapeError, procedural};
+use bennunet::shape::{self, LengthUnit, Mesh, ShapeError, Topology, procedural};
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -195,4 +195,47 @@ fn sphere_normals_volume_and_bounds() {
     let t = shape::load(&d.join("s.obj"), LengthUnit::Km).unwrap();
     assert_eq!(t.faces, s.faces);
     assert!((t.volume_m3() - vol).abs() / vol < 1e-6);
+}
+
+#[test]
+fn a_cut_or_miswound_mesh_is_flagged_and_a_closed_one_is_not() {
+    let s = common::sphere(100.0, 3);
+    assert!(s.topology().closed(), "{:?}", s.topology());
+    // A cut file: the last quarter of the faces missing leaves a hole rimmed by open edges.
+    let mut cut = s.clone();
+    cut.faces.truncate(s.faces.len() * 3 / 4);
+    let t = cut.topology();
+    assert!(t.open_edges > 0 && t.repeated_edges == 0, "{t:?}");
+    // One face wound the other way: its 3 edges repeat its neighbours' and 3 lose their reverse.
+    let mut flipped = s.clone();
+    flipped.faces[0].swap(1, 2);
+    assert_eq!(flipped.topology(), Topology { open_edges: 6, repeated_edges: 6 });
+    // The loader says so when it reads such a file.
+    let d = common::temp_dir("cut-mesh");
+    shape::write_obj(&cut, &d.join("cut.obj"), LengthUnit::M).unwrap();
+    let m = shape::load(&d.join("cut.obj"), LengthUnit::M).unwrap();
+    assert!(m.notes.iter().any(|n| n.contains("not a closed")), "{:?}", m.notes);
+    let m = shape::load(
+        &{
+            shape::write_obj(&s, &d.join("s.obj"), LengthUnit::M).unwrap();
+            d.join("s.obj")
+        },
+        LengthUnit::M,
+    )
+    .unwrap();
+    assert!(!m.notes.iter().any(|n| n.contains("not a closed")), "{:?}", m.notes);
+}
+
+#[test]
+fn a_ply_header_that_declares_more_than_its_data_is_refused_at_once() {
+    let d = common::temp_dir("ply-count");
+    // 10^18 entries without properties: once a loop over the count (a hang).
+    let p = d.join("huge.ply");
+    std::fs::write(&p, "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nelement junk 1000000000000000000\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n").unwrap();
+    let e = shape::load(&p, LengthUnit::M).unwrap_err().to_string();
+    assert!(e.contains("junk") && e.contains("no properties"), "{e}");
+    // More entries than the data can hold.
+    std::fs::write(&p, "ply\nformat binary_little_endian 1.0\nelement vertex 99999999999\nproperty float x\nproperty float y\nproperty float z\nend_header\n\0\0\0\0").unwrap();
+    let e = shape::load(&p, LengthUnit::M).unwrap_err().to_string();
+    assert!(e.contains("more than the 4 bytes"), "{e}");
 }

@@ -2,13 +2,21 @@
 //! poses out; stops cleanly on SIGINT/SIGTERM. Part of the flight build (no ground
 //! features needed).
 
-use bennunet::flight::navd::{LogFormat, Navd, NavdConfig};
+use bennunet::flight::navd::{LogFormat, Navd, NavdConfig, StopFlag};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 const USAGE: &str = "usage: navd [--config config/navd.toml] [--models DIR] [--telemetry FILE] [--log-format human|json] [--log-level LEVEL]";
 
 fn main() -> ExitCode {
+    // First: a stop request during the start-up is kept for the loop.
+    let stop = match StopFlag::install() {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("navd: {}", bennunet::flight::services::chain(&e));
+            return ExitCode::from(1);
+        }
+    };
     let mut config = PathBuf::from("config/navd.toml");
     let mut overrides: Vec<(String, String)> = Vec::new();
     let mut args = std::env::args().skip(1);
@@ -66,14 +74,14 @@ fn main() -> ExitCode {
     let mut navd = match Navd::new(cfg, std::path::Path::new(".")) {
         Ok(n) => n,
         Err(e) => {
-            tracing::error!("start-up failed: {e}");
+            tracing::error!("start-up failed: {}", bennunet::flight::services::chain(&e));
             return ExitCode::from(1);
         }
     };
-    match navd.run(|| false) {
+    match navd.run(|| stop.requested()) {
         Ok(_) => ExitCode::SUCCESS,
         Err(e) => {
-            tracing::error!("navd failed: {e}");
+            tracing::error!("navd failed: {}", bennunet::flight::services::chain(&e));
             ExitCode::from(1)
         }
     }

@@ -201,6 +201,12 @@ impl DatasetSpec {
             let mut files: Vec<PathBuf> =
                 rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|e| e == "toml")).collect();
             files.sort();
+            if files.is_empty() {
+                return Err(DatasetError::Spec {
+                    path: path.to_path_buf(),
+                    message: "no data-set specs (*.toml) in this directory; name a spec file or a directory of them (e.g. config/datasets)".into(),
+                });
+            }
             files.into_iter().map(|f| DatasetSpec::load_with(&f, sets).map(|s| (f, s))).collect()
         } else {
             Ok(vec![(path.to_path_buf(), DatasetSpec::load_with(path, sets)?)])

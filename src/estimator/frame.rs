@@ -27,27 +27,88 @@ pub struct Frame<'a> {
     pub roll_prior_deg: Option<f32>,
 }
 
-/// Why a frame cannot be used (answered with an invalid-frame status).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+/// Why a frame cannot be used (answered with an invalid-frame status): the one fault
+/// vocabulary of the flight side, whose `repr(u8)` value is the wire code of
+/// `PoseMessage::fault` (0 = none). Codes are never reused: 6 was the old catch-all for
+/// the estimator's faults, and 1 meant any size mismatch (now `PixelCount`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
+#[repr(u8)]
 pub enum FrameFault {
-    /// Width or height is zero.
-    Empty,
-    /// Width differs from height (the nets see square frames).
-    NotSquare,
-    /// Larger than the configured maximum side.
-    TooLarge,
     /// The pixel buffer does not hold width x height values.
-    PixelCount,
+    PixelCount = 1,
+    /// The pixels do not match the header's CRC-32.
+    Crc = 2,
+    /// The header's exposure is zero.
+    Exposure = 3,
+    /// A pixel exceeds the header's bit depth.
+    PixelRange = 4,
+    /// The header's bit depth is outside 8..=16.
+    BitDepth = 5,
+    /// The roll prior is malformed (valid flag not 0/1, beyond +/-180 deg), or missing
+    /// while the bundle's nets expect north-up frames (`roll_prior_deg`).
+    NoRollPrior = 7,
+    /// Width or height is zero.
+    Empty = 8,
+    /// Width differs from height (the nets see square frames).
+    NotSquare = 9,
+    /// Larger than the configured maximum side.
+    TooLarge = 10,
     /// Nearly every pixel at full scale.
-    Saturated,
+    Saturated = 11,
     /// A network produced a non-finite value.
-    NonFinite,
+    NonFinite = 12,
     /// A network run failed (not expected after start-up with fixed shapes).
-    Inference,
-    /// The bundle's nets expect north-up frames and the frame came without the attitude
-    /// system's roll (`roll_prior_deg`).
-    NoRollPrior,
+    Inference = 13,
+    /// The frame header's format version is not the one this navd reads.
+    Format = 14,
+}
+
+impl FrameFault {
+    pub const ALL: [FrameFault; 13] = [
+        FrameFault::PixelCount,
+        FrameFault::Crc,
+        FrameFault::Exposure,
+        FrameFault::PixelRange,
+        FrameFault::BitDepth,
+        FrameFault::NoRollPrior,
+        FrameFault::Empty,
+        FrameFault::NotSquare,
+        FrameFault::TooLarge,
+        FrameFault::Saturated,
+        FrameFault::NonFinite,
+        FrameFault::Inference,
+        FrameFault::Format,
+    ];
+
+    /// The wire code (`PoseMessage::fault`) of an optional fault: 0 for none.
+    pub fn code(fault: Option<FrameFault>) -> u8 {
+        fault.map_or(0, |f| f as u8)
+    }
+
+    /// The fault of a wire code; `None` for 0 and for codes this build does not know.
+    pub fn from_code(code: u8) -> Option<FrameFault> {
+        FrameFault::ALL.into_iter().find(|f| *f as u8 == code)
+    }
+
+    /// The snake_case name (as in configs, logs and CSV).
+    pub fn name(self) -> &'static str {
+        match self {
+            FrameFault::PixelCount => "pixel_count",
+            FrameFault::Crc => "crc",
+            FrameFault::Exposure => "exposure",
+            FrameFault::PixelRange => "pixel_range",
+            FrameFault::BitDepth => "bit_depth",
+            FrameFault::NoRollPrior => "no_roll_prior",
+            FrameFault::Empty => "empty",
+            FrameFault::NotSquare => "not_square",
+            FrameFault::TooLarge => "too_large",
+            FrameFault::Saturated => "saturated",
+            FrameFault::NonFinite => "non_finite",
+            FrameFault::Inference => "inference",
+            FrameFault::Format => "format",
+        }
+    }
 }
 
 impl<'a> Frame<'a> {
@@ -78,7 +139,8 @@ impl<'a> Frame<'a> {
         }
     }
 
-    /// Checks the shape against the buffer and the size limit.
+    /// Checks the shape against the buffer and the size limit: the one frame-size check
+    /// (navd's and the estimator's).
     pub fn check(&self, max_side: u32) -> Result<(), FrameFault> {
         if self.width == 0 || self.height == 0 {
             return Err(FrameFault::Empty);
@@ -103,5 +165,35 @@ impl<'a> Frame<'a> {
             Pixels::U8(p) => p.get(i).map_or(0.0, |&v| v as f32 / 255.0),
             Pixels::U16 { data, max } => data.get(i).map_or(0.0, |&v| v.min(max) as f32 / max as f32),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fault_codes_are_unique_round_trip_and_keep_the_old_wire_values() {
+        let mut seen = std::collections::HashSet::new();
+        for f in FrameFault::ALL {
+            assert!(seen.insert(f as u8), "{f:?} repeats a code");
+            assert_ne!(f as u8, 0, "0 means no fault");
+            assert_ne!(f as u8, 6, "6 was the retired catch-all");
+            assert_eq!(FrameFault::from_code(f as u8), Some(f));
+            // the name is the serde name
+            assert_eq!(serde_json::to_string(&f).unwrap(), format!("\"{}\"", f.name()));
+        }
+        assert_eq!((FrameFault::code(None), FrameFault::from_code(0), FrameFault::from_code(6)), (0, None, None));
+        // The codes older navd builds wrote for these faults.
+        assert_eq!(
+            [
+                FrameFault::Crc as u8,
+                FrameFault::Exposure as u8,
+                FrameFault::PixelRange as u8,
+                FrameFault::BitDepth as u8,
+                FrameFault::NoRollPrior as u8
+            ],
+            [2, 3, 4, 5, 7]
+        );
     }
 }

@@ -1,17 +1,25 @@
 //! The zero-copy messages of the flight services, defined once: `#[repr(C)]`, fixed
 //! size, no pointers, shared by navd, the replay bench and any camera process.
 
+use crate::estimator::frame::FrameFault;
+use crate::estimator::{Estimate, NO_SECTOR, STAGES, Status, pose_bits};
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
+
+/// Format version of every message here and of the telemetry records: a reader refuses
+/// another version instead of misreading it (2: the first with a version field).
+pub const MESSAGE_FORMAT: u32 = 2;
 
 /// Largest frame the frame service carries: 1024 x 1024 pixels in 16-bit words.
 pub const MAX_FRAME_PIXELS: usize = 1024 * 1024;
 
 /// Header of a camera frame; the pixels follow as the sample's `[u16]` payload
 /// (row-major, `width * height` words, values below 2^bit_depth).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
 pub struct FrameHeader {
+    /// `MESSAGE_FORMAT` of the camera process that wrote it (navd refuses another).
+    pub format: u32,
     /// Camera-side frame counter (strictly increasing per camera run).
     pub sequence: u64,
     /// Capture time, ns since the Unix epoch.
@@ -29,6 +37,24 @@ pub struct FrameHeader {
     /// The camera's roll about the boresight from north-up at capture (millidegrees),
     /// from the star tracker and the body's spin axis (`Frame::roll_prior_deg`).
     pub roll_prior_mdeg: i32,
+}
+
+impl Default for FrameHeader {
+    fn default() -> Self {
+        FrameHeader {
+            format: MESSAGE_FORMAT,
+            sequence: 0,
+            capture_time_ns: 0,
+            camera_id: 0,
+            width: 0,
+            height: 0,
+            bit_depth: 0,
+            exposure_us: 0,
+            crc32: 0,
+            roll_prior_valid: 0,
+            roll_prior_mdeg: 0,
+        }
+    }
 }
 
 impl FrameHeader {
@@ -84,25 +110,12 @@ pub mod flags {
     pub const BLENDED: u32 = 1 << 3;
 }
 
-/// Why a frame was refused (`PoseMessage::fault`), 0 = none.
-pub mod fault {
-    pub const NONE: u8 = 0;
-    pub const SIZE: u8 = 1;
-    pub const CRC: u8 = 2;
-    pub const EXPOSURE: u8 = 3;
-    pub const PIXEL_RANGE: u8 = 4;
-    pub const BIT_DEPTH: u8 = 5;
-    /// The estimator's own frame faults (empty, not square, saturated, ...).
-    pub const ESTIMATOR: u8 = 6;
-    /// The header's roll prior is malformed (valid flag not 0/1, beyond +/-180 deg), or
-    /// missing while the bundle's nets expect north-up frames.
-    pub const ROLL_PRIOR: u8 = 7;
-}
-
 /// The answer to one frame (also the telemetry's pose record).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[repr(C)]
 pub struct PoseMessage {
+    /// `MESSAGE_FORMAT` of the navd that wrote it.
+    pub format: u32,
     /// Sequence number of the frame this answers.
     pub frame_sequence: u64,
     pub capture_time_ns: u64,
@@ -116,51 +129,151 @@ pub struct PoseMessage {
     /// `estimator::Status` as u8 (0 ok, 1 low confidence, 2 target not found, 3 invalid frame).
     pub status: u8,
     pub sector: u8,
-    /// 255 when only one sector ran.
+    /// 255 (`NO_SECTOR`) when only one sector ran.
     pub second_sector: u8,
+    /// `FrameFault` as its wire code, 0 = none.
     pub fault: u8,
     pub flags: u32,
-    /// Frames dropped (not processed) since the previous pose.
+    /// Frames that arrived since the previous pose and were released unprocessed.
     pub dropped: u32,
-    /// Per-stage latency, us: preprocess, shift, sector, regressors, pose.
-    pub stage_us: [u32; 5],
+    /// Sequence numbers skipped since the previous pose that never arrived (saturating).
+    pub missed: u32,
+    /// Per-stage latency, us: preprocess, shift, sector, regressors, pose
+    /// (`StageLatency::as_array`).
+    pub stage_us: [u32; STAGES],
     /// Capture to publish, us.
     pub total_us: u32,
 }
 
+impl Default for PoseMessage {
+    fn default() -> Self {
+        PoseMessage {
+            format: MESSAGE_FORMAT,
+            frame_sequence: 0,
+            capture_time_ns: 0,
+            position_m: [0.0; 3],
+            q_bc: [1.0, 0.0, 0.0, 0.0],
+            roll_deg: 0.0,
+            shift_px: [0.0; 2],
+            confidence: 0.0,
+            status: Status::InvalidFrame as u8,
+            sector: 0,
+            second_sector: NO_SECTOR,
+            fault: 0,
+            flags: 0,
+            dropped: 0,
+            missed: 0,
+            stage_us: [0; STAGES],
+            total_us: 0,
+        }
+    }
+}
+
 impl PoseMessage {
-    /// The fields that must be identical for identical frame sequences (timing excluded).
+    /// The message of a frame refused before the estimator saw it.
+    pub fn refused(h: &FrameHeader, fault: FrameFault) -> PoseMessage {
+        PoseMessage { frame_sequence: h.sequence, capture_time_ns: h.capture_time_ns, fault: fault as u8, ..PoseMessage::default() }
+    }
+
+    /// The message of the estimator's answer to a frame: the one conversion from
+    /// `Estimate` (flags for the border and blend cases; timing fields as measured).
+    pub fn answer(h: &FrameHeader, e: &Estimate) -> PoseMessage {
+        let mut flags = 0;
+        if e.second_sector.is_some() {
+            flags |= flags::BORDER;
+        }
+        if e.blended {
+            flags |= flags::BLENDED;
+        }
+        PoseMessage {
+            format: MESSAGE_FORMAT,
+            frame_sequence: h.sequence,
+            capture_time_ns: h.capture_time_ns,
+            position_m: e.position_m,
+            q_bc: e.q_bc,
+            roll_deg: e.roll_deg,
+            shift_px: e.shift_px,
+            confidence: e.confidence,
+            status: e.status as u8,
+            sector: e.sector,
+            second_sector: e.second_sector.unwrap_or(NO_SECTOR),
+            fault: FrameFault::code(e.fault),
+            flags,
+            dropped: 0,
+            missed: 0,
+            stage_us: e.latency.as_array(),
+            total_us: 0,
+        }
+    }
+
+    /// The fields that must be identical for identical frame sequences (timing
+    /// excluded): the frame's sequence and `estimator::pose_bits` of the pose.
     pub fn pose_bits(&self) -> [u64; 12] {
-        [
-            self.frame_sequence,
-            self.position_m[0].to_bits(),
-            self.position_m[1].to_bits(),
-            self.position_m[2].to_bits(),
-            self.q_bc[0].to_bits(),
-            self.q_bc[1].to_bits(),
-            self.q_bc[2].to_bits(),
-            self.q_bc[3].to_bits(),
-            self.roll_deg.to_bits(),
-            ((self.shift_px[0].to_bits() as u64) << 32) | self.shift_px[1].to_bits() as u64,
-            self.confidence.to_bits() as u64,
-            self.status as u64 | (self.sector as u64) << 8 | (self.second_sector as u64) << 16 | (self.fault as u64) << 24,
-        ]
+        let p = pose_bits(
+            self.status,
+            self.fault,
+            self.confidence,
+            &self.position_m,
+            &self.q_bc,
+            self.roll_deg,
+            &self.shift_px,
+            self.sector,
+            self.second_sector,
+        );
+        let mut out = [0u64; 12];
+        out[0] = self.frame_sequence;
+        out[1..].copy_from_slice(&p);
+        out
+    }
+
+    /// The fault, if the code is one this build knows.
+    pub fn frame_fault(&self) -> Option<FrameFault> {
+        FrameFault::from_code(self.fault)
     }
 }
 
 /// Heartbeat of navd (also the telemetry's health record).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, Deserialize)]
 #[repr(C)]
 pub struct HealthMessage {
+    /// `MESSAGE_FORMAT` of the navd that wrote it.
+    pub format: u32,
     pub sequence: u64,
     pub uptime_ms: u64,
     pub frames_received: u64,
     pub frames_processed: u64,
+    /// Frames that arrived and were released unprocessed.
     pub frames_dropped: u64,
+    /// Sequence numbers that never arrived.
+    pub frames_missed: u64,
+    pub camera_restarts: u64,
+    /// 0 no telemetry configured, 1 writing, 2 failed (a write error: full disk, ...).
+    pub telemetry_state: u32,
     pub deadline_misses: u64,
     pub invalid_frames: u64,
     pub last_frame_sequence: u64,
     pub last_total_us: u32,
     /// 0 starting, 1 running, 2 stopping.
     pub state: u32,
+}
+
+impl Default for HealthMessage {
+    fn default() -> Self {
+        HealthMessage {
+            format: MESSAGE_FORMAT,
+            sequence: 0,
+            uptime_ms: 0,
+            frames_received: 0,
+            frames_processed: 0,
+            frames_dropped: 0,
+            frames_missed: 0,
+            camera_restarts: 0,
+            telemetry_state: 0,
+            deadline_misses: 0,
+            invalid_frames: 0,
+            last_frame_sequence: 0,
+            last_total_us: 0,
+            state: 0,
+        }
+    }
 }

@@ -4,13 +4,15 @@
 //! frame sequence gives bit-identical poses whatever the timing (`Processor` is the
 //! pure part, used in-process by the tests).
 
-use super::messages::{FrameHeader, HealthMessage, PoseMessage, fault, flags, scan_pixels};
+use super::messages::{FrameHeader, HealthMessage, MESSAGE_FORMAT, PoseMessage, flags, scan_pixels};
 use super::services::{self, FramePort, PosePort, ServiceConfig, ServiceError};
 use super::telemetry::{self, Record, TelemetryError};
 use crate::estimator::frame::{Frame, FrameFault};
 use crate::estimator::{Estimator, EstimatorConfig, EstimatorError, Status};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use thiserror::Error;
 
@@ -26,7 +28,43 @@ pub enum NavdError {
     Service(#[from] ServiceError),
     #[error(transparent)]
     Telemetry(#[from] TelemetryError),
+    #[error("cannot install navd's SIGTERM/SIGINT handler")]
+    Signal(#[source] std::io::Error),
+    #[error("another navd already serves frame service '{service}' (it holds {lock}); stop it first, or give this one other [services] names")]
+    AlreadyRunning { service: String, lock: PathBuf },
+    #[error("cannot create navd's instance lock {lock}")]
+    Lock {
+        lock: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
 }
+
+/// navd's stop request: set by SIGTERM or SIGINT, and by nothing else (SIGCONT, which
+/// systemd sends right after SIGTERM, cannot clear it).
+#[derive(Debug, Clone)]
+pub struct StopFlag(Arc<AtomicBool>);
+
+impl StopFlag {
+    /// Registers the handlers (once, at start-up).
+    pub fn install() -> Result<StopFlag, NavdError> {
+        let f = Arc::new(AtomicBool::new(false));
+        for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+            signal_hook::flag::register(sig, f.clone()).map_err(NavdError::Signal)?;
+        }
+        Ok(StopFlag(f))
+    }
+
+    pub fn requested(&self) -> bool {
+        self.0.load(Ordering::Relaxed)
+    }
+}
+
+/// Longest wait between two checks of the stop request, whatever the heartbeat period.
+const STOP_CHECK: Duration = Duration::from_millis(100);
+/// A forward jump of the frame sequence beyond this many frames (a day at 12 frames/s) is
+/// a camera restart or a corrupted counter, not frames lost.
+pub const MAX_SEQUENCE_GAP: u64 = 1 << 20;
 
 /// Log output format.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -93,8 +131,19 @@ impl NavdConfig {
         if s.frame_buffer == 0 || s.frame_buffer > 64 {
             return bad("services.frame_buffer", "must be in 1..=64 (each slot holds a 2 MiB frame)");
         }
-        if s.pose_buffer == 0 || s.max_publishers == 0 || s.max_subscribers == 0 || s.max_nodes < 2 {
-            return bad("services", "pose_buffer, max_publishers, max_subscribers must be positive and max_nodes at least 2");
+        // Each quota sizes shared memory iceoryx2 makes at start-up: bounded so that a
+        // typo cannot fill /dev/shm.
+        if !(1..=4096).contains(&s.pose_buffer) {
+            return bad("services.pose_buffer", "must be in 1..=4096");
+        }
+        if !(1..=16).contains(&s.max_publishers) {
+            return bad("services.max_publishers", "must be in 1..=16");
+        }
+        if !(1..=16).contains(&s.max_subscribers) {
+            return bad("services.max_subscribers", "must be in 1..=16");
+        }
+        if !(2..=64).contains(&s.max_nodes) {
+            return bad("services.max_nodes", "must be in 2..=64");
         }
         self.estimator.validate().map_err(|e| NavdError::Config { path: path.to_path_buf(), message: format!("[estimator] {e}") })
     }
@@ -108,37 +157,48 @@ fn now_ns() -> u64 {
 pub struct Processor {
     estimator: Estimator,
     deadline_us: u32,
+    /// The estimator's frame-size limit (`[estimator] max_frame_side`).
+    max_frame_side: u32,
 }
 
 impl Processor {
-    pub fn new(estimator: Estimator, deadline_ms: f64) -> Processor {
-        Processor { estimator, deadline_us: (deadline_ms * 1000.0) as u32 }
+    pub fn new(estimator: Estimator, deadline_ms: f64, max_frame_side: u32) -> Processor {
+        Processor { estimator, deadline_us: (deadline_ms * 1000.0) as u32, max_frame_side }
     }
 
     pub fn estimator(&mut self) -> &mut Estimator {
         &mut self.estimator
     }
 
-    /// A frame's problem before the estimator sees it, or None.
-    pub fn check(h: &FrameHeader, px: &[u16]) -> Option<u8> {
-        if !(8..=16).contains(&h.bit_depth) {
-            return Some(fault::BIT_DEPTH);
+    /// A frame's problem before the estimator sees it, or None. The size is
+    /// `Frame::check`'s (the estimator's own check, with its limit).
+    pub fn check(&self, h: &FrameHeader, px: &[u16]) -> Option<FrameFault> {
+        Processor::check_header(h, px, self.max_frame_side)
+    }
+
+    /// `check` with the size limit given.
+    pub fn check_header(h: &FrameHeader, px: &[u16], max_frame_side: u32) -> Option<FrameFault> {
+        if h.format != MESSAGE_FORMAT {
+            return Some(FrameFault::Format);
         }
-        if h.width == 0 || h.height == 0 || (h.width as usize).saturating_mul(h.height as usize) != px.len() {
-            return Some(fault::SIZE);
+        if !(8..=16).contains(&h.bit_depth) {
+            return Some(FrameFault::BitDepth);
+        }
+        if let Err(f) = Frame::u16_bits(h.width, h.height, px, h.bit_depth).check(max_frame_side) {
+            return Some(f);
         }
         if h.exposure_us == 0 {
-            return Some(fault::EXPOSURE);
+            return Some(FrameFault::Exposure);
         }
         if h.roll_prior_valid > 1 || h.roll_prior_mdeg.unsigned_abs() > 180_000 {
-            return Some(fault::ROLL_PRIOR);
+            return Some(FrameFault::NoRollPrior);
         }
         let (crc, max) = scan_pixels(px);
         if crc != h.crc32 {
-            return Some(fault::CRC);
+            return Some(FrameFault::Crc);
         }
         if max as u32 > (1u32 << h.bit_depth) - 1 {
-            return Some(fault::PIXEL_RANGE);
+            return Some(FrameFault::PixelRange);
         }
         None
     }
@@ -146,43 +206,16 @@ impl Processor {
     /// The pose message of a frame; `received` is when navd took it, `dropped` how many
     /// frames were skipped before it.
     pub fn process(&mut self, h: &FrameHeader, px: &[u16], dropped: u32, received: Instant) -> PoseMessage {
-        let mut m = PoseMessage {
-            frame_sequence: h.sequence,
-            capture_time_ns: h.capture_time_ns,
-            q_bc: [1.0, 0.0, 0.0, 0.0],
-            second_sector: 255,
-            dropped,
-            status: Status::InvalidFrame as u8,
-            ..PoseMessage::default()
+        let mut m = match self.check(h, px) {
+            Some(f) => PoseMessage::refused(h, f),
+            None => PoseMessage::answer(
+                h,
+                &self.estimator.estimate(&Frame::u16_bits(h.width, h.height, px, h.bit_depth).with_roll_prior(h.roll_prior_deg())),
+            ),
         };
+        m.dropped = dropped;
         if dropped > 0 {
             m.flags |= flags::DROPPED_BEFORE;
-        }
-        if let Some(f) = Processor::check(h, px) {
-            m.fault = f;
-        } else {
-            let e = self.estimator.estimate(&Frame::u16_bits(h.width, h.height, px, h.bit_depth).with_roll_prior(h.roll_prior_deg()));
-            m.status = e.status as u8;
-            m.fault = match e.fault {
-                None => fault::NONE,
-                Some(FrameFault::NoRollPrior) => fault::ROLL_PRIOR,
-                Some(_) => fault::ESTIMATOR,
-            };
-            m.position_m = e.position_m;
-            m.q_bc = e.q_bc;
-            m.roll_deg = e.roll_deg;
-            m.shift_px = e.shift_px;
-            m.confidence = e.confidence;
-            m.sector = e.sector;
-            m.second_sector = e.second_sector.unwrap_or(255);
-            if e.second_sector.is_some() {
-                m.flags |= flags::BORDER;
-            }
-            if e.blended {
-                m.flags |= flags::BLENDED;
-            }
-            let l = e.latency;
-            m.stage_us = [l.preprocess_us, l.shift_us, l.sector_us, l.regress_us, l.pose_us];
         }
         let took = received.elapsed().as_micros().min(u32::MAX as u128) as u32;
         if took > self.deadline_us {
@@ -196,9 +229,14 @@ impl Processor {
 /// What navd counted.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct Counters {
+    /// Frames taken from the frame service.
     pub received: u64,
     pub processed: u64,
+    /// Frames that arrived and were released unprocessed (a newer one was waiting).
     pub dropped: u64,
+    /// Sequence numbers that never arrived (lost before navd: the camera, or the frame
+    /// buffer overwritten while navd was busy), counted between consecutive frames.
+    pub missed: u64,
     pub deadline_misses: u64,
     pub invalid: u64,
     pub camera_restarts: u64,
@@ -212,6 +250,10 @@ pub struct Navd {
     frames: FramePort,
     poses: PosePort,
     telemetry: Option<telemetry::Writer>,
+    /// 0 none configured, 1 writing, 2 failed (reported in every heartbeat from then on).
+    telemetry_state: u32,
+    /// Held while navd runs: a second navd on the same frame service refuses to start.
+    _instance: std::fs::File,
     pub counters: Counters,
 }
 
@@ -229,31 +271,78 @@ impl Navd {
             warm.sector_us as f64 / 1e3,
             warm.regress_us as f64 / 1e3
         );
-        let node = services::node(&cfg.node_name)?;
+        let instance = Navd::lock_instance(&cfg.services.frames)?;
+        let node = services::flight_node(&cfg.node_name)?;
         let frames = FramePort::open(&node, &cfg.services)?;
         let poses = PosePort::open(&node, &cfg.services)?;
-        let telemetry = if cfg.telemetry.is_empty() { None } else { Some(telemetry::Writer::create(&config_dir.join(&cfg.telemetry))?) };
-        let processor = Processor::new(estimator, cfg.deadline_ms);
-        Ok(Navd { cfg, processor, node, frames, poses, telemetry, counters: Counters::default() })
+        let telemetry = if cfg.telemetry.is_empty() {
+            None
+        } else {
+            let path = config_dir.join(&cfg.telemetry);
+            let (w, resumed) = telemetry::Writer::append(&path)?;
+            match resumed {
+                telemetry::Resumed::New => tracing::info!("telemetry: new record {}", path.display()),
+                telemetry::Resumed::Appended { records, dropped_bytes } => {
+                    tracing::info!(
+                        "telemetry: appending to {} ({records} records kept, {dropped_bytes} bytes of an unfinished record dropped)",
+                        path.display()
+                    )
+                }
+                telemetry::Resumed::Rotated { kept } => {
+                    tracing::warn!("telemetry: {} was of another format; kept as {}, new record started", path.display(), kept.display())
+                }
+            }
+            Some(w)
+        };
+        let processor = Processor::new(estimator, cfg.deadline_ms, cfg.estimator.max_frame_side);
+        let telemetry_state = if telemetry.is_some() { 1 } else { 0 };
+        Ok(Navd { cfg, processor, node, frames, poses, telemetry, telemetry_state, _instance: instance, counters: Counters::default() })
+    }
+
+    /// An exclusive lock named after the frame service, in the temporary directory: held
+    /// for the process's life and freed by the kernel however it ends (kill -9 included).
+    fn lock_instance(service: &str) -> Result<std::fs::File, NavdError> {
+        let name: String = service.chars().map(|c| if c.is_ascii_alphanumeric() { c } else { '_' }).collect();
+        let lock = std::env::temp_dir().join(format!("bennunet-navd-{name}.lock"));
+        let f = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&lock)
+            .map_err(|source| NavdError::Lock { lock: lock.clone(), source })?;
+        match f.try_lock() {
+            Ok(()) => Ok(f),
+            Err(std::fs::TryLockError::WouldBlock) => Err(NavdError::AlreadyRunning { service: service.to_string(), lock }),
+            Err(std::fs::TryLockError::Error(source)) => Err(NavdError::Lock { lock, source }),
+        }
     }
 
     fn log(&mut self, r: Record) {
         if let Some(t) = self.telemetry.as_mut()
-            && let Err(e) = t.append(&r)
+            && let Err(e) = t.append_record(&r)
         {
-            tracing::error!("telemetry off: {e}");
-            self.telemetry = None;
+            self.telemetry_failed(e);
         }
+    }
+
+    fn telemetry_failed(&mut self, e: TelemetryError) {
+        tracing::error!("telemetry off: {}", services::chain(&e));
+        self.telemetry = None;
+        self.telemetry_state = 2;
     }
 
     fn heartbeat(&mut self, seq: u64, start: Instant, last: &PoseMessage, state: u32) {
         let c = self.counters;
         let h = HealthMessage {
+            format: MESSAGE_FORMAT,
             sequence: seq,
             uptime_ms: start.elapsed().as_millis() as u64,
             frames_received: c.received,
             frames_processed: c.processed,
             frames_dropped: c.dropped,
+            frames_missed: c.missed,
+            camera_restarts: c.camera_restarts,
+            telemetry_state: self.telemetry_state,
             deadline_misses: c.deadline_misses,
             invalid_frames: c.invalid,
             last_frame_sequence: last.frame_sequence,
@@ -261,9 +350,15 @@ impl Navd {
             state,
         };
         if let Err(e) = self.poses.heartbeat(h) {
-            tracing::warn!("heartbeat: {e}");
+            tracing::warn!("heartbeat: {}", services::chain(&e));
         }
         self.log(Record::Health(h));
+        // Bounded loss on a crash: the record is on disk up to the last heartbeat.
+        if let Some(t) = self.telemetry.as_mut()
+            && let Err(e) = t.flush()
+        {
+            self.telemetry_failed(e);
+        }
     }
 
     /// Runs until SIGINT/SIGTERM (or `stop` returns true); flushes telemetry.
@@ -285,8 +380,9 @@ impl Navd {
         );
         while self.node.wait(Duration::ZERO).is_ok() && !stop() {
             let until_beat = next_beat.saturating_duration_since(Instant::now());
-            // At least the shortest real wait: the loop must not spin.
-            self.frames.wait(until_beat.max(services::SHORTEST_WAIT))?;
+            // At least the shortest real wait (the loop must not spin), at most STOP_CHECK
+            // (a stop request is seen within it).
+            self.frames.wait(until_beat.min(STOP_CHECK).max(services::SHORTEST_WAIT))?;
             // Newest frame only: the older ones are released unprocessed and counted.
             let mut newest = None;
             let mut drained = 0u32;
@@ -298,17 +394,22 @@ impl Navd {
                 let received = Instant::now();
                 let h = *s.user_header();
                 self.counters.received += drained as u64;
-                let dropped = match last_seq {
-                    Some(l) if h.sequence > l => (h.sequence - l - 1) as u32,
+                // Drops are counted from what arrived; sequence gaps (what never arrived)
+                // apart, saturating; a backward step or an implausible jump is a restart.
+                let dropped = drained.saturating_sub(1);
+                let missed = match last_seq {
+                    Some(l) if h.sequence > l && h.sequence - l <= MAX_SEQUENCE_GAP => (h.sequence - l - 1).saturating_sub(dropped as u64),
                     Some(l) => {
                         self.counters.camera_restarts += 1;
                         self.processor.estimator.reset();
                         tracing::info!(previous = l, now = h.sequence, "camera sequence restarted");
-                        drained - 1
+                        0
                     }
-                    None => drained - 1,
+                    None => 0,
                 };
-                let pose = self.processor.process(&h, s.payload(), dropped, received);
+                self.counters.missed = self.counters.missed.saturating_add(missed);
+                let mut pose = self.processor.process(&h, s.payload(), dropped, received);
+                pose.missed = missed.min(u32::MAX as u64) as u32;
                 drop(s);
                 last_seq = Some(h.sequence);
                 self.counters.processed += 1;
@@ -346,6 +447,7 @@ impl Navd {
             received = c.received,
             processed = c.processed,
             dropped = c.dropped,
+            missed = c.missed,
             deadline_misses = c.deadline_misses,
             invalid = c.invalid,
             camera_restarts = c.camera_restarts,
@@ -376,23 +478,29 @@ mod tests {
 
     #[test]
     fn frame_checks_name_the_fault() {
+        use FrameFault as F;
         let px = [10u16; 16];
         let h = header(&px);
-        assert_eq!(Processor::check(&h, &px), None);
-        assert_eq!(Processor::check(&FrameHeader { crc32: h.crc32 ^ 1, ..h }, &px), Some(fault::CRC));
-        assert_eq!(Processor::check(&FrameHeader { exposure_us: 0, ..h }, &px), Some(fault::EXPOSURE));
-        assert_eq!(Processor::check(&FrameHeader { width: 5, ..h }, &px), Some(fault::SIZE));
-        assert_eq!(Processor::check(&FrameHeader { bit_depth: 17, ..h }, &px), Some(fault::BIT_DEPTH));
-        assert_eq!(Processor::check(&FrameHeader { roll_prior_valid: 2, ..h }, &px), Some(fault::ROLL_PRIOR));
-        assert_eq!(Processor::check(&h.with_roll_prior(Some(-179.5)), &px), None);
+        let check = |h: &FrameHeader, px: &[u16]| Processor::check_header(h, px, 1024);
+        assert_eq!(check(&h, &px), None);
+        assert_eq!(check(&FrameHeader { crc32: h.crc32 ^ 1, ..h }, &px), Some(F::Crc));
+        assert_eq!(check(&FrameHeader { exposure_us: 0, ..h }, &px), Some(F::Exposure));
+        assert_eq!(check(&FrameHeader { width: 5, ..h }, &px), Some(F::NotSquare));
+        assert_eq!(check(&FrameHeader { width: 5, height: 5, ..h }, &px), Some(F::PixelCount));
+        assert_eq!(check(&FrameHeader { width: 0, ..h }, &px), Some(F::Empty));
+        assert_eq!(Processor::check_header(&h, &px, 3), Some(F::TooLarge));
+        assert_eq!(check(&FrameHeader { bit_depth: 17, ..h }, &px), Some(F::BitDepth));
+        assert_eq!(check(&FrameHeader { format: MESSAGE_FORMAT + 1, ..h }, &px), Some(F::Format));
+        assert_eq!(check(&FrameHeader { roll_prior_valid: 2, ..h }, &px), Some(F::NoRollPrior));
+        assert_eq!(check(&h.with_roll_prior(Some(-179.5)), &px), None);
         assert_eq!(h.roll_prior_deg(), None);
         assert_eq!(h.with_roll_prior(Some(350.25)).roll_prior_deg(), Some(-9.75));
         assert_eq!(h.with_roll_prior(Some(f64::NAN)).roll_prior_deg(), None);
-        assert_eq!(Processor::check(&FrameHeader { roll_prior_mdeg: 180_001, ..h.with_roll_prior(Some(0.0)) }, &px), Some(fault::ROLL_PRIOR));
+        assert_eq!(check(&FrameHeader { roll_prior_mdeg: 180_001, ..h.with_roll_prior(Some(0.0)) }, &px), Some(F::NoRollPrior));
         let mut hot = px;
         hot[3] = 256;
-        assert_eq!(Processor::check(&header(&hot), &hot), Some(fault::PIXEL_RANGE));
-        assert_eq!(Processor::check(&FrameHeader { bit_depth: 9, ..header(&hot) }, &hot), None);
+        assert_eq!(check(&header(&hot), &hot), Some(F::PixelRange));
+        assert_eq!(check(&FrameHeader { bit_depth: 9, ..header(&hot) }, &hot), None);
     }
 
     #[test]

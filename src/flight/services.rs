@@ -14,23 +14,60 @@ use serde::{Deserialize, Serialize};
 use std::time::Duration;
 use thiserror::Error;
 
-/// Errors of the services module; each names the service and says what failed.
+/// An iceoryx2 error kept as the source of a `ServiceError`.
+pub type Source = Box<dyn std::error::Error + Send + Sync>;
+
+/// Errors of the services module; each names the service and says what failed, with
+/// iceoryx2's own error as its source.
 #[derive(Debug, Error)]
 pub enum ServiceError {
-    #[error("'{name}' is not a valid iceoryx2 service name ({message}); fix [services] in the navd config")]
-    Name { name: String, message: String },
-    #[error("cannot create the iceoryx2 node: {0}; is /dev/shm writable?")]
-    Node(String),
+    #[error("'{name}' is not a valid iceoryx2 service name; fix [services] in the navd config")]
+    Name {
+        name: String,
+        #[source]
+        source: Source,
+    },
+    #[error("cannot create the iceoryx2 node '{name}'; is /dev/shm writable?")]
+    Node {
+        name: String,
+        #[source]
+        source: Source,
+    },
     #[error(
-        "cannot open or create service '{service}': {message}; another process may have created it with other quotas (same [services] config on both sides)"
+        "cannot open or create service '{service}'; another process may have created it with other quotas (same [services] config on both sides)"
     )]
-    Open { service: String, message: String },
-    #[error("cannot create a port on service '{service}': {message}")]
-    Port { service: String, message: String },
-    #[error("service '{service}': {message}")]
-    Io { service: String, message: String },
+    Open {
+        service: String,
+        #[source]
+        source: Source,
+    },
+    #[error("cannot create a port on service '{service}'")]
+    Port {
+        service: String,
+        #[source]
+        source: Source,
+    },
+    #[error("service '{service}': {op} failed")]
+    Io {
+        service: String,
+        op: &'static str,
+        #[source]
+        source: Source,
+    },
     #[error("frame of {got} pixels exceeds the frame service's {max}")]
     FrameTooLarge { got: usize, max: usize },
+}
+
+/// `e` and its sources, joined by ": " (for logs that print one line).
+pub fn chain(e: &dyn std::error::Error) -> String {
+    let mut out = e.to_string();
+    let mut s = e.source();
+    while let Some(c) = s {
+        out.push_str(": ");
+        out.push_str(&c.to_string());
+        s = c.source();
+    }
+    out
 }
 
 /// `[services]`: names and quotas.
@@ -78,44 +115,61 @@ pub type HealthPublisher = Publisher<ipc::Service, HealthMessage, ()>;
 pub type HealthSubscriber = Subscriber<ipc::Service, HealthMessage, ()>;
 
 fn name(n: &str) -> Result<ServiceName, ServiceError> {
-    n.try_into().map_err(|e| ServiceError::Name { name: n.to_string(), message: format!("{e:?}") })
+    n.try_into().map_err(|e| ServiceError::Name { name: n.to_string(), source: Box::new(e) })
 }
 
-fn open_err(service: &str) -> impl Fn(String) -> ServiceError + '_ {
-    move |message| ServiceError::Open { service: service.to_string(), message }
+fn opened<T, E: std::error::Error + Send + Sync + 'static>(service: &str, r: Result<T, E>) -> Result<T, ServiceError> {
+    r.map_err(|e| ServiceError::Open { service: service.to_string(), source: Box::new(e) })
 }
 
-fn port_err(service: &str) -> impl Fn(String) -> ServiceError + '_ {
-    move |message| ServiceError::Port { service: service.to_string(), message }
+/// The one way a port is made: the builder's result, its error named by the service.
+fn port<T, E: std::error::Error + Send + Sync + 'static>(service: &str, r: Result<T, E>) -> Result<T, ServiceError> {
+    r.map_err(|e| ServiceError::Port { service: service.to_string(), source: Box::new(e) })
 }
 
-/// A node that turns SIGINT/SIGTERM into a stop request (`Node::wait` returns an error).
+fn io<T, E: std::error::Error + Send + Sync + 'static>(service: &str, op: &'static str, r: Result<T, E>) -> Result<T, ServiceError> {
+    r.map_err(|e| ServiceError::Io { service: service.to_string(), op, source: Box::new(e) })
+}
+
+/// A node that turns SIGINT/SIGTERM into a stop request (`Node::wait` returns an error):
+/// for the ground tools. navd owns its stop flag instead ([`flight_node`]).
 pub fn node(node_name: &str) -> Result<Node<ipc::Service>, ServiceError> {
+    make_node(node_name, SignalHandlingMode::HandleTerminationRequests)
+}
+
+/// navd's node: iceoryx2 installs no signal handler. Its signal capture keeps only the
+/// last signal caught, so systemd's SIGTERM followed at once by SIGCONT (systemd.kill(5))
+/// erased the stop request; navd's own flag (`navd::StopFlag`) listens to SIGTERM and
+/// SIGINT alone.
+pub fn flight_node(node_name: &str) -> Result<Node<ipc::Service>, ServiceError> {
+    make_node(node_name, SignalHandlingMode::Disabled)
+}
+
+fn make_node(node_name: &str, mode: SignalHandlingMode) -> Result<Node<ipc::Service>, ServiceError> {
     // iceoryx2 warns on stdout that no config file was loaded; its defaults are ours.
     set_log_level(LogLevel::Error);
-    let n: NodeName = node_name.try_into().map_err(|e| ServiceError::Node(format!("node name '{node_name}': {e:?}")))?;
-    NodeBuilder::new()
-        .name(&n)
-        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-        .create::<ipc::Service>()
-        .map_err(|e| ServiceError::Node(format!("{e:?}")))
+    let node_err = |source: Source| ServiceError::Node { name: node_name.to_string(), source };
+    let n: NodeName = node_name.try_into().map_err(|e| node_err(Box::new(e)))?;
+    NodeBuilder::new().name(&n).signal_handling_mode(mode).create::<ipc::Service>().map_err(|e| node_err(Box::new(e)))
 }
 
 fn frame_service(
     node: &Node<ipc::Service>,
     c: &ServiceConfig,
 ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u16], FrameHeader>, ServiceError> {
-    node.service_builder(&name(&c.frames)?)
-        .publish_subscribe::<[u16]>()
-        .user_header::<FrameHeader>()
-        .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(c.frame_buffer.max(1))
-        .history_size(0)
-        .max_publishers(c.max_publishers)
-        .max_subscribers(c.max_subscribers)
-        .max_nodes(c.max_nodes)
-        .open_or_create()
-        .map_err(|e| open_err(&c.frames)(format!("{e:?}")))
+    opened(
+        &c.frames,
+        node.service_builder(&name(&c.frames)?)
+            .publish_subscribe::<[u16]>()
+            .user_header::<FrameHeader>()
+            .enable_safe_overflow(true)
+            .subscriber_max_buffer_size(c.frame_buffer.max(1))
+            .history_size(0)
+            .max_publishers(c.max_publishers)
+            .max_subscribers(c.max_subscribers)
+            .max_nodes(c.max_nodes)
+            .open_or_create(),
+    )
 }
 
 /// A service of fixed-size messages (poses, health).
@@ -126,16 +180,18 @@ fn message_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
     buffer: usize,
     history: usize,
 ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, ServiceError> {
-    node.service_builder(&name(service)?)
-        .publish_subscribe::<T>()
-        .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(buffer.max(1))
-        .history_size(history)
-        .max_publishers(c.max_publishers)
-        .max_subscribers(c.max_subscribers)
-        .max_nodes(c.max_nodes)
-        .open_or_create()
-        .map_err(|e| open_err(service)(format!("{e:?}")))
+    opened(
+        service,
+        node.service_builder(&name(service)?)
+            .publish_subscribe::<T>()
+            .enable_safe_overflow(true)
+            .subscriber_max_buffer_size(buffer.max(1))
+            .history_size(history)
+            .max_publishers(c.max_publishers)
+            .max_subscribers(c.max_subscribers)
+            .max_nodes(c.max_nodes)
+            .open_or_create(),
+    )
 }
 
 /// Poses: no history (a late subscriber starts with the next frame).
@@ -159,7 +215,7 @@ fn event(
     service: &str,
     c: &ServiceConfig,
 ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, ServiceError> {
-    node.service_builder(&name(service)?).event().max_nodes(c.max_nodes).open_or_create().map_err(|e| open_err(service)(format!("{e:?}")))
+    opened(service, node.service_builder(&name(service)?).event().max_nodes(c.max_nodes).open_or_create())
 }
 
 /// The camera side: publishes frames and wakes navd.
@@ -171,12 +227,8 @@ pub struct CameraPort {
 
 impl CameraPort {
     pub fn open(node: &Node<ipc::Service>, c: &ServiceConfig) -> Result<CameraPort, ServiceError> {
-        let publisher = frame_service(node, c)?
-            .publisher_builder()
-            .initial_max_slice_len(MAX_FRAME_PIXELS)
-            .create()
-            .map_err(|e| port_err(&c.frames)(format!("{e:?}")))?;
-        let notifier = event(node, &c.frame_ready, c)?.notifier_builder().create().map_err(|e| port_err(&c.frame_ready)(format!("{e:?}")))?;
+        let publisher = port(&c.frames, frame_service(node, c)?.publisher_builder().initial_max_slice_len(MAX_FRAME_PIXELS).create())?;
+        let notifier = port(&c.frame_ready, event(node, &c.frame_ready, c)?.notifier_builder().create())?;
         Ok(CameraPort { publisher, notifier, service: c.frames.clone() })
     }
 
@@ -191,20 +243,19 @@ impl CameraPort {
         if pixels.len() > MAX_FRAME_PIXELS {
             return Err(ServiceError::FrameTooLarge { got: pixels.len(), max: MAX_FRAME_PIXELS });
         }
-        let io = |m: String| ServiceError::Io { service: self.service.clone(), message: m };
-        let mut s = self.publisher.loan_slice_uninit(pixels.len()).map_err(|e| io(format!("loan: {e:?}")))?;
+        let mut s = io(&self.service, "loan", self.publisher.loan_slice_uninit(pixels.len()))?;
         *s.user_header_mut() = header;
         let s = s.write_from_slice(pixels);
-        s.send().map_err(|e| io(format!("send: {e:?}")))?;
-        self.notifier.notify().map_err(|e| io(format!("notify: {e:?}")))?;
+        io(&self.service, "send", s.send())?;
+        io(&self.service, "notify", self.notifier.notify())?;
         Ok(())
     }
 }
 
 /// navd's side of the frames.
 pub struct FramePort {
-    pub subscriber: FrameSubscriber,
-    pub listener: Listener<ipc::Service>,
+    subscriber: FrameSubscriber,
+    listener: Listener<ipc::Service>,
     service: String,
 }
 
@@ -224,18 +275,14 @@ fn wait_event(listener: &Listener<ipc::Service>, timeout: Duration, service: &st
     }
     match listener.timed_wait(|_| {}, timeout) {
         Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(()),
-        Err(e) => Err(ServiceError::Io { service: service.to_string(), message: format!("wait: {e:?}") }),
+        Err(e) => Err(ServiceError::Io { service: service.to_string(), op: "wait", source: Box::new(e) }),
     }
 }
 
 impl FramePort {
     pub fn open(node: &Node<ipc::Service>, c: &ServiceConfig) -> Result<FramePort, ServiceError> {
-        let subscriber = frame_service(node, c)?
-            .subscriber_builder()
-            .buffer_size(c.frame_buffer.max(1))
-            .create()
-            .map_err(|e| port_err(&c.frames)(format!("{e:?}")))?;
-        let listener = event(node, &c.frame_ready, c)?.listener_builder().create().map_err(|e| port_err(&c.frame_ready)(format!("{e:?}")))?;
+        let subscriber = port(&c.frames, frame_service(node, c)?.subscriber_builder().buffer_size(c.frame_buffer.max(1)).create())?;
+        let listener = port(&c.frame_ready, event(node, &c.frame_ready, c)?.listener_builder().create())?;
         Ok(FramePort { subscriber, listener, service: c.frames.clone() })
     }
 
@@ -245,7 +292,7 @@ impl FramePort {
     }
 
     pub fn receive(&self) -> Result<Option<FrameSample>, ServiceError> {
-        self.subscriber.receive().map_err(|e| ServiceError::Io { service: self.service.clone(), message: format!("receive: {e:?}") })
+        io(&self.service, "receive", self.subscriber.receive())
     }
 }
 
@@ -259,52 +306,54 @@ pub struct PosePort {
 
 impl PosePort {
     pub fn open(node: &Node<ipc::Service>, c: &ServiceConfig) -> Result<PosePort, ServiceError> {
-        let publisher = pose_service(node, c)?.publisher_builder().create().map_err(|e| port_err(&c.poses)(format!("{e:?}")))?;
-        let notifier = event(node, &c.pose_ready, c)?.notifier_builder().create().map_err(|e| port_err(&c.pose_ready)(format!("{e:?}")))?;
-        let health = health_service(node, c)?.publisher_builder().create().map_err(|e| port_err(&c.health)(format!("{e:?}")))?;
+        let publisher = port(&c.poses, pose_service(node, c)?.publisher_builder().create())?;
+        let notifier = port(&c.pose_ready, event(node, &c.pose_ready, c)?.notifier_builder().create())?;
+        let health = port(&c.health, health_service(node, c)?.publisher_builder().create())?;
         Ok(PosePort { publisher, notifier, health, service: c.poses.clone() })
     }
 
     pub fn publish(&self, pose: PoseMessage) -> Result<(), ServiceError> {
-        let io = |m: String| ServiceError::Io { service: self.service.clone(), message: m };
-        let s = self.publisher.loan_uninit().map_err(|e| io(format!("loan: {e:?}")))?;
-        s.write_payload(pose).send().map_err(|e| io(format!("send: {e:?}")))?;
-        self.notifier.notify().map_err(|e| io(format!("notify: {e:?}")))?;
+        let s = io(&self.service, "loan", self.publisher.loan_uninit())?;
+        io(&self.service, "send", s.write_payload(pose).send())?;
+        io(&self.service, "notify", self.notifier.notify())?;
         Ok(())
     }
 
     pub fn heartbeat(&self, h: HealthMessage) -> Result<(), ServiceError> {
-        let io = |m: String| ServiceError::Io { service: self.service.clone(), message: m };
-        let s = self.health.loan_uninit().map_err(|e| io(format!("health loan: {e:?}")))?;
-        s.write_payload(h).send().map_err(|e| io(format!("health send: {e:?}")))?;
+        let s = io(&self.service, "health loan", self.health.loan_uninit())?;
+        io(&self.service, "health send", s.write_payload(h).send())?;
         Ok(())
     }
 }
 
 /// A consumer of poses (the replay bench, ground monitors).
 pub struct PoseSink {
-    pub subscriber: PoseSubscriber,
-    pub listener: Listener<ipc::Service>,
-    pub health: HealthSubscriber,
+    subscriber: PoseSubscriber,
+    listener: Listener<ipc::Service>,
+    health: HealthSubscriber,
     service: String,
 }
 
 impl PoseSink {
     pub fn open(node: &Node<ipc::Service>, c: &ServiceConfig) -> Result<PoseSink, ServiceError> {
-        let subscriber = pose_service(node, c)?.subscriber_builder().create().map_err(|e| port_err(&c.poses)(format!("{e:?}")))?;
-        let listener = event(node, &c.pose_ready, c)?.listener_builder().create().map_err(|e| port_err(&c.pose_ready)(format!("{e:?}")))?;
-        let health = health_service(node, c)?.subscriber_builder().create().map_err(|e| port_err(&c.health)(format!("{e:?}")))?;
+        let subscriber = port(&c.poses, pose_service(node, c)?.subscriber_builder().create())?;
+        let listener = port(&c.pose_ready, event(node, &c.pose_ready, c)?.listener_builder().create())?;
+        let health = port(&c.health, health_service(node, c)?.subscriber_builder().create())?;
         Ok(PoseSink { subscriber, listener, health, service: c.poses.clone() })
     }
 
     /// Waits up to `timeout` for a pose event, then returns the next pose if any.
     pub fn next(&self, timeout: Duration) -> Result<Option<PoseMessage>, ServiceError> {
-        let io = |m: String| ServiceError::Io { service: self.service.clone(), message: m };
-        if let Some(p) = self.subscriber.receive().map_err(|e| io(format!("receive: {e:?}")))? {
+        if let Some(p) = io(&self.service, "receive", self.subscriber.receive())? {
             return Ok(Some(*p));
         }
         wait_event(&self.listener, timeout, &self.service)?;
-        Ok(self.subscriber.receive().map_err(|e| io(format!("receive: {e:?}")))?.map(|p| *p))
+        Ok(io(&self.service, "receive", self.subscriber.receive())?.map(|p| *p))
+    }
+
+    /// Drops every pose waiting (a replay's start: nothing from an earlier run counts).
+    pub fn drain(&self) {
+        while let Ok(Some(_)) = self.subscriber.receive() {}
     }
 
     /// The latest heartbeat, if one arrived.

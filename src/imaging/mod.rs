@@ -3,14 +3,18 @@
 
 pub mod metrics;
 
-use std::path::{Path, PathBuf};
+#[cfg(feature = "ground")]
+use std::path::Path;
+use std::path::PathBuf;
 use thiserror::Error;
 
 /// Errors of the imaging module.
 #[derive(Debug, Error)]
 pub enum ImagingError {
+    #[cfg(feature = "ground")]
     #[error("cannot read image {path}: {source}")]
     Read { path: PathBuf, source: image::ImageError },
+    #[cfg(feature = "ground")]
     #[error("cannot write image {path}: {source}")]
     Write { path: PathBuf, source: image::ImageError },
     #[error("cannot create directory for {path}: {source}")]
@@ -39,6 +43,7 @@ impl GrayImage {
         self.data[(y * self.width + x) as usize]
     }
 
+    #[cfg(feature = "ground")]
     /// Loads an 8- or 16-bit (grey or colour, converted to luma) image to [0, 1].
     pub fn load(path: &Path) -> Result<GrayImage, ImagingError> {
         let img = image::open(path).map_err(|source| ImagingError::Read { path: path.to_path_buf(), source })?;
@@ -62,6 +67,7 @@ impl GrayImage {
         self.data.iter().map(|&v| (v.clamp(0.0, 1.0) * 65535.0 + 0.5) as u16).collect()
     }
 
+    #[cfg(feature = "ground")]
     /// Writes an 8- or 16-bit grey PNG.
     pub fn save_png(&self, path: &Path, bits: u32) -> Result<(), ImagingError> {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -131,6 +137,7 @@ pub struct Words {
     pub pixels: Vec<u16>,
 }
 
+#[cfg(feature = "ground")]
 /// Loads a PNG (or any `image` format) as pixel words at its own bit depth (colour is
 /// converted to luma), for frames that go to the estimator as they would from a camera.
 pub fn load_words(path: &Path) -> Result<Words, ImagingError> {

@@ -70,6 +70,21 @@ pub struct Mesh {
     pub notes: Vec<String>,
 }
 
+/// What `Mesh::topology` counts.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct Topology {
+    /// Directed edges whose reverse no face uses.
+    pub open_edges: usize,
+    /// Directed edges used by more than one face.
+    pub repeated_edges: usize,
+}
+
+impl Topology {
+    pub fn closed(&self) -> bool {
+        self.open_edges == 0 && self.repeated_edges == 0
+    }
+}
+
 /// Summary numbers of a mesh.
 #[derive(Debug, Clone, Serialize)]
 pub struct MeshStats {
@@ -257,6 +272,32 @@ impl Mesh {
         }
     }
 
+    /// Edge topology: a closed, consistently wound surface uses each directed edge once
+    /// and its reverse once. Counts the directed edges without a reverse (holes: a cut
+    /// or damaged file) and those used more than once (faces wound against their
+    /// neighbours, or non-manifold edges).
+    pub fn topology(&self) -> Topology {
+        let mut edges: Vec<(u32, u32)> = self.faces.iter().flat_map(|f| [(f[0], f[1]), (f[1], f[2]), (f[2], f[0])]).collect();
+        edges.sort_unstable();
+        let mut t = Topology::default();
+        let mut i = 0;
+        while i < edges.len() {
+            let mut j = i + 1;
+            while j < edges.len() && edges[j] == edges[i] {
+                j += 1;
+            }
+            if j - i > 1 {
+                t.repeated_edges += j - i;
+            }
+            let (a, b) = edges[i];
+            if edges.binary_search(&(b, a)).is_err() {
+                t.open_edges += j - i;
+            }
+            i = j;
+        }
+        t
+    }
+
     /// Scales all coordinates (unit conversion).
     fn scale(&mut self, k: f64) {
         for v in &mut self.vertices {
@@ -292,6 +333,15 @@ pub fn load(path: &Path, unit: LengthUnit) -> Result<Mesh, ShapeError> {
         }
     };
     mesh.scale(k);
+    let t = mesh.topology();
+    if !t.closed() {
+        mesh.notes.push(format!(
+            "WARNING: not a closed, consistently wound surface ({} of {} directed edges open, {} repeated): a cut or damaged file? Volume and shadows are then unreliable",
+            t.open_edges,
+            3 * mesh.faces.len(),
+            t.repeated_edges
+        ));
+    }
     Ok(mesh)
 }
 

@@ -153,9 +153,32 @@ pub(super) fn parse(bytes: &[u8], path: &Path) -> Result<(Vec<Vector3<f64>>, Vec
     }
     let fmt = fmt.ok_or_else(|| perr(line_no, "no 'format' line in the header".into()))?;
 
+    let body = &bytes[pos..];
+    // Each entry of an element takes at least one byte per property (binary: its size;
+    // ASCII: a digit): a header that declares more entries than the data can hold, or
+    // entries without properties, is refused before any loop runs over its count.
+    for el in &elements {
+        let min_bytes: usize = el
+            .props
+            .iter()
+            .map(|p| match (fmt, p) {
+                (Format::Ascii, _) => 1,
+                (_, Property::Scalar { ty, .. }) => ty.size(),
+                (_, Property::List { count, .. }) => count.size(),
+            })
+            .sum();
+        if el.count > 0 && min_bytes == 0 {
+            return Err(perr(el.line, format!("element '{}' declares {} entries and no properties", el.name, el.count)));
+        }
+        if el.count.saturating_mul(min_bytes) > body.len() {
+            return Err(perr(
+                el.line,
+                format!("element '{}' declares {} entries, more than the {} bytes after the header can hold", el.name, el.count, body.len()),
+            ));
+        }
+    }
     let mut vertices = Vec::new();
     let mut faces = Vec::new();
-    let body = &bytes[pos..];
     let mut reader = Reader { data: body, pos: 0, fmt };
     let text = if fmt == Format::Ascii { Some(String::from_utf8_lossy(body).into_owned()) } else { None };
     let mut words = text.as_deref().map(|t| t.split_ascii_whitespace());

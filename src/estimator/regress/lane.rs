@@ -11,7 +11,7 @@
 //! the outputs are the same bits as on one thread (the same sessions run on the same
 //! input; only the thread differs).
 
-use super::{Io, RunError, Slot, SlotSpec};
+use super::super::slot::{Io, RunError, Slot, SlotSpec};
 use crate::nn::NnError;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;

@@ -1,0 +1,346 @@
+"""Lever study of issue "Accuracy": one shared net that sees the frame as the flight side
+could prepare it, scored on a data set's held-out test split.
+
+Each arm is one way of preparing the input and one set of heads, on the same compact trunk
+(the flown width-8 design at 112 px, so the compute per frame is today's):
+- `input = "frame"`: the whole frame box-filtered to 112 px (what the flown nets see);
+- `input = "descale"`: a crop around the target centre whose half-side is 1.15 times the
+  target's apparent radius (the farthest lit pixel from the centre, after a 2x2 box filter,
+  a threshold and a 3x3 erosion that removes isolated noise), resampled to 112 px, so a
+  6 km and a 20 km frame look alike; the measured radius is an input of the dense layer and
+  the range is predicted as a residual to `K / radius`;
+- `sun = true`: the Sun direction in the camera frame (known onboard from the attitude
+  system and the ephemeris) is an input of the dense layer;
+- heads: 32 sector logits (cross-entropy) beside a direction (unit vector of the position,
+  chord loss) and a log-range head, all from one trunk trained on every sector's frames;
+  the position is range * direction.
+
+The target centre is the label's (the centred sets' origin) plus a uniform jitter of
+`centre_jitter_px` (at 224 px) per axis, which stands for the shift net's error (6.8 px
+on centred frames with bundle 7). Every arm resumes from its checkpoint; results go to
+`<out>/<arm>/result.json` and a table to `<out>/levers.md`.
+
+    training/py -m bennunet_train levers config/experiments/e12_levers.toml --root data/experiments
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from PIL import Image
+from torch import nn
+
+from .data import read_labels, read_manifest
+from .models import CompactCnn, Dense
+from .train import seed_everything
+
+SIZE = 112
+
+
+def quat_to_matrix(q):
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def sector_of(d: np.ndarray) -> np.ndarray:
+    """geometry::SectorId::from_lat_lon for unit vectors (N, 3)."""
+    lat = np.degrees(np.arcsin(np.clip(d[:, 2], -1, 1)))
+    lon = np.degrees(np.arctan2(d[:, 1], d[:, 0])) % 360.0
+    lat_bin = np.clip(np.floor((lat + 90.0) / 45.0), 0, 3)
+    lon_bin = np.clip(np.floor(lon / 45.0), 0, 7)
+    return (8 * lat_bin + lon_bin).astype(np.int64)
+
+
+class FrameSet:
+    """A split of a data set held at its own size (uint8) with the labels the study needs."""
+
+    def __init__(self, set_dir: Path, splits: tuple[str, ...], limit: int | None = None, log=print):
+        read_manifest(set_dir)
+        rows = [r for r in read_labels(set_dir) if r["split"] in splits][:limit]
+        if not rows:
+            raise ValueError(f"{set_dir}: no rows in splits {splits}")
+        t0 = time.time()
+        images = np.stack([np.asarray(Image.open(set_dir / r["file"]).convert("L"), dtype=np.uint8) for r in rows])
+        self.size = images.shape[-1]
+        # Made once: the peak-normalised frame (8-bit) and its lit mask at half size (the
+        # two costly steps of preparing an input; the centre-dependent rest runs per batch).
+        self.images = np.empty_like(images)
+        self.mask = np.empty((len(images), self.size // 2, self.size // 2), dtype=bool)
+        for b in range(0, len(images), 512):
+            x = peak_normalise(torch.from_numpy(images[b:b + 512].astype(np.float32) / 255.0)[:, None])
+            self.images[b:b + 512] = (x[:, 0] * 255.0 + 0.5).to(torch.uint8).numpy()
+            self.mask[b:b + 512] = lit_mask(x)[:, 0].numpy()
+        log(f"  {set_dir.name} {'/'.join(splits)}: {len(rows)} images in {time.time() - t0:.0f} s")
+        p = np.array([[float(r[k]) for k in ("x_m", "y_m", "z_m")] for r in rows])
+        self.range = np.linalg.norm(p, axis=1)
+        self.direction = p / self.range[:, None]
+        self.sector = np.array([int(r["sector"]) for r in rows], dtype=np.int64)
+        self.shift = np.array([[float(r["shift_dx_px"]), float(r["shift_dy_px"])] for r in rows])
+        sun_b = np.array([[float(r[k]) for k in ("sun_x", "sun_y", "sun_z")] for r in rows])
+        self.sun_cam = np.stack([quat_to_matrix([float(r[k]) for k in ("qw", "qx", "qy", "qz")]).T @ s for r, s in zip(rows, sun_b)])
+        self.phase = np.array([float(r["phase_deg"]) for r in rows])
+
+    def __len__(self):
+        return len(self.range)
+
+
+def peak_normalise(x: torch.Tensor) -> torch.Tensor:
+    """(B, 1, S, S) in [0, 1] -> min(x / the 99.9th-percentile level, 1) per frame
+    (data.normalise's `peak`, on the full-size frame)."""
+    flat = x.flatten(1)
+    k = (999 * flat.shape[1] + 999) // 1000
+    peak = flat.kthvalue(k, dim=1).values.clamp(min=1 / 255)
+    return (x / peak[:, None, None, None]).clamp(max=1.0)
+
+
+def lit_mask(x: torch.Tensor, threshold: float = 0.12) -> torch.Tensor:
+    """(B, 1, S/2, S/2) bool: lit after a 2x2 box filter and a threshold on the
+    peak-normalised frame, then a 3x3 erosion that removes isolated noise."""
+    m = (F.avg_pool2d(x, 2) > threshold).float()
+    return -F.max_pool2d(-m, 3, stride=1, padding=1) > 0.5
+
+
+def apparent_radius(mask: torch.Tensor, centre: torch.Tensor, s: int) -> torch.Tensor:
+    """The distance (px at the frame's size s) from `centre` (B, 2; x, y) to the farthest
+    lit pixel of `mask` (B, S/2, S/2)."""
+    c = (torch.arange(s // 2, dtype=torch.float32) + 0.5) * 2
+    dx = c[None, None, :] - centre[:, 0, None, None]
+    dy = c[None, :, None] - centre[:, 1, None, None]
+    d = torch.sqrt(dx * dx + dy * dy) * mask
+    r = d.flatten(1).max(dim=1).values
+    return torch.where(r > 4, r, torch.full_like(r, s / 4))
+
+
+def crop(x: torch.Tensor, centre: torch.Tensor, half: torch.Tensor, out: int = SIZE) -> torch.Tensor:
+    """Bilinear resample of the square of half-side `half` around `centre` to out x out
+    (zeros outside the frame)."""
+    s = x.shape[-1]
+    u = (torch.arange(out, dtype=torch.float32) + 0.5) / out * 2 - 1
+    gx = (centre[:, 0, None, None] + u[None, None, :] * half[:, None, None]) / s * 2 - 1
+    gy = (centre[:, 1, None, None] + u[None, :, None] * half[:, None, None]) / s * 2 - 1
+    grid = torch.stack([gx.expand(-1, out, out), gy.expand(-1, out, out)], dim=-1)
+    return F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+
+
+class SharedNet(nn.Module):
+    """The compact trunk, its dense layer fed with the flattened features and the aux
+    inputs, and the heads: 32 sector logits, a direction (3) and a log range (1)."""
+
+    def __init__(self, width: int, n_aux: int, features: int = 64):
+        super().__init__()
+        self.trunk = CompactCnn(SIZE, 0, width, features)
+        s = SIZE // 16
+        self.fc1 = Dense(width * s * s + n_aux, features)
+        self.head = Dense(features, 32 + 3 + 1)
+        self.n_aux = n_aux
+
+    def forward(self, x, aux):
+        f = torch.flatten(self.trunk.convs(x), 1)
+        if self.n_aux:
+            f = torch.cat([f, aux], dim=1)
+        return self.head(F.relu(self.fc1(f)))
+
+
+class Arm:
+    def __init__(self, cfg: dict, defaults: dict):
+        c = {**defaults, **cfg}
+        self.label = c["label"]
+        self.slug = c.get("slug") or "".join(ch if ch.isalnum() else "_" for ch in self.label.lower()).strip("_")
+        self.input = c.get("input", "frame")
+        if self.input not in ("frame", "descale"):
+            raise ValueError(f"arm '{self.label}': input must be 'frame' or 'descale', not '{self.input}'")
+        self.sun = bool(c.get("sun", False))
+        self.width = int(c.get("width", 8))
+        self.epochs = int(c.get("epochs", 30))
+        self.lr = float(c.get("lr", 2e-3))
+        self.batch = int(c.get("batch_size", 64))
+        self.jitter = float(c.get("centre_jitter_px", 8.0))
+        self.seed = int(c.get("seed", 1))
+        self.w_dir = float(c.get("w_dir", 4.0))
+        self.w_range = float(c.get("w_range", 4.0))
+        self.w_sector = float(c.get("w_sector", 1.0))
+        self.noise = float(c.get("online_noise", 0.02))
+
+    def n_aux(self):
+        return (1 if self.input == "descale" else 0) + (3 if self.sun else 0)
+
+    def prepare(self, fs: FrameSet, idx: np.ndarray, k_range: float, rng: np.random.Generator | None, noise: bool):
+        """Net inputs of frames idx: (x, aux, log-range base)."""
+        s = fs.size
+        x = torch.from_numpy(fs.images[idx].astype(np.float32) / 255.0)[:, None]
+        if noise and self.noise > 0 and rng is not None:
+            sig = torch.from_numpy(rng.uniform(0, self.noise, size=(len(idx), 1, 1, 1)).astype(np.float32))
+            x = (x + torch.randn_like(x) * sig).clamp(0, 1)
+        j = rng.uniform(-self.jitter, self.jitter, size=(len(idx), 2)) if rng is not None else np.zeros((len(idx), 2))
+        # The test split gets a fixed jitter of the same size (seeded), not none.
+        centre = torch.from_numpy((s / 2 + fs.shift[idx] + j).astype(np.float32))
+        aux = []
+        if self.input == "descale":
+            r = apparent_radius(torch.from_numpy(fs.mask[idx]), centre, s)
+            x = crop(x, centre, 1.15 * r)
+            aux.append(torch.log(r / 64.0)[:, None])
+            base = torch.log(k_range / r)
+        else:
+            # the flown nets' input: the frame moved by the centre's error, box-filtered
+            dx, dy = (centre - s / 2).round().long().T
+            x = torch.stack([torch.roll(x[i], shifts=(int(-dy[i]), int(-dx[i])), dims=(1, 2)) for i in range(len(idx))])
+            x = F.avg_pool2d(x, s // SIZE)
+            base = torch.full((len(idx),), math.log(10000.0))
+        if self.sun:
+            aux.append(torch.from_numpy(fs.sun_cam[idx].astype(np.float32)))
+        aux = torch.cat(aux, dim=1) if aux else torch.zeros(len(idx), 0)
+        return x, aux, base
+
+
+def losses(out, base, fs: FrameSet, idx, arm: Arm):
+    sector = torch.from_numpy(fs.sector[idx])
+    d = torch.from_numpy(fs.direction[idx].astype(np.float32))
+    logr = torch.from_numpy(np.log(fs.range[idx]).astype(np.float32))
+    dh = F.normalize(out[:, 32:35], dim=1)
+    lr_hat = base + out[:, 35]
+    l_sec = F.cross_entropy(out[:, :32], sector)
+    l_dir = torch.linalg.vector_norm(dh - d, dim=1).mean()
+    l_rng = (lr_hat - logr).abs().mean()
+    return arm.w_sector * l_sec + arm.w_dir * l_dir + arm.w_range * l_rng, dh, lr_hat
+
+
+def evaluate(model, arm: Arm, fs: FrameSet, k_range: float, seed: int = 12345) -> dict:
+    model.eval()
+    rng = np.random.default_rng(seed)
+    errs, top1, top1_dir, ang, rng_err = [], [], [], [], []
+    with torch.no_grad():
+        for b in range(0, len(fs), 256):
+            idx = np.arange(b, min(b + 256, len(fs)))
+            x, aux, base = arm.prepare(fs, idx, k_range, rng, noise=False)
+            out = model(x, aux)
+            _, dh, lr_hat = losses(out, base, fs, idx, arm)
+            p_hat = dh.numpy() * np.exp(lr_hat.numpy())[:, None]
+            p = fs.direction[idx] * fs.range[idx, None]
+            errs.append(np.linalg.norm(p_hat - p, axis=1) / fs.range[idx] * 100)
+            top1.append(out[:, :32].argmax(1).numpy() == fs.sector[idx])
+            top1_dir.append(sector_of(dh.numpy()) == fs.sector[idx])
+            ang.append(np.degrees(np.arccos(np.clip((dh.numpy() * fs.direction[idx]).sum(1), -1, 1))))
+            rng_err.append(np.abs(np.exp(lr_hat.numpy()) / fs.range[idx] - 1) * 100)
+    e = np.concatenate(errs)
+    return {"frames": int(len(e)), "position_median_pct": float(np.median(e)), "position_p95_pct": float(np.percentile(e, 95)),
+            "sector_top1": float(np.concatenate(top1).mean()), "sector_top1_from_direction": float(np.concatenate(top1_dir).mean()),
+            "direction_median_deg": float(np.median(np.concatenate(ang))), "range_median_pct": float(np.median(np.concatenate(rng_err))),
+            "errors_pct": e.tolist(), "phase_deg": fs.phase.tolist()}
+
+
+def fit_k(arm: Arm, fs: FrameSet) -> float:
+    """K of range = K / apparent radius, the median over the training frames."""
+    if arm.input != "descale":
+        return 1.0
+    n = min(len(fs), 4000)
+    centre = torch.from_numpy((fs.size / 2 + fs.shift[:n]).astype(np.float32))
+    r = apparent_radius(torch.from_numpy(fs.mask[:n]), centre, fs.size).numpy()
+    return float(np.median(fs.range[:n] * r))
+
+
+def train_arm(arm: Arm, train: FrameSet, val: FrameSet, test: FrameSet, out: Path, log=print) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    done = out / "result.json"
+    if done.exists():
+        return json.loads(done.read_text())
+    seed_everything(arm.seed)
+    k_range = fit_k(arm, train)
+    model = SharedNet(arm.width, arm.n_aux())
+    opt = torch.optim.AdamW(model.parameters(), lr=arm.lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, arm.epochs)
+    rng = np.random.default_rng(arm.seed)
+    start, best, curves = 0, math.inf, []
+    ck = out / "checkpoint.pt"
+    if ck.exists():
+        st = torch.load(ck, weights_only=False)
+        model.load_state_dict(st["model"]); opt.load_state_dict(st["opt"]); sched.load_state_dict(st["sched"])
+        rng.bit_generator.state = st["rng"]; torch.set_rng_state(st["torch_rng"])
+        start, best, curves = st["epoch"], st["best"], st["curves"]
+        log(f"  {arm.slug}: resumed at epoch {start}")
+    for ep in range(start, arm.epochs):
+        model.train()
+        t0, tot, n = time.time(), 0.0, 0
+        perm = rng.permutation(len(train))
+        for b in range(0, len(perm) - arm.batch + 1, arm.batch):
+            idx = perm[b:b + arm.batch]
+            x, aux, base = arm.prepare(train, idx, k_range, rng, noise=True)
+            loss, _, _ = losses(model(x, aux), base, train, idx, arm)
+            opt.zero_grad(); loss.backward(); opt.step()
+            tot += loss.item() * len(idx); n += len(idx)
+        sched.step()
+        v = evaluate(model, arm, val, k_range)
+        curves.append({"epoch": ep + 1, "train_loss": tot / n, "val_median_pct": v["position_median_pct"], "val_top1": v["sector_top1"]})
+        if v["position_median_pct"] < best:
+            best = v["position_median_pct"]
+            torch.save(model.state_dict(), out / "best.pt")
+        torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(), "rng": rng.bit_generator.state,
+                    "torch_rng": torch.get_rng_state(), "epoch": ep + 1, "best": best, "curves": curves}, ck)
+        log(f"  {arm.slug} epoch {ep + 1}/{arm.epochs}: loss {tot / n:.4f}, val median {v['position_median_pct']:.2f} % of range, "
+            f"top-1 {v['sector_top1']:.3f}, direction {v['direction_median_deg']:.2f} deg, range {v['range_median_pct']:.2f} % ({time.time() - t0:.0f} s)")
+    model.load_state_dict(torch.load(out / "best.pt"))
+    res = {"label": arm.label, "k_range": k_range, "curves": curves, "test": evaluate(model, arm, test, k_range)}
+    done.write_text(json.dumps(res))
+    return res
+
+
+def table(exp: dict, results: list[dict]) -> str:
+    lines = [f"# {exp.get('title', exp['name'])}", "", f"Data set `{exp['dataset']}`, held-out test split ({results[0]['test']['frames'] if results else 0} frames); "
+             "position error in % of range.", "",
+             "| arm | sector top-1 | top-1 from direction | direction median deg | range median % | position median % | p95 % |", "|---|---:|---:|---:|---:|---:|---:|"]
+    for r in results:
+        t = r["test"]
+        lines.append(f"| {r['label']} | {t['sector_top1']:.3f} | {t['sector_top1_from_direction']:.3f} | {t['direction_median_deg']:.2f} | "
+                     f"{t['range_median_pct']:.2f} | {t['position_median_pct']:.2f} | {t['position_p95_pct']:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="bennunet_train levers", description=__doc__.split("\n\n")[0])
+    ap.add_argument("config", type=Path)
+    ap.add_argument("--root", type=Path, default=Path("data/experiments"))
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    a = ap.parse_args(argv)
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    exp = tomllib.loads(a.config.read_text())
+    set_dir = Path(exp["dataset"])
+    if not set_dir.is_absolute():
+        set_dir = a.root / "datasets" / set_dir
+    out = a.root / exp["name"]
+    out.mkdir(parents=True, exist_ok=True)
+    log_file = open(out / "log.txt", "a")
+
+    def log(msg):
+        line = f"{time.strftime('%H:%M:%S')} {msg}"
+        print(line, flush=True)
+        log_file.write(line + "\n"); log_file.flush()
+
+    log(f"levers {exp['name']}: data {set_dir}")
+    limit = exp.get("train_limit")
+    train = FrameSet(set_dir, ("train",), limit, log)
+    val = FrameSet(set_dir, ("val",), exp.get("val_limit", 1000), log)
+    test = FrameSet(set_dir, ("test",), exp.get("test_limit"), log)
+    arms = [Arm(c, exp.get("defaults", {})) for c in exp["arm"]]
+    results = []
+    for arm in arms:
+        log(f"arm '{arm.label}' ({arm.slug})")
+        results.append(train_arm(arm, train, val, test, out / arm.slug, log))
+        t = results[-1]["test"]
+        log(f"arm '{arm.label}': test median {t['position_median_pct']:.2f} % of range, p95 {t['position_p95_pct']:.1f}, top-1 {t['sector_top1']:.3f}")
+        (out / "levers.md").write_text(table(exp, results))
+    print(table(exp, results))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
