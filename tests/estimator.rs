@@ -438,3 +438,93 @@ fn north_up_bundle_de_rotates_by_the_prior_and_adds_it_to_the_roll() {
     let err = Estimator::load(&mixed, &EstimatorConfig::default()).unwrap_err().to_string();
     assert!(err.contains("north-up") && err.contains("(free roll)") && err.contains("retrain"), "{err}");
 }
+
+/// Frames that are not an illuminated small body: uniform and Gaussian noise, flat grey,
+/// stripes across either axis, half-saturated frames split by a straight edge. Once 79 of
+/// 82 of them came back `ok`; now none may, while rendered bodies still are.
+#[test]
+fn noise_flat_stripes_and_half_saturated_frames_are_not_answered_ok() {
+    let mut est = estimator(Classifier::Single);
+    let mut rng = bennunet::rng::SplitMix64::new(82);
+    let mut u = || rng.uniform();
+    let s = 224usize;
+    let mut cases: Vec<(String, Vec<u8>)> = Vec::new();
+    for k in 0..20 {
+        let (lo, hi) = (u() * 100.0, 100.0 + u() * 155.0);
+        cases.push((format!("uniform {k}"), (0..s * s).map(|_| (lo + (hi - lo) * u()) as u8).collect()));
+        let (m, sd) = (20.0 + 180.0 * u(), 5.0 + 55.0 * u());
+        // Box-Muller normal deviates.
+        cases.push((
+            format!("gaussian {k}"),
+            (0..s * s)
+                .map(|_| (m + sd * (-2.0 * u().max(1e-12).ln()).sqrt() * (std::f64::consts::TAU * u()).cos()).clamp(0.0, 255.0) as u8)
+                .collect(),
+        ));
+        let w = 1 + (u() * 40.0) as usize;
+        let level = 50 + (u() * 205.0) as u8;
+        cases.push((
+            format!("stripes {k}, {w} px"),
+            (0..s * s).map(|i| if ((if k % 2 == 0 { i % s } else { i / s }) / w) % 2 == 1 { level } else { 0 }).collect(),
+        ));
+        let edge = 20 + (u() * 180.0) as usize;
+        cases.push((
+            format!("half saturated {k}"),
+            (0..s * s).map(|i| if (if k % 2 == 0 { i % s } else { i / s }) < edge { 255 } else { 0 }).collect(),
+        ));
+    }
+    for level in [20u8, 80, 128, 200] {
+        cases.push((format!("flat {level}"), vec![level; s * s]));
+    }
+    let n = cases.len();
+    assert!(n >= 82);
+    for (name, px) in &cases {
+        let e = est.estimate(&Frame::u8(s as u32, s as u32, px).with_roll_prior(Some(0.0)));
+        assert_ne!(e.status, Status::Ok, "{name}: {e:?}");
+    }
+    // The check does not lose lit bodies: rendered frames of the procedural asteroid at
+    // the band's ends and in between are answered.
+    for (k, range) in [6_000.0, 9_000.0, 14_000.0, 20_000.0].into_iter().enumerate() {
+        let img = render(-30.0 + 20.0 * k as f64, 40.0 + 70.0 * k as f64, range, 0.0, [0.0, 0.0]);
+        let x = preprocess::structure(&img.to_u8(), 224);
+        assert!(x.correlation > 0.4 && x.two_axis > 0.2, "range {range}: {x:?}");
+        let e = est.estimate(&Frame::u8(224, 224, &img.to_u8()).with_roll_prior(Some(0.0)));
+        assert!(e.status.has_pose(), "range {range}: {:?}", e.status);
+    }
+}
+
+/// `preprocess::structure` against a direct floating-point evaluation of its definition.
+#[test]
+fn block_correlation_and_two_axis_variance_match_their_definitions() {
+    let s = 64usize;
+    let mut rng = bennunet::rng::SplitMix64::new(5);
+    let px: Vec<u8> = (0..s * s).map(|i| ((i % s) as f64 * 1.5 + (i / s) as f64 + 40.0 * rng.uniform()) as u8).collect();
+    let got = preprocess::structure(&px, s);
+    let at = |x: usize, y: usize| px[y * s + x] as f64;
+    let n = (s * s) as f64;
+    let mean = px.iter().map(|&v| v as f64).sum::<f64>() / n;
+    let total = px.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n;
+    let within = |row: bool| {
+        (0..s)
+            .map(|a| {
+                let line: Vec<f64> = (0..s).map(|b| if row { at(b, a) } else { at(a, b) }).collect();
+                let m = line.iter().sum::<f64>() / s as f64;
+                line.iter().map(|v| (v - m).powi(2)).sum::<f64>() / s as f64
+            })
+            .sum::<f64>()
+            / s as f64
+    };
+    let want_two_axis = within(true).min(within(false)) / total;
+    let b = s / 4;
+    let block = |bx: usize, by: usize| (0..16).map(|k| at(bx * 4 + k % 4, by * 4 + k / 4)).sum::<f64>();
+    let pearson = |pairs: &[(f64, f64)]| {
+        let k = pairs.len() as f64;
+        let (mx, my) = (pairs.iter().map(|p| p.0).sum::<f64>() / k, pairs.iter().map(|p| p.1).sum::<f64>() / k);
+        let c = pairs.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum::<f64>();
+        c / (pairs.iter().map(|p| (p.0 - mx).powi(2)).sum::<f64>() * pairs.iter().map(|p| (p.1 - my).powi(2)).sum::<f64>()).sqrt()
+    };
+    let h: Vec<(f64, f64)> = (0..b).flat_map(|y| (0..b - 1).map(move |x| (x, y))).map(|(x, y)| (block(x, y), block(x + 1, y))).collect();
+    let v: Vec<(f64, f64)> = (0..b - 1).flat_map(|y| (0..b).map(move |x| (x, y))).map(|(x, y)| (block(x, y), block(x, y + 1))).collect();
+    let want_corr = pearson(&h).min(pearson(&v));
+    assert!((got.two_axis as f64 - want_two_axis).abs() < 1e-5, "{} vs {want_two_axis}", got.two_axis);
+    assert!((got.correlation as f64 - want_corr).abs() < 1e-5, "{} vs {want_corr}", got.correlation);
+}

@@ -332,3 +332,97 @@ fn unlabelled_frames_carry_the_given_roll_prior() {
         }
     }
 }
+
+fn signal(child: &Child, sig: &str) {
+    assert!(Command::new("kill").args([sig, &child.id().to_string()]).status().unwrap().success());
+}
+
+/// Waits for the process to end (at most `secs`) and returns its status.
+fn ended(child: &mut Child, secs: u64) -> Option<std::process::ExitStatus> {
+    let t = Instant::now();
+    while t.elapsed() < Duration::from_secs(secs) {
+        if let Some(s) = child.try_wait().unwrap() {
+            return Some(s);
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    None
+}
+
+fn health_of(path: &Path) -> Vec<bennunet::flight::messages::HealthMessage> {
+    telemetry::read(path).unwrap().records.iter().filter_map(|r| if let Record::Health(h) = r { Some(*h) } else { None }).collect()
+}
+
+/// systemd stops a unit with SIGTERM followed at once by SIGCONT (systemd.kill(5)):
+/// iceoryx2's signal capture kept only the last signal, so navd ran on until SIGKILL.
+/// Each stop must end navd with a final heartbeat in its telemetry.
+#[test]
+fn sigterm_followed_by_sigcont_stops_navd_every_time() {
+    let dir = common::temp_dir("navd-sigcont");
+    let (cfg_path, cfg) = config(&dir, "sigcont");
+    let node = services::node("sigcont-watch").unwrap();
+    let sink = PoseSink::open(&node, &cfg.services).unwrap();
+    for k in 0..5 {
+        let mut navd = Daemon::start(&cfg_path);
+        wait_ready(&sink);
+        signal(&navd.0, "-TERM");
+        signal(&navd.0, "-CONT");
+        let st = ended(&mut navd.0, 10).unwrap_or_else(|| panic!("stop {k}: navd ignored SIGTERM + SIGCONT"));
+        assert!(st.success(), "stop {k}: {st:?}");
+        let h = health_of(&dir.join("telemetry.bin"));
+        assert_eq!(h.last().map(|h| h.state), Some(2), "stop {k}: the last record is the stopping heartbeat");
+        // Every start appended to the one record: k + 1 stopping heartbeats.
+        assert_eq!(h.iter().filter(|h| h.state == 2).count(), k + 1);
+        while sink.latest_health().is_some() {}
+    }
+}
+
+/// A second navd on the same services would answer every frame twice.
+#[test]
+fn a_second_navd_on_the_same_services_refuses_to_start() {
+    let dir = common::temp_dir("navd-twice");
+    let (cfg_path, cfg) = config(&dir, "twice");
+    let first = Daemon::start(&cfg_path);
+    let node = services::node("twice-watch").unwrap();
+    let sink = PoseSink::open(&node, &cfg.services).unwrap();
+    wait_ready(&sink);
+    let out = Command::new(env!("CARGO_BIN_EXE_navd"))
+        .args(["--config", cfg_path.to_str().unwrap(), "--telemetry", dir.join("second.bin").to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("another navd already serves frame service"), "{err}");
+    // The first one still runs and stops cleanly.
+    assert!(first.stop().success());
+}
+
+/// After kill -9 the record holds every pose up to the last heartbeat's flush, and a
+/// restarted navd appends to it instead of truncating it.
+#[test]
+fn kill_9_keeps_the_flight_record_and_a_restart_appends_to_it() {
+    let dir = common::temp_dir("navd-kill9");
+    let (cfg_path, cfg) = config(&dir, "kill9");
+    let fdir = frames(&dir, 4);
+    let mut navd = Daemon::start(&cfg_path);
+    let node = services::node("kill9-watch").unwrap();
+    let sink = PoseSink::open(&node, &cfg.services).unwrap();
+    wait_ready(&sink);
+    let st = replay_cmd(&cfg_path, &fdir, &dir.join("r1")).args(["--timeout-ms", "20000"]).stdout(Stdio::null()).status().unwrap();
+    assert!(st.success());
+    // Two heartbeat periods (100 ms) after the last pose: flushed at least once since.
+    std::thread::sleep(Duration::from_millis(400));
+    signal(&navd.0, "-KILL");
+    ended(&mut navd.0, 10).expect("navd ends on SIGKILL");
+    let tm = dir.join("telemetry.bin");
+    let poses = poses_of(&tm);
+    assert_eq!(poses.iter().map(|p| p.frame_sequence).collect::<Vec<_>>(), vec![0, 1, 2, 3], "every pose before the last flush");
+    let before = telemetry::read(&tm).unwrap().records.len();
+    // A restart keeps them (and the lock of the killed navd is gone with it).
+    let again = Daemon::start(&cfg_path);
+    wait_ready(&sink);
+    assert!(again.stop().success());
+    let log = telemetry::read(&tm).unwrap();
+    assert!(log.records.len() > before, "appended: {} records, {before} before", log.records.len());
+    assert_eq!(poses_of(&tm).len(), 4);
+}

@@ -75,6 +75,12 @@ pub struct EstimatorConfig {
     pub min_confidence: f32,
     /// A frame whose 99.9th-percentile level is below this (8-bit) has no target.
     pub min_peak_level: u8,
+    /// A frame whose neighbouring 4x4 blocks correlate less than this shows no target
+    /// (noise, or a body too dark to see): target not found (`preprocess::Structure`).
+    pub min_block_correlation: f32,
+    /// A frame that varies along one axis only (stripes, a straight-edged half-lit frame)
+    /// or not at all: below this two-axis variance ratio, target not found.
+    pub min_two_axis_variance: f32,
     /// A frame with more than this fraction of pixels at full scale is invalid.
     pub max_saturated_fraction: f32,
     /// Larger frames are refused (the frame service is sized for 1024 x 1024).
@@ -99,6 +105,8 @@ impl Default for EstimatorConfig {
             border_margin: 0.15,
             min_confidence: 0.25,
             min_peak_level: 8,
+            min_block_correlation: 0.15,
+            min_two_axis_variance: 0.05,
             max_saturated_fraction: 0.9,
             max_frame_side: 1024,
             max_shift_fraction: 0.75,
@@ -119,6 +127,12 @@ impl EstimatorConfig {
         }
         if !(0.0..=1.0).contains(&self.min_confidence) {
             return bad("min_confidence", "must be in [0, 1]");
+        }
+        if !(0.0..=1.0).contains(&self.min_block_correlation) {
+            return bad("min_block_correlation", "must be in [0, 1] (0 turns the check off)");
+        }
+        if !(0.0..=1.0).contains(&self.min_two_axis_variance) {
+            return bad("min_two_axis_variance", "must be in [0, 1] (0 turns the check off)");
         }
         if !(self.max_saturated_fraction > 0.0 && self.max_saturated_fraction <= 1.0) {
             return bad("max_saturated_fraction", "must be in (0, 1]");

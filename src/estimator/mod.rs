@@ -279,7 +279,6 @@ impl Estimator {
         }
         preprocess::source_into(frame, self.source_size, &mut self.scratch, &mut self.src);
         let st = preprocess::stats(&self.src);
-        lat.preprocess_us = micros(t0);
         let with_level = |mut e: Estimate| {
             e.peak_level = st.peak_level;
             e
@@ -287,7 +286,13 @@ impl Estimator {
         if st.saturated_fraction > self.cfg.max_saturated_fraction {
             return Err(with_level(Estimate::empty(Status::InvalidFrame, Some(FrameFault::Saturated))));
         }
-        if st.peak_level < self.cfg.min_peak_level {
+        let structure = if st.peak_level < self.cfg.min_peak_level { None } else { Some(preprocess::structure(&self.src, self.source_size)) };
+        let no_target = match structure {
+            None => true,
+            Some(x) => x.correlation < self.cfg.min_block_correlation || x.two_axis < self.cfg.min_two_axis_variance,
+        };
+        lat.preprocess_us = micros(t0);
+        if no_target {
             let mut e = with_level(Estimate::empty(Status::TargetNotFound, None));
             e.latency = *lat;
             return Err(e);

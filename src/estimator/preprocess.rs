@@ -100,6 +100,101 @@ pub fn stats(src: &[u8]) -> Stats {
     Stats { peak_level: peak_level(&hist), saturated_fraction: hist[255] as f32 / n }
 }
 
+/// How much a source image looks like a lit body rather than noise, a flat field, stripes
+/// or a half-saturated frame (docs/estimator.md "Is there a target?").
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Structure {
+    /// Correlation of neighbouring 4x4 blocks (the smaller of the horizontal and
+    /// vertical ones): near 0 for noise, however strong; 0.4-1 for a body, whose
+    /// shading and limb vary smoothly (the block sums average away the sensor noise).
+    pub correlation: f32,
+    /// The smaller of the mean variance within rows and within columns, over the whole
+    /// variance: near 0 when the frame varies along one axis only (stripes, a half-lit
+    /// frame split by a straight line) or not at all (flat), 0.25-1 for a body.
+    pub two_axis: f32,
+}
+
+/// Block side of `Structure::correlation`.
+const BLOCK: usize = 4;
+/// The widest source image whose rows the stack buffers of `structure` hold.
+const MAX_SIDE: usize = 1024;
+
+/// `Structure` of an `s` x `s` 8-bit source image, in integers but for the last
+/// divisions, on fixed stack buffers (no allocation).
+pub fn structure(src: &[u8], s: usize) -> Structure {
+    if s == 0 || s > MAX_SIDE || src.len() < s * s {
+        return Structure::default();
+    }
+    // Two-axis variance: sums per column, per row, and of squares.
+    let mut col = [0u64; MAX_SIDE];
+    let (mut sum, mut sq, mut rows_sq) = (0u64, 0u64, 0u128);
+    for row in src.chunks_exact(s).take(s) {
+        let mut r = 0u64;
+        for (c, &v) in col.iter_mut().zip(row) {
+            let v = v as u64;
+            *c += v;
+            r += v;
+            sq += v * v;
+        }
+        sum += r;
+        rows_sq += (r as u128) * (r as u128);
+    }
+    let cols_sq: u128 = col[..s].iter().map(|&c| (c as u128) * (c as u128)).sum();
+    let n = (s * s) as f64;
+    let mean_sq = sq as f64 / n;
+    let total = mean_sq - (sum as f64 / n).powi(2);
+    // mean within-row variance = E[x^2] - mean over rows of (row mean)^2; columns alike
+    let within_rows = mean_sq - rows_sq as f64 / (n * s as f64);
+    let within_cols = mean_sq - cols_sq as f64 / (n * s as f64);
+    let two_axis = if total > 0.0 { (within_rows.min(within_cols) / total).max(0.0) as f32 } else { 0.0 };
+    // Block correlation: block sums row by row, the previous block row kept.
+    let b = s / BLOCK;
+    if b < 2 {
+        return Structure { correlation: 0.0, two_axis };
+    }
+    let (mut prev, mut cur) = ([0u64; MAX_SIDE / BLOCK], [0u64; MAX_SIDE / BLOCK]);
+    // (sum x, sum y, sum x^2, sum y^2, sum xy, count) per direction
+    let mut h = [0u128; 6];
+    let mut v = [0u128; 6];
+    let add = |acc: &mut [u128; 6], x: u64, y: u64| {
+        let (x, y) = (x as u128, y as u128);
+        acc[0] += x;
+        acc[1] += y;
+        acc[2] += x * x;
+        acc[3] += y * y;
+        acc[4] += x * y;
+        acc[5] += 1;
+    };
+    for by in 0..b {
+        cur[..b].fill(0);
+        for row in src[by * BLOCK * s..(by + 1) * BLOCK * s].chunks_exact(s) {
+            for (bx, c) in cur[..b].iter_mut().enumerate() {
+                *c += row[bx * BLOCK..(bx + 1) * BLOCK].iter().map(|&p| p as u64).sum::<u64>();
+            }
+        }
+        for bx in 0..b - 1 {
+            add(&mut h, cur[bx], cur[bx + 1]);
+        }
+        if by > 0 {
+            for bx in 0..b {
+                add(&mut v, prev[bx], cur[bx]);
+            }
+        }
+        std::mem::swap(&mut prev, &mut cur);
+    }
+    let corr = |a: &[u128; 6]| {
+        let k = a[5] as f64;
+        if k == 0.0 {
+            return 0.0;
+        }
+        let (mx, my) = (a[0] as f64 / k, a[1] as f64 / k);
+        let (vx, vy) = (a[2] as f64 / k - mx * mx, a[3] as f64 / k - my * my);
+        let cxy = a[4] as f64 / k - mx * my;
+        if vx > 0.0 && vy > 0.0 { cxy / (vx * vy).sqrt() } else { 0.0 }
+    };
+    Structure { correlation: corr(&h).min(corr(&v)) as f32, two_axis }
+}
+
 /// The whole-pixel translation a shift asks for (round to nearest, within +/- s).
 fn whole_pixels(shift_px: [f32; 2], s: usize) -> [i64; 2] {
     let r = |v: f32| if v.is_finite() { (v.round() as i64).clamp(-(s as i64), s as i64) } else { 0 };

@@ -226,6 +226,33 @@ impl Processor {
     }
 }
 
+/// What one newest frame says about the frames before it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SequenceStep {
+    /// Frames that arrived with it and were released unprocessed.
+    pub dropped: u32,
+    /// Sequence numbers between the last processed frame and it that never arrived.
+    pub missed: u64,
+    /// The sequence went back, or jumped beyond `MAX_SEQUENCE_GAP`: a new camera run.
+    pub restart: bool,
+}
+
+impl SequenceStep {
+    /// From the last processed sequence number, this frame's, and how many frames the
+    /// drain took (this one included). Drops are counted from what arrived, sequence gaps
+    /// apart, saturating: no wrap or jump can make either huge.
+    pub fn of(last: Option<u64>, sequence: u64, drained: u32) -> SequenceStep {
+        let dropped = drained.saturating_sub(1);
+        match last {
+            Some(l) if sequence > l && sequence - l <= MAX_SEQUENCE_GAP => {
+                SequenceStep { dropped, missed: (sequence - l - 1).saturating_sub(dropped as u64), restart: false }
+            }
+            Some(_) => SequenceStep { dropped, missed: 0, restart: true },
+            None => SequenceStep { dropped, missed: 0, restart: false },
+        }
+    }
+}
+
 /// What navd counted.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct Counters {
@@ -394,19 +421,13 @@ impl Navd {
                 let received = Instant::now();
                 let h = *s.user_header();
                 self.counters.received += drained as u64;
-                // Drops are counted from what arrived; sequence gaps (what never arrived)
-                // apart, saturating; a backward step or an implausible jump is a restart.
-                let dropped = drained.saturating_sub(1);
-                let missed = match last_seq {
-                    Some(l) if h.sequence > l && h.sequence - l <= MAX_SEQUENCE_GAP => (h.sequence - l - 1).saturating_sub(dropped as u64),
-                    Some(l) => {
-                        self.counters.camera_restarts += 1;
-                        self.processor.estimator.reset();
-                        tracing::info!(previous = l, now = h.sequence, "camera sequence restarted");
-                        0
-                    }
-                    None => 0,
-                };
+                let step = SequenceStep::of(last_seq, h.sequence, drained);
+                let (dropped, missed) = (step.dropped, step.missed);
+                if step.restart {
+                    self.counters.camera_restarts += 1;
+                    self.processor.estimator.reset();
+                    tracing::info!(previous = last_seq.unwrap_or(0), now = h.sequence, "camera sequence restarted");
+                }
                 self.counters.missed = self.counters.missed.saturating_add(missed);
                 let mut pose = self.processor.process(&h, s.payload(), dropped, received);
                 pose.missed = missed.min(u32::MAX as u64) as u32;
@@ -501,6 +522,41 @@ mod tests {
         hot[3] = 256;
         assert_eq!(check(&header(&hot), &hot), Some(F::PixelRange));
         assert_eq!(check(&FrameHeader { bit_depth: 9, ..header(&hot) }, &hot), None);
+    }
+
+    #[test]
+    fn drops_count_what_arrived_and_gaps_and_restarts_stay_bounded() {
+        let step = SequenceStep::of;
+        // consecutive; two frames waiting (one dropped); a gap of 3 of which 1 arrived
+        assert_eq!(step(Some(4), 5, 1), SequenceStep { dropped: 0, missed: 0, restart: false });
+        assert_eq!(step(Some(4), 6, 2), SequenceStep { dropped: 1, missed: 0, restart: false });
+        assert_eq!(step(Some(4), 8, 2), SequenceStep { dropped: 1, missed: 2, restart: false });
+        // the case: a jump of 2^33 is a restart, not 8.6e9 drops
+        assert_eq!(step(Some(17), 17 + (1 << 33), 1), SequenceStep { dropped: 0, missed: 0, restart: true });
+        // a wrap and a repeat are restarts; the first frame has no history
+        assert_eq!(step(Some(u64::MAX), 0, 1).restart, true);
+        assert_eq!(step(Some(9), 9, 1).restart, true);
+        assert_eq!(step(None, 123_456, 3), SequenceStep { dropped: 2, missed: 0, restart: false });
+        // never more drops than frames drained, even with a zero drain
+        assert_eq!(step(Some(1), 2, 0).dropped, 0);
+        assert_eq!(step(Some(1), 1 + MAX_SEQUENCE_GAP, 1).missed, MAX_SEQUENCE_GAP - 1);
+    }
+
+    #[test]
+    fn quotas_out_of_range_are_refused_with_their_key() {
+        let p = Path::new("navd.toml");
+        for (key, f) in [
+            ("services.max_subscribers", (|c: &mut NavdConfig| c.services.max_subscribers = 100_000_000) as fn(&mut NavdConfig)),
+            ("services.pose_buffer", |c| c.services.pose_buffer = 100_000_000),
+            ("services.max_publishers", |c| c.services.max_publishers = 0),
+            ("services.max_nodes", |c| c.services.max_nodes = 1_000),
+        ] {
+            let mut c = NavdConfig::default();
+            f(&mut c);
+            let e = c.validate(p).unwrap_err().to_string();
+            assert!(e.contains(key), "{key}: {e}");
+        }
+        assert!(NavdConfig::default().validate(p).is_ok());
     }
 
     #[test]
