@@ -35,24 +35,26 @@ pub struct AlbedoMap {
     mips: Vec<MipLevel>,
     /// Longitude (deg) added before looking up the column.
     pub lon_offset_deg: f64,
+    /// Mean radius (m) of the body the map wraps: a texel's size on the surface.
+    pub body_radius_m: f64,
     pub source: String,
 }
 
 impl AlbedoMap {
     /// Loads a grey (or RGB, converted to luma) equirectangular image.
-    pub fn load(path: &Path, lon_offset_deg: f64) -> Result<AlbedoMap, AlbedoError> {
+    pub fn load(path: &Path, lon_offset_deg: f64, body_radius_m: f64) -> Result<AlbedoMap, AlbedoError> {
         let img = image::open(path).map_err(|source| AlbedoError::Read { path: path.to_path_buf(), source })?;
         let g = img.to_luma32f();
         let (w, h) = g.dimensions();
         if w != 2 * h {
             return Err(AlbedoError::NotEquirectangular { path: path.to_path_buf(), width: w, height: h });
         }
-        let map = AlbedoMap::from_values(w, h, g.into_raw(), lon_offset_deg, path.display().to_string());
+        let map = AlbedoMap::from_values(w, h, g.into_raw(), lon_offset_deg, body_radius_m, path.display().to_string());
         map.ok_or_else(|| AlbedoError::Black { path: path.to_path_buf() })
     }
 
     /// Builds a map from row-major values; None if they average to zero.
-    pub fn from_values(width: u32, height: u32, mut data: Vec<f32>, lon_offset_deg: f64, source: String) -> Option<AlbedoMap> {
+    pub fn from_values(width: u32, height: u32, mut data: Vec<f32>, lon_offset_deg: f64, body_radius_m: f64, source: String) -> Option<AlbedoMap> {
         let mut sum = 0.0f64;
         let mut wsum = 0.0f64;
         for j in 0..height as usize {
@@ -69,14 +71,14 @@ impl AlbedoMap {
         for v in &mut data {
             *v = (*v as f64 / mean) as f32;
         }
-        let mut map = AlbedoMap { width, height, data, mips: Vec::new(), lon_offset_deg, source };
+        let mut map = AlbedoMap { width, height, data, mips: Vec::new(), lon_offset_deg, body_radius_m, source };
         map.build_mips();
         Some(map)
     }
 
     /// A seeded procedural map (mottled regolith with dark and bright patches) for the
     /// procedural asteroid.
-    pub fn procedural(seed: u64, width: u32) -> AlbedoMap {
+    pub fn procedural(seed: u64, width: u32, body_radius_m: f64) -> AlbedoMap {
         let w = width.max(16) & !1;
         let h = w / 2;
         let mut rng = SplitMix64::new(seed ^ 0xA1BE_D0);
@@ -98,11 +100,12 @@ impl AlbedoMap {
                 data[(j * w + i) as usize] = (a as f32).max(0.2);
             }
         }
-        AlbedoMap::from_values(w, h, data, 0.0, format!("procedural(seed {seed})")).unwrap_or_else(|| AlbedoMap::uniform_map())
+        AlbedoMap::from_values(w, h, data, 0.0, body_radius_m, format!("procedural(seed {seed})"))
+            .unwrap_or_else(|| AlbedoMap::uniform_map(body_radius_m))
     }
 
-    fn uniform_map() -> AlbedoMap {
-        AlbedoMap { width: 2, height: 1, data: vec![1.0, 1.0], mips: Vec::new(), lon_offset_deg: 0.0, source: "uniform".into() }
+    fn uniform_map(body_radius_m: f64) -> AlbedoMap {
+        AlbedoMap { width: 2, height: 1, data: vec![1.0, 1.0], mips: Vec::new(), lon_offset_deg: 0.0, body_radius_m, source: "uniform".into() }
     }
 
     /// Texture coordinates (fractions of width and height) of a longitude/latitude.
@@ -118,9 +121,9 @@ impl AlbedoMap {
     }
 
     /// The mip level whose texels are no larger than `sample_m` (metres per sample) on a
-    /// body of mean radius `radius_m`.
-    pub fn level_for(&self, sample_m: f64, radius_m: f64) -> usize {
-        let texel0 = std::f64::consts::TAU * radius_m / self.width as f64;
+    /// body of mean radius `body_radius_m`.
+    pub fn level_for(&self, sample_m: f64) -> usize {
+        let texel0 = std::f64::consts::TAU * self.body_radius_m / self.width as f64;
         let l = (sample_m / texel0).log2().floor();
         if l.is_finite() && l > 0.0 { (l as usize).min(self.mips.len()) } else { 0 }
     }
@@ -238,7 +241,7 @@ mod tests {
         // Column i holds value i + 1 (a longitude ramp), so lookups reveal the convention.
         let (w, h) = (360u32, 180u32);
         let data: Vec<f32> = (0..w * h).map(|k| (k % w + 1) as f32).collect();
-        let m = AlbedoMap::from_values(w, h, data, 0.0, "ramp".into()).unwrap();
+        let m = AlbedoMap::from_values(w, h, data, 0.0, 245.0, "ramp".into()).unwrap();
         let mean = (1..=w).sum::<u32>() as f64 / w as f64;
         // Longitude 0 is the centre column (180), east to the right.
         let at = |lon: f64| m.sample(lon, 10.0) as f64 * mean;
@@ -259,8 +262,8 @@ mod tests {
         assert!((s / (l2.0 * l2.1) as f64 - 1.0).abs() < 1e-5);
         // Level choice: texels no larger than the sample footprint.
         let texel0 = std::f64::consts::TAU * 245.0 / 360.0;
-        assert_eq!(m.level_for(texel0 * 0.9, 245.0), 0);
-        assert_eq!(m.level_for(texel0 * 4.5, 245.0), 2);
-        assert!(AlbedoMap::from_values(4, 2, vec![0.0; 8], 0.0, "black".into()).is_none());
+        assert_eq!(m.level_for(texel0 * 0.9), 0);
+        assert_eq!(m.level_for(texel0 * 4.5), 2);
+        assert!(AlbedoMap::from_values(4, 2, vec![0.0; 8], 0.0, 245.0, "black".into()).is_none());
     }
 }

@@ -53,11 +53,32 @@ impl Default for AlbedoConfig {
     }
 }
 
+/// The target body (`[body]`): what the ground tools know of it beyond its shape model
+/// and albedo map (`[shapes]`, `[albedo]`), so another body is a config file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BodyConfig {
+    pub name: String,
+    /// Mean radius (m): the albedo map's texel size on the surface, altitudes.
+    pub mean_radius_m: f64,
+    /// Gravitational parameter GM (m^3/s^2), for trajectories.
+    pub gm_m3_s2: f64,
+    /// Sidereal rotation period (h) about the body frame's +Z axis.
+    pub rotation_period_h: f64,
+}
+
+impl Default for BodyConfig {
+    fn default() -> Self {
+        BodyConfig { name: "Bennu".into(), mean_radius_m: crate::geometry::BENNU_MEAN_RADIUS_M, gm_m3_s2: 4.892, rotation_period_h: 4.296 }
+    }
+}
+
 /// The whole project config.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ProjectConfig {
     pub data_dir: Option<String>,
+    pub body: BodyConfig,
     /// Alias -> path relative to the data directory.
     pub shapes: BTreeMap<String, String>,
     pub albedo: AlbedoConfig,
@@ -84,6 +105,7 @@ impl Default for ProjectConfig {
         .collect();
         ProjectConfig {
             data_dir: None,
+            body: BodyConfig::default(),
             shapes,
             albedo: AlbedoConfig::default(),
             render: RenderSettings::default(),
@@ -98,7 +120,19 @@ impl ProjectConfig {
     /// Reads a config file; unknown keys are errors that name the key.
     pub fn load(path: &Path) -> Result<ProjectConfig, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
-        toml::from_str(&text).map_err(|e| ConfigError::Parse { path: path.to_path_buf(), message: e.to_string() })
+        let c: ProjectConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse { path: path.to_path_buf(), message: e.to_string() })?;
+        let b = &c.body;
+        let bad = |key: &str, message: &str| Err(ConfigError::Parse { path: path.to_path_buf(), message: format!("key '{key}': {message}") });
+        if !(b.mean_radius_m > 0.0 && b.mean_radius_m < 1e7) {
+            return bad("body.mean_radius_m", "must be in (0, 1e7) m");
+        }
+        if !(b.gm_m3_s2 > 0.0 && b.gm_m3_s2.is_finite()) {
+            return bad("body.gm_m3_s2", "must be a positive number of m^3/s^2");
+        }
+        if !(b.rotation_period_h > 0.0 && b.rotation_period_h.is_finite()) {
+            return bad("body.rotation_period_h", "must be a positive number of hours");
+        }
+        Ok(c)
     }
 
     /// The given file, else `config/bennunet.toml` if it exists, else built-in defaults.

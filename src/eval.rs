@@ -405,3 +405,50 @@ pub fn write(path: &Path, text: &str) -> Result<(), EvalError> {
     }
     std::fs::write(path, text).map_err(|source| EvalError::Write { path: path.to_path_buf(), source })
 }
+
+/// The paper's Fig. 8 view of a real frame: the frame at the estimator's source size
+/// with a cross at the target centre the shift net found, beside the de-shifted frame the
+/// sector and regressor nets saw, with a cross at the image centre (each stretched to its
+/// own brightest pixel for display).
+pub fn deshift_overlay(frame: &GrayImage, est: &Estimator, shift_px: [f32; 2]) -> GrayImage {
+    use crate::imaging::side_by_side;
+    let s = est.source_size() as u32;
+    let cross = |g: &mut GrayImage, cx: f32, cy: f32| {
+        for d in -8i32..=8 {
+            for (x, y) in [(cx as i32 + d, cy as i32), (cx as i32, cy as i32 + d)] {
+                if x >= 0 && y >= 0 && (x as u32) < g.width && (y as u32) < g.height {
+                    g.data[(y as u32 * g.width + x as u32) as usize] = if d.abs() < 2 { 0.0 } else { 1.0 };
+                }
+            }
+        }
+    };
+    let mut left = frame.resize(s, s).stretched(1.0, 1.0);
+    cross(&mut left, s as f32 / 2.0 + shift_px[0], s as f32 / 2.0 + shift_px[1]);
+    let mut right = GrayImage::from_u8(s, s, est.centred_image()).stretched(1.0, 1.0);
+    cross(&mut right, s as f32 / 2.0, s as f32 / 2.0);
+    side_by_side(&[&left, &right], 8)
+}
+
+/// The header of the real-frame table `bennunet eval --real` prints.
+pub fn real_table_header() -> String {
+    format!(
+        "{:<48}{:>8}{:>10}{:>8}{:>12}{:>10}{:>10}{:>10}{:>10}",
+        "frame", "variant", "status", "sector", "true sect.", "pos err m", "% range", "roll err", "shift px"
+    )
+}
+
+/// One row of the real-frame table under [`real_table_header`].
+pub fn real_table_row(frame: &str, variant: &str, r: &Row) -> String {
+    format!(
+        "{:<48}{:>8}{:>10}{:>8}{:>12}{:>10.0}{:>10.2}{:>10.1}{:>10.1}",
+        frame,
+        variant,
+        r.estimate.status.name().split('_').next().unwrap_or(""),
+        r.estimate.sector,
+        r.truth.sector,
+        r.err.position_m,
+        r.err.position_pct,
+        r.err.roll_deg,
+        r.err.shift_px
+    )
+}

@@ -4,7 +4,7 @@ use anyhow::{Context, Result, bail};
 use bennunet::attitude::{self, Pointing};
 use bennunet::camera::{Camera, CameraPreset};
 use bennunet::config::{PROCEDURAL, ProjectConfig};
-use bennunet::geometry::{LatLon, range_from_altitude_m};
+use bennunet::geometry::LatLon;
 use bennunet::imaging::{GrayImage, side_by_side};
 use bennunet::render::{Antialias, RenderSettings, Renderer, View};
 use bennunet::scene::SceneAssets;
@@ -275,7 +275,7 @@ struct RenderArgs {
     lat: Option<f64>,
     #[arg(long, allow_hyphen_values = true)]
     lon: Option<f64>,
-    /// Altitude above the 245 m mean radius, metres (default: the preset's mid band: 10 km, 2 km, 750 m).
+    /// Altitude above the body's mean radius ([body] mean_radius_m), metres (default: the preset's mid band: 10 km, 2 km, 750 m).
     #[arg(long)]
     altitude: Option<f64>,
     /// Roll about the boresight, degrees.
@@ -462,10 +462,11 @@ fn render(cfg: &ProjectConfig, dd: Option<&Path>, a: RenderArgs) -> Result<()> {
             }
             let band = a.preset.altitude_band_m();
             let alt = a.altitude.unwrap_or(0.5 * (band[0] + band[1]));
-            if !(alt.is_finite() && alt > -245.0) {
+            let radius = cfg.body.mean_radius_m;
+            if !(alt.is_finite() && alt > -radius) {
                 bail!("--altitude {alt} m puts the camera at or below the body origin");
             }
-            LatLon { lat_deg: lat, lon_deg: a.lon.unwrap_or(0.0) }.at_range(range_from_altitude_m(alt))
+            LatLon { lat_deg: lat, lon_deg: a.lon.unwrap_or(0.0) }.at_range(alt + radius)
         }
     };
     let ll = LatLon::of(&position)?;
@@ -575,37 +576,12 @@ fn validate_render(cfg: &ProjectConfig, dd: Option<&Path>, a: ValidateArgs) -> R
         std::fs::write(&p, serde_json::to_string_pretty(&rows)?)?;
         println!("\nwrote {} and validate_<shape>.png (real | ours | terrasaur-3.24m)", p.display());
     }
-    if a.convention_checks {
-        if let Some((mut assets, img)) = first {
-            println!("\nconvention checks on {} (NCC vs real over the lit area):", assets.mesh.name);
-            let flips = [
-                ("as rendered (lines along +CY)", img.clone()),
-                ("flipped top-bottom (lines along -CY)", img.flip_vertical()),
-                ("flipped left-right", img.flip_horizontal()),
-            ];
-            for (label, im) in flips {
-                println!("  {:<40} {:.3}", label, bennunet::imaging::metrics::ncc(&im, &real.frame, Some(&real.mask))?);
-            }
-            if let bennunet::albedo::Albedo::Map(m) = assets.albedo.clone() {
-                let base = m.lon_offset_deg;
-                for off in [-6.0, -3.0, -1.0, 0.0, 1.0, 3.0, 6.0, 90.0, 180.0, 270.0] {
-                    let mut m2 = m.clone();
-                    m2.lon_offset_deg = base + off;
-                    let saved = std::mem::replace(&mut assets.albedo, bennunet::albedo::Albedo::Map(m2));
-                    let out = real.render(&assets, &settings)?;
-                    assets.albedo = saved;
-                    println!(
-                        "  albedo longitude offset {:>5.1} deg        {:.3}",
-                        base + off,
-                        bennunet::imaging::metrics::ncc(&out.image, &real.frame, Some(&real.mask))?
-                    );
-                }
-                let out = real.render(&SceneAssets { albedo: bennunet::albedo::Albedo::Uniform, ..assets.clone() }, &settings)?;
-                println!(
-                    "  no albedo map                            {:.3}",
-                    bennunet::imaging::metrics::ncc(&out.image, &real.frame, Some(&real.mask))?
-                );
-            }
+    if a.convention_checks
+        && let Some((assets, img)) = first
+    {
+        println!("\nconvention checks on {} (NCC vs real over the lit area):", assets.mesh.name);
+        for (label, ncc) in validate::convention_checks(&real, assets, &img, &settings)? {
+            println!("  {label:<40} {ncc:.3}");
         }
     }
     Ok(())
@@ -915,28 +891,14 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         let data_dir = cfg.data_dir(dd)?;
         let (cases, skipped) = ev::real_cases(&data_dir);
         println!("\nreal frames ({}):", data_dir.display());
-        println!(
-            "{:<48}{:>8}{:>10}{:>8}{:>12}{:>10}{:>10}{:>10}{:>10}",
-            "frame", "variant", "status", "sector", "true sect.", "pos err m", "% range", "roll err", "shift px"
-        );
+        println!("{}", ev::real_table_header());
         let mut real = Vec::new();
         for c in &cases {
             for (name, est) in estimators.iter_mut() {
                 let r = ev::evaluate_real(est, c, prior);
                 let overlay = a.out.join(format!("deshift_{}_{name}.png", c.name.replace(['/', ' ', '.'], "_")));
-                deshift_overlay(&c.image, est, r.estimate.shift_px).save_png(&overlay, 8)?;
-                println!(
-                    "{:<48}{:>8}{:>10}{:>8}{:>12}{:>10.0}{:>10.2}{:>10.1}{:>10.1}",
-                    c.name,
-                    name,
-                    r.estimate.status.name().split('_').next().unwrap_or(""),
-                    r.estimate.sector,
-                    r.truth.sector,
-                    r.err.position_m,
-                    r.err.position_pct,
-                    r.err.roll_deg,
-                    r.err.shift_px
-                );
+                ev::deshift_overlay(&c.image, est, r.estimate.shift_px).save_png(&overlay, 8)?;
+                println!("{}", ev::real_table_row(&c.name, name, &r));
                 ev::csv_lines(&format!("{name}-real"), std::slice::from_ref(&r), &mut csv);
                 real.push(serde_json::json!({"frame": c.name, "variant": name, "note": c.note, "range_m": r.truth.range_m,
                     "status": r.estimate.status.name(), "position_err_m": r.err.position_m, "position_err_pct": r.err.position_pct,
@@ -953,29 +915,6 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     ev::write(&a.out.join("summary.json"), &serde_json::to_string_pretty(&report)?)?;
     println!("\nwrote {} and summary.json; plots: training/py -m bennunet_train plot-eval {}", csv_path.display(), csv_path.display());
     Ok(())
-}
-
-/// The paper's Fig. 8 view of a real frame: the frame at the estimator's source size
-/// with a cross at the target centre the shift net found, beside the de-shifted frame the
-/// sector and regressor nets saw, with a cross at the image centre (each stretched to its
-/// own brightest pixel for display).
-fn deshift_overlay(frame: &bennunet::imaging::GrayImage, est: &bennunet::estimator::Estimator, shift_px: [f32; 2]) -> bennunet::imaging::GrayImage {
-    use bennunet::imaging::{GrayImage, side_by_side};
-    let s = est.source_size() as u32;
-    let cross = |g: &mut GrayImage, cx: f32, cy: f32| {
-        for d in -8i32..=8 {
-            for (x, y) in [(cx as i32 + d, cy as i32), (cx as i32, cy as i32 + d)] {
-                if x >= 0 && y >= 0 && (x as u32) < g.width && (y as u32) < g.height {
-                    g.data[(y as u32 * g.width + x as u32) as usize] = if d.abs() < 2 { 0.0 } else { 1.0 };
-                }
-            }
-        }
-    };
-    let mut left = frame.resize(s, s).stretched(1.0, 1.0);
-    cross(&mut left, s as f32 / 2.0 + shift_px[0], s as f32 / 2.0 + shift_px[1]);
-    let mut right = GrayImage::from_u8(s, s, est.centred_image()).stretched(1.0, 1.0);
-    cross(&mut right, s as f32 / 2.0, s as f32 / 2.0);
-    side_by_side(&[&left, &right], 8)
 }
 
 /// `replay --rate` bounds: below, a frame's due time overflows; above, no camera.

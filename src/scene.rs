@@ -45,15 +45,20 @@ impl SceneAssets {
         let (mesh, albedo) = match path {
             None => {
                 let mesh = shape::procedural::generate(&config.procedural)?;
-                let a =
-                    if albedo { Albedo::Map(AlbedoMap::procedural(config.procedural.seed, config.albedo.procedural_width)) } else { Albedo::Uniform };
+                let a = if albedo {
+                    Albedo::Map(AlbedoMap::procedural(config.procedural.seed, config.albedo.procedural_width, config.body.mean_radius_m))
+                } else {
+                    Albedo::Uniform
+                };
                 (mesh, a)
             }
             Some(p) => {
                 let mesh = shape::load(&p, unit)?;
                 let a = match (albedo, data_dir) {
-                    (true, Some(d)) => Albedo::Map(AlbedoMap::load(&config.albedo_path(d), config.albedo.lon_offset_deg)?),
-                    (true, None) => Albedo::Map(AlbedoMap::load(Path::new(&config.albedo.map), config.albedo.lon_offset_deg)?),
+                    (true, Some(d)) => Albedo::Map(AlbedoMap::load(&config.albedo_path(d), config.albedo.lon_offset_deg, config.body.mean_radius_m)?),
+                    (true, None) => {
+                        Albedo::Map(AlbedoMap::load(Path::new(&config.albedo.map), config.albedo.lon_offset_deg, config.body.mean_radius_m)?)
+                    }
                     (false, _) => Albedo::Uniform,
                 };
                 (mesh, a)

@@ -108,3 +108,36 @@ pub fn display_scaled(img: &GrayImage, mask: &[bool], level: f32) -> GrayImage {
     let k = if mean > 0.0 { level / mean } else { 1.0 };
     GrayImage { width: img.width, height: img.height, data: img.data.iter().map(|v| v * k).collect() }
 }
+
+/// The convention checks of `bennunet validate-render --convention-checks`: the NCC with
+/// the real frame of a render (`img`, of `assets`) as rendered and mirrored each way, and
+/// of re-renders with the albedo map turned by a range of longitude offsets and without
+/// it. The conventions hold where the unmirrored, unturned render correlates best.
+pub fn convention_checks(
+    real: &RealFrame,
+    mut assets: SceneAssets,
+    img: &GrayImage,
+    settings: &RenderSettings,
+) -> Result<Vec<(String, f64)>, ValidateError> {
+    use crate::albedo::Albedo;
+    let ncc = |im: &GrayImage| metrics::ncc(im, &real.frame, Some(&real.mask));
+    let mut rows = vec![
+        ("as rendered (lines along +CY)".to_string(), ncc(img)?),
+        ("flipped top-bottom (lines along -CY)".to_string(), ncc(&img.flip_vertical())?),
+        ("flipped left-right".to_string(), ncc(&img.flip_horizontal())?),
+    ];
+    if let Albedo::Map(m) = assets.albedo.clone() {
+        let base = m.lon_offset_deg;
+        for off in [-6.0, -3.0, -1.0, 0.0, 1.0, 3.0, 6.0, 90.0, 180.0, 270.0] {
+            let mut m2 = m.clone();
+            m2.lon_offset_deg = base + off;
+            let saved = std::mem::replace(&mut assets.albedo, Albedo::Map(m2));
+            let out = real.render(&assets, settings)?;
+            assets.albedo = saved;
+            rows.push((format!("albedo longitude offset {:>5.1} deg", base + off), ncc(&out.image)?));
+        }
+        let out = real.render(&SceneAssets { albedo: Albedo::Uniform, ..assets }, settings)?;
+        rows.push(("no albedo map".to_string(), ncc(&out.image)?));
+    }
+    Ok(rows)
+}

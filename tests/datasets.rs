@@ -33,7 +33,7 @@ fn assets() -> SceneAssets {
     let mut spec = cfg.procedural.clone();
     spec.subdivisions = 4;
     let mesh = bennunet::shape::procedural::generate(&spec).unwrap();
-    let alb = bennunet::albedo::Albedo::Map(bennunet::albedo::AlbedoMap::procedural(1, 256));
+    let alb = bennunet::albedo::Albedo::Map(bennunet::albedo::AlbedoMap::procedural(1, 256, cfg.body.mean_radius_m));
     SceneAssets::from_mesh(mesh, alb, cfg.photometry.clone())
 }
 

@@ -364,7 +364,7 @@ impl Renderer {
             Albedo::Map(m) => Some(m),
         };
         // Albedo mip level matched to the sample footprint at the nearest surface.
-        let level = albedo_map.map(|m| m.level_for(gsd, crate::geometry::BENNU_MEAN_RADIUS_M)).unwrap_or(0);
+        let level = albedo_map.map(|m| m.level_for(gsd)).unwrap_or(0);
         let (tex_w, tex_h, tex_off) = albedo_map
             .map(|m| {
                 let (lw, lh) = m.level_size(level);

@@ -6,7 +6,9 @@ import dataclasses
 import tomllib
 from pathlib import Path
 
-ROLES = ("shift", "sector", "sector_td", "position", "roll")
+from .roles import ROLES as ROLE_TABLE
+
+ROLES = tuple(ROLE_TABLE)
 ARCHS = ("base", "compact")
 
 
@@ -123,15 +125,15 @@ class NetConfig:
             bad("online_dihedral", f"keeps only the shift net's labels exact; the {self.role} net's labels do not mirror")
         if self.loss not in ("mse", "l1"):
             bad("loss", f"'{self.loss}' is not mse or l1")
-        if self.loss != "mse" and self.role not in ("shift", "roll"):
-            bad("loss", f"applies to the shift and roll nets; the {self.role} net's loss is fixed")
+        if self.loss not in ROLE_TABLE[self.role].losses:
+            bad("loss", f"applies to the {', '.join(n for n, r in ROLE_TABLE.items() if len(r.losses) > 1)} nets; the {self.role} net's loss is fixed")
         if self.optimizer not in ("sgd", "adamw"):
             bad("optimizer", f"'{self.optimizer}' is not sgd or adamw")
         if self.optimizer == "adamw" and self.lr > 0.01:
             bad("lr", f"{self.lr} looks like an SGD learning rate; AdamW wants about 1e-3 to 4e-3 (set lr with optimizer)")
         if self.schedule not in ("cosine", "step", "constant"):
             bad("schedule", f"'{self.schedule}' is not cosine, step or constant")
-        if self.role in ("position", "roll") and self.sector is None and "{sector" not in self.dataset:
+        if ROLE_TABLE[self.role].per_sector and self.sector is None and "{sector" not in self.dataset:
             bad("sector", "per-sector nets need a sector (or a dataset name with {sector:02})")
 
     def dataset_name(self) -> str:

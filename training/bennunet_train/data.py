@@ -16,6 +16,8 @@ import numpy as np
 import torch
 from PIL import Image
 
+from .roles import ROLES, position_scaling  # noqa: F401 (position_scaling: the package's name for it)
+
 HEADER_FIRST = "file,split,x_m,y_m,z_m"
 
 
@@ -139,14 +141,6 @@ def load_image(path: Path, size: int, normalisation: str = "unit") -> np.ndarray
     return normalise(np.asarray(Image.open(path).convert("L"), dtype=np.uint8), size, normalisation)
 
 
-def position_scaling(rows: list[dict]) -> tuple[list[float], float]:
-    """Per-axis offset and one isotropic scale (so the translation loss stays a Euclidean norm)."""
-    p = np.array([[float(r["x_m"]), float(r["y_m"]), float(r["z_m"])] for r in rows])
-    off = p.mean(axis=0)
-    scale = float(np.sqrt(((p - off) ** 2).sum(axis=1).mean())) or 1.0
-    return off.tolist(), scale
-
-
 class LabelledImages(torch.utils.data.Dataset):
     """Images of one or more splits with role-specific targets, cached in memory (uint8)."""
 
@@ -163,9 +157,12 @@ class LabelledImages(torch.utils.data.Dataset):
         rows = [r for r in read_labels(self.dir) if r["split"] in splits]
         if "test" in splits and len(splits) > 1:
             raise DataError("the test split is held out: never mix it with train/val")
+        if role not in ROLES:
+            raise DataError(f"unknown role '{role}'; known: {tuple(ROLES)}")
         self.role = role
+        self.spec = ROLES[role]
         self.size = input_size
-        self.seq = role == "sector_td"
+        self.seq = self.spec.sequence
         if self.seq:
             groups: dict[int, list[dict]] = {}
             for r in rows:
@@ -185,7 +182,7 @@ class LabelledImages(torch.utils.data.Dataset):
         self.fov_deg = float(flat[0]["fov_deg"])
         self.images = np.stack([(load_image(self.dir / r["file"], input_size, normalisation) * 255.0 + 0.5).astype(np.uint8) for r in flat])
         self.scaling = scaling or self.default_scaling(flat)
-        self.targets = np.stack([self.target(it[-1] if self.seq else it[0]) for it in items]).astype(np.float32 if role != "sector" and role != "sector_td" else np.int64)
+        self.targets = np.stack([self.target(it[-1] if self.seq else it[0]) for it in items]).astype(np.int64 if self.spec.classifier else np.float32)
         self.frames = len(items[0])
         self.online_brightness = online_brightness
         self.online_noise = online_noise
@@ -196,26 +193,10 @@ class LabelledImages(torch.utils.data.Dataset):
         self.rng = np.random.default_rng(seed)
 
     def default_scaling(self, rows):
-        if self.role == "shift":
-            return {"output_scale": [self.image_size / 2.0, self.image_size / 2.0], "output_offset": [0.0, 0.0]}
-        if self.role == "position":
-            off, scale = position_scaling(rows)
-            return {"output_scale": [scale] * 3, "output_offset": off}
-        return {"output_scale": [], "output_offset": []}
+        return self.spec.scaling(rows, self.image_size)
 
     def target(self, r: dict):
-        if self.role == "shift":
-            s = self.scaling["output_scale"]
-            return np.array([float(r["shift_dx_px"]) / s[0], float(r["shift_dy_px"]) / s[1]])
-        if self.role in ("sector", "sector_td"):
-            return np.int64(int(r["sector"]))
-        if self.role == "position":
-            off, s = self.scaling["output_offset"], self.scaling["output_scale"]
-            return np.array([(float(r[k]) - off[i]) / s[i] for i, k in enumerate(("x_m", "y_m", "z_m"))])
-        if self.role == "roll":
-            a = math.radians(float(r["roll_deg"]))
-            return np.array([math.sin(a), math.cos(a)])
-        raise DataError(f"unknown role {self.role}")
+        return self.spec.target(r, self.scaling)
 
     def __len__(self):
         return len(self.items)

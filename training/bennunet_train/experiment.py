@@ -26,6 +26,7 @@ import torch
 from .config import NetConfig
 from .data import LabelledImages
 from .export import load_trained
+from .roles import ROLES
 from .train import item_errors, loss_fn, metrics, run_epoch, train
 
 ARM_KEYS = {"label", "spec", "set", "count", "test_count", "net", "train", "sector", "test_sets", "init_arm", "slug"}
@@ -47,6 +48,15 @@ def load(path: Path) -> dict:
     for k in ("name", "title", "metric"):
         if k not in exp:
             raise ExperimentError(f"{path}: key '{k}' is missing")
+    if exp.get("kind") == "levers":
+        # one shared data set and [[lever]] tables (bennunet_train.levers), no [[arm]]s
+        if not exp.get("lever"):
+            raise ExperimentError(f"{path}: no [[lever]]")
+        for k in ("dataset", "spec"):
+            if k not in exp:
+                raise ExperimentError(f"{path}: key '{k}' is missing")
+        exp["arms"], exp["path"] = [], str(path)
+        return exp
     base = exp.get("defaults", {})
     arms = []
     for i, arm in enumerate(exp.get("arm", [])):
@@ -116,15 +126,10 @@ def score(run_dir: Path, set_dir: Path, split: str = "test") -> dict:
     out = {"images": len(ds), **metrics(role, p, t, ds)}
     rows = [it[-1] for it in ds.items]
     e = item_errors(role, p, t, ds)
-    if role == "position":
-        e = e.numpy()
-        rng = np.array([float(r["range_m"]) for r in rows])
-        out.update(p95_m=float(np.percentile(e, 95)), median_pct=float(np.median(100 * e / rng)), p95_pct=float(np.percentile(100 * e / rng, 95)))
-    elif role == "roll":
-        out.update(p95_deg=float(np.percentile(e.numpy(), 95)))
-    elif role == "shift":
-        out.update(p95_px=float(np.percentile(e.numpy(), 95)))
-    elif role in ("sector", "sector_td"):
+    spec = ROLES[role]
+    if spec.scores:
+        out.update(spec.scores(e, rows))
+    if spec.classifier:
         pred = p.argmax(1).numpy()
         lat = np.array([float(r["lat_deg"]) for r in rows])
         lon = np.array([float(r["lon_deg"]) for r in rows])
@@ -142,6 +147,10 @@ def run(path: Path, root: Path, bennunet: str, log=print) -> dict:
         return {}
     if kind == "eval":
         return run_eval(exp, base, bennunet, log)
+    if kind == "levers":
+        from .levers import run_levers
+
+        return run_levers(exp, root, log)
     data_dir, runs = base / "datasets", base / "runs"
     res_path = base / "results.json"
     results = json.loads(res_path.read_text()) if res_path.exists() else {}

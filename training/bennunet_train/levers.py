@@ -20,7 +20,7 @@ The target centre is the label's (the centred sets' origin) plus a uniform jitte
 on centred frames with bundle 7). Every arm resumes from its checkpoint; results go to
 `<out>/<arm>/result.json` and a table to `<out>/levers.md`.
 
-    training/py -m bennunet_train levers config/experiments/e12_levers.toml --root data/experiments
+    training/py -m bennunet_train experiment config/experiments/e12_levers.toml --root data/experiments
 """
 
 from __future__ import annotations
@@ -305,6 +305,33 @@ def table(exp: dict, results: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def run_levers(exp: dict, root: Path, log=print) -> dict:
+    """Every lever of an experiment config (`kind = "levers"`), each resumed from its
+    checkpoint; writes `<root>/<name>/results.json` ({slug: result}) and levers.md."""
+    set_dir = Path(exp["dataset"])
+    if not set_dir.is_absolute():
+        set_dir = root / "datasets" / set_dir
+    if not (set_dir / "manifest.json").exists():
+        raise ValueError(f"{set_dir}: no data set; make it with the command in {exp.get('path', 'the config')}'s comment")
+    out = root / exp["name"]
+    out.mkdir(parents=True, exist_ok=True)
+    log(f"levers {exp['name']}: data {set_dir}")
+    train = FrameSet(set_dir, ("train",), exp.get("train_limit"), log)
+    val = FrameSet(set_dir, ("val",), exp.get("val_limit", 1000), log)
+    test = FrameSet(set_dir, ("test",), exp.get("test_limit"), log)
+    arms = [Arm(c, exp.get("defaults", {})) for c in exp["lever"]]
+    results = {}
+    for arm in arms:
+        log(f"lever '{arm.label}' ({arm.slug})")
+        r = train_arm(arm, train, val, test, out / arm.slug, log)
+        results[arm.slug] = r
+        t = r["test"]
+        log(f"lever '{arm.label}': test median {t['position_median_pct']:.2f} % of range, p95 {t['position_p95_pct']:.1f}, top-1 {t['sector_top1']:.3f}")
+        (out / "levers.md").write_text(table(exp, list(results.values())))
+        (out / "results.json").write_text(json.dumps(results))
+    return results
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="bennunet_train levers", description=__doc__.split("\n\n")[0])
     ap.add_argument("config", type=Path)
@@ -314,9 +341,7 @@ def main(argv=None):
     if a.threads:
         torch.set_num_threads(a.threads)
     exp = tomllib.loads(a.config.read_text())
-    set_dir = Path(exp["dataset"])
-    if not set_dir.is_absolute():
-        set_dir = a.root / "datasets" / set_dir
+    exp["path"] = str(a.config)
     out = a.root / exp["name"]
     out.mkdir(parents=True, exist_ok=True)
     log_file = open(out / "log.txt", "a")
@@ -324,22 +349,11 @@ def main(argv=None):
     def log(msg):
         line = f"{time.strftime('%H:%M:%S')} {msg}"
         print(line, flush=True)
-        log_file.write(line + "\n"); log_file.flush()
+        log_file.write(line + "\n")
+        log_file.flush()
 
-    log(f"levers {exp['name']}: data {set_dir}")
-    limit = exp.get("train_limit")
-    train = FrameSet(set_dir, ("train",), limit, log)
-    val = FrameSet(set_dir, ("val",), exp.get("val_limit", 1000), log)
-    test = FrameSet(set_dir, ("test",), exp.get("test_limit"), log)
-    arms = [Arm(c, exp.get("defaults", {})) for c in exp["arm"]]
-    results = []
-    for arm in arms:
-        log(f"arm '{arm.label}' ({arm.slug})")
-        results.append(train_arm(arm, train, val, test, out / arm.slug, log))
-        t = results[-1]["test"]
-        log(f"arm '{arm.label}': test median {t['position_median_pct']:.2f} % of range, p95 {t['position_p95_pct']:.1f}, top-1 {t['sector_top1']:.3f}")
-        (out / "levers.md").write_text(table(exp, results))
-    print(table(exp, results))
+    results = run_levers(exp, a.root, log)
+    print(table(exp, list(results.values())))
 
 
 if __name__ == "__main__":

@@ -7,7 +7,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-OUTPUTS = {"shift": 2, "sector": 32, "sector_td": 32, "position": 3, "roll": 2}
+from .roles import ROLES
+
+OUTPUTS = {name: r.outputs for name, r in ROLES.items()}
 
 
 class Dense(nn.Module):
@@ -126,7 +128,7 @@ class Embed(nn.Module):
 
 def build(role: str, arch: str, input_size: int, width: int = 16) -> nn.Module:
     n = OUTPUTS[role]
-    if role == "sector_td":
+    if ROLES[role].sequence:
         cnn = CompactCnn(input_size, 0, width) if arch == "compact" else BaseCnn(input_size, n, width)
         return TimeDistributed(cnn, n)
     return CompactCnn(input_size, n, width) if arch == "compact" else BaseCnn(input_size, n, width)

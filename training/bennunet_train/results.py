@@ -204,6 +204,49 @@ def int8_synthetic(summary: dict) -> list[dict]:
     return [v for k, vs in summary.items() if k != "real" for n, v in vs if n == "int8"]
 
 
+def section_levers(exp: dict, results: dict, img: Path, rel: str, summary: list) -> list[str]:
+    """Experiment kind `levers` (bennunet_train.levers): one row per lever, and the
+    position error against the phase angle, where the levers differ most."""
+    if not results:
+        return [f"Not run yet: `training/py -m bennunet_train experiment {exp['path']}`.", ""]
+    rows = [(slug, r) for slug, r in results.items()]
+    lines = [f"Data set `{exp['dataset']}` (made from `{exp['spec']}`), held-out test split ({rows[0][1]['test']['frames']} frames); "
+             "one shared compact net (width 8, 112 px) per lever, trained for the same epochs on the same frames.", "",
+             "| lever | sector top-1 (logits) | top-1 of the direction's sector | direction error median deg | range error median % | position median % of range | p95 % |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for _, r in rows:
+        t = r["test"]
+        lines.append(f"| {r['label']} | {t['sector_top1']:.3f} | {t['sector_top1_from_direction']:.3f} | {t['direction_median_deg']:.2f} | "
+                     f"{t['range_median_pct']:.2f} | {t['position_median_pct']:.2f} | {t['position_p95_pct']:.1f} |")
+    lines.append("")
+    base = rows[0][1]["test"]["position_median_pct"]
+    best = min(rows[1:], key=lambda x: x[1]["test"]["position_median_pct"], default=None)
+    if best:
+        b = best[1]["test"]["position_median_pct"]
+        summary.append((exp["title"], exp.get("target", ""), f"{best[1]['label']}: median {b:.1f} % vs {base:.1f} % ({rows[0][1]['label']})", "met" if b < base else "**not met**"))
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.2))
+    edges = np.arange(0, 150, 20)
+    for _, r in rows:
+        e, ph = np.array(r["test"]["errors_pct"]), np.array(r["test"]["phase_deg"])
+        ax1.plot(np.sort(e), np.linspace(0, 1, len(e)), label=r["label"])
+        med = [np.median(e[(ph >= lo) & (ph < lo + 20)]) if ((ph >= lo) & (ph < lo + 20)).any() else np.nan for lo in edges]
+        ax2.plot(edges + 10, med, marker="o", label=r["label"])
+    ax1.set_xscale("log"), ax1.set_xlabel("position error, % of range"), ax1.set_ylabel("fraction of test frames"), ax1.grid(alpha=0.3)
+    ax2.set_xlabel("phase angle, deg"), ax2.set_ylabel("median position error, % of range"), ax2.grid(alpha=0.3), ax2.legend(fontsize=8)
+    fig.suptitle(exp["title"])
+    fig.tight_layout()
+    out = img / f"results_{exp['name']}.png"
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return lines + [f"![{exp['name']}]({rel}/{out.name})", ""]
+
+
 def section_eval(exp: dict, results: dict, img: Path, rel: str, summary: list) -> list[str]:
     if not results:
         return [f"Not run yet: `training/py -m bennunet_train experiment {exp['path']}`.", ""]
@@ -276,6 +319,8 @@ def main(argv=None):
             lines += section_bundle(exp, summary)
         elif kind == "eval":
             lines += section_eval(exp, results, img, rel, summary)
+        elif kind == "levers":
+            lines += section_levers(exp, results, img, rel, summary)
         else:
             lines += section_train(exp, results, img, rel, summary)
         notes = exp.get("notes")

@@ -14,6 +14,7 @@ from . import bundle
 from .config import NetConfig
 from .data import LabelledImages
 from .export import export, load_trained, quantize
+from .roles import ROLES
 from .train import train
 
 
@@ -51,7 +52,7 @@ def export_net(run_dir: Path, data_root: Path, out_dir: Path, calib: int = 256, 
     s = summary["input_size"]
     norm = summary.get("normalisation", "unit")
     entries = []
-    if role == "sector_td":
+    if ROLES[role].sequence:
         cnn, gru = fp32
         train_ds = LabelledImages(set_dir, ("train",), "sector", s, max_items=calib, normalisation=norm)
         q = quantize(cnn, out_dir / f"{cnn.stem}.int8.onnx", train_ds.images[:calib, None].astype(np.float32) / 255.0)

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from . import roles
 from .config import NetConfig
 from .data import LabelledImages
 from .models import build, count_macs
@@ -30,47 +31,25 @@ def seed_everything(seed: int) -> None:
     torch.use_deterministic_algorithms(True, warn_only=True)
 
 
-def translation_loss(pred, target):
-    """E_T = mean |y - y'| over the position vectors (the paper's eq. 5)."""
-    return torch.linalg.vector_norm(pred - target, dim=1).mean()
-
-
 def loss_fn(role: str, kind: str = "mse"):
-    if role in ("sector", "sector_td"):
-        return nn.CrossEntropyLoss()
-    if role == "position":
-        return translation_loss
-    # shift (normalised px), roll (sin, cos)
-    return nn.L1Loss() if kind == "l1" else nn.MSELoss()
+    """The loss of a role's row (`roles.ROLES`): cross-entropy, the translation loss, or
+    MSE / L1 as configured."""
+    return roles.role(role).loss_fn(kind)
 
 
 def item_errors(role: str, pred: torch.Tensor, target: torch.Tensor, ds: LabelledImages) -> torch.Tensor | None:
-    """Each item's error in human units: shift px (mean of |dx|, |dy|), position m, roll
-    deg (the circular difference of the atan2 angles); None for classifiers."""
-    if role == "shift":
-        return ((pred - target) * torch.tensor(ds.scaling["output_scale"])).abs().mean(dim=1)
-    if role == "position":
-        return torch.linalg.vector_norm((pred - target) * torch.tensor(ds.scaling["output_scale"]), dim=1)
-    if role == "roll":
-        a = torch.atan2(pred[:, 0], pred[:, 1])
-        b = torch.atan2(target[:, 0], target[:, 1])
-        return torch.rad2deg(torch.remainder(a - b + math.pi, 2 * math.pi) - math.pi).abs()
-    return None
+    """Each item's error in human units (shift px, position m, roll deg); None for
+    classifiers."""
+    r = roles.role(role)
+    return r.errors(pred, target, ds) if r.errors else None
 
 
 def metrics(role: str, pred: torch.Tensor, target: torch.Tensor, ds: LabelledImages) -> dict:
     """Human-unit metrics of one pass."""
-    if role in ("sector", "sector_td"):
+    r = roles.role(role)
+    if r.classifier:
         return {"top1": (pred.argmax(1) == target).float().mean().item()}
-    e = item_errors(role, pred, target, ds)
-    if role == "shift":
-        f_px = ds.image_size / 2 / math.tan(math.radians(ds.fov_deg) / 2)
-        return {"mae_px": e.mean().item(), "mae_deg": math.degrees(math.atan(e.mean().item() / f_px))}
-    if role == "position":
-        return {"median_m": e.median().item(), "mean_m": e.mean().item()}
-    if role == "roll":
-        return {"median_deg": e.median().item(), "mean_deg": e.mean().item()}
-    return {}
+    return r.metrics(r.errors(pred, target, ds), ds) if r.metrics else {}
 
 
 def run_epoch(model, loader, loss, opt, device):
@@ -186,7 +165,7 @@ def train(cfg: NetConfig, data_root: Path, out_root: Path, device: str | None = 
         train_ds.rng.bit_generator.state = ck["np_rng"]
         start, best, since_best = ck["epoch"] + 1, ck["best"], ck["since_best"]
         log(f"{cfg.name}: resuming after epoch {ck['epoch'] + 1}")
-    in_shape = (train_ds.frames, 1, cfg.input_size, cfg.input_size) if cfg.role == "sector_td" else (1, cfg.input_size, cfg.input_size)
+    in_shape = (train_ds.frames, 1, cfg.input_size, cfg.input_size) if roles.role(cfg.role).sequence else (1, cfg.input_size, cfg.input_size)
     macs, params = count_macs(build(cfg.role, cfg.arch, cfg.input_size, cfg.width), in_shape)
     try:
         from tqdm import tqdm
