@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The test command of README.md: Rust tests (release build, navd and replay processes
-# included), the flight build without the ground feature, the benches' compilation, a
+# included, the fuzz properties at their CI size), the flight build without the ground
+# feature, the soak and fault script (tests/soak.sh), the benches' compilation, a
 # verified sample of every data set, the training package's tests (which drive the Rust
 # binary end to end), and the aarch64 flight build under qemu-user (cross/qemu-user-smoke.sh;
 # BENNUNET_SKIP_CROSS=1 skips it).
@@ -9,6 +10,8 @@ cd "$(dirname "$0")"
 
 cargo test --release
 cargo check --release --no-default-features --lib --bin navd
+# navd's soak and faults, CI-sized (600 frames, 5 systemd-style stops; docs/navd.md has the long run)
+tests/soak.sh
 cargo bench --no-run
 
 rm -rf target/ci-datasets

@@ -60,6 +60,14 @@ fn contract_errors_name_the_problem() {
     assert!(e.contains("position_s05") && e.contains("0..=31"), "{e}");
     std::fs::write(d.join("manifest.toml"), text.replace("format = 1", "format = 9")).unwrap();
     assert!(matches!(Bundle::load(&d), Err(BundleError::Format { got: 9, .. })));
+    // A non-finite scale was accepted, then every frame was invalid_frame.
+    std::fs::write(d.join("manifest.toml"), text.replacen("output_scale = [112.0, 112.0]", "output_scale = [nan, nan]", 1)).unwrap();
+    let e = Bundle::load(&d).unwrap_err().to_string();
+    assert!(e.contains("shift") && e.contains("finite"), "{e}");
+    // A misspelt key in a [[net]] entry was ignored.
+    std::fs::write(d.join("manifest.toml"), text.replacen("input_size = 112\n", "input_size = 112\ninput_sise = 96\n", 1)).unwrap();
+    let e = Bundle::load(&d).unwrap_err().to_string();
+    assert!(e.contains("input_sise"), "{e}");
 }
 
 #[test]
