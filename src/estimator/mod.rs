@@ -289,7 +289,11 @@ impl Estimator {
         let structure = if st.peak_level < self.cfg.min_peak_level { None } else { Some(preprocess::structure(&self.src, self.source_size)) };
         let no_target = match structure {
             None => true,
-            Some(x) => x.correlation < self.cfg.min_block_correlation || x.two_axis < self.cfg.min_two_axis_variance,
+            // a threshold of 0 turns its check off
+            Some(x) => {
+                (self.cfg.min_block_correlation > 0.0 && x.correlation < self.cfg.min_block_correlation)
+                    || (self.cfg.min_two_axis_variance > 0.0 && x.two_axis < self.cfg.min_two_axis_variance)
+            }
         };
         lat.preprocess_us = micros(t0);
         if no_target {

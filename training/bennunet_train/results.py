@@ -291,7 +291,7 @@ def section_eval(exp: dict, results: dict, img: Path, rel: str, summary: list) -
 
 def main(argv=None):
     p = argparse.ArgumentParser(prog="bennunet-results", description="Write docs/results.md from the experiments' results.")
-    p.add_argument("experiments", type=Path, nargs="?", default=Path("config/experiments"))
+    p.add_argument("experiments", type=Path, nargs="?", default=Path("config/experiments"), help="a directory of experiment configs, or one config")
     p.add_argument("--root", type=Path, default=Path("data/experiments"))
     p.add_argument("--out", type=Path, default=Path("docs/results.md"))
     a = p.parse_args(argv)
@@ -307,7 +307,9 @@ def main(argv=None):
              "(own seed, never trained or validated on).", ""]
     head = len(lines)
     summary: list[tuple[str, str, str, str]] = []  # (experiment, target, ours, verdict)
-    for path in sorted(a.experiments.glob("*.toml"), key=experiment_order):
+    # a directory of experiment configs, or one config (a page of its own)
+    paths = [a.experiments] if a.experiments.is_file() else sorted(a.experiments.glob("*.toml"), key=experiment_order)
+    for path in paths:
         exp = load(path)
         exp["_root"] = str(a.root)
         res_path = a.root / exp["name"] / "results.json"
