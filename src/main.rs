@@ -958,7 +958,7 @@ fn replay(a: ReplayArgs) -> Result<()> {
             a.repeat
         );
     }
-    let frames: Vec<rp::ReplayFrame> = (0..a.repeat).flat_map(|_| one.iter().cloned()).collect();
+    let frames = rp::Repeated { frames: &one, times: a.repeat };
     eprintln!("{} frames from {} ({} x {})", frames.len(), a.frames.display(), one.len(), a.repeat);
     let (_node, cam, sink) = rp::ports(&format!("replay-{}", std::process::id()), &ncfg.services)?;
     let timeout = std::time::Duration::from_millis(a.timeout_ms);
@@ -967,12 +967,12 @@ fn replay(a: ReplayArgs) -> Result<()> {
         rp::ReplayOptions { rate_hz: a.rate, timeout, start_sequence: a.start_seq, camera_id: 1, exposure_us: 1000, roll_prior: a.prior.sim()? };
     let bar = indicatif::ProgressBar::new(frames.len() as u64);
     bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames, {per_sec}, eta {eta}")?);
-    let run = rp::run(&cam, &sink, &frames, &opt, |k| bar.set_position(k as u64))?;
+    let run = rp::run(&cam, &sink, frames, &opt, |k| bar.set_position(k as u64))?;
     bar.finish_and_clear();
-    let s = rp::summarise(&frames, &run, source_size);
+    let s = rp::summarise(frames, &run, source_size);
     let mode = a.rate.map_or("lockstep".to_string(), |r| format!("{r} frames/s"));
     println!("replay of {} ({mode}):\n{}", a.frames.display(), rp::table(&s));
-    rp::write_report(&a.out, &frames, &run, &s, source_size)?;
+    rp::write_report(&a.out, frames, &run, &s, source_size)?;
     println!(
         "wrote {}/replay.csv, summary.json, poses.bin; plots: training/py -m bennunet_train plot-replay {}/replay.csv",
         a.out.display(),

@@ -7,7 +7,7 @@ use crate::dataset::DatasetError;
 use crate::dataset::labels::{self, Split};
 use crate::estimator::Status;
 use crate::eval::{Errors, Truth, median_p95, percentile};
-use crate::flight::messages::{FrameHeader, PoseMessage, flags};
+use crate::flight::messages::{FrameHeader, MESSAGE_FORMAT, PoseMessage, flags};
 use crate::flight::services::{self, CameraPort, PoseSink, ServiceConfig, ServiceError};
 use crate::flight::telemetry::{self, Record, TelemetryError};
 use crate::imaging;
@@ -41,6 +41,31 @@ pub enum ReplayError {
     NoPrior { path: PathBuf, frame: String },
     #[error("{path}: the frames have labels, whose roll gives each frame's prior (--roll-prior-sigma-deg); a priors file is for unlabelled frames")]
     PriorsForLabelled { path: PathBuf },
+    #[error("navd answered frame {sequence} in message format {got}; this replay reads format {want}: run the bennunet build that matches navd")]
+    Format { sequence: u64, got: u32, want: u32 },
+}
+
+/// The frames of a replay: a sample sent `times` over, read in place (a long soak holds
+/// the sample once, not every repeat).
+#[derive(Debug, Clone, Copy)]
+pub struct Repeated<'a> {
+    pub frames: &'a [ReplayFrame],
+    pub times: usize,
+}
+
+impl<'a> Repeated<'a> {
+    pub fn len(&self) -> usize {
+        self.frames.len() * self.times
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = &'a ReplayFrame> + use<'a> {
+        let n = self.len();
+        self.frames.iter().cycle().take(n)
+    }
 }
 
 /// One frame to replay.
@@ -180,17 +205,21 @@ pub fn wait_for_navd(sink: &PoseSink, cfg: &ServiceConfig, timeout: Duration) ->
 pub fn run(
     camera: &CameraPort,
     sink: &PoseSink,
-    frames: &[ReplayFrame],
+    frames: Repeated<'_>,
     opt: &ReplayOptions,
     mut progress: impl FnMut(usize),
 ) -> Result<ReplayRun, ReplayError> {
     let n = frames.len();
     let mut poses: Vec<Option<PoseMessage>> = vec![None; n];
     let seq0 = opt.start_sequence;
-    let take = |p: PoseMessage, poses: &mut Vec<Option<PoseMessage>>| {
+    let take = |p: PoseMessage, poses: &mut Vec<Option<PoseMessage>>| -> Result<(), ReplayError> {
+        if p.format != MESSAGE_FORMAT {
+            return Err(ReplayError::Format { sequence: p.frame_sequence, got: p.format, want: MESSAGE_FORMAT });
+        }
         if p.frame_sequence >= seq0 && ((p.frame_sequence - seq0) as usize) < n {
             poses[(p.frame_sequence - seq0) as usize] = Some(p);
         }
+        Ok(())
     };
     // poses of an earlier run still queued
     sink.drain();
@@ -202,7 +231,7 @@ pub fn run(
             while Instant::now() < due {
                 let left = due.saturating_duration_since(Instant::now());
                 if let Some(p) = sink.next(left.min(Duration::from_millis(5)))? {
-                    take(p, &mut poses);
+                    take(p, &mut poses)?;
                 }
             }
         }
@@ -227,7 +256,7 @@ pub fn run(
             let t = Instant::now();
             while poses[k].is_none() && t.elapsed() < opt.timeout {
                 if let Some(p) = sink.next(opt.timeout.saturating_sub(t.elapsed()))? {
-                    take(p, &mut poses);
+                    take(p, &mut poses)?;
                 }
             }
         }
@@ -240,7 +269,7 @@ pub fn run(
         // before it may have been dropped (and are counted in the poses' `dropped`).
         while poses.last().is_some_and(|p| p.is_none()) && t.elapsed() < opt.timeout {
             if let Some(p) = sink.next(Duration::from_millis(20))? {
-                take(p, &mut poses);
+                take(p, &mut poses)?;
             }
         }
     }
@@ -282,7 +311,7 @@ fn errors(f: &ReplayFrame, p: &PoseMessage, source_size: u32) -> Option<Errors> 
     Some(Errors::of(t, p.position_m, p.q_bc, p.roll_deg, shift, p.sector, posed))
 }
 
-pub fn summarise(frames: &[ReplayFrame], run: &ReplayRun, source_size: u32) -> Summary {
+pub fn summarise(frames: Repeated<'_>, run: &ReplayRun, source_size: u32) -> Summary {
     let answered: Vec<&PoseMessage> = run.poses.iter().flatten().collect();
     let lat: Vec<f64> = answered.iter().map(|p| p.total_us as f64).collect();
     let errs: Vec<_> = frames.iter().zip(&run.poses).filter_map(|(f, p)| p.as_ref().and_then(|p| errors(f, p, source_size))).collect();
@@ -312,7 +341,7 @@ pub const CSV_HEADER: &str = "index,frame_sequence,file,answered,status,fault,fl
 x_m,y_m,z_m,true_x_m,true_y_m,true_z_m,position_err_m,roll_deg,true_roll_deg,roll_err_deg,shift_err_px,total_us";
 
 /// Writes replay.csv, summary.json and poses.bin (the pose messages, telemetry framing).
-pub fn write_report(out: &Path, frames: &[ReplayFrame], run: &ReplayRun, summary: &Summary, source_size: u32) -> Result<(), ReplayError> {
+pub fn write_report(out: &Path, frames: Repeated<'_>, run: &ReplayRun, summary: &Summary, source_size: u32) -> Result<(), ReplayError> {
     let werr = |path: PathBuf| move |source| ReplayError::Write { path: path.clone(), source };
     std::fs::create_dir_all(out).map_err(werr(out.to_path_buf()))?;
     let mut csv = String::from(CSV_HEADER);

@@ -82,3 +82,34 @@ fn bad_arguments_are_named() {
         assert!(!err.contains("panicked"), "{args:?} panicked:\n{err}");
     }
 }
+
+/// The hostile operator's ground-tool cases: each once panicked, hung, held every repeat
+/// in memory or did nothing with exit 0; each now exits non-zero naming the flag or path.
+#[test]
+fn replay_and_dataset_refuse_what_they_cannot_do() {
+    let d = common::temp_dir("cli-hostile");
+    let run = |args: &[&str]| {
+        let out = bennunet().args(args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+        (out.status.code(), err)
+    };
+    let out = d.join("r");
+    let o = out.to_str().unwrap();
+    for (args, want) in [
+        (vec!["replay", "--frames", "cross/frames", "--rate", "1e-19", "--out", o], "--rate"),
+        (vec!["replay", "--frames", "cross/frames", "--rate", "1e-300", "--out", o], "--rate"),
+        (vec!["replay", "--frames", "cross/frames", "--timeout-ms", "0", "--out", o], "--timeout-ms"),
+        (vec!["replay", "--frames", "cross/frames", "--models", "/nonexistent", "--out", o], "/nonexistent"),
+        (vec!["replay", "--frames", "cross/frames", "--repeat", "100000000", "--out", o], "--repeat"),
+    ] {
+        let (code, err) = run(&args);
+        assert_eq!(code, Some(1), "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+    let empty = d.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let (code, err) = run(&["dataset", empty.to_str().unwrap(), "--out", o]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("no data-set specs"), "{err}");
+}
