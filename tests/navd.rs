@@ -418,7 +418,9 @@ fn kill_9_keeps_the_flight_record_and_a_restart_appends_to_it() {
     let poses = poses_of(&tm);
     assert_eq!(poses.iter().map(|p| p.frame_sequence).collect::<Vec<_>>(), vec![0, 1, 2, 3], "every pose before the last flush");
     let before = telemetry::read(&tm).unwrap().records.len();
-    // A restart keeps them (and the lock of the killed navd is gone with it).
+    // A restart keeps them (and the lock of the killed navd is gone with it). The killed
+    // navd's last heartbeats are drained first: wait_ready must see the new one's.
+    while sink.latest_health().is_some() {}
     let again = Daemon::start(&cfg_path);
     wait_ready(&sink);
     assert!(again.stop().success());
