@@ -301,8 +301,8 @@ def main(argv=None):
     lines = ["# Results: the paper's experiments, reproduced", "",
              f"Written by `training/py -m bennunet_train results {a.experiments} --root {a.root} --out {a.out}` "
              f"on {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC ({platform.machine()}, {platform.node() or 'host'}) from the "
-             "experiments' result files; nothing below is typed in by hand. Each experiment is one config under "
-             f"`{a.experiments}/` and one resumable command (data sets, training, test scores): "
+             "experiments' result files; nothing below is typed in by hand. Each experiment is one config "
+             f"({'this one' if a.experiments.is_file() else f'under `{a.experiments}/`'}) and one resumable command (data sets, training, test scores): "
              "`training/py -m bennunet_train experiment CONFIG`. Test figures are on each set's held-out test split "
              "(own seed, never trained or validated on).", ""]
     head = len(lines)
