@@ -113,17 +113,18 @@ impl Estimate {
     /// The pose fields as bits, for determinism checks (latency excluded): the same
     /// function as `PoseMessage::pose_bits` applies to a published pose.
     pub fn pose_bits(&self) -> [u64; 11] {
-        pose_bits(
-            self.status as u8,
-            FrameFault::code(self.fault),
-            self.confidence,
-            &self.position_m,
-            &self.q_bc,
-            self.roll_deg,
-            &self.shift_px,
-            self.sector,
-            self.second_sector.unwrap_or(NO_SECTOR),
-        )
+        PoseKey {
+            status: self.status as u8,
+            fault: FrameFault::code(self.fault),
+            confidence: self.confidence,
+            position_m: &self.position_m,
+            q_bc: &self.q_bc,
+            roll_deg: self.roll_deg,
+            shift_px: &self.shift_px,
+            sector: self.sector,
+            second_sector: self.second_sector.unwrap_or(NO_SECTOR),
+        }
+        .bits()
     }
 }
 
@@ -131,31 +132,38 @@ impl Estimate {
 pub const NO_SECTOR: u8 = 255;
 
 /// The fields of a pose that must be identical for identical frame sequences (timing
-/// excluded), as bits: the one definition behind `Estimate::pose_bits` and
-/// `PoseMessage::pose_bits`.
-#[allow(clippy::too_many_arguments)]
-pub fn pose_bits(
-    status: u8,
-    fault: u8,
-    confidence: f32,
-    position_m: &[f64; 3],
-    q_bc: &[f64; 4],
-    roll_deg: f64,
-    shift_px: &[f32; 2],
-    sector: u8,
-    second_sector: u8,
-) -> [u64; 11] {
-    [
-        status as u64 | (fault as u64) << 8 | (sector as u64) << 16 | (second_sector as u64) << 24,
-        confidence.to_bits() as u64,
-        position_m[0].to_bits(),
-        position_m[1].to_bits(),
-        position_m[2].to_bits(),
-        q_bc[0].to_bits(),
-        q_bc[1].to_bits(),
-        q_bc[2].to_bits(),
-        q_bc[3].to_bits(),
-        roll_deg.to_bits(),
-        ((shift_px[0].to_bits() as u64) << 32) | shift_px[1].to_bits() as u64,
-    ]
+/// excluded), named so that no two of them can be swapped: the one definition behind
+/// `Estimate::pose_bits` and `PoseMessage::pose_bits`.
+#[derive(Debug, Clone, Copy)]
+pub struct PoseKey<'a> {
+    pub status: u8,
+    /// `FrameFault` wire code, 0 = none.
+    pub fault: u8,
+    pub confidence: f32,
+    pub position_m: &'a [f64; 3],
+    pub q_bc: &'a [f64; 4],
+    pub roll_deg: f64,
+    pub shift_px: &'a [f32; 2],
+    pub sector: u8,
+    /// `NO_SECTOR` when only one sector ran.
+    pub second_sector: u8,
+}
+
+impl PoseKey<'_> {
+    pub fn bits(&self) -> [u64; 11] {
+        let (p, q, s) = (self.position_m, self.q_bc, self.shift_px);
+        [
+            self.status as u64 | (self.fault as u64) << 8 | (self.sector as u64) << 16 | (self.second_sector as u64) << 24,
+            self.confidence.to_bits() as u64,
+            p[0].to_bits(),
+            p[1].to_bits(),
+            p[2].to_bits(),
+            q[0].to_bits(),
+            q[1].to_bits(),
+            q[2].to_bits(),
+            q[3].to_bits(),
+            self.roll_deg.to_bits(),
+            ((s[0].to_bits() as u64) << 32) | s[1].to_bits() as u64,
+        ]
+    }
 }

@@ -25,7 +25,7 @@ mod testing;
 
 pub use classify::MAX_WINDOW;
 pub use config::{Classifier, EstimatorConfig, EstimatorError, Precision, RollSource};
-pub use estimate::{Estimate, NO_SECTOR, STAGES, StageLatency, Status, pose_bits};
+pub use estimate::{Estimate, NO_SECTOR, PoseKey, STAGES, StageLatency, Status};
 
 use crate::attitude::{Pointing, attitude, pitch_yaw_deg, quaternion};
 use crate::bundle::Bundle;
@@ -286,15 +286,10 @@ impl Estimator {
         if st.saturated_fraction > self.cfg.max_saturated_fraction {
             return Err(with_level(Estimate::empty(Status::InvalidFrame, Some(FrameFault::Saturated))));
         }
-        let structure = if st.peak_level < self.cfg.min_peak_level { None } else { Some(preprocess::structure(&self.src, self.source_size)) };
-        let no_target = match structure {
-            None => true,
-            // a threshold of 0 turns its check off
-            Some(x) => {
-                (self.cfg.min_block_correlation > 0.0 && x.correlation < self.cfg.min_block_correlation)
-                    || (self.cfg.min_two_axis_variance > 0.0 && x.two_axis < self.cfg.min_two_axis_variance)
-            }
-        };
+        // Too dark, or without the structure of a lit body (docs/estimator.md "Is there
+        // a target?"); the structure pass runs only on frames bright enough.
+        let no_target = st.peak_level < self.cfg.min_peak_level
+            || !preprocess::structure(&self.src, self.source_size).shows_target(self.cfg.min_block_correlation, self.cfg.min_two_axis_variance);
         lat.preprocess_us = micros(t0);
         if no_target {
             let mut e = with_level(Estimate::empty(Status::TargetNotFound, None));

@@ -114,6 +114,14 @@ pub struct Structure {
     pub two_axis: f32,
 }
 
+impl Structure {
+    /// Whether the frame may show a lit body: each statistic at or above its threshold
+    /// (a threshold of 0 turns its check off).
+    pub fn shows_target(&self, min_correlation: f32, min_two_axis: f32) -> bool {
+        !(min_correlation > 0.0 && self.correlation < min_correlation) && !(min_two_axis > 0.0 && self.two_axis < min_two_axis)
+    }
+}
+
 /// Block side of `Structure::correlation`.
 const BLOCK: usize = 4;
 /// The widest source image whose rows the stack buffers of `structure` hold.

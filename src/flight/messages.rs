@@ -2,7 +2,7 @@
 //! size, no pointers, shared by navd, the replay bench and any camera process.
 
 use crate::estimator::frame::FrameFault;
-use crate::estimator::{Estimate, NO_SECTOR, STAGES, Status, pose_bits};
+use crate::estimator::{Estimate, NO_SECTOR, PoseKey, STAGES, Status};
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
@@ -207,19 +207,20 @@ impl PoseMessage {
     }
 
     /// The fields that must be identical for identical frame sequences (timing
-    /// excluded): the frame's sequence and `estimator::pose_bits` of the pose.
+    /// excluded): the frame's sequence and `estimator::PoseKey::bits` of the pose.
     pub fn pose_bits(&self) -> [u64; 12] {
-        let p = pose_bits(
-            self.status,
-            self.fault,
-            self.confidence,
-            &self.position_m,
-            &self.q_bc,
-            self.roll_deg,
-            &self.shift_px,
-            self.sector,
-            self.second_sector,
-        );
+        let p = PoseKey {
+            status: self.status,
+            fault: self.fault,
+            confidence: self.confidence,
+            position_m: &self.position_m,
+            q_bc: &self.q_bc,
+            roll_deg: self.roll_deg,
+            shift_px: &self.shift_px,
+            sector: self.sector,
+            second_sector: self.second_sector,
+        }
+        .bits();
         let mut out = [0u64; 12];
         out[0] = self.frame_sequence;
         out[1..].copy_from_slice(&p);

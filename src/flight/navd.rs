@@ -172,12 +172,7 @@ impl Processor {
 
     /// A frame's problem before the estimator sees it, or None. The size is
     /// `Frame::check`'s (the estimator's own check, with its limit).
-    pub fn check(&self, h: &FrameHeader, px: &[u16]) -> Option<FrameFault> {
-        Processor::check_header(h, px, self.max_frame_side)
-    }
-
-    /// `check` with the size limit given.
-    pub fn check_header(h: &FrameHeader, px: &[u16], max_frame_side: u32) -> Option<FrameFault> {
+    pub fn check(h: &FrameHeader, px: &[u16], max_frame_side: u32) -> Option<FrameFault> {
         if h.format != MESSAGE_FORMAT {
             return Some(FrameFault::Format);
         }
@@ -206,7 +201,7 @@ impl Processor {
     /// The pose message of a frame; `received` is when navd took it, `dropped` how many
     /// frames were skipped before it.
     pub fn process(&mut self, h: &FrameHeader, px: &[u16], dropped: u32, received: Instant) -> PoseMessage {
-        let mut m = match self.check(h, px) {
+        let mut m = match Processor::check(h, px, self.max_frame_side) {
             Some(f) => PoseMessage::refused(h, f),
             None => PoseMessage::answer(
                 h,
@@ -502,14 +497,14 @@ mod tests {
         use FrameFault as F;
         let px = [10u16; 16];
         let h = header(&px);
-        let check = |h: &FrameHeader, px: &[u16]| Processor::check_header(h, px, 1024);
+        let check = |h: &FrameHeader, px: &[u16]| Processor::check(h, px, 1024);
         assert_eq!(check(&h, &px), None);
         assert_eq!(check(&FrameHeader { crc32: h.crc32 ^ 1, ..h }, &px), Some(F::Crc));
         assert_eq!(check(&FrameHeader { exposure_us: 0, ..h }, &px), Some(F::Exposure));
         assert_eq!(check(&FrameHeader { width: 5, ..h }, &px), Some(F::NotSquare));
         assert_eq!(check(&FrameHeader { width: 5, height: 5, ..h }, &px), Some(F::PixelCount));
         assert_eq!(check(&FrameHeader { width: 0, ..h }, &px), Some(F::Empty));
-        assert_eq!(Processor::check_header(&h, &px, 3), Some(F::TooLarge));
+        assert_eq!(Processor::check(&h, &px, 3), Some(F::TooLarge));
         assert_eq!(check(&FrameHeader { bit_depth: 17, ..h }, &px), Some(F::BitDepth));
         assert_eq!(check(&FrameHeader { format: MESSAGE_FORMAT + 1, ..h }, &px), Some(F::Format));
         assert_eq!(check(&FrameHeader { roll_prior_valid: 2, ..h }, &px), Some(F::NoRollPrior));

@@ -71,8 +71,7 @@ impl Writer {
         if let Some(d) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(d).map_err(open)?;
         }
-        let f = std::fs::File::create(path).map_err(open)?;
-        let mut w = Writer { path: path.to_path_buf(), out: std::io::BufWriter::with_capacity(64 * 1024, f), scratch: [0; MAX_RECORD] };
+        let mut w = Writer::on(path, std::fs::File::create(path).map_err(open)?);
         w.out.write_all(&header()).map_err(|source| TelemetryError::Write { path: path.to_path_buf(), source })?;
         Ok(w)
     }
@@ -115,7 +114,12 @@ impl Writer {
             return Ok((Writer::create(path)?, resumed));
         }
         let f = std::fs::OpenOptions::new().append(true).open(path).map_err(open)?;
-        Ok((Writer { path: path.to_path_buf(), out: std::io::BufWriter::with_capacity(64 * 1024, f), scratch: [0; MAX_RECORD] }, resumed))
+        Ok((Writer::on(path, f), resumed))
+    }
+
+    /// Records go through a 64 KiB buffer, flushed at navd's heartbeats and at the end.
+    fn on(path: &Path, f: std::fs::File) -> Writer {
+        Writer { path: path.to_path_buf(), out: std::io::BufWriter::with_capacity(64 * 1024, f), scratch: [0; MAX_RECORD] }
     }
 
     pub fn append_record(&mut self, r: &Record) -> Result<(), TelemetryError> {

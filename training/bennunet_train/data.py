@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from PIL import Image
 
-from .roles import ROLES, position_scaling  # noqa: F401 (position_scaling: the package's name for it)
+from .roles import ROLES
 
 HEADER_FIRST = "file,split,x_m,y_m,z_m"
 

@@ -39,7 +39,7 @@ import torch.nn.functional as F
 from PIL import Image
 from torch import nn
 
-from .data import read_labels, read_manifest
+from .data import peak_level, read_labels, read_manifest
 from .models import CompactCnn, Dense
 from .train import seed_everything
 
@@ -78,7 +78,7 @@ class FrameSet:
         self.images = np.empty_like(images)
         self.mask = np.empty((len(images), self.size // 2, self.size // 2), dtype=bool)
         for b in range(0, len(images), 512):
-            x = peak_normalise(torch.from_numpy(images[b:b + 512].astype(np.float32) / 255.0)[:, None])
+            x = torch.from_numpy(np.stack([peak_normalised(im) for im in images[b:b + 512]]))[:, None]
             self.images[b:b + 512] = (x[:, 0] * 255.0 + 0.5).to(torch.uint8).numpy()
             self.mask[b:b + 512] = lit_mask(x)[:, 0].numpy()
         log(f"  {set_dir.name} {'/'.join(splits)}: {len(rows)} images in {time.time() - t0:.0f} s")
@@ -95,13 +95,11 @@ class FrameSet:
         return len(self.range)
 
 
-def peak_normalise(x: torch.Tensor) -> torch.Tensor:
-    """(B, 1, S, S) in [0, 1] -> min(x / the 99.9th-percentile level, 1) per frame
-    (data.normalise's `peak`, on the full-size frame)."""
-    flat = x.flatten(1)
-    k = (999 * flat.shape[1] + 999) // 1000
-    peak = flat.kthvalue(k, dim=1).values.clamp(min=1 / 255)
-    return (x / peak[:, None, None, None]).clamp(max=1.0)
+def peak_normalised(img: np.ndarray) -> np.ndarray:
+    """An 8-bit frame at its own size as min(pixel / peak, 1), float32, with the flight
+    side's peak level (`data.peak_level`, the 99.9th-percentile rule)."""
+    x = img.astype(np.float32) / np.float32(255.0)
+    return np.minimum(x / (np.float32(peak_level(img)) / np.float32(255.0)), np.float32(1.0))
 
 
 def lit_mask(x: torch.Tensor, threshold: float = 0.12) -> torch.Tensor:
@@ -139,22 +137,29 @@ class SharedNet(nn.Module):
 
     def __init__(self, width: int, n_aux: int, features: int = 64):
         super().__init__()
-        self.trunk = CompactCnn(SIZE, 0, width, features)
+        # CompactCnn's convolutions; its own dense layer is built and dropped, so the random
+        # stream (and every committed result of experiment 12) stays as it was.
+        self.convs = CompactCnn(SIZE, 0, width, features).convs
         s = SIZE // 16
         self.fc1 = Dense(width * s * s + n_aux, features)
         self.head = Dense(features, 32 + 3 + 1)
         self.n_aux = n_aux
 
     def forward(self, x, aux):
-        f = torch.flatten(self.trunk.convs(x), 1)
+        f = torch.flatten(self.convs(x), 1)
         if self.n_aux:
             f = torch.cat([f, aux], dim=1)
         return self.head(F.relu(self.fc1(f)))
 
 
 class Arm:
+    KEYS = {"label", "slug", "input", "sun", "width", "epochs", "lr", "batch_size", "centre_jitter_px", "seed", "w_dir", "w_range", "w_sector", "online_noise"}
+
     def __init__(self, cfg: dict, defaults: dict):
         c = {**defaults, **cfg}
+        unknown = sorted(set(c) - Arm.KEYS)
+        if unknown:
+            raise ValueError(f"lever '{c.get('label', '?')}': unknown key(s) {unknown}; known: {sorted(Arm.KEYS)}")
         self.label = c["label"]
         self.slug = c.get("slug") or "".join(ch if ch.isalnum() else "_" for ch in self.label.lower()).strip("_")
         self.input = c.get("input", "frame")
