@@ -26,10 +26,12 @@ pub mod dataset;
 pub mod estimator;
 #[cfg(feature = "ground")]
 pub mod eval;
+pub mod filter;
 pub mod flight;
 pub mod geometry;
 pub mod imaging;
 pub mod nn;
+pub mod orbit;
 pub mod photometry;
 #[cfg(feature = "ground")]
 pub mod render;

@@ -683,6 +683,11 @@ fn dataset(cfg: &ProjectConfig, dd: Option<&Path>, a: DatasetArgs) -> Result<()>
             if let (Some(secs), Some(r)) = (&a.sectors, s.regional.as_mut()) {
                 r.sectors = secs.clone();
             }
+            if s.kind == bennunet::dataset::spec::SetKind::Trajectory {
+                // The body's GM and period unless the spec names its own (the manifest
+                // records the values used).
+                s.trajectory = Some(s.trajectory.take().unwrap_or_default().with_body(cfg.body.gm_m3_s2, cfg.body.rotation_period_h));
+            }
             s.validate(&path)?;
             for e in s.expand() {
                 specs.push((path.clone(), e));

@@ -252,10 +252,61 @@ fn labels_csv_round_trips() {
     let d = common::temp_dir("ds-csv");
     run(&spec, &a, &d, false, None, 2).unwrap();
     let (rows, _) = read(&d.join(&spec.name));
-    assert_eq!(labels::HEADER.split(',').count(), 38);
+    assert_eq!(labels::HEADER.split(',').count(), 42);
     for r in &rows {
         let again = LabelRow::from_csv(&r.to_csv()).unwrap();
         assert_eq!(again.to_csv(), r.to_csv());
     }
     assert!(LabelRow::from_csv("a,b").is_err());
+}
+
+#[test]
+fn trajectory_labels_follow_two_body_motion_about_the_rotating_body() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/trajectories/mapcam_arc_24h.toml");
+    let mut spec = DatasetSpec::load(&path).unwrap();
+    spec.count = 30;
+    spec.test_count = 0;
+    spec.scene.shape = "procedural".into();
+    spec.camera.size = 64;
+    let (gm, period_h) = (4.892, 4.296);
+    spec.trajectory = Some(spec.trajectory.take().unwrap().with_body(gm, period_h));
+    let d = common::temp_dir("ds-traj");
+    run(&spec, &assets(), &d, false, None, 2).unwrap();
+    let (rows, _) = read(&d.join(&spec.name));
+    assert_eq!(rows.len(), 30);
+    let w = std::f64::consts::TAU / (period_h * 3600.0);
+    // Body-frame label -> inertial (the body frame at t = 0), by hand: r_I = Rz(w t) r_B,
+    // v_I = Rz(w t) v_B + w z x r_I.
+    let inertial = |r: &LabelRow| {
+        let (c, s) = ((w * r.time_s).cos(), (w * r.time_s).sin());
+        let rot = |v: [f64; 3]| nalgebra::Vector3::new(c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]);
+        let ri = rot(r.position_m);
+        let vi = rot(r.velocity_mps) + nalgebra::Vector3::new(-w * ri.y, w * ri.x, 0.0);
+        (ri, vi, rot(r.sun_dir))
+    };
+    let (r0, v0, sun0) = inertial(&rows[0]);
+    let energy = |r: &nalgebra::Vector3<f64>, v: &nalgebra::Vector3<f64>| v.norm_squared() / 2.0 - gm / r.norm();
+    for (k, row) in rows.iter().enumerate() {
+        assert_eq!((row.sequence_id, row.frame_index), (0, k as u32));
+        assert!((row.time_s - 60.0 * k as f64).abs() < 1e-3, "{}", row.time_s);
+        let (ri, vi, sun) = inertial(row);
+        // Two-body motion keeps its energy; the Sun is fixed inertially.
+        assert!((energy(&ri, &vi) - energy(&r0, &v0)).abs() < 1e-4 * energy(&r0, &v0).abs(), "frame {k}");
+        assert!((sun - sun0).norm() < 1e-6, "frame {k}: the Sun moved inertially");
+        assert!((row.range_m - nalgebra::Vector3::from(row.position_m).norm()).abs() < 0.01);
+        // The labelled body-frame velocity is the time derivative of the body-frame
+        // positions (central difference; the rotation makes it metres per second).
+        if k > 0 && k + 1 < rows.len() {
+            let (a, b) = (nalgebra::Vector3::from(rows[k - 1].position_m), nalgebra::Vector3::from(rows[k + 1].position_m));
+            let fd = (b - a) / 120.0;
+            let v = nalgebra::Vector3::from(row.velocity_mps);
+            assert!((fd - v).norm() < 0.01 * v.norm(), "frame {k}: finite difference {fd:?}, label {v:?}");
+        }
+    }
+    // It moves: a slow flyby outward at 0.10-0.14 m/s plus the body's rotation beneath.
+    assert!(rows[29].range_m > rows[0].range_m + 29.0 * 60.0 * 0.05);
+    // A trajectory set has no validation split.
+    let mut bad = spec.clone();
+    bad.val_fraction = 0.2;
+    assert!(bad.validate(&path).unwrap_err().to_string().contains("val_fraction"));
 }

@@ -1,7 +1,7 @@
 //! Rendering a data set to disk, resumably, and verifying one.
 
 use super::labels::{self, HEADER, LabelRow, Split};
-use super::spec::DatasetSpec;
+use super::spec::{DatasetSpec, SetKind};
 use super::{Counts, DatasetError, MANIFEST_FORMAT, Manifest, Sample, is_val, sample_frames};
 use crate::attitude;
 use crate::augment::{self, AugmentLabel};
@@ -139,8 +139,14 @@ fn render_item(ctx: &Ctx, r: &mut Renderer, item: Item) -> Result<Vec<(String, L
             size: spec.camera.size,
             shape: spec.scene.shape.clone(),
             albedo: spec.scene.albedo,
-            sequence_id: if spec.frames() > 1 { item.index as i64 } else { -1 },
-            frame_index: f as u32,
+            sequence_id: match spec.kind {
+                SetKind::Trajectory => 0,
+                _ if spec.frames() > 1 => item.index as i64,
+                _ => -1,
+            },
+            frame_index: if spec.kind == SetKind::Trajectory { item.index as u32 } else { f as u32 },
+            time_s: s.time_s,
+            velocity_mps: [s.velocity_b.x, s.velocity_b.y, s.velocity_b.z],
         };
         out.push((sha256_hex(&png), row));
     }

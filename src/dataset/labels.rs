@@ -68,13 +68,25 @@ pub struct LabelRow {
     pub size: u32,
     pub shape: String,
     pub albedo: bool,
-    /// Sequence id and frame index (-1 and 0 outside sequence sets).
+    /// Sequence id and frame index (-1 and 0 outside sequence and trajectory sets; a
+    /// trajectory is sequence 0 with the frame's index along the arc).
     pub sequence_id: i64,
     pub frame_index: u32,
+    /// Seconds since the arc's start (trajectory sets; 0 otherwise).
+    pub time_s: f64,
+    /// Velocity relative to the rotating body, body frame, m/s (trajectory sets; 0 otherwise).
+    pub velocity_mps: [f64; 3],
 }
 
 /// The CSV header, in column order.
 pub const HEADER: &str = "file,split,x_m,y_m,z_m,lat_deg,lon_deg,altitude_m,range_m,sector,ext_sector_mask,\
+qw,qx,qy,qz,roll_deg,shift_dx_px,shift_dy_px,sun_x,sun_y,sun_z,phase_deg,brightness,noise_sigma,\
+eraser_sides,erase_left_px,erase_top_px,erase_right_px,erase_bottom_px,lit_fraction,body_fraction,\
+camera,fov_deg,size,shape,albedo,sequence_id,frame_index,time_s,vx_mps,vy_mps,vz_mps";
+
+/// The header of labels files written before the time and velocity columns (read with
+/// those as zero).
+pub const HEADER_V1: &str = "file,split,x_m,y_m,z_m,lat_deg,lon_deg,altitude_m,range_m,sector,ext_sector_mask,\
 qw,qx,qy,qz,roll_deg,shift_dx_px,shift_dy_px,sun_x,sun_y,sun_z,phase_deg,brightness,noise_sigma,\
 eraser_sides,erase_left_px,erase_top_px,erase_right_px,erase_bottom_px,lit_fraction,body_fraction,\
 camera,fov_deg,size,shape,albedo,sequence_id,frame_index";
@@ -88,7 +100,7 @@ impl LabelRow {
         let e = &self.eraser_px;
         let _ = write!(
             s,
-            "{},{},{:.4},{:.4},{:.4},{:.6},{:.6},{:.4},{:.4},{},{},{:.9},{:.9},{:.9},{:.9},{:.6},{:.4},{:.4},{:.9},{:.9},{:.9},{:.4},{:.6},{:.6},{},{},{},{},{},{:.6},{:.6},{},{:.4},{},{},{},{},{}",
+            "{},{},{:.4},{:.4},{:.4},{:.6},{:.6},{:.4},{:.4},{},{},{:.9},{:.9},{:.9},{:.9},{:.6},{:.4},{:.4},{:.9},{:.9},{:.9},{:.4},{:.6},{:.6},{},{},{},{},{},{:.6},{:.6},{},{:.4},{},{},{},{},{},{:.3},{:.6},{:.6},{:.6}",
             self.file,
             self.split.as_str(),
             p[0],
@@ -126,15 +138,23 @@ impl LabelRow {
             self.shape,
             self.albedo as u8,
             self.sequence_id,
-            self.frame_index
+            self.frame_index,
+            self.time_s,
+            self.velocity_mps[0],
+            self.velocity_mps[1],
+            self.velocity_mps[2]
         );
         s
     }
 
     /// Parses one CSV line written by [`LabelRow::to_csv`].
     pub fn from_csv(line: &str) -> Result<LabelRow, String> {
+        LabelRow::parse(line, HEADER.split(',').count())
+    }
+
+    /// One line of a file with `n` columns: [`HEADER`]'s, or [`HEADER_V1`]'s.
+    fn parse(line: &str, n: usize) -> Result<LabelRow, String> {
         let f: Vec<&str> = line.split(',').collect();
-        let n = HEADER.split(',').count();
         if f.len() != n {
             return Err(format!("{} columns, expected {n}", f.len()));
         }
@@ -168,6 +188,8 @@ impl LabelRow {
             albedo: int(35)? != 0,
             sequence_id: int(36)?,
             frame_index: int(37)? as u32,
+            time_s: if n > 38 { num(38)? } else { 0.0 },
+            velocity_mps: if n > 38 { [num(39)?, num(40)?, num(41)?] } else { [0.0; 3] },
         })
     }
 }
@@ -185,15 +207,19 @@ pub fn read_split(set_dir: &Path, split: Split, limit: Option<usize>) -> Result<
 pub fn read(path: &Path) -> Result<Vec<LabelRow>, DatasetError> {
     let text = std::fs::read_to_string(path).map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
     let mut lines = text.lines();
-    if lines.next() != Some(HEADER) {
-        return Err(DatasetError::Labels {
-            path: path.to_path_buf(),
-            line: 1,
-            message: "header differs from the documented one (docs/datasets.md)".into(),
-        });
-    }
+    let n = match lines.next() {
+        Some(HEADER) => HEADER.split(',').count(),
+        Some(HEADER_V1) => HEADER_V1.split(',').count(),
+        _ => {
+            return Err(DatasetError::Labels {
+                path: path.to_path_buf(),
+                line: 1,
+                message: "header differs from the documented one (docs/datasets.md)".into(),
+            });
+        }
+    };
     lines
         .enumerate()
-        .map(|(i, l)| LabelRow::from_csv(l).map_err(|message| DatasetError::Labels { path: path.to_path_buf(), line: i + 2, message }))
+        .map(|(i, l)| LabelRow::parse(l, n).map_err(|message| DatasetError::Labels { path: path.to_path_buf(), line: i + 2, message }))
         .collect()
 }

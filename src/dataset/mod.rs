@@ -72,6 +72,10 @@ pub struct Sample {
     pub noise_sigma: f64,
     pub noise_seed: u64,
     pub eraser: Eraser,
+    /// Seconds since the arc's start (trajectory sets; 0 otherwise).
+    pub time_s: f64,
+    /// Velocity relative to the rotating body, body frame (trajectory sets; 0 otherwise).
+    pub velocity_b: Vector3<f64>,
 }
 
 /// Draws a camera position: uniform over the sphere, or over the area of an extended
@@ -115,21 +119,14 @@ pub fn max_shift_px(spec: &DatasetSpec) -> f64 {
 
 /// The first (or only) frame of item `index` of a stream.
 pub fn sample_item(spec: &DatasetSpec, camera: &Camera, stream_seed: u64, index: u64) -> Sample {
+    if spec.kind == SetKind::Trajectory {
+        return trajectory_frame(spec, camera, stream_seed, index);
+    }
     let mut rng = SplitMix64::stream(stream_seed, index);
     let ll = draw_direction(&mut rng, spec.sector_id());
     let band = spec.altitude_band();
     let r = ll.at_range(range_from_altitude_m(rng.range(band[0], band[1])));
-    let dir = r.normalize();
-    let cos_max = spec.sun.max_phase_deg.to_radians().cos();
-    let mut sun = dir;
-    for _ in 0..1000 {
-        let s = rng.unit_vector();
-        let s = Vector3::new(s[0], s[1], s[2]);
-        if s.dot(&dir) >= cos_max {
-            sun = s;
-            break;
-        }
-    }
+    let sun = draw_sun(&mut rng, &r.normalize(), spec.sun.max_phase_deg);
     let a = &spec.augment;
     let roll = draw_range(&mut rng, a.roll_deg, 0.0);
     let smax = max_shift_px(spec);
@@ -146,6 +143,99 @@ pub fn sample_item(spec: &DatasetSpec, camera: &Camera, stream_seed: u64, index:
         noise_sigma,
         noise_seed,
         eraser,
+        time_s: 0.0,
+        velocity_b: Vector3::zeros(),
+    }
+}
+
+/// A direction within `max_phase_deg` of `dir` (uniform on the sphere, rejected beyond).
+fn draw_sun(rng: &mut SplitMix64, dir: &Vector3<f64>, max_phase_deg: f64) -> Vector3<f64> {
+    let cos_max = max_phase_deg.to_radians().cos();
+    for _ in 0..1000 {
+        let s = rng.unit_vector();
+        let s = Vector3::new(s[0], s[1], s[2]);
+        if s.dot(dir) >= cos_max {
+            return s;
+        }
+    }
+    *dir
+}
+
+/// The start of the arc of one split: inertial state at t = 0, the Sun (inertial) and the
+/// camera's base roll.
+fn trajectory_start(spec: &DatasetSpec, stream_seed: u64) -> (crate::orbit::State, Vector3<f64>, f64) {
+    let t = spec.trajectory.clone().unwrap_or_default();
+    let dynamics = t.dynamics();
+    // The arc's own stream (index u64::MAX: never a frame's).
+    let mut rng = SplitMix64::stream(stream_seed, u64::MAX);
+    let ll = draw_direction(&mut rng, None);
+    let band = spec.altitude_band();
+    let r = ll.at_range(range_from_altitude_m(rng.range(band[0], band[1])));
+    let dir = r.normalize();
+    // A random direction across the line of sight.
+    let a = rng.unit_vector();
+    let across = Vector3::new(a[0], a[1], a[2]).cross(&dir).try_normalize(1e-9).unwrap_or_else(|| dir.cross(&Vector3::z()).normalize());
+    let vt = draw_range(&mut rng, Some(t.tangential_speed_factor), 1.0) * dynamics.circular_speed(r.norm());
+    let vr = draw_range(&mut rng, Some(t.radial_speed_mps), 0.0);
+    let sun = draw_sun(&mut rng, &dir, spec.sun.max_phase_deg);
+    let roll = draw_range(&mut rng, spec.augment.roll_deg, 0.0);
+    (crate::orbit::State { r, v: across * vt + dir * vr }, sun, roll)
+}
+
+/// The slew shift (px) at time `t_s`: window `floor(t / interval)` holds, with the
+/// spec's probability, one excursion `sin^2` out to a random shift and back.
+fn slew_shift(t: &spec::TrajectorySpec, stream_seed: u64, smax: f64, t_s: f64) -> [f64; 2] {
+    if t.slew_probability <= 0.0 || smax <= 0.0 {
+        return [0.0, 0.0];
+    }
+    let w = (t_s / t.slew_interval_s).floor();
+    let mut rng = SplitMix64::stream(stream_seed ^ 0x51E3_0000, w.max(0.0) as u64);
+    if rng.uniform() >= t.slew_probability {
+        return [0.0, 0.0];
+    }
+    let start = w * t.slew_interval_s + rng.uniform() * (t.slew_interval_s - t.slew_duration_s);
+    let target = [rng.range(-smax, smax), rng.range(-smax, smax)];
+    let tau = (t_s - start) / t.slew_duration_s;
+    if !(0.0..=1.0).contains(&tau) {
+        return [0.0, 0.0];
+    }
+    let k = (std::f64::consts::PI * tau).sin().powi(2);
+    [target[0] * k, target[1] * k]
+}
+
+/// Frame `index` of a trajectory arc: the state propagated from the arc's start to
+/// `index * cadence` (RK4, 60 s steps at most), seen in the rotating body frame; the
+/// pointing nadir with the slew and per-frame jitter; the effects per frame as in other
+/// sets. The same frame whatever the others (each is computed from the start).
+fn trajectory_frame(spec: &DatasetSpec, camera: &Camera, stream_seed: u64, index: u64) -> Sample {
+    let t = spec.trajectory.clone().unwrap_or_default();
+    let dynamics = t.dynamics();
+    let (start, sun_i, roll0) = trajectory_start(spec, stream_seed);
+    let time_s = index as f64 * t.cadence_s;
+    let (now, _) = dynamics.propagate(&start, time_s, 60.0);
+    let body = dynamics.to_body(&now, time_s);
+    let mut rng = SplitMix64::stream(stream_seed, index);
+    let jitter = t.attitude_noise_deg;
+    let px_per_deg = camera.f_px * 1f64.to_radians();
+    let smax = t.slew_max_shift_px_at_224 * spec.camera.size as f64 / 224.0;
+    let slew = slew_shift(&t, stream_seed, smax, time_s);
+    let roll = roll0 + jitter * rng.normal();
+    let shift = [slew[0] + jitter * px_per_deg * rng.normal(), slew[1] + jitter * px_per_deg * rng.normal()];
+    let a = &spec.augment;
+    let brightness = 1.0 + draw_range(&mut rng, a.brightness, 0.0);
+    let noise_sigma = draw_range(&mut rng, a.noise_sigma, 0.0);
+    let noise_seed = rng.next_u64();
+    let eraser = draw_eraser(&mut rng, spec, camera);
+    Sample {
+        position_b: body.r,
+        pointing: Pointing { roll_deg: wrap_lon(roll), shift_px: shift },
+        sun_b: dynamics.body_from_inertial(time_s) * sun_i,
+        brightness,
+        noise_sigma,
+        noise_seed,
+        eraser,
+        time_s,
+        velocity_b: body.v,
     }
 }
 

@@ -18,6 +18,9 @@ pub enum SetKind {
     Regional,
     /// Sequences of frames: the first as in a global set, the next ones perturbed.
     Sequence,
+    /// One arc of the spacecraft's motion about the rotating body per split, frames at a
+    /// fixed cadence with a timestamp (the navigation filter's test data).
+    Trajectory,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -118,6 +121,66 @@ impl Default for SequenceSpec {
     }
 }
 
+/// The motion of a trajectory set (`kind = "trajectory"`): two-body motion about the
+/// body's GM in the inertial frame (`orbit`), the body rotating with its period, the Sun
+/// fixed inertially; the camera nadir-pointing with jitter and occasional slews.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrajectorySpec {
+    /// Seconds between frames.
+    pub cadence_s: f64,
+    /// GM (m^3/s^2) and rotation period (h); absent: the project's `[body]`
+    /// (config/bennunet.toml), written into the manifest's spec either way.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gm_m3_s2: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rotation_period_h: Option<f64>,
+    /// Initial speed across the line of sight, as multiples of the circular speed.
+    pub tangential_speed_factor: [f64; 2],
+    /// Initial speed along the radius (m/s; positive outward): a slow flyby.
+    pub radial_speed_mps: [f64; 2],
+    /// Pointing jitter about each camera axis, 1 sigma per frame (deg).
+    pub attitude_noise_deg: f64,
+    /// The arc is cut into windows of this length; each holds one slew with
+    /// `slew_probability`: an off-nadir excursion to a random shift and back.
+    pub slew_interval_s: f64,
+    pub slew_probability: f64,
+    pub slew_duration_s: f64,
+    /// Largest slew shift per axis at 224 px.
+    pub slew_max_shift_px_at_224: f64,
+}
+
+impl Default for TrajectorySpec {
+    fn default() -> Self {
+        TrajectorySpec {
+            cadence_s: 60.0,
+            gm_m3_s2: None,
+            rotation_period_h: None,
+            tangential_speed_factor: [0.5, 1.5],
+            radial_speed_mps: [0.0, 0.0],
+            attitude_noise_deg: 0.02,
+            slew_interval_s: 3600.0,
+            slew_probability: 0.0,
+            slew_duration_s: 600.0,
+            slew_max_shift_px_at_224: 0.0,
+        }
+    }
+}
+
+impl TrajectorySpec {
+    /// The body's motion (after [`TrajectorySpec::with_body`] both values are set).
+    pub fn dynamics(&self) -> crate::orbit::Dynamics {
+        crate::orbit::Dynamics::new(self.gm_m3_s2.unwrap_or(f64::NAN), self.rotation_period_h.unwrap_or(f64::NAN))
+    }
+
+    /// Fills GM and the rotation period that the spec leaves to the project's body.
+    pub fn with_body(mut self, gm_m3_s2: f64, rotation_period_h: f64) -> TrajectorySpec {
+        self.gm_m3_s2.get_or_insert(gm_m3_s2);
+        self.rotation_period_h.get_or_insert(rotation_period_h);
+        self
+    }
+}
+
 fn default_count() -> usize {
     40_000
 }
@@ -159,6 +222,8 @@ pub struct DatasetSpec {
     pub sector: Option<u32>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sequence: Option<SequenceSpec>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trajectory: Option<TrajectorySpec>,
 }
 
 impl DatasetSpec {
@@ -341,7 +406,39 @@ impl DatasetSpec {
                     }
                 }
             }
+            SetKind::Trajectory => {
+                if self.val_fraction != 0.0 {
+                    return key(
+                        "val_fraction",
+                        "a trajectory set has no validation split: set val_fraction = 0 (the train and test splits are two arcs of their own seeds)"
+                            .into(),
+                    );
+                }
+                let t = self.trajectory.clone().unwrap_or_default();
+                for (k, v, lo, hi) in [
+                    ("trajectory.cadence_s", t.cadence_s, 1e-3, 86_400.0),
+                    ("trajectory.attitude_noise_deg", t.attitude_noise_deg, 0.0, 5.0),
+                    ("trajectory.slew_interval_s", t.slew_interval_s, 1e-3, 1e7),
+                    ("trajectory.slew_probability", t.slew_probability, 0.0, 1.0),
+                    ("trajectory.slew_duration_s", t.slew_duration_s, 1e-3, 1e7),
+                    ("trajectory.slew_max_shift_px_at_224", t.slew_max_shift_px_at_224, 0.0, 224.0),
+                    ("trajectory.gm_m3_s2", t.gm_m3_s2.unwrap_or(1.0), 1e-12, 1e21),
+                    ("trajectory.rotation_period_h", t.rotation_period_h.unwrap_or(1.0), 1e-3, 1e5),
+                ] {
+                    if !(v.is_finite() && lo <= v && v <= hi) {
+                        return key(k, format!("{v} is not in [{lo}, {hi}]"));
+                    }
+                }
+                if t.slew_duration_s > t.slew_interval_s {
+                    return key("trajectory.slew_duration_s", format!("{} is longer than slew_interval_s {}", t.slew_duration_s, t.slew_interval_s));
+                }
+                range("trajectory.tangential_speed_factor", Some(t.tangential_speed_factor), 0.0, 10.0)?;
+                range("trajectory.radial_speed_mps", Some(t.radial_speed_mps), -1e4, 1e4)?;
+            }
             SetKind::Global => {}
+        }
+        if self.kind != SetKind::Trajectory && self.trajectory.is_some() {
+            return key("trajectory", "only a trajectory set takes [trajectory]".into());
         }
         if self.kind != SetKind::Regional && (self.regional.is_some() || self.sector.is_some()) {
             return key("regional", "only a regional set takes [regional] or sector".into());

@@ -1,0 +1,120 @@
+//! The filter's settings (`[filter]` of config/navd.toml), checked once at start-up.
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Errors of the filter module.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum FilterError {
+    #[error("[filter] {key}: {message}")]
+    Config { key: &'static str, message: String },
+}
+
+/// `[filter]`. Every key has a default; an unknown key is an error.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FilterConfig {
+    /// Run the filter after the estimator (the pose message then carries its state).
+    pub enabled: bool,
+    /// The body's GM (m^3/s^2) and sidereal rotation period (h) about body +Z.
+    pub gm_m3_s2: f64,
+    pub rotation_period_h: f64,
+    /// Power spectral density of the unmodelled acceleration (white, per axis), m^2/s^3:
+    /// solar radiation pressure and the field beyond a point mass (~1e-8 m/s^2 at these
+    /// ranges, correlated over hours).
+    pub accel_psd_m2_s3: f64,
+    /// Longest propagation step (s).
+    pub max_step_s: f64,
+    /// A fix's 1-sigma per-axis error as a fraction of its range, where the bundle
+    /// records no per-sector residual; a recorded one (the median 3-D error / range) is
+    /// turned into a per-axis sigma (median / 1.54) and multiplied by `fix_sigma_scale`.
+    pub fix_sigma_fraction: f64,
+    /// Inflation of every fix's sigma: the fixes' errors are correlated from frame to
+    /// frame (the same terrain in view), which a white-noise model must not ignore.
+    pub fix_sigma_scale: f64,
+    /// Fixes below this confidence have their sigma divided by it (at most 4x).
+    pub full_confidence: f32,
+    /// Chi-square gate on a fix's normalised innovation squared (3 degrees of
+    /// freedom; 16.27 = 99.9 %): a fix above it is rejected.
+    pub gate_chi2: f64,
+    /// After this many rejections in a row the state is dropped and rebuilt from the
+    /// next fixes (it, not the fixes, was wrong).
+    pub reinit_after_rejections: u32,
+    /// Fixes collected for a (re)initialisation, and how many of them must agree with
+    /// their median within `init_agree_fraction` of the range.
+    pub init_fixes: u32,
+    pub init_min_agree: u32,
+    pub init_agree_fraction: f64,
+    /// 1-sigma of the initial velocity (m/s, inertial, per axis).
+    pub init_velocity_sigma_mps: f64,
+    /// A gap between frames longer than this (s) re-initialises.
+    pub max_gap_s: f64,
+    /// The predicted sector as a prior of the classifier: when the filter tracks with a
+    /// position sigma below `sector_prior_max_sigma_fraction` of the range, sectors whose
+    /// extended bounds hold the predicted position keep their probability and the others
+    /// are multiplied by `sector_prior_outside` (0: forbidden, 1: no prior).
+    pub sector_prior: bool,
+    pub sector_prior_max_sigma_fraction: f64,
+    pub sector_prior_outside: f32,
+}
+
+impl Default for FilterConfig {
+    fn default() -> Self {
+        FilterConfig {
+            enabled: true,
+            gm_m3_s2: 4.892,
+            rotation_period_h: 4.296,
+            accel_psd_m2_s3: 1e-12,
+            max_step_s: 60.0,
+            fix_sigma_fraction: 0.1,
+            fix_sigma_scale: 1.0,
+            full_confidence: 0.5,
+            gate_chi2: 16.27,
+            reinit_after_rejections: 15,
+            init_fixes: 5,
+            init_min_agree: 3,
+            init_agree_fraction: 0.25,
+            init_velocity_sigma_mps: 0.5,
+            max_gap_s: 4.0 * 3600.0,
+            sector_prior: true,
+            sector_prior_max_sigma_fraction: 0.1,
+            sector_prior_outside: 0.2,
+        }
+    }
+}
+
+impl FilterConfig {
+    /// Checks every value; the error names the key.
+    pub fn validate(&self) -> Result<(), FilterError> {
+        let bad = |key: &'static str, message: String| Err(FilterError::Config { key, message });
+        for (key, v, lo, hi) in [
+            ("gm_m3_s2", self.gm_m3_s2, 1e-12, 1e21),
+            ("rotation_period_h", self.rotation_period_h, 1e-3, 1e5),
+            ("accel_psd_m2_s3", self.accel_psd_m2_s3, 0.0, 1.0),
+            ("max_step_s", self.max_step_s, 1e-3, 3600.0),
+            ("fix_sigma_fraction", self.fix_sigma_fraction, 1e-6, 10.0),
+            ("fix_sigma_scale", self.fix_sigma_scale, 1e-3, 1e3),
+            ("full_confidence", self.full_confidence as f64, 0.0, 1.0),
+            ("gate_chi2", self.gate_chi2, 0.1, 1e6),
+            ("init_agree_fraction", self.init_agree_fraction, 1e-4, 10.0),
+            ("init_velocity_sigma_mps", self.init_velocity_sigma_mps, 1e-9, 1e4),
+            ("max_gap_s", self.max_gap_s, 1e-3, 1e9),
+            ("sector_prior_max_sigma_fraction", self.sector_prior_max_sigma_fraction, 0.0, 10.0),
+            ("sector_prior_outside", self.sector_prior_outside as f64, 0.0, 1.0),
+        ] {
+            if !(v.is_finite() && lo <= v && v <= hi) {
+                return bad(key, format!("{v} is not in [{lo}, {hi}]"));
+            }
+        }
+        if !(1..=super::MAX_INIT_FIXES as u32).contains(&self.init_fixes) {
+            return bad("init_fixes", format!("{} is not in 1..={}", self.init_fixes, super::MAX_INIT_FIXES));
+        }
+        if !(1..=self.init_fixes).contains(&self.init_min_agree) {
+            return bad("init_min_agree", format!("{} is not in 1..=init_fixes ({})", self.init_min_agree, self.init_fixes));
+        }
+        if self.reinit_after_rejections == 0 {
+            return bad("reinit_after_rejections", "must be at least 1".into());
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,381 @@
+//! The navigation filter: per-frame fixes in, a continuous state out.
+//!
+//! An extended Kalman filter whose state is the spacecraft's position and velocity in
+//! the inertial frame of [`crate::orbit`] (the body frame frozen at the filter's epoch),
+//! propagated between frame times under the body's point-mass gravity, the body rotating
+//! beneath it. Each estimate with status ok is a measurement of the body-frame position
+//! (`z = R_BI(t) r`), with a sigma from the bundle's per-sector residual, its range and
+//! its confidence; a chi-square gate on the normalised innovation rejects fixes that
+//! disagree (a wrong sector is the typical one). A (re)initialisation collects a few
+//! fixes and starts from the mean of those that agree with their median; too many
+//! rejections in a row, a long gap or a camera restart start it again.
+//!
+//! Per frame, nyx-style: [`NavFilter::time_update`] to the frame's time (then
+//! [`NavFilter::sector_prior`] for the classifier), [`NavFilter::measurement_update`]
+//! with the frame's fix, [`NavFilter::estimate`] for the state. No allocation after
+//! construction (fixed-size matrices, a `heapless` buffer); the same inputs give the same
+//! bits.
+
+mod config;
+
+pub use config::{FilterConfig, FilterError};
+
+use crate::geometry::{LatLon, SECTOR_COUNT, extended_sector_mask};
+use crate::orbit::{Dynamics, State};
+use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
+
+/// Most fixes a (re)initialisation collects (`init_fixes`).
+pub const MAX_INIT_FIXES: usize = 16;
+
+/// Median of |e| for a 3-D isotropic Gaussian, in units of its per-axis sigma.
+const MEDIAN_3D_PER_SIGMA: f64 = 1.538;
+
+/// What the filter is doing (wire code in the pose message).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum FilterStatus {
+    /// No filter configured.
+    Off = 0,
+    /// Collecting fixes for a (re)initialisation: no state yet.
+    Initialising = 1,
+    /// A state, propagated and updated.
+    Tracking = 2,
+}
+
+/// What became of a frame's fix (wire code in the pose message).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum Gate {
+    /// No fix this frame (no pose, or a status other than ok, or out of time order).
+    NoFix = 0,
+    /// Used as a measurement.
+    Accepted = 1,
+    /// Beyond the chi-square gate: not used.
+    Rejected = 2,
+    /// Kept for the (re)initialisation.
+    Collected = 3,
+    /// It completed a (re)initialisation.
+    Initialised = 4,
+}
+
+/// One frame's fix: the estimator's body-frame position.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fix {
+    pub position_b: Vector3<f64>,
+    /// The sector whose regressor gave it.
+    pub sector: u8,
+    pub confidence: f32,
+}
+
+/// The result of a measurement update.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measurement {
+    pub gate: Gate,
+    /// Normalised innovation squared (NaN when the fix was not compared with a state).
+    pub nis: f64,
+    /// Fix minus prediction, body frame, m (zero when not compared).
+    pub innovation_b: Vector3<f64>,
+    /// The fix's per-axis 1-sigma, m.
+    pub sigma_m: f64,
+}
+
+/// The state as published: body frame, velocity relative to the rotating body.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FilterEstimate {
+    pub status: FilterStatus,
+    pub position_b: Vector3<f64>,
+    pub velocity_b: Vector3<f64>,
+    /// Covariance of (position, velocity) in the body frame.
+    pub covariance_b: Matrix6<f64>,
+}
+
+/// Running counts since construction.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FilterCounts {
+    pub accepted: u64,
+    pub rejected: u64,
+    pub initialisations: u64,
+    pub gaps: u64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Collected {
+    t_ns: u64,
+    r_i: Vector3<f64>,
+    sigma: f64,
+}
+
+/// The filter. Built once; per frame `time_update`, `measurement_update`, `estimate`.
+#[derive(Debug, Clone)]
+pub struct NavFilter {
+    cfg: FilterConfig,
+    dynamics: Dynamics,
+    /// Per-axis sigma of a fix as a fraction of its range, per sector.
+    sigma_fraction: [f64; SECTOR_COUNT],
+    status: FilterStatus,
+    /// Time of the inertial frame's definition (the body frame frozen then).
+    epoch_ns: u64,
+    /// Time of `x` and `p`.
+    t_ns: u64,
+    /// Whether the last time update went backwards (its frame's fix is not used).
+    stale: bool,
+    x: Vector6<f64>,
+    p: Matrix6<f64>,
+    collected: heapless::Vec<Collected, MAX_INIT_FIXES>,
+    rejected_run: u32,
+    counts: FilterCounts,
+}
+
+impl NavFilter {
+    /// A filter with `cfg`; `residuals`: the bundle's per-sector median 3-D fix error as a
+    /// fraction of range (`None`: `fix_sigma_fraction` for every sector).
+    pub fn new(cfg: &FilterConfig, residuals: Option<&[f64; SECTOR_COUNT]>) -> Result<NavFilter, FilterError> {
+        cfg.validate()?;
+        let mut sigma_fraction = [cfg.fix_sigma_fraction; SECTOR_COUNT];
+        if let Some(r) = residuals {
+            for (s, &m) in sigma_fraction.iter_mut().zip(r) {
+                if m.is_finite() && m > 0.0 {
+                    *s = m / MEDIAN_3D_PER_SIGMA;
+                }
+            }
+        }
+        Ok(NavFilter {
+            cfg: cfg.clone(),
+            dynamics: Dynamics::new(cfg.gm_m3_s2, cfg.rotation_period_h),
+            sigma_fraction,
+            status: FilterStatus::Initialising,
+            epoch_ns: 0,
+            t_ns: 0,
+            stale: false,
+            x: Vector6::zeros(),
+            p: Matrix6::identity(),
+            collected: heapless::Vec::new(),
+            rejected_run: 0,
+            counts: FilterCounts::default(),
+        })
+    }
+
+    pub fn status(&self) -> FilterStatus {
+        self.status
+    }
+
+    pub fn counts(&self) -> FilterCounts {
+        self.counts
+    }
+
+    /// Rejections in a row since the last accepted fix.
+    pub fn rejected_run(&self) -> u32 {
+        self.rejected_run
+    }
+
+    /// Drops the state: the next fixes initialise it again (a camera restart).
+    pub fn restart(&mut self) {
+        self.status = FilterStatus::Initialising;
+        self.collected.clear();
+        self.rejected_run = 0;
+        self.stale = false;
+    }
+
+    fn secs(&self, t_ns: u64) -> f64 {
+        (t_ns as i128 - self.epoch_ns as i128) as f64 / 1e9
+    }
+
+    /// Propagates the state to `t_ns` (the frame's time). A frame older than the state
+    /// is not propagated to (its fix is then ignored); a gap beyond `max_gap_s` drops the
+    /// state.
+    pub fn time_update(&mut self, t_ns: u64) {
+        self.stale = false;
+        if self.status != FilterStatus::Tracking {
+            return;
+        }
+        if t_ns < self.t_ns {
+            self.stale = true;
+            return;
+        }
+        let dt = (t_ns - self.t_ns) as f64 / 1e9;
+        if dt > self.cfg.max_gap_s {
+            self.counts.gaps += 1;
+            self.restart();
+            return;
+        }
+        if dt > 0.0 {
+            let (s, phi) = self.dynamics.propagate(&State::of_vector(&self.x), dt, self.cfg.max_step_s);
+            let q = self.cfg.accel_psd_m2_s3;
+            let i = Matrix3::<f64>::identity();
+            let mut qm = Matrix6::zeros();
+            qm.fixed_view_mut::<3, 3>(0, 0).copy_from(&(i * (q * dt.powi(3) / 3.0)));
+            qm.fixed_view_mut::<3, 3>(0, 3).copy_from(&(i * (q * dt * dt / 2.0)));
+            qm.fixed_view_mut::<3, 3>(3, 0).copy_from(&(i * (q * dt * dt / 2.0)));
+            qm.fixed_view_mut::<3, 3>(3, 3).copy_from(&(i * (q * dt)));
+            self.x = s.as_vector();
+            self.p = phi * self.p * phi.transpose() + qm;
+            self.p = (self.p + self.p.transpose()) * 0.5;
+        }
+        self.t_ns = t_ns;
+    }
+
+    /// The fix's per-axis sigma (m).
+    fn sigma_of(&self, fix: &Fix) -> f64 {
+        let frac = self.sigma_fraction.get(fix.sector as usize).copied().unwrap_or(self.cfg.fix_sigma_fraction);
+        let conf = if self.cfg.full_confidence > 0.0 { (fix.confidence / self.cfg.full_confidence).clamp(0.25, 1.0) } else { 1.0 };
+        frac * fix.position_b.norm() * self.cfg.fix_sigma_scale / conf as f64
+    }
+
+    /// Uses the fix of the frame last passed to [`NavFilter::time_update`] (`t_ns`).
+    pub fn measurement_update(&mut self, t_ns: u64, fix: Option<&Fix>) -> Measurement {
+        let none = Measurement { gate: Gate::NoFix, nis: f64::NAN, innovation_b: Vector3::zeros(), sigma_m: f64::NAN };
+        let Some(fix) = fix.filter(|f| f.position_b.iter().all(|v| v.is_finite()) && f.position_b.norm() > 0.0) else {
+            return none;
+        };
+        if self.stale {
+            return none;
+        }
+        let sigma = self.sigma_of(fix);
+        if self.status != FilterStatus::Tracking {
+            return self.collect(t_ns, fix, sigma);
+        }
+        let rot = *self.dynamics.body_from_inertial(self.secs(self.t_ns)).matrix();
+        let mut h = Matrix3x6::zeros();
+        h.fixed_view_mut::<3, 3>(0, 0).copy_from(&rot);
+        let r = Matrix3::identity() * (sigma * sigma);
+        let nu = fix.position_b - h * self.x;
+        let s = h * self.p * h.transpose() + r;
+        let Some(s_inv) = s.try_inverse() else {
+            return self.reject(t_ns, fix, sigma, f64::INFINITY, nu);
+        };
+        let nis = (nu.transpose() * s_inv * nu)[0];
+        if !(nis.is_finite() && nis <= self.cfg.gate_chi2) {
+            return self.reject(t_ns, fix, sigma, nis, nu);
+        }
+        let k = self.p * h.transpose() * s_inv;
+        let ikh = Matrix6::identity() - k * h;
+        self.x += k * nu;
+        // Joseph form: stays symmetric positive definite whatever the rounding.
+        self.p = ikh * self.p * ikh.transpose() + k * r * k.transpose();
+        self.rejected_run = 0;
+        self.counts.accepted += 1;
+        Measurement { gate: Gate::Accepted, nis, innovation_b: nu, sigma_m: sigma }
+    }
+
+    fn reject(&mut self, t_ns: u64, fix: &Fix, sigma: f64, nis: f64, nu: Vector3<f64>) -> Measurement {
+        self.counts.rejected += 1;
+        self.rejected_run += 1;
+        if self.rejected_run >= self.cfg.reinit_after_rejections {
+            // The state, not the fixes, is wrong: start again from this fix on.
+            self.restart();
+            let _ = self.collect(t_ns, fix, sigma);
+        }
+        Measurement { gate: Gate::Rejected, nis, innovation_b: nu, sigma_m: sigma }
+    }
+
+    /// Keeps a fix for the (re)initialisation and initialises once enough agree.
+    fn collect(&mut self, t_ns: u64, fix: &Fix, sigma: f64) -> Measurement {
+        if self.collected.is_empty() {
+            self.epoch_ns = t_ns;
+        }
+        let r_i = self.dynamics.body_from_inertial(self.secs(t_ns)).inverse() * fix.position_b;
+        if self.collected.is_full() {
+            self.collected.remove(0);
+        }
+        let _ = self.collected.push(Collected { t_ns, r_i, sigma });
+        let mut m = Measurement { gate: Gate::Collected, nis: f64::NAN, innovation_b: Vector3::zeros(), sigma_m: sigma };
+        if self.collected.len() >= self.cfg.init_fixes as usize {
+            if self.try_initialise() {
+                m.gate = Gate::Initialised;
+            } else {
+                self.collected.remove(0);
+            }
+        }
+        m
+    }
+
+    /// The mean of the collected fixes within `init_agree_fraction` of their
+    /// component-wise median, if at least `init_min_agree` are.
+    fn try_initialise(&mut self) -> bool {
+        let n = self.collected.len();
+        let mut med = Vector3::zeros();
+        for k in 0..3 {
+            let mut v = [0.0f64; MAX_INIT_FIXES];
+            for (i, c) in self.collected.iter().enumerate() {
+                v[i] = c.r_i[k];
+            }
+            let v = &mut v[..n];
+            v.sort_by(|a, b| a.total_cmp(b));
+            med[k] = if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) };
+        }
+        let tol = self.cfg.init_agree_fraction * med.norm();
+        let (mut sum, mut var, mut k) = (Vector3::zeros(), 0.0, 0u32);
+        for c in self.collected.iter().filter(|c| (c.r_i - med).norm() <= tol) {
+            sum += c.r_i;
+            var += c.sigma * c.sigma;
+            k += 1;
+        }
+        if k < self.cfg.init_min_agree {
+            return false;
+        }
+        let last = self.collected.iter().map(|c| c.t_ns).max().unwrap_or(self.epoch_ns);
+        let first = self.collected.iter().map(|c| c.t_ns).min().unwrap_or(self.epoch_ns);
+        // The mean's sigma, plus what an unknown velocity moves over the collection span.
+        let span = (last - first) as f64 / 1e9;
+        let sv = self.cfg.init_velocity_sigma_mps;
+        let var_r = var / (k as f64 * k as f64) + (sv * span).powi(2);
+        let r = sum / k as f64;
+        // A body at rest on the surface has this inertial velocity: the best prior for a
+        // spacecraft hovering in the body frame is neither, so start at zero with sigma sv.
+        self.x = Vector6::new(r.x, r.y, r.z, 0.0, 0.0, 0.0);
+        self.p = Matrix6::from_diagonal(&Vector6::new(var_r, var_r, var_r, sv * sv, sv * sv, sv * sv));
+        self.t_ns = last;
+        self.status = FilterStatus::Tracking;
+        self.rejected_run = 0;
+        self.collected.clear();
+        self.counts.initialisations += 1;
+        true
+    }
+
+    /// The state at the last time update, in the body frame.
+    pub fn estimate(&self) -> FilterEstimate {
+        if self.status != FilterStatus::Tracking {
+            return FilterEstimate {
+                status: self.status,
+                position_b: Vector3::zeros(),
+                velocity_b: Vector3::zeros(),
+                covariance_b: Matrix6::zeros(),
+            };
+        }
+        let t = self.secs(self.t_ns);
+        let b = self.dynamics.to_body(&State::of_vector(&self.x), t);
+        let rot = *self.dynamics.body_from_inertial(t).matrix();
+        let w = self.dynamics.spin_rad_s;
+        let cross = Matrix3::new(0.0, -w, 0.0, w, 0.0, 0.0, 0.0, 0.0, 0.0);
+        // d(r_B, v_B) / d(r_I, v_I): v_B = R (v_I - w x r_I).
+        let mut jac = Matrix6::zeros();
+        jac.fixed_view_mut::<3, 3>(0, 0).copy_from(&rot);
+        jac.fixed_view_mut::<3, 3>(3, 0).copy_from(&(-rot * cross));
+        jac.fixed_view_mut::<3, 3>(3, 3).copy_from(&rot);
+        FilterEstimate { status: self.status, position_b: b.r, velocity_b: b.v, covariance_b: jac * self.p * jac.transpose() }
+    }
+
+    /// The classifier's prior for the frame last passed to `time_update`: `true` and
+    /// `out` filled when the filter tracks precisely enough (`sector_prior_*`).
+    pub fn sector_prior(&self, out: &mut [f32; SECTOR_COUNT]) -> bool {
+        if !self.cfg.sector_prior || self.status != FilterStatus::Tracking || self.stale {
+            return false;
+        }
+        let t = self.secs(self.t_ns);
+        let r_b = self.dynamics.body_from_inertial(t) * Vector3::new(self.x[0], self.x[1], self.x[2]);
+        let sigma = (self.p.fixed_view::<3, 3>(0, 0).trace() / 3.0).sqrt();
+        let range = r_b.norm();
+        if !(range > 0.0 && sigma <= self.cfg.sector_prior_max_sigma_fraction * range) {
+            return false;
+        }
+        let Ok(ll) = LatLon::of(&r_b) else { return false };
+        let mask = extended_sector_mask(ll);
+        for (k, w) in out.iter_mut().enumerate() {
+            *w = if mask & (1 << k) != 0 { 1.0 } else { self.cfg.sector_prior_outside };
+        }
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests;

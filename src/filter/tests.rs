@@ -1,0 +1,163 @@
+//! The filter against a truth it does not see: an arc propagated by `orbit` (RK4 at 10 s,
+//! the filter steps at most 60 s), fixes with Gaussian errors of known sigma, wrong fixes
+//! from another place on the body.
+
+use super::*;
+use crate::rng::SplitMix64;
+
+const CADENCE_NS: u64 = 60_000_000_000;
+
+fn truth(n: usize) -> Vec<State> {
+    let d = Dynamics::new(4.892, 4.296);
+    let mut s = State { r: Vector3::new(8000.0, 1000.0, 3000.0), v: Vector3::new(0.01, 0.02, 0.1) };
+    let mut out = Vec::with_capacity(n);
+    for k in 0..n {
+        out.push(d.to_body(&s, k as f64 * 60.0));
+        s = d.propagate(&s, 60.0, 10.0).0;
+    }
+    out
+}
+
+fn noisy(rng: &mut SplitMix64, r: &Vector3<f64>, frac: f64) -> Vector3<f64> {
+    let s = frac * r.norm();
+    r + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * s
+}
+
+fn cfg() -> FilterConfig {
+    FilterConfig { fix_sigma_fraction: 0.05, ..FilterConfig::default() }
+}
+
+fn fix(p: Vector3<f64>) -> Fix {
+    Fix { position_b: p, sector: 0, confidence: 1.0 }
+}
+
+/// Runs `n` frames; `wrong(k)` replaces frame k's fix with the one given. Returns per
+/// frame (filtered error, raw error, position NEES, gate).
+fn run(n: usize, seed: u64, wrong: impl Fn(usize, &Vector3<f64>) -> Option<Vector3<f64>>) -> Vec<(f64, f64, f64, Gate)> {
+    let t = truth(n);
+    let mut f = NavFilter::new(&cfg(), None).unwrap();
+    let mut rng = SplitMix64::stream(seed, 0);
+    let mut out = Vec::new();
+    for (k, s) in t.iter().enumerate() {
+        let tk = 1_000_000_000 + k as u64 * CADENCE_NS;
+        f.time_update(tk);
+        let z = wrong(k, &s.r).unwrap_or_else(|| noisy(&mut rng, &s.r, 0.05));
+        let m = f.measurement_update(tk, Some(&fix(z)));
+        let e = f.estimate();
+        let err = e.position_b - s.r;
+        let nees = if e.status == FilterStatus::Tracking {
+            let p = e.covariance_b.fixed_view::<3, 3>(0, 0).into_owned();
+            (err.transpose() * p.try_inverse().unwrap() * err)[0]
+        } else {
+            f64::NAN
+        };
+        out.push((if e.status == FilterStatus::Tracking { err.norm() } else { f64::NAN }, (z - s.r).norm(), nees, m.gate));
+    }
+    out
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.retain(|x| x.is_finite());
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+#[test]
+fn the_filter_averages_white_fixes_down_and_is_consistent() {
+    let r = run(600, 7, |_, _| None);
+    let filtered = median(r.iter().skip(50).map(|x| x.0).collect());
+    let raw = median(r.iter().skip(50).map(|x| x.1).collect());
+    assert!(filtered < raw / 5.0, "filtered median {filtered:.0} m, raw {raw:.0} m");
+    // Position NEES of a consistent filter averages 3 (3 degrees of freedom).
+    let nees: Vec<f64> = r.iter().skip(50).map(|x| x.2).collect();
+    let mean = nees.iter().sum::<f64>() / nees.len() as f64;
+    assert!((1.5..5.0).contains(&mean), "mean NEES {mean:.2}");
+    // White Gaussian fixes at 5 sigma are rare: nearly every fix is accepted.
+    let accepted = r.iter().filter(|x| x.3 == Gate::Accepted).count();
+    assert!(accepted > 590, "{accepted} of 600 accepted");
+}
+
+#[test]
+fn wrong_sector_fixes_are_gated_and_the_state_stays_within_its_bound() {
+    // Ten fixes from the opposite side of the body (same range) from frame 300 on.
+    let r = run(400, 8, |k, r| (300..310).contains(&k).then(|| -r));
+    for (k, x) in r.iter().enumerate().skip(300).take(10) {
+        assert_eq!(x.3, Gate::Rejected, "frame {k}");
+        // NEES below the 3-sigma ellipsoid's chi-square (3 dof, 99.7 %: 14.2).
+        assert!(x.2 < 14.2, "frame {k}: NEES {:.1}", x.2);
+    }
+    assert_eq!(r[310].3, Gate::Accepted);
+}
+
+#[test]
+fn a_restart_reinitialises_from_the_next_fixes_and_reconverges() {
+    let t = truth(200);
+    let mut f = NavFilter::new(&cfg(), None).unwrap();
+    let mut rng = SplitMix64::stream(9, 0);
+    let mut first_track = None;
+    for (k, s) in t.iter().enumerate() {
+        let tk = k as u64 * CADENCE_NS;
+        if k == 100 {
+            f.restart();
+            assert_eq!(f.status(), FilterStatus::Initialising);
+        }
+        f.time_update(tk);
+        let m = f.measurement_update(tk, Some(&fix(noisy(&mut rng, &s.r, 0.05))));
+        if k >= 100 && m.gate == Gate::Initialised {
+            first_track.get_or_insert(k);
+        }
+    }
+    // init_fixes = 5 agreeing fixes: the fifth frame after the restart.
+    assert_eq!(first_track, Some(104));
+    assert_eq!(f.counts().initialisations, 2);
+    let err = (f.estimate().position_b - t[199].r).norm();
+    assert!(err < 0.02 * t[199].r.norm(), "error {err:.0} m after 95 frames");
+}
+
+#[test]
+fn too_many_rejections_in_a_row_drop_the_state() {
+    // From frame 200 the fixes jump to another place for good (a state gone wrong, seen
+    // from the filter): after reinit_after_rejections it follows them.
+    let r = run(300, 10, |k, r| (k >= 200).then(|| Vector3::new(r.y, -r.x, r.z)));
+    let n = cfg().reinit_after_rejections as usize;
+    assert!(r[200..200 + n].iter().all(|x| x.3 == Gate::Rejected));
+    assert!(r[200 + n..].iter().any(|x| x.3 == Gate::Initialised));
+}
+
+#[test]
+fn the_same_inputs_give_the_same_bits() {
+    let a = run(150, 11, |k, r| (k == 70).then(|| -r));
+    let b = run(150, 11, |k, r| (k == 70).then(|| -r));
+    let bits = |v: &[(f64, f64, f64, Gate)]| v.iter().map(|x| (x.0.to_bits(), x.2.to_bits(), x.3 as u8)).collect::<Vec<_>>();
+    assert_eq!(bits(&a), bits(&b));
+}
+
+#[test]
+fn the_sector_prior_favours_the_true_sector_once_tracking() {
+    let t = truth(100);
+    let mut f = NavFilter::new(&cfg(), None).unwrap();
+    let mut rng = SplitMix64::stream(12, 0);
+    let mut w = [0.0f32; SECTOR_COUNT];
+    for (k, s) in t.iter().enumerate() {
+        let tk = k as u64 * CADENCE_NS;
+        f.time_update(tk);
+        if k == 0 {
+            assert!(!f.sector_prior(&mut w), "no prior before the first state");
+        }
+        if k == 99 {
+            assert!(f.sector_prior(&mut w));
+            let truth_sector = crate::geometry::SectorId::of_position(&s.r).unwrap().index();
+            assert_eq!(w[truth_sector], 1.0);
+            assert!(w.iter().filter(|&&x| x == 1.0).count() <= 4, "{w:?}");
+        }
+        f.measurement_update(tk, Some(&fix(noisy(&mut rng, &s.r, 0.05))));
+    }
+}
+
+#[test]
+fn bad_settings_name_their_key() {
+    let e = NavFilter::new(&FilterConfig { gate_chi2: -1.0, ..FilterConfig::default() }, None).unwrap_err();
+    assert!(e.to_string().contains("gate_chi2"), "{e}");
+    let e = NavFilter::new(&FilterConfig { init_min_agree: 9, ..FilterConfig::default() }, None).unwrap_err();
+    assert!(e.to_string().contains("init_min_agree"), "{e}");
+}
