@@ -153,6 +153,22 @@ struct RawManifest {
     format: u32,
     #[serde(default)]
     net: Vec<NetEntry>,
+    #[serde(default)]
+    residuals: Option<Residuals>,
+}
+
+/// `[residuals]`: the bundle's measured fix errors, for the navigation filter's
+/// measurement model (written by `bennunet eval --record-residuals`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Residuals {
+    /// Per sector the estimator chose: the median 3-D position error of its fixes with
+    /// status ok, as a fraction of the range (int8, full estimator).
+    pub position_fraction: Vec<f64>,
+    /// Frames behind each value.
+    pub frames: Vec<u32>,
+    /// The labelled set (and split) they were measured on.
+    pub measured_on: String,
 }
 
 /// A checked bundle.
@@ -160,6 +176,7 @@ struct RawManifest {
 pub struct Bundle {
     pub dir: PathBuf,
     pub nets: Vec<NetEntry>,
+    pub residuals: Option<Residuals>,
 }
 
 pub fn sha256_file(path: &Path) -> Result<String, BundleError> {
@@ -205,7 +222,17 @@ impl Bundle {
                 }
             }
         }
-        let bundle = Bundle { dir: dir.to_path_buf(), nets: raw.net };
+        if let Some(r) = &raw.residuals
+            && (r.position_fraction.len() != SECTOR_COUNT
+                || r.frames.len() != SECTOR_COUNT
+                || r.position_fraction.iter().any(|v| !(v.is_finite() && *v >= 0.0)))
+        {
+            return Err(BundleError::Parse {
+                path,
+                message: format!("[residuals] needs {SECTOR_COUNT} finite non-negative position_fraction values and {SECTOR_COUNT} frames counts"),
+            });
+        }
+        let bundle = Bundle { dir: dir.to_path_buf(), nets: raw.net, residuals: raw.residuals };
         bundle.check_complete(&path)?;
         bundle.check_roll(&path)?;
         Ok(bundle)
@@ -273,6 +300,14 @@ impl Bundle {
     }
 
     /// Total size of the bundle's (quantized) model files, bytes.
+    /// The per-sector fix residuals as the filter takes them (`[residuals]`).
+    pub fn residual_fractions(&self) -> Option<[f64; SECTOR_COUNT]> {
+        let r = self.residuals.as_ref()?;
+        let mut out = [0.0; SECTOR_COUNT];
+        out.iter_mut().zip(&r.position_fraction).for_each(|(o, v)| *o = *v);
+        Some(out)
+    }
+
     pub fn size_bytes(&self) -> u64 {
         self.nets.iter().filter_map(|n| std::fs::metadata(self.dir.join(&n.file)).ok()).map(|m| m.len()).sum()
     }

@@ -159,6 +159,26 @@ struct EvalArgs {
     /// Output directory for eval.csv and summary.json.
     #[arg(long, default_value = "out/eval")]
     out: PathBuf,
+    /// Trajectory sets: do not run the navigation filter (navd config's [filter] as the
+    /// estimator's prior and the filtered state) even where `enabled = true`.
+    #[arg(long)]
+    no_filter: bool,
+    /// Trajectory sets: replace COUNT fixes from frame START with wrong-sector ones
+    /// (START,COUNT).
+    #[arg(long, value_parser = parse_pair)]
+    inject_wrong: Option<(usize, usize)>,
+    /// Trajectory sets: drop COUNT frames from frame START (START,COUNT).
+    #[arg(long, value_parser = parse_pair)]
+    inject_drop: Option<(usize, usize)>,
+    /// Trajectory sets: a camera restart before this frame.
+    #[arg(long)]
+    inject_restart: Option<usize>,
+}
+
+fn parse_pair(s: &str) -> std::result::Result<(usize, usize), String> {
+    let (a, b) = s.split_once(',').ok_or_else(|| format!("'{s}' is not START,COUNT"))?;
+    let n = |v: &str| v.trim().parse::<usize>().map_err(|_| format!("'{v}' in '{s}' is not a frame count"));
+    Ok((n(a)?, n(b)?))
 }
 
 /// `bennunet eval --precision`.
@@ -831,7 +851,10 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         EvalPrecision::Both => vec![Precision::Int8, Precision::Float],
     };
     let navd_config = a.navd_config.clone().unwrap_or_else(|| PathBuf::from(&cfg.navd_config));
-    let mut ecfg = bennunet::flight::navd::NavdConfig::load(&navd_config)?.estimator;
+    let navd = bennunet::flight::navd::NavdConfig::load(&navd_config)?;
+    let fcfg = (navd.filter.enabled && !a.no_filter).then_some(navd.filter.clone());
+    let faults = ev::track::Faults { wrong: a.inject_wrong, drop: a.inject_drop, restart: a.inject_restart };
+    let mut ecfg = navd.estimator;
     if let Some(c) = a.classifier {
         ecfg.classifier = c;
     }
@@ -870,18 +893,37 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     }
     let mut csv = String::from(ev::CSV_HEADER);
     csv.push('\n');
+    let mut track_csv = String::from(ev::track::CSV_HEADER);
+    track_csv.push('\n');
     let mut report = serde_json::Map::new();
+    let residuals = bundle.residual_fractions();
     for set in &a.data {
+        // A trajectory set (its labels carry time) runs through the filter too.
+        let timed = bennunet::dataset::labels::read_split(set, split, Some(2))?.iter().any(|r| r.time_s > 0.0);
+        let fc = fcfg.as_ref().filter(|_| timed);
+        if fc.is_none() && (faults != ev::track::Faults::default()) {
+            bail!("--inject-* needs a trajectory set and the filter on; {} has no frame times or the filter is off", set.display());
+        }
         let mut sums = Vec::new();
+        let mut tracks = Vec::new();
         for (name, est) in estimators.iter_mut() {
             let bar = indicatif::ProgressBar::new(0);
             bar.set_style(indicatif::ProgressStyle::with_template(&format!(
                 "{name:>5} {{bar:40}} {{pos}}/{{len}} frames, {{per_sec}}, eta {{eta}}"
             ))?);
-            let rows = ev::evaluate_set(est, set, split, a.limit, prior, |k, n| {
+            let progress = |k: usize, n: usize| {
                 bar.set_length(n as u64);
                 bar.set_position(k as u64);
-            })?;
+            };
+            let rows = match fc {
+                Some(fc) => {
+                    let (rows, track) = ev::track::track_set(est, fc, residuals.as_ref(), set, split, a.limit, prior, faults, progress)?;
+                    ev::track::csv_lines(name, &track, &mut track_csv);
+                    tracks.push((name.clone(), ev::track::summarise(&track, &faults)));
+                    rows
+                }
+                None => ev::evaluate_set(est, set, split, a.limit, prior, progress)?,
+            };
             bar.finish_and_clear();
             ev::csv_lines(name, &rows, &mut csv);
             let seq = rows.iter().any(|r| r.sequence_id >= 0);
@@ -891,6 +933,17 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         let cols: Vec<(&str, &ev::Summary)> = sums.iter().map(|(n, s)| (n.as_str(), s)).collect();
         print!("{}", ev::table(&cols));
         report.insert(set.display().to_string(), serde_json::to_value(sums.iter().map(|(n, s)| (n.clone(), s.clone())).collect::<Vec<_>>())?);
+        if !tracks.is_empty() {
+            println!("\nnavigation filter ({}; faults {faults:?}):", navd_config.display());
+            let cols: Vec<(&str, &ev::track::TrackSummary)> = tracks.iter().map(|(n, s)| (n.as_str(), s)).collect();
+            print!("{}", ev::track::table(&cols));
+            report.insert(format!("{} filter", set.display()), serde_json::to_value(&tracks)?);
+        }
+    }
+    if track_csv.lines().count() > 1 {
+        let p = a.out.join("filter.csv");
+        ev::write(&p, &track_csv)?;
+        println!("wrote {}; plots: training/py -m bennunet_train plot-track {}", p.display(), p.display());
     }
     if a.real {
         let data_dir = cfg.data_dir(dd)?;

@@ -66,6 +66,19 @@ impl<'a> Repeated<'a> {
         let n = self.len();
         self.frames.iter().cycle().take(n)
     }
+
+    /// Frames of one repeat.
+    pub fn sample_len(&self) -> usize {
+        self.frames.len().max(1)
+    }
+
+    /// A trajectory sample's length in time: its last frame's time plus one mean cadence
+    /// (0 for untimed frames).
+    pub fn arc_s(&self) -> f64 {
+        let last = self.frames.last().and_then(|f| f.time_s).unwrap_or(0.0);
+        let n = self.frames.len();
+        if n > 1 { last * n as f64 / (n - 1) as f64 } else { last }
+    }
 }
 
 /// One frame to replay.
@@ -80,6 +93,9 @@ pub struct ReplayFrame {
     /// The roll prior (deg) sent with an unlabelled frame (`attach_roll_priors`, or one
     /// value for all); a labelled frame's comes from its label and the simulated error.
     pub roll_prior_deg: Option<f64>,
+    /// The labels' time (s since the arc's start) of a trajectory set's frame, sent as
+    /// the frame's mission time; `None`: the mission time is the capture time.
+    pub time_s: Option<f64>,
 }
 
 /// Gives each unlabelled frame its roll prior from a CSV file of `file,roll_prior_deg`
@@ -126,7 +142,10 @@ fn load(path: &Path) -> Result<imaging::Words, ReplayError> {
 pub fn load_frames(dir: &Path, split: Split, limit: Option<usize>) -> Result<Vec<ReplayFrame>, ReplayError> {
     let mut out = Vec::new();
     if dir.join("labels.csv").exists() {
-        for r in labels::read_split(dir, split, limit)? {
+        let rows = labels::read_split(dir, split, limit)?;
+        // A trajectory's frames carry their time (the first one's is 0).
+        let timed = rows.iter().any(|r| r.time_s > 0.0);
+        for r in rows {
             let path = dir.join(&r.file);
             let w = load(&path)?;
             if w.width != r.size {
@@ -139,6 +158,7 @@ pub fn load_frames(dir: &Path, split: Split, limit: Option<usize>) -> Result<Vec
                 pixels: w.pixels,
                 truth: Some(Truth::of_label(&r)),
                 roll_prior_deg: None,
+                time_s: timed.then_some(r.time_s),
             });
         }
     } else {
@@ -152,7 +172,7 @@ pub fn load_frames(dir: &Path, split: Split, limit: Option<usize>) -> Result<Vec
         for p in files {
             let w = load(&p)?;
             let file = p.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default();
-            out.push(ReplayFrame { file, width: w.width, bit_depth: w.bits, pixels: w.pixels, truth: None, roll_prior_deg: None });
+            out.push(ReplayFrame { file, width: w.width, bit_depth: w.bits, pixels: w.pixels, truth: None, roll_prior_deg: None, time_s: None });
         }
     }
     if out.is_empty() {
@@ -236,9 +256,15 @@ pub fn run(
             }
         }
         let seq = seq0 + k as u64;
+        let capture = now_ns();
         let h = FrameHeader {
             sequence: seq,
-            capture_time_ns: now_ns(),
+            capture_time_ns: capture,
+            mission_time_ns: match f.time_s {
+                // Each repeat of an arc continues the clock by the arc's length.
+                Some(t) => ((t + (k / frames.sample_len()) as f64 * frames.arc_s()) * 1e9).round() as u64,
+                None => capture,
+            },
             camera_id: opt.camera_id,
             width: f.width,
             height: f.width,

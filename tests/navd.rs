@@ -130,8 +130,7 @@ fn replay_through_navd_matches_the_estimator_in_process_bit_for_bit() {
     let got = poses_of(&out.join("poses.bin"));
     assert_eq!(got.iter().map(|p| p.frame_sequence).collect::<Vec<_>>(), (0..6).collect::<Vec<u64>>(), "every frame answered, in order");
     // The same frames through the same code in this process.
-    let est = Estimator::load(&root().join("models"), &cfg.estimator).unwrap();
-    let mut proc = Processor::new(est, cfg.deadline_ms, cfg.estimator.max_frame_side);
+    let mut proc = Processor::of_config(&cfg, &root().join("models")).unwrap();
     for (k, (f, p)) in replay::load_frames(&fdir, Split::Test, None).unwrap().iter().zip(&got).enumerate() {
         // The roll prior the replay sent (its default simulation of the attitude system).
         let prior = f.truth.as_ref().map(|t| RollPriorSim::default().prior_deg(t.roll_deg, k as u64));
@@ -139,6 +138,8 @@ fn replay_through_navd_matches_the_estimator_in_process_bit_for_bit() {
         let h = FrameHeader {
             sequence: p.frame_sequence,
             capture_time_ns: p.capture_time_ns,
+            // Untimed frames: the replay sends the capture time as the mission time.
+            mission_time_ns: p.capture_time_ns,
             camera_id: 1,
             width: f.width,
             height: f.width,

@@ -57,6 +57,11 @@ pub struct Estimator {
     /// The sector and regressor nets expect north-up frames (a roll prior per frame).
     north_up: bool,
     centred_input: InputCache,
+    /// Per-sector weights on the classifier's probabilities for the next frames (the
+    /// navigation filter's predicted sector), or none.
+    sector_prior: Option<[f32; SECTOR_COUNT]>,
+    /// The probabilities after the prior (the classifier's own when there is none).
+    posterior: [f32; SECTOR_COUNT],
 }
 
 fn micros(t: Instant) -> u32 {
@@ -106,6 +111,8 @@ impl Estimator {
             centred: vec![0; source_size * source_size],
             north_up,
             centred_input: InputCache::new(source_size),
+            sector_prior: None,
+            posterior: [0.0; SECTOR_COUNT],
         })
     }
 
@@ -136,9 +143,17 @@ impl Estimator {
         &self.centred
     }
 
-    /// Class probabilities of the last frame.
+    /// Class probabilities of the last frame (the classifier's, before any prior).
     pub fn probabilities(&self) -> &[f32; SECTOR_COUNT] {
         self.classify.probabilities()
+    }
+
+    /// Weights on the classifier's probabilities for the frames that follow (the
+    /// navigation filter's predicted sector, `filter::NavFilter::sector_prior`): the
+    /// sector and regressors are chosen from the renormalised product. `None`: the
+    /// classifier's own. Non-finite or negative weights, or all zero, count as none.
+    pub fn set_sector_prior(&mut self, prior: Option<&[f32; SECTOR_COUNT]>) {
+        self.sector_prior = prior.filter(|w| w.iter().all(|x| x.is_finite() && *x >= 0.0) && w.iter().any(|x| *x > 0.0)).copied();
     }
 
     /// Runs every per-frame path once on a synthetic frame (a lit disc), whatever the
@@ -220,6 +235,21 @@ impl Estimator {
         if probs.iter().any(|p| !p.is_finite()) {
             return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite)));
         }
+        self.posterior = *probs;
+        if let Some(w) = &self.sector_prior {
+            let mut sum = 0.0;
+            for (p, w) in self.posterior.iter_mut().zip(w) {
+                *p *= w;
+                sum += *p;
+            }
+            // A prior that rules out every sector the classifier sees is ignored.
+            if sum > 0.0 {
+                self.posterior.iter_mut().for_each(|p| *p /= sum);
+            } else {
+                self.posterior = *probs;
+            }
+        }
+        let probs = &self.posterior;
         let (a, b) = top2(probs);
         let (pa, pb) = (probs[a], probs[b]);
         let border = pa - pb < self.cfg.border_margin || warm_up;

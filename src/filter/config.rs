@@ -32,6 +32,10 @@ pub struct FilterConfig {
     /// Inflation of every fix's sigma: the fixes' errors are correlated from frame to
     /// frame (the same terrain in view), which a white-noise model must not ignore.
     pub fix_sigma_scale: f64,
+    /// The fixes' correlated error (a state of the filter): its steady-state sigma per
+    /// axis as a fraction of the range, and its correlation time (s). 0: white fixes.
+    pub fix_bias_fraction: f64,
+    pub fix_bias_time_s: f64,
     /// Fixes below this confidence have their sigma divided by it (at most 4x).
     pub full_confidence: f32,
     /// Chi-square gate on a fix's normalised innovation squared (3 degrees of
@@ -68,6 +72,8 @@ impl Default for FilterConfig {
             max_step_s: 60.0,
             fix_sigma_fraction: 0.1,
             fix_sigma_scale: 1.0,
+            fix_bias_fraction: 0.06,
+            fix_bias_time_s: 3600.0,
             full_confidence: 0.5,
             gate_chi2: 16.27,
             reinit_after_rejections: 15,
@@ -94,6 +100,8 @@ impl FilterConfig {
             ("max_step_s", self.max_step_s, 1e-3, 3600.0),
             ("fix_sigma_fraction", self.fix_sigma_fraction, 1e-6, 10.0),
             ("fix_sigma_scale", self.fix_sigma_scale, 1e-3, 1e3),
+            ("fix_bias_fraction", self.fix_bias_fraction, 0.0, 10.0),
+            ("fix_bias_time_s", self.fix_bias_time_s, 1e-3, 1e9),
             ("full_confidence", self.full_confidence as f64, 0.0, 1.0),
             ("gate_chi2", self.gate_chi2, 0.1, 1e6),
             ("init_agree_fraction", self.init_agree_fraction, 1e-4, 10.0),

@@ -17,12 +17,19 @@
 //! bits.
 
 mod config;
+mod step;
 
 pub use config::{FilterConfig, FilterError};
+pub use step::{FilterOutput, Navigation};
 
 use crate::geometry::{LatLon, SECTOR_COUNT, extended_sector_mask};
 use crate::orbit::{Dynamics, State};
-use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
+use nalgebra::{Matrix3, Matrix6, SMatrix, SVector, Vector3};
+
+/// State size: inertial position and velocity, and the fixes' body-frame bias.
+const N: usize = 9;
+type StateVector = SVector<f64, N>;
+type StateMatrix = SMatrix<f64, N, N>;
 
 /// Most fixes a (re)initialisation collects (`init_fixes`).
 pub const MAX_INIT_FIXES: usize = 16;
@@ -46,7 +53,7 @@ pub enum FilterStatus {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u8)]
 pub enum Gate {
-    /// No fix this frame (no pose, or a status other than ok, or out of time order).
+    /// No fix this frame (no pose, or a status other than ok).
     NoFix = 0,
     /// Used as a measurement.
     Accepted = 1,
@@ -117,10 +124,11 @@ pub struct NavFilter {
     epoch_ns: u64,
     /// Time of `x` and `p`.
     t_ns: u64,
-    /// Whether the last time update went backwards (its frame's fix is not used).
-    stale: bool,
-    x: Vector6<f64>,
-    p: Matrix6<f64>,
+    /// (r_I, v_I, b_B): the fixes' error is correlated from frame to frame (the same
+    /// terrain in view, a range bias of the nets), so it is a state of its own, a
+    /// first-order Gauss-Markov process (`fix_bias_*`), not white noise.
+    x: StateVector,
+    p: StateMatrix,
     collected: heapless::Vec<Collected, MAX_INIT_FIXES>,
     rejected_run: u32,
     counts: FilterCounts,
@@ -146,9 +154,8 @@ impl NavFilter {
             status: FilterStatus::Initialising,
             epoch_ns: 0,
             t_ns: 0,
-            stale: false,
-            x: Vector6::zeros(),
-            p: Matrix6::identity(),
+            x: StateVector::zeros(),
+            p: StateMatrix::identity(),
             collected: heapless::Vec::new(),
             rejected_run: 0,
             counts: FilterCounts::default(),
@@ -173,45 +180,58 @@ impl NavFilter {
         self.status = FilterStatus::Initialising;
         self.collected.clear();
         self.rejected_run = 0;
-        self.stale = false;
     }
 
     fn secs(&self, t_ns: u64) -> f64 {
         (t_ns as i128 - self.epoch_ns as i128) as f64 / 1e9
     }
 
-    /// Propagates the state to `t_ns` (the frame's time). A frame older than the state
-    /// is not propagated to (its fix is then ignored); a gap beyond `max_gap_s` drops the
-    /// state.
+    /// Propagates the state to `t_ns` (the frame's time). A clock that went back or a gap
+    /// beyond `max_gap_s` drops the state (counted as a gap).
     pub fn time_update(&mut self, t_ns: u64) {
-        self.stale = false;
         if self.status != FilterStatus::Tracking {
             return;
         }
-        if t_ns < self.t_ns {
-            self.stale = true;
-            return;
-        }
-        let dt = (t_ns - self.t_ns) as f64 / 1e9;
-        if dt > self.cfg.max_gap_s {
+        let dt = (t_ns as f64 - self.t_ns as f64) / 1e9;
+        if !(0.0..=self.cfg.max_gap_s).contains(&dt) {
             self.counts.gaps += 1;
             self.restart();
             return;
         }
         if dt > 0.0 {
-            let (s, phi) = self.dynamics.propagate(&State::of_vector(&self.x), dt, self.cfg.max_step_s);
+            let (orbit, phi6) = self.dynamics.propagate(&self.orbit_state(), dt, self.cfg.max_step_s);
             let q = self.cfg.accel_psd_m2_s3;
             let i = Matrix3::<f64>::identity();
-            let mut qm = Matrix6::zeros();
+            let decay = (-dt / self.cfg.fix_bias_time_s).exp();
+            let sb = self.bias_sigma(orbit.r.norm());
+            let mut phi = StateMatrix::zeros();
+            phi.fixed_view_mut::<6, 6>(0, 0).copy_from(&phi6);
+            phi.fixed_view_mut::<3, 3>(6, 6).copy_from(&(i * decay));
+            let mut qm = StateMatrix::zeros();
             qm.fixed_view_mut::<3, 3>(0, 0).copy_from(&(i * (q * dt.powi(3) / 3.0)));
             qm.fixed_view_mut::<3, 3>(0, 3).copy_from(&(i * (q * dt * dt / 2.0)));
             qm.fixed_view_mut::<3, 3>(3, 0).copy_from(&(i * (q * dt * dt / 2.0)));
             qm.fixed_view_mut::<3, 3>(3, 3).copy_from(&(i * (q * dt)));
-            self.x = s.as_vector();
+            qm.fixed_view_mut::<3, 3>(6, 6).copy_from(&(i * (sb * sb * (1.0 - decay * decay))));
+            let b = self.bias() * decay;
+            self.x = StateVector::from_iterator(orbit.as_vector().iter().copied().chain(b.iter().copied()));
             self.p = phi * self.p * phi.transpose() + qm;
             self.p = (self.p + self.p.transpose()) * 0.5;
         }
         self.t_ns = t_ns;
+    }
+
+    fn orbit_state(&self) -> State {
+        State { r: Vector3::new(self.x[0], self.x[1], self.x[2]), v: Vector3::new(self.x[3], self.x[4], self.x[5]) }
+    }
+
+    fn bias(&self) -> Vector3<f64> {
+        Vector3::new(self.x[6], self.x[7], self.x[8])
+    }
+
+    /// Steady-state sigma of the fixes' bias per axis at `range` (m).
+    fn bias_sigma(&self, range: f64) -> f64 {
+        self.cfg.fix_bias_fraction * range
     }
 
     /// The fix's per-axis sigma (m).
@@ -227,16 +247,14 @@ impl NavFilter {
         let Some(fix) = fix.filter(|f| f.position_b.iter().all(|v| v.is_finite()) && f.position_b.norm() > 0.0) else {
             return none;
         };
-        if self.stale {
-            return none;
-        }
         let sigma = self.sigma_of(fix);
         if self.status != FilterStatus::Tracking {
             return self.collect(t_ns, fix, sigma);
         }
         let rot = *self.dynamics.body_from_inertial(self.secs(self.t_ns)).matrix();
-        let mut h = Matrix3x6::zeros();
+        let mut h = SMatrix::<f64, 3, N>::zeros();
         h.fixed_view_mut::<3, 3>(0, 0).copy_from(&rot);
+        h.fixed_view_mut::<3, 3>(0, 6).copy_from(&Matrix3::identity());
         let r = Matrix3::identity() * (sigma * sigma);
         let nu = fix.position_b - h * self.x;
         let s = h * self.p * h.transpose() + r;
@@ -248,7 +266,7 @@ impl NavFilter {
             return self.reject(t_ns, fix, sigma, nis, nu);
         }
         let k = self.p * h.transpose() * s_inv;
-        let ikh = Matrix6::identity() - k * h;
+        let ikh = StateMatrix::identity() - k * h;
         self.x += k * nu;
         // Joseph form: stays symmetric positive definite whatever the rounding.
         self.p = ikh * self.p * ikh.transpose() + k * r * k.transpose();
@@ -320,10 +338,21 @@ impl NavFilter {
         let sv = self.cfg.init_velocity_sigma_mps;
         let var_r = var / (k as f64 * k as f64) + (sv * span).powi(2);
         let r = sum / k as f64;
-        // A body at rest on the surface has this inertial velocity: the best prior for a
-        // spacecraft hovering in the body frame is neither, so start at zero with sigma sv.
-        self.x = Vector6::new(r.x, r.y, r.z, 0.0, 0.0, 0.0);
-        self.p = Matrix6::from_diagonal(&Vector6::new(var_r, var_r, var_r, sv * sv, sv * sv, sv * sv));
+        // Velocity unknown: zero with sigma sv (inertial; a spacecraft hovering in the body
+        // frame moves at w x r inertially, within sv at these ranges). The mean of the
+        // fixes carries their bias too.
+        let sb = self.bias_sigma(r.norm());
+        self.x = StateVector::zeros();
+        self.x.fixed_rows_mut::<3>(0).copy_from(&r);
+        let mut d = StateVector::zeros();
+        d.fixed_rows_mut::<3>(0).fill(var_r + sb * sb);
+        d.fixed_rows_mut::<3>(3).fill(sv * sv);
+        d.fixed_rows_mut::<3>(6).fill(sb * sb);
+        self.p = StateMatrix::from_diagonal(&d);
+        // The position and the bias are then equally uncertain and anti-correlated: a
+        // fix constrains only their sum.
+        self.p.fixed_view_mut::<3, 3>(0, 6).copy_from(&(Matrix3::identity() * -(sb * sb)));
+        self.p.fixed_view_mut::<3, 3>(6, 0).copy_from(&(Matrix3::identity() * -(sb * sb)));
         self.t_ns = last;
         self.status = FilterStatus::Tracking;
         self.rejected_run = 0;
@@ -343,7 +372,7 @@ impl NavFilter {
             };
         }
         let t = self.secs(self.t_ns);
-        let b = self.dynamics.to_body(&State::of_vector(&self.x), t);
+        let b = self.dynamics.to_body(&self.orbit_state(), t);
         let rot = *self.dynamics.body_from_inertial(t).matrix();
         let w = self.dynamics.spin_rad_s;
         let cross = Matrix3::new(0.0, -w, 0.0, w, 0.0, 0.0, 0.0, 0.0, 0.0);
@@ -352,13 +381,14 @@ impl NavFilter {
         jac.fixed_view_mut::<3, 3>(0, 0).copy_from(&rot);
         jac.fixed_view_mut::<3, 3>(3, 0).copy_from(&(-rot * cross));
         jac.fixed_view_mut::<3, 3>(3, 3).copy_from(&rot);
-        FilterEstimate { status: self.status, position_b: b.r, velocity_b: b.v, covariance_b: jac * self.p * jac.transpose() }
+        let p6: Matrix6<f64> = self.p.fixed_view::<6, 6>(0, 0).into_owned();
+        FilterEstimate { status: self.status, position_b: b.r, velocity_b: b.v, covariance_b: jac * p6 * jac.transpose() }
     }
 
     /// The classifier's prior for the frame last passed to `time_update`: `true` and
     /// `out` filled when the filter tracks precisely enough (`sector_prior_*`).
     pub fn sector_prior(&self, out: &mut [f32; SECTOR_COUNT]) -> bool {
-        if !self.cfg.sector_prior || self.status != FilterStatus::Tracking || self.stale {
+        if !self.cfg.sector_prior || self.status != FilterStatus::Tracking {
             return false;
         }
         let t = self.secs(self.t_ns);

@@ -23,8 +23,9 @@ fn noisy(rng: &mut SplitMix64, r: &Vector3<f64>, frac: f64) -> Vector3<f64> {
     r + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * s
 }
 
+/// White fixes: no bias state.
 fn cfg() -> FilterConfig {
-    FilterConfig { fix_sigma_fraction: 0.05, ..FilterConfig::default() }
+    FilterConfig { fix_sigma_fraction: 0.05, fix_bias_fraction: 0.0, ..FilterConfig::default() }
 }
 
 fn fix(p: Vector3<f64>) -> Fix {
@@ -160,4 +161,33 @@ fn bad_settings_name_their_key() {
     assert!(e.to_string().contains("gate_chi2"), "{e}");
     let e = NavFilter::new(&FilterConfig { init_min_agree: 9, ..FilterConfig::default() }, None).unwrap_err();
     assert!(e.to_string().contains("init_min_agree"), "{e}");
+}
+
+#[test]
+fn a_bias_state_keeps_the_covariance_honest_under_biased_fixes() {
+    // Fixes 8 % of range off along a fixed body direction, plus white noise: a white-fix
+    // filter converges onto the bias with a shrinking covariance; with the bias state its
+    // position sigma stays at the bias level and the truth stays inside 3 sigma.
+    let t = truth(400);
+    let run = |bias_fraction: f64| {
+        let c = FilterConfig { fix_sigma_fraction: 0.05, fix_bias_fraction: bias_fraction, fix_bias_time_s: 1e6, ..FilterConfig::default() };
+        let mut f = NavFilter::new(&c, None).unwrap();
+        let mut rng = SplitMix64::stream(13, 0);
+        let mut inside = 0;
+        for (k, s) in t.iter().enumerate() {
+            let tk = k as u64 * CADENCE_NS;
+            f.time_update(tk);
+            let z = noisy(&mut rng, &s.r, 0.05) + Vector3::new(0.0, 0.0, 0.08 * s.r.norm());
+            f.measurement_update(tk, Some(&fix(z)));
+            let e = f.estimate();
+            if k >= 100 {
+                let bound = 3.0 * e.covariance_b.fixed_view::<3, 3>(0, 0).trace().sqrt();
+                inside += ((e.position_b - s.r).norm() <= bound) as usize;
+            }
+        }
+        inside
+    };
+    let (white, biased) = (run(0.0), run(0.08));
+    assert!(white < 60, "white-fix filter: {white} of 300 frames inside 3 sigma");
+    assert!(biased > 285, "bias-state filter: {biased} of 300 frames inside 3 sigma");
 }

@@ -3,12 +3,14 @@
 
 use crate::estimator::frame::FrameFault;
 use crate::estimator::{Estimate, NO_SECTOR, PoseKey, STAGES, Status};
+use crate::filter::FilterOutput;
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
 /// Format version of every message here and of the telemetry records: a reader refuses
-/// another version instead of misreading it (2: the first with a version field).
-pub const MESSAGE_FORMAT: u32 = 2;
+/// another version instead of misreading it (2: the first with a version field; 3: the
+/// frame's mission time and the navigation filter's state in the pose).
+pub const MESSAGE_FORMAT: u32 = 3;
 
 /// Largest frame the frame service carries: 1024 x 1024 pixels in 16-bit words.
 pub const MAX_FRAME_PIXELS: usize = 1024 * 1024;
@@ -22,8 +24,12 @@ pub struct FrameHeader {
     pub format: u32,
     /// Camera-side frame counter (strictly increasing per camera run).
     pub sequence: u64,
-    /// Capture time, ns since the Unix epoch.
+    /// Capture time, ns since the Unix epoch (navd's latency is measured from it).
     pub capture_time_ns: u64,
+    /// The spacecraft clock at capture, ns: the time the navigation filter propagates
+    /// to. A flight camera sets the clock's reading (the same instant as capture_time_ns);
+    /// the replay sets the labels' time, so a 24 h arc replays at any rate.
+    pub mission_time_ns: u64,
     pub camera_id: u32,
     pub width: u32,
     pub height: u32,
@@ -45,6 +51,7 @@ impl Default for FrameHeader {
             format: MESSAGE_FORMAT,
             sequence: 0,
             capture_time_ns: 0,
+            mission_time_ns: 0,
             camera_id: 0,
             width: 0,
             height: 0,
@@ -143,6 +150,22 @@ pub struct PoseMessage {
     pub stage_us: [u32; STAGES],
     /// Capture to publish, us.
     pub total_us: u32,
+    /// The navigation filter's state after this frame, body frame (zero unless
+    /// `filter_status` is 2, tracking): position (m), velocity relative to the rotating
+    /// body (m/s), and their 6 x 6 covariance's upper triangle, row by row (21 values).
+    pub filter_position_m: [f64; 3],
+    pub filter_velocity_mps: [f64; 3],
+    pub filter_covariance: [f32; 21],
+    /// This frame's fix against the prediction: normalised innovation squared (NaN when
+    /// not compared).
+    pub filter_nis: f32,
+    /// `filter::FilterStatus` (0 off, 1 initialising, 2 tracking).
+    pub filter_status: u8,
+    /// `filter::Gate` of this frame's fix (0 none, 1 accepted, 2 rejected, 3 collected
+    /// for an initialisation, 4 initialised).
+    pub filter_gate: u8,
+    /// Fixes rejected in a row (saturating).
+    pub filter_rejected_run: u16,
 }
 
 impl Default for PoseMessage {
@@ -165,6 +188,13 @@ impl Default for PoseMessage {
             missed: 0,
             stage_us: [0; STAGES],
             total_us: 0,
+            filter_position_m: [0.0; 3],
+            filter_velocity_mps: [0.0; 3],
+            filter_covariance: [0.0; 21],
+            filter_nis: f32::NAN,
+            filter_status: 0,
+            filter_gate: 0,
+            filter_rejected_run: 0,
         }
     }
 }
@@ -202,13 +232,44 @@ impl PoseMessage {
             dropped: 0,
             missed: 0,
             stage_us: e.latency.as_array(),
-            total_us: 0,
+            ..PoseMessage::default()
         }
     }
 
+    /// The message with the navigation filter's output of the frame.
+    pub fn with_filter(self, f: &FilterOutput) -> PoseMessage {
+        let e = &f.estimate;
+        let mut cov = [0f32; 21];
+        let mut k = 0;
+        for i in 0..6 {
+            for j in i..6 {
+                cov[k] = e.covariance_b[(i, j)] as f32;
+                k += 1;
+            }
+        }
+        PoseMessage {
+            filter_position_m: [e.position_b.x, e.position_b.y, e.position_b.z],
+            filter_velocity_mps: [e.velocity_b.x, e.velocity_b.y, e.velocity_b.z],
+            filter_covariance: cov,
+            filter_nis: f.measurement.nis as f32,
+            filter_status: e.status as u8,
+            filter_gate: f.measurement.gate as u8,
+            filter_rejected_run: f.rejected_run.min(u16::MAX as u32) as u16,
+            ..self
+        }
+    }
+
+    /// The filter's position sigma (m, sqrt of the covariance's position trace / 3).
+    pub fn filter_sigma_m(&self) -> f64 {
+        let c = &self.filter_covariance;
+        // Upper-triangle indices of (0,0), (1,1), (2,2).
+        ((c[0] as f64 + c[6] as f64 + c[11] as f64) / 3.0).max(0.0).sqrt()
+    }
+
     /// The fields that must be identical for identical frame sequences (timing
-    /// excluded): the frame's sequence and `estimator::PoseKey::bits` of the pose.
-    pub fn pose_bits(&self) -> [u64; 12] {
+    /// excluded): the frame's sequence, `estimator::PoseKey::bits` of the pose, and the
+    /// filter's position, status and gate.
+    pub fn pose_bits(&self) -> [u64; 16] {
         let p = PoseKey {
             status: self.status,
             fault: self.fault,
@@ -221,9 +282,13 @@ impl PoseMessage {
             second_sector: self.second_sector,
         }
         .bits();
-        let mut out = [0u64; 12];
+        let mut out = [0u64; 16];
         out[0] = self.frame_sequence;
-        out[1..].copy_from_slice(&p);
+        out[1..12].copy_from_slice(&p);
+        for (o, v) in out[12..15].iter_mut().zip(&self.filter_position_m) {
+            *o = v.to_bits();
+        }
+        out[15] = (self.filter_status as u64) << 8 | self.filter_gate as u64;
         out
     }
 
@@ -248,6 +313,9 @@ pub struct HealthMessage {
     /// Sequence numbers that never arrived.
     pub frames_missed: u64,
     pub camera_restarts: u64,
+    /// The navigation filter's gated fixes and (re)initialisations since start.
+    pub fixes_rejected: u64,
+    pub filter_initialisations: u64,
     /// 0 no telemetry configured, 1 writing, 2 failed (a write error: full disk, ...).
     pub telemetry_state: u32,
     pub deadline_misses: u64,
@@ -269,6 +337,8 @@ impl Default for HealthMessage {
             frames_dropped: 0,
             frames_missed: 0,
             camera_restarts: 0,
+            fixes_rejected: 0,
+            filter_initialisations: 0,
             telemetry_state: 0,
             deadline_misses: 0,
             invalid_frames: 0,

@@ -9,6 +9,7 @@ use super::services::{self, FramePort, PosePort, ServiceConfig, ServiceError};
 use super::telemetry::{self, Record, TelemetryError};
 use crate::estimator::frame::{Frame, FrameFault};
 use crate::estimator::{Estimator, EstimatorConfig, EstimatorError, Status};
+use crate::filter::Navigation;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -24,6 +25,8 @@ pub enum NavdError {
     Config { path: PathBuf, message: String },
     #[error(transparent)]
     Estimator(#[from] EstimatorError),
+    #[error("navd config: {0}")]
+    Filter(#[from] crate::filter::FilterError),
     #[error(transparent)]
     Service(#[from] ServiceError),
     #[error(transparent)]
@@ -92,6 +95,7 @@ pub struct NavdConfig {
     pub node_name: String,
     pub services: ServiceConfig,
     pub estimator: EstimatorConfig,
+    pub filter: crate::filter::FilterConfig,
 }
 
 impl Default for NavdConfig {
@@ -106,6 +110,7 @@ impl Default for NavdConfig {
             node_name: "navd".into(),
             services: ServiceConfig::default(),
             estimator: EstimatorConfig::default(),
+            filter: crate::filter::FilterConfig::default(),
         }
     }
 }
@@ -145,7 +150,8 @@ impl NavdConfig {
         if !(2..=64).contains(&s.max_nodes) {
             return bad("services.max_nodes", "must be in 2..=64");
         }
-        self.estimator.validate().map_err(|e| NavdError::Config { path: path.to_path_buf(), message: format!("[estimator] {e}") })
+        self.estimator.validate().map_err(|e| NavdError::Config { path: path.to_path_buf(), message: format!("[estimator] {e}") })?;
+        self.filter.validate().map_err(|e| NavdError::Config { path: path.to_path_buf(), message: e.to_string() })
     }
 }
 
@@ -153,21 +159,46 @@ fn now_ns() -> u64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
 }
 
-/// Frame checks and the estimator: one frame in, one pose message out.
+/// Frame checks, the estimator and the navigation filter: one frame in, one pose
+/// message out.
 pub struct Processor {
     estimator: Estimator,
+    /// The filter (`[filter] enabled`), or none.
+    navigation: Option<Navigation>,
     deadline_us: u32,
     /// The estimator's frame-size limit (`[estimator] max_frame_side`).
     max_frame_side: u32,
 }
 
 impl Processor {
-    pub fn new(estimator: Estimator, deadline_ms: f64, max_frame_side: u32) -> Processor {
-        Processor { estimator, deadline_us: (deadline_ms * 1000.0) as u32, max_frame_side }
+    pub fn new(estimator: Estimator, navigation: Option<Navigation>, deadline_ms: f64, max_frame_side: u32) -> Processor {
+        Processor { estimator, navigation, deadline_us: (deadline_ms * 1000.0) as u32, max_frame_side }
+    }
+
+    /// The processor of a navd config: its estimator settings, deadline and `[filter]`
+    /// (with the bundle's per-sector residuals).
+    pub fn of_config(cfg: &NavdConfig, models: &Path) -> Result<Processor, NavdError> {
+        let bundle = crate::bundle::Bundle::load(models).map_err(EstimatorError::from)?;
+        let estimator = Estimator::new(&bundle, &cfg.estimator)?;
+        let navigation = if cfg.filter.enabled { Some(Navigation::new(&cfg.filter, bundle.residual_fractions().as_ref())?) } else { None };
+        Ok(Processor::new(estimator, navigation, cfg.deadline_ms, cfg.estimator.max_frame_side))
     }
 
     pub fn estimator(&mut self) -> &mut Estimator {
         &mut self.estimator
+    }
+
+    /// A new camera run: the sequence window and the filter's state start again.
+    pub fn camera_restart(&mut self) {
+        self.estimator.reset();
+        if let Some(n) = self.navigation.as_mut() {
+            n.restart();
+        }
+    }
+
+    /// The filter's counts (zero without a filter).
+    pub fn filter_counts(&self) -> crate::filter::FilterCounts {
+        self.navigation.as_ref().map(|n| n.filter().counts()).unwrap_or_default()
     }
 
     /// A frame's problem before the estimator sees it, or None. The size is
@@ -201,13 +232,20 @@ impl Processor {
     /// The pose message of a frame; `received` is when navd took it, `dropped` how many
     /// frames were skipped before it.
     pub fn process(&mut self, h: &FrameHeader, px: &[u16], dropped: u32, received: Instant) -> PoseMessage {
-        let mut m = match Processor::check(h, px, self.max_frame_side) {
-            Some(f) => PoseMessage::refused(h, f),
-            None => PoseMessage::answer(
-                h,
-                &self.estimator.estimate(&Frame::u16_bits(h.width, h.height, px, h.bit_depth).with_roll_prior(h.roll_prior_deg())),
-            ),
+        let t = h.mission_time_ns;
+        if let Some(n) = self.navigation.as_mut() {
+            n.before_frame(t, &mut self.estimator);
+        }
+        let (mut m, estimate) = match Processor::check(h, px, self.max_frame_side) {
+            Some(f) => (PoseMessage::refused(h, f), None),
+            None => {
+                let e = self.estimator.estimate(&Frame::u16_bits(h.width, h.height, px, h.bit_depth).with_roll_prior(h.roll_prior_deg()));
+                (PoseMessage::answer(h, &e), Some(e))
+            }
         };
+        if let Some(n) = self.navigation.as_mut() {
+            m = m.with_filter(&n.after_frame(t, estimate.as_ref()));
+        }
         m.dropped = dropped;
         if dropped > 0 {
             m.flags |= flags::DROPPED_BEFORE;
@@ -283,9 +321,9 @@ impl Navd {
     /// Builds the estimator and opens the services (start-up; allocation allowed).
     pub fn new(cfg: NavdConfig, config_dir: &Path) -> Result<Navd, NavdError> {
         let models = config_dir.join(&cfg.models);
-        let mut estimator = Estimator::load(&models, &cfg.estimator)?;
+        let mut processor = Processor::of_config(&cfg, &models)?;
         let t = Instant::now();
-        let warm = estimator.warm_up();
+        let warm = processor.estimator().warm_up();
         tracing::info!(
             "warm-up frame: {:.1} ms (shift {:.1}, de-shift + sector {:.1}, regressors {:.1}); the first real frame finds every path run",
             t.elapsed().as_secs_f64() * 1e3,
@@ -316,7 +354,6 @@ impl Navd {
             }
             Some(w)
         };
-        let processor = Processor::new(estimator, cfg.deadline_ms, cfg.estimator.max_frame_side);
         let telemetry_state = if telemetry.is_some() { 1 } else { 0 };
         Ok(Navd { cfg, processor, node, frames, poses, telemetry, telemetry_state, _instance: instance, counters: Counters::default() })
     }
@@ -364,6 +401,8 @@ impl Navd {
             frames_dropped: c.dropped,
             frames_missed: c.missed,
             camera_restarts: c.camera_restarts,
+            fixes_rejected: self.processor.filter_counts().rejected,
+            filter_initialisations: self.processor.filter_counts().initialisations,
             telemetry_state: self.telemetry_state,
             deadline_misses: c.deadline_misses,
             invalid_frames: c.invalid,
@@ -420,7 +459,7 @@ impl Navd {
                 let (dropped, missed) = (step.dropped, step.missed);
                 if step.restart {
                     self.counters.camera_restarts += 1;
-                    self.processor.estimator.reset();
+                    self.processor.camera_restart();
                     tracing::info!(previous = last_seq.unwrap_or(0), now = h.sequence, "camera sequence restarted");
                 }
                 self.counters.missed = self.counters.missed.saturating_add(missed);

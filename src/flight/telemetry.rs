@@ -204,12 +204,13 @@ fn parse_records(bytes: &[u8]) -> Log {
 }
 
 pub const CSV_HEADER: &str = "kind,frame_sequence,capture_time_ns,status,fault,flags,dropped,sector,second_sector,confidence,x_m,y_m,z_m,qw,qx,qy,qz,roll_deg,dx_px,dy_px,\
-preprocess_us,shift_us,sector_us,regress_us,pose_us,total_us,missed,format";
+preprocess_us,shift_us,sector_us,regress_us,pose_us,total_us,missed,format,\
+filter_status,filter_gate,filter_x_m,filter_y_m,filter_z_m,filter_vx_mps,filter_vy_mps,filter_vz_mps,filter_sigma_m,filter_nis";
 
 /// One CSV line per pose record (heartbeats are summarised, not listed).
 pub fn pose_csv_line(p: &PoseMessage) -> String {
     format!(
-        "pose,{},{},{},{},{},{},{},{},{:.5},{:.3},{:.3},{:.3},{:.9},{:.9},{:.9},{:.9},{:.4},{:.3},{:.3},{},{},{},{},{},{},{},{}",
+        "pose,{},{},{},{},{},{},{},{},{:.5},{:.3},{:.3},{:.3},{:.9},{:.9},{:.9},{:.9},{:.4},{:.3},{:.3},{},{},{},{},{},{},{},{},{},{},{:.3},{:.3},{:.3},{:.5},{:.5},{:.5},{:.3},{:.4}",
         p.frame_sequence,
         p.capture_time_ns,
         p.status,
@@ -236,7 +237,17 @@ pub fn pose_csv_line(p: &PoseMessage) -> String {
         p.stage_us[4],
         p.total_us,
         p.missed,
-        p.format
+        p.format,
+        p.filter_status,
+        p.filter_gate,
+        p.filter_position_m[0],
+        p.filter_position_m[1],
+        p.filter_position_m[2],
+        p.filter_velocity_mps[0],
+        p.filter_velocity_mps[1],
+        p.filter_velocity_mps[2],
+        p.filter_sigma_m(),
+        p.filter_nis
     )
 }
 

@@ -1,7 +1,10 @@
 //! Evaluation of the estimator on labelled data sets and on real frames: per-image
 //! errors against the labels, summaries (median, p95), status counts and latency per
 //! stage. `bennunet eval` prints the tables and writes the per-image CSV; the plots come
-//! from `training/py -m bennunet_train plot-eval` on that CSV.
+//! from `training/py -m bennunet_train plot-eval` on that CSV. Trajectory sets also run
+//! the navigation filter ([`track`]).
+
+pub mod track;
 
 use crate::attitude::{RollPriorSim, pointing_of};
 use crate::camera::Camera;

@@ -1,0 +1,291 @@
+//! Trajectory evaluation: the estimator and the navigation filter over a trajectory set's
+//! arc in time order (the filter's prediction as the classifier's prior, as in navd), with
+//! injected faults, against the labels' truth: raw fix and filtered errors, the filter's
+//! 3-sigma bound, NEES and NIS consistency, gated fixes, convergence and recovery.
+
+use super::{EvalError, Row, Truth, compare, median_p95};
+use crate::attitude::RollPriorSim;
+use crate::camera::Camera;
+use crate::dataset::labels::{self, Split};
+use crate::estimator::frame::Frame;
+use crate::estimator::{Estimate, Estimator};
+use crate::filter::{FilterConfig, FilterOutput, FilterStatus, Gate, Navigation};
+use crate::geometry::{LatLon, SectorId};
+use crate::imaging;
+use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// Two-sided 95 % bands of chi-square with 3 and 6 degrees of freedom (the NEES of a
+/// consistent filter, position alone and the full state).
+pub const NEES3_BAND: (f64, f64) = (0.2158, 9.348);
+pub const NEES6_BAND: (f64, f64) = (1.237, 14.449);
+
+/// Faults injected into a run (frame indices along the arc).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct Faults {
+    /// From frame `.0`, `.1` fixes replaced by a wrong-sector one (the fix turned 180
+    /// deg about the body's spin axis: same range, the opposite side).
+    pub wrong: Option<(usize, usize)>,
+    /// From frame `.0`, `.1` frames dropped (never reach the estimator or the filter).
+    pub drop: Option<(usize, usize)>,
+    /// A camera restart before this frame (the filter and the window start again).
+    pub restart: Option<usize>,
+}
+
+impl Faults {
+    fn wrong_at(&self, k: usize) -> bool {
+        self.wrong.is_some_and(|(s, n)| (s..s + n).contains(&k))
+    }
+    fn dropped_at(&self, k: usize) -> bool {
+        self.drop.is_some_and(|(s, n)| (s..s + n).contains(&k))
+    }
+}
+
+/// One frame of a tracked arc.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrackRow {
+    pub index: usize,
+    pub time_s: f64,
+    pub range_m: f64,
+    /// The fix's error (m) where the frame was posed, else NaN.
+    pub raw_m: f64,
+    pub injected: bool,
+    pub status: u8,
+    pub gate: u8,
+    pub nis: f64,
+    /// Filtered position error (m), its 3-sigma bound (3 sqrt(trace P_rr)), velocity
+    /// error (m/s), position and full-state NEES; NaN while not tracking.
+    pub filtered_m: f64,
+    pub bound_m: f64,
+    pub velocity_mps: f64,
+    pub nees_pos: f64,
+    pub nees: f64,
+}
+
+fn nees_of(e: &FilterOutput, truth_r: &Vector3<f64>, truth_v: &Vector3<f64>) -> (f64, f64) {
+    let s = &e.estimate;
+    let d = Vector6::new(
+        s.position_b.x - truth_r.x,
+        s.position_b.y - truth_r.y,
+        s.position_b.z - truth_r.z,
+        s.velocity_b.x - truth_v.x,
+        s.velocity_b.y - truth_v.y,
+        s.velocity_b.z - truth_v.z,
+    );
+    let pp: Matrix3<f64> = s.covariance_b.fixed_view::<3, 3>(0, 0).into_owned();
+    let dp = Vector3::new(d[0], d[1], d[2]);
+    let n3 = pp.try_inverse().map_or(f64::NAN, |i| (dp.transpose() * i * dp)[0]);
+    let n6 = Matrix6::try_inverse(s.covariance_b).map_or(f64::NAN, |i| (d.transpose() * i * d)[0]);
+    (n3, n6)
+}
+
+/// The wrong-sector fix of a fault: the estimate turned 180 deg about body +Z.
+fn wrong_fix(mut e: Estimate) -> Estimate {
+    e.position_m = [-e.position_m[0], -e.position_m[1], e.position_m[2]];
+    if let Ok(ll) = LatLon::of(&Vector3::from(e.position_m)) {
+        e.sector = SectorId::from_lat_lon(ll).index() as u8;
+    }
+    e
+}
+
+/// Runs the arc of `set_dir`'s split (time order) through the estimator and a filter of
+/// `cfg`; returns the estimator's rows (as `evaluate_set`) and the filter's.
+#[allow(clippy::too_many_arguments)]
+pub fn track_set(
+    est: &mut Estimator,
+    cfg: &FilterConfig,
+    residuals: Option<&[f64; crate::geometry::SECTOR_COUNT]>,
+    set_dir: &Path,
+    split: Split,
+    limit: Option<usize>,
+    prior: Option<RollPriorSim>,
+    faults: Faults,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<(Vec<Row>, Vec<TrackRow>), EvalError> {
+    let rows = labels::read_split(set_dir, split, limit)?;
+    if rows.is_empty() {
+        return Err(EvalError::Empty { path: set_dir.join("labels.csv"), split: split.as_str() });
+    }
+    let mut nav = Navigation::new(cfg, residuals).map_err(|e| EvalError::Pose { path: set_dir.to_path_buf(), message: e.to_string() })?;
+    est.reset();
+    let (mut out, mut track) = (Vec::with_capacity(rows.len()), Vec::with_capacity(rows.len()));
+    for (k, r) in rows.iter().enumerate() {
+        progress(k + 1, rows.len());
+        if faults.dropped_at(k) {
+            continue;
+        }
+        if faults.restart == Some(k) {
+            est.reset();
+            nav.restart();
+        }
+        let p = set_dir.join(&r.file);
+        let img = imaging::load_words(&p)?;
+        if img.width != r.size || img.height != r.size {
+            return Err(EvalError::Size { path: p, got: img.width, got2: img.height, want: r.size });
+        }
+        let t_ns = (r.time_s * 1e9).round().max(0.0) as u64;
+        nav.before_frame(t_ns, est);
+        let roll = prior.map(|p| p.prior_deg(r.roll_deg, k as u64) as f32);
+        let mut e = est.estimate(&Frame::u16_bits(img.width, img.height, &img.pixels, img.bits).with_roll_prior(roll));
+        let injected = faults.wrong_at(k) && e.status.has_pose();
+        if injected {
+            e = wrong_fix(e);
+        }
+        let f = nav.after_frame(t_ns, Some(&e));
+        let camera = Camera::new(r.fov_deg, r.size, r.size).map_err(|e| EvalError::Pose { path: p.clone(), message: e.to_string() })?;
+        let scale = r.size as f64 / est.source_size() as f64;
+        let row = compare(&r.file, (r.sequence_id, r.frame_index), Truth::of_label(r), e, scale, &camera);
+        let truth_r = Vector3::from(r.position_m);
+        let truth_v = Vector3::from(r.velocity_mps);
+        let tracking = f.estimate.status == FilterStatus::Tracking;
+        let (nees_pos, nees) = if tracking { nees_of(&f, &truth_r, &truth_v) } else { (f64::NAN, f64::NAN) };
+        let nan_unless = |v: f64| if tracking { v } else { f64::NAN };
+        track.push(TrackRow {
+            index: k,
+            time_s: r.time_s,
+            range_m: r.range_m,
+            raw_m: if row.estimate.status.has_pose() { row.err.position_m } else { f64::NAN },
+            injected,
+            status: f.estimate.status as u8,
+            gate: f.measurement.gate as u8,
+            nis: f.measurement.nis,
+            filtered_m: nan_unless((f.estimate.position_b - truth_r).norm()),
+            bound_m: nan_unless(3.0 * f.estimate.covariance_b.fixed_view::<3, 3>(0, 0).trace().max(0.0).sqrt()),
+            velocity_mps: nan_unless((f.estimate.velocity_b - truth_v).norm()),
+            nees_pos,
+            nees,
+        });
+        out.push(row);
+    }
+    Ok((out, track))
+}
+
+/// What a tracked arc shows.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrackSummary {
+    pub frames: usize,
+    pub tracking_frames: usize,
+    /// Median and p95 (% of range) of the fixes (posed frames) and of the filtered state
+    /// (tracking frames).
+    pub raw_pct: (f64, f64),
+    pub filtered_pct: (f64, f64),
+    pub velocity_mps: (f64, f64),
+    /// Filtered error within the 3-sigma bound (fraction of tracking frames).
+    pub within_bound: f64,
+    pub nees_pos_in_band: f64,
+    pub nees_in_band: f64,
+    pub nis_mean_accepted: f64,
+    pub accepted: usize,
+    pub rejected: usize,
+    pub initialisations: usize,
+    /// Frames from the first frame (and from an injected restart) until the filtered
+    /// error first falls below a third of the raw fixes' median (% of range).
+    pub converge_frames: Option<usize>,
+    pub reconverge_frames: Option<usize>,
+    /// Over the injected wrong fixes and the 20 frames after: those rejected, and the
+    /// frames whose filtered error left the 3-sigma bound.
+    pub injected: usize,
+    pub injected_rejected: usize,
+    pub injected_out_of_bound: usize,
+}
+
+fn pct(v: f64, range: f64) -> f64 {
+    100.0 * v / range
+}
+
+pub fn summarise(track: &[TrackRow], faults: &Faults) -> TrackSummary {
+    let tr: Vec<&TrackRow> = track.iter().filter(|r| r.filtered_m.is_finite()).collect();
+    let raw_pct = median_p95(track.iter().filter(|r| r.raw_m.is_finite()).map(|r| pct(r.raw_m, r.range_m)));
+    let goal = raw_pct.0 / 3.0;
+    let converged_from = |start: usize| {
+        track.iter().filter(|r| r.index >= start).find(|r| r.filtered_m.is_finite() && pct(r.filtered_m, r.range_m) <= goal).map(|r| r.index - start)
+    };
+    let frac = |f: &dyn Fn(&TrackRow) -> bool| if tr.is_empty() { 0.0 } else { tr.iter().filter(|r| f(r)).count() as f64 / tr.len() as f64 };
+    let accepted: Vec<&TrackRow> = track.iter().filter(|r| r.gate == Gate::Accepted as u8).collect();
+    let window_end = faults.wrong.map_or(0, |(s, n)| s + n + 20);
+    let in_window = |r: &&TrackRow| faults.wrong.is_some_and(|(s, _)| (s..window_end).contains(&r.index));
+    TrackSummary {
+        frames: track.len(),
+        tracking_frames: tr.len(),
+        raw_pct,
+        filtered_pct: median_p95(tr.iter().map(|r| pct(r.filtered_m, r.range_m))),
+        velocity_mps: median_p95(tr.iter().map(|r| r.velocity_mps)),
+        within_bound: frac(&|r| r.filtered_m <= r.bound_m),
+        nees_pos_in_band: frac(&|r| (NEES3_BAND.0..=NEES3_BAND.1).contains(&r.nees_pos)),
+        nees_in_band: frac(&|r| (NEES6_BAND.0..=NEES6_BAND.1).contains(&r.nees)),
+        nis_mean_accepted: accepted.iter().map(|r| r.nis).sum::<f64>() / accepted.len().max(1) as f64,
+        accepted: accepted.len(),
+        rejected: track.iter().filter(|r| r.gate == Gate::Rejected as u8).count(),
+        initialisations: track.iter().filter(|r| r.gate == Gate::Initialised as u8).count(),
+        converge_frames: converged_from(0),
+        reconverge_frames: faults.restart.and_then(converged_from),
+        injected: track.iter().filter(|r| r.injected).count(),
+        injected_rejected: track.iter().filter(|r| r.injected && r.gate == Gate::Rejected as u8).count(),
+        injected_out_of_bound: track.iter().filter(in_window).filter(|r| !(r.filtered_m <= r.bound_m)).count(),
+    }
+}
+
+/// The filter table, one column per variant.
+pub fn table(columns: &[(&str, &TrackSummary)]) -> String {
+    let mut s = String::new();
+    let _ = write!(s, "{:<50}", "filter");
+    for (n, _) in columns {
+        let _ = write!(s, "{n:>18}");
+    }
+    s.push('\n');
+    let opt = |v: Option<usize>| v.map_or("never".to_string(), |v| v.to_string());
+    type Line = (&'static str, Box<dyn Fn(&TrackSummary) -> String>);
+    let lines: Vec<Line> = vec![
+        ("frames (tracking)", Box::new(|t| format!("{} ({})", t.frames, t.tracking_frames))),
+        ("raw fixes % range (median / p95)", Box::new(|t| format!("{:.2} / {:.2}", t.raw_pct.0, t.raw_pct.1))),
+        ("filtered % range (median / p95)", Box::new(|t| format!("{:.2} / {:.2}", t.filtered_pct.0, t.filtered_pct.1))),
+        ("filtered / raw (median, p95)", Box::new(|t| format!("{:.3}, {:.3}", t.filtered_pct.0 / t.raw_pct.0, t.filtered_pct.1 / t.raw_pct.1))),
+        ("velocity error m/s (median / p95)", Box::new(|t| format!("{:.3} / {:.3}", t.velocity_mps.0, t.velocity_mps.1))),
+        ("within 3-sigma bound", Box::new(|t| format!("{:.3}", t.within_bound))),
+        ("NEES in 95 % band: position (3) / state (6)", Box::new(|t| format!("{:.3} / {:.3}", t.nees_pos_in_band, t.nees_in_band))),
+        ("NIS mean of accepted fixes (3 if consistent)", Box::new(|t| format!("{:.2}", t.nis_mean_accepted))),
+        ("fixes accepted / rejected", Box::new(|t| format!("{} / {}", t.accepted, t.rejected))),
+        ("(re)initialisations", Box::new(|t| t.initialisations.to_string())),
+        ("frames to converge (below raw median / 3)", Box::new(move |t| opt(t.converge_frames))),
+        ("frames to reconverge after the restart", Box::new(move |t| opt(t.reconverge_frames))),
+        (
+            "injected wrong fixes: rejected / out of bound",
+            Box::new(|t| format!("{} of {} / {}", t.injected_rejected, t.injected, t.injected_out_of_bound)),
+        ),
+    ];
+    for (name, f) in lines {
+        let _ = write!(s, "{name:<50}");
+        for (_, t) in columns {
+            let _ = write!(s, "{:>18}", f(t));
+        }
+        s.push('\n');
+    }
+    s
+}
+
+pub const CSV_HEADER: &str =
+    "variant,index,time_s,range_m,raw_err_m,injected,filter_status,gate,nis,filtered_err_m,bound_3sigma_m,velocity_err_mps,nees_pos,nees";
+
+pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
+    for r in track {
+        let _ = writeln!(
+            out,
+            "{variant},{},{:.3},{:.2},{:.2},{},{},{},{:.4},{:.2},{:.2},{:.5},{:.4},{:.4}",
+            r.index,
+            r.time_s,
+            r.range_m,
+            r.raw_m,
+            r.injected as u8,
+            r.status,
+            r.gate,
+            r.nis,
+            r.filtered_m,
+            r.bound_m,
+            r.velocity_mps,
+            r.nees_pos,
+            r.nees
+        );
+    }
+}

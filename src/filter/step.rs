@@ -1,0 +1,75 @@
+//! The filter beside the estimator, per frame: the one place that turns an estimate into
+//! a fix and the filter's prediction into the classifier's prior (navd and `bennunet
+//! eval` both run frames through it).
+
+use super::{FilterConfig, FilterError, FilterEstimate, FilterStatus, Fix, Gate, Measurement, NavFilter};
+use crate::estimator::{Estimate, Estimator, Status};
+use crate::geometry::SECTOR_COUNT;
+use nalgebra::Vector3;
+
+/// What the filter made of one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FilterOutput {
+    pub measurement: Measurement,
+    pub estimate: FilterEstimate,
+    /// Rejections in a row after this frame.
+    pub rejected_run: u32,
+}
+
+impl FilterOutput {
+    /// The output of a frame when no filter runs.
+    pub fn off() -> FilterOutput {
+        FilterOutput {
+            measurement: Measurement { gate: Gate::NoFix, nis: f64::NAN, innovation_b: Vector3::zeros(), sigma_m: f64::NAN },
+            estimate: FilterEstimate {
+                status: FilterStatus::Off,
+                position_b: Vector3::zeros(),
+                velocity_b: Vector3::zeros(),
+                covariance_b: nalgebra::Matrix6::zeros(),
+            },
+            rejected_run: 0,
+        }
+    }
+}
+
+/// The filter and its prior buffer (no allocation per frame).
+#[derive(Debug, Clone)]
+pub struct Navigation {
+    filter: NavFilter,
+    prior: [f32; SECTOR_COUNT],
+}
+
+impl Navigation {
+    pub fn new(cfg: &FilterConfig, residuals: Option<&[f64; SECTOR_COUNT]>) -> Result<Navigation, FilterError> {
+        Ok(Navigation { filter: NavFilter::new(cfg, residuals)?, prior: [1.0; SECTOR_COUNT] })
+    }
+
+    pub fn filter(&self) -> &NavFilter {
+        &self.filter
+    }
+
+    /// A camera restart: the state is rebuilt from the next fixes.
+    pub fn restart(&mut self) {
+        self.filter.restart();
+    }
+
+    /// Before the estimator sees the frame of time `t_ns`: propagate, and give the
+    /// classifier the predicted sector (or no prior).
+    pub fn before_frame(&mut self, t_ns: u64, est: &mut Estimator) {
+        self.filter.time_update(t_ns);
+        let has = self.filter.sector_prior(&mut self.prior);
+        est.set_sector_prior(has.then_some(&self.prior));
+    }
+
+    /// After it: an estimate with status ok is a fix (`None`: a frame refused before the
+    /// estimator, which the filter only propagates over).
+    pub fn after_frame(&mut self, t_ns: u64, e: Option<&Estimate>) -> FilterOutput {
+        let fix = e.filter(|e| e.status == Status::Ok).map(|e| Fix {
+            position_b: Vector3::new(e.position_m[0], e.position_m[1], e.position_m[2]),
+            sector: e.sector,
+            confidence: e.confidence,
+        });
+        let measurement = self.filter.measurement_update(t_ns, fix.as_ref());
+        FilterOutput { measurement, estimate: self.filter.estimate(), rejected_run: self.filter.rejected_run() }
+    }
+}
