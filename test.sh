@@ -15,8 +15,8 @@ tests/soak.sh
 cargo bench --no-run
 
 rm -rf target/ci-datasets
-cargo run --release -- dataset config/datasets --count 24 --test-count 4 --shape procedural --out target/ci-datasets --preview
-cargo run --release -- dataset config/datasets --count 24 --test-count 4 --shape procedural --out target/ci-datasets --verify
+cargo run --release -- dataset config/datasets config/trajectories --count 24 --test-count 4 --shape procedural --out target/ci-datasets --preview
+cargo run --release -- dataset config/datasets config/trajectories --count 24 --test-count 4 --shape procedural --out target/ci-datasets --verify
 
 venv="$(training/setup_venv.sh)"
 (cd training && BENNUNET_BIN="$PWD/../target/release/bennunet" PYTHONPATH=. "$venv/bin/python" -m pytest -q)

@@ -173,6 +173,12 @@ struct EvalArgs {
     /// Trajectory sets: a camera restart before this frame.
     #[arg(long)]
     inject_restart: Option<usize>,
+    /// Write the int8 fixes' per-sector residuals (median error / range of status-ok
+    /// fixes, by the sector the estimator chose; sectors with fewer than 10 such frames
+    /// left 0 = not measured) into the bundle's manifest.toml as `[residuals]`, the
+    /// navigation filter's measurement model. Measured over every --data set given.
+    #[arg(long)]
+    record_residuals: bool,
 }
 
 fn parse_pair(s: &str) -> std::result::Result<(usize, usize), String> {
@@ -897,6 +903,10 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     track_csv.push('\n');
     let mut report = serde_json::Map::new();
     let residuals = bundle.residual_fractions();
+    let mut all_int8: Vec<ev::Row> = Vec::new();
+    if a.record_residuals && !precisions.contains(&Precision::Int8) {
+        bail!("--record-residuals measures the int8 estimator: use --precision int8 or both");
+    }
     for set in &a.data {
         // A trajectory set (its labels carry time) runs through the filter too.
         let timed = bennunet::dataset::labels::read_split(set, split, Some(2))?.iter().any(|r| r.time_s > 0.0);
@@ -926,6 +936,9 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
             };
             bar.finish_and_clear();
             ev::csv_lines(name, &rows, &mut csv);
+            if name == "int8" && a.record_residuals {
+                all_int8.extend(rows.iter().cloned());
+            }
             let seq = rows.iter().any(|r| r.sequence_id >= 0);
             sums.push((name.clone(), ev::summarise(&rows, if seq { window } else { None })));
         }
@@ -939,6 +952,18 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
             print!("{}", ev::track::table(&cols));
             report.insert(format!("{} filter", set.display()), serde_json::to_value(&tracks)?);
         }
+    }
+    if a.record_residuals {
+        let rows: Vec<(u8, f64)> = all_int8
+            .iter()
+            .filter(|r| r.estimate.status == bennunet::estimator::Status::Ok)
+            .map(|r| (r.estimate.sector, r.err.position_pct / 100.0))
+            .collect();
+        let names: Vec<String> = a.data.iter().map(|d| format!("{} ({} split)", d.display(), split.as_str())).collect();
+        let r = ev::residuals(&rows, 10, names.join(", "));
+        let path = ev::record_residuals(&a.models, &r)?;
+        let measured = r.frames.iter().filter(|&&n| n >= 10).count();
+        println!("\nwrote [residuals] into {} ({measured} of 32 sectors measured, {} fixes)", path.display(), rows.len());
     }
     if track_csv.lines().count() > 1 {
         let p = a.out.join("filter.csv");

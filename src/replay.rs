@@ -323,6 +323,18 @@ pub struct Summary {
     pub roll_err_deg: Option<(f64, f64)>,
     pub attitude_err_deg: Option<(f64, f64)>,
     pub sector_top1: Option<f64>,
+    /// Poses whose navigation filter was tracking, and fixes it rejected.
+    pub filter_tracking: usize,
+    pub filter_rejected: usize,
+    /// The filtered state's position error (% of range; tracking poses of labelled frames).
+    pub filtered_err_pct: Option<(f64, f64)>,
+}
+
+/// The filtered position's error (m) of a tracking pose of a labelled frame.
+fn filtered_err_m(f: &ReplayFrame, p: &PoseMessage) -> Option<f64> {
+    let t = f.truth.as_ref()?;
+    (p.filter_status == crate::filter::FilterStatus::Tracking as u8)
+        .then(|| (0..3).map(|k| (p.filter_position_m[k] - t.position_m[k]).powi(2)).sum::<f64>().sqrt())
 }
 
 /// Errors against the labels of a frame with a pose (None without labels or a pose).
@@ -360,11 +372,25 @@ pub fn summarise(frames: Repeated<'_>, run: &ReplayRun, source_size: u32) -> Sum
         roll_err_deg: mp(|e| e.roll_deg),
         attitude_err_deg: mp(|e| e.attitude_deg),
         sector_top1: labelled.then(|| errs.iter().filter(|e| e.sector_ok).count() as f64 / frames.len().max(1) as f64),
+        filter_tracking: answered.iter().filter(|p| p.filter_status == crate::filter::FilterStatus::Tracking as u8).count(),
+        filter_rejected: answered.iter().filter(|p| p.filter_gate == crate::filter::Gate::Rejected as u8).count(),
+        filtered_err_pct: {
+            let v: Vec<f64> = frames
+                .iter()
+                .zip(&run.poses)
+                .filter_map(|(f, p)| {
+                    let (p, t) = (p.as_ref()?, f.truth.as_ref()?);
+                    filtered_err_m(f, p).map(|e| 100.0 * e / t.range_m)
+                })
+                .collect();
+            (!v.is_empty()).then(|| median_p95(v.into_iter()))
+        },
     }
 }
 
 pub const CSV_HEADER: &str = "index,frame_sequence,file,answered,status,fault,flags,dropped,sector,true_sector,confidence,\
-x_m,y_m,z_m,true_x_m,true_y_m,true_z_m,position_err_m,roll_deg,true_roll_deg,roll_err_deg,shift_err_px,total_us";
+x_m,y_m,z_m,true_x_m,true_y_m,true_z_m,position_err_m,roll_deg,true_roll_deg,roll_err_deg,shift_err_px,total_us,\
+filter_status,filter_gate,filtered_err_m,filter_sigma_m";
 
 /// Writes replay.csv, summary.json and poses.bin (the pose messages, telemetry framing).
 pub fn write_report(out: &Path, frames: Repeated<'_>, run: &ReplayRun, summary: &Summary, source_size: u32) -> Result<(), ReplayError> {
@@ -380,7 +406,7 @@ pub fn write_report(out: &Path, frames: Repeated<'_>, run: &ReplayRun, summary: 
                 let e = errors(f, p, source_size);
                 let _ = writeln!(
                     csv,
-                    "{k},{},{},1,{},{},{},{},{},{},{:.4},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.2},{:.2},{:.2},{:.2},{}",
+                    "{k},{},{},1,{},{},{},{},{},{},{:.4},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.2},{:.2},{:.2},{:.2},{},{},{},{:.1},{:.1}",
                     p.frame_sequence,
                     f.file,
                     p.status,
@@ -401,12 +427,23 @@ pub fn write_report(out: &Path, frames: Repeated<'_>, run: &ReplayRun, summary: 
                     t.map_or(f64::NAN, |t| t.roll_deg),
                     e.map_or(f64::NAN, |e| e.roll_deg),
                     e.map_or(f64::NAN, |e| e.shift_px),
-                    p.total_us
+                    p.total_us,
+                    p.filter_status,
+                    p.filter_gate,
+                    filtered_err_m(f, p).unwrap_or(f64::NAN),
+                    p.filter_sigma_m()
                 );
             }
             None => {
-                let _ =
-                    writeln!(csv, "{k},,{},0,,,,,,{},,,,,{:.1},{:.1},{:.1},,,,,,", f.file, t.map_or(-1, |t| t.sector as i64), tp[0], tp[1], tp[2]);
+                let _ = writeln!(
+                    csv,
+                    "{k},,{},0,,,,,,{},,,,,{:.1},{:.1},{:.1},,,,,,,,,,",
+                    f.file,
+                    t.map_or(-1, |t| t.sector as i64),
+                    tp[0],
+                    tp[1],
+                    tp[2]
+                );
             }
         }
     }
@@ -445,6 +482,8 @@ pub fn table(s: &Summary) -> String {
     let _ = writeln!(t, "roll error deg (median / p95)         {}", pair(s.roll_err_deg, 1));
     let _ = writeln!(t, "attitude error deg (median / p95)     {}", pair(s.attitude_err_deg, 3));
     let _ = writeln!(t, "sector top-1                          {}", s.sector_top1.map_or("-".into(), |v| format!("{v:.3}")));
+    let _ = writeln!(t, "filter tracking / fixes rejected      {} / {}", s.filter_tracking, s.filter_rejected);
+    let _ = writeln!(t, "filtered error % range (median / p95) {}", pair(s.filtered_err_pct, 2));
     t
 }
 

@@ -455,3 +455,49 @@ pub fn real_table_row(frame: &str, variant: &str, r: &Row) -> String {
         r.err.shift_px
     )
 }
+
+/// The per-sector residuals of fixes `(chosen sector, error / range)`: the median where a
+/// sector has at least `min_frames` of them, else 0 (not measured).
+pub fn residuals(fixes: &[(u8, f64)], min_frames: usize, measured_on: String) -> crate::bundle::Residuals {
+    let mut position_fraction = vec![0.0; crate::geometry::SECTOR_COUNT];
+    let mut frames = vec![0u32; crate::geometry::SECTOR_COUNT];
+    for (s, (pf, n)) in position_fraction.iter_mut().zip(frames.iter_mut()).enumerate() {
+        let v: Vec<f64> = fixes.iter().filter(|f| f.0 as usize == s && f.1.is_finite()).map(|f| f.1).collect();
+        *n = v.len() as u32;
+        if v.len() >= min_frames {
+            *pf = percentile(v.into_iter(), 0.5);
+        }
+    }
+    crate::bundle::Residuals { position_fraction, frames, measured_on }
+}
+
+/// Writes `[residuals]` into `<bundle>/manifest.toml`, replacing an earlier one (the nets'
+/// entries are kept as written); the bundle must still load.
+pub fn record_residuals(bundle_dir: &Path, r: &crate::bundle::Residuals) -> Result<PathBuf, EvalError> {
+    let path = bundle_dir.join("manifest.toml");
+    let text = std::fs::read_to_string(&path).map_err(|source| EvalError::Write { path: path.clone(), source })?;
+    // Drop an earlier [residuals] table: from its header to the next header.
+    let mut kept = String::with_capacity(text.len());
+    let mut skipping = false;
+    for line in text.lines() {
+        let t = line.trim_start();
+        if t.starts_with('[') {
+            skipping = t.starts_with("[residuals]");
+        }
+        if !skipping {
+            kept.push_str(line);
+            kept.push('\n');
+        }
+    }
+    let fmt = |v: &[String]| v.join(", ");
+    let _ = write!(
+        kept,
+        "\n[residuals]\n# bennunet eval --record-residuals: per sector the estimator chose, the median error / range of its\n# status-ok int8 fixes (0: fewer than 10 frames, not measured); the navigation filter's measurement model\nmeasured_on = {:?}\nposition_fraction = [{}]\nframes = [{}]\n",
+        r.measured_on,
+        fmt(&r.position_fraction.iter().map(|v| format!("{v:.5}")).collect::<Vec<_>>()),
+        fmt(&r.frames.iter().map(|v| v.to_string()).collect::<Vec<_>>())
+    );
+    write(&path, &kept)?;
+    crate::bundle::Bundle::load(bundle_dir).map_err(|e| EvalError::Pose { path: path.clone(), message: e.to_string() })?;
+    Ok(path)
+}

@@ -180,10 +180,14 @@ pub struct TrackSummary {
     pub accepted: usize,
     pub rejected: usize,
     pub initialisations: usize,
-    /// Frames from the first frame (and from an injected restart) until the filtered
-    /// error first falls below a third of the raw fixes' median (% of range).
+    /// Frames from the first frame (and from an injected restart) until the filter first
+    /// tracks with its error inside its 3-sigma bound and below the raw fixes' median (%
+    /// of range): consistent and better than one fix.
     pub converge_frames: Option<usize>,
     pub reconverge_frames: Option<usize>,
+    /// ... and until the filtered error first falls below a third of that median.
+    pub converge_third_frames: Option<usize>,
+    pub reconverge_third_frames: Option<usize>,
     /// Over the injected wrong fixes and the 20 frames after: those rejected, and the
     /// frames whose filtered error left the 3-sigma bound.
     pub injected: usize,
@@ -198,9 +202,12 @@ fn pct(v: f64, range: f64) -> f64 {
 pub fn summarise(track: &[TrackRow], faults: &Faults) -> TrackSummary {
     let tr: Vec<&TrackRow> = track.iter().filter(|r| r.filtered_m.is_finite()).collect();
     let raw_pct = median_p95(track.iter().filter(|r| r.raw_m.is_finite()).map(|r| pct(r.raw_m, r.range_m)));
-    let goal = raw_pct.0 / 3.0;
-    let converged_from = |start: usize| {
-        track.iter().filter(|r| r.index >= start).find(|r| r.filtered_m.is_finite() && pct(r.filtered_m, r.range_m) <= goal).map(|r| r.index - start)
+    let converged_from = |start: usize, goal: f64| {
+        track
+            .iter()
+            .filter(|r| r.index >= start)
+            .find(|r| r.filtered_m.is_finite() && r.filtered_m <= r.bound_m && pct(r.filtered_m, r.range_m) <= goal)
+            .map(|r| r.index - start)
     };
     let frac = |f: &dyn Fn(&TrackRow) -> bool| if tr.is_empty() { 0.0 } else { tr.iter().filter(|r| f(r)).count() as f64 / tr.len() as f64 };
     let accepted: Vec<&TrackRow> = track.iter().filter(|r| r.gate == Gate::Accepted as u8).collect();
@@ -219,8 +226,10 @@ pub fn summarise(track: &[TrackRow], faults: &Faults) -> TrackSummary {
         accepted: accepted.len(),
         rejected: track.iter().filter(|r| r.gate == Gate::Rejected as u8).count(),
         initialisations: track.iter().filter(|r| r.gate == Gate::Initialised as u8).count(),
-        converge_frames: converged_from(0),
-        reconverge_frames: faults.restart.and_then(converged_from),
+        converge_frames: converged_from(0, raw_pct.0),
+        reconverge_frames: faults.restart.and_then(|s| converged_from(s, raw_pct.0)),
+        converge_third_frames: converged_from(0, raw_pct.0 / 3.0),
+        reconverge_third_frames: faults.restart.and_then(|s| converged_from(s, raw_pct.0 / 3.0)),
         injected: track.iter().filter(|r| r.injected).count(),
         injected_rejected: track.iter().filter(|r| r.injected && r.gate == Gate::Rejected as u8).count(),
         injected_out_of_bound: track.iter().filter(in_window).filter(|r| !(r.filtered_m <= r.bound_m)).count(),
@@ -248,8 +257,10 @@ pub fn table(columns: &[(&str, &TrackSummary)]) -> String {
         ("NIS mean of accepted fixes (3 if consistent)", Box::new(|t| format!("{:.2}", t.nis_mean_accepted))),
         ("fixes accepted / rejected", Box::new(|t| format!("{} / {}", t.accepted, t.rejected))),
         ("(re)initialisations", Box::new(|t| t.initialisations.to_string())),
-        ("frames to converge (below raw median / 3)", Box::new(move |t| opt(t.converge_frames))),
-        ("frames to reconverge after the restart", Box::new(move |t| opt(t.reconverge_frames))),
+        ("frames to converge: in bound, below raw median", Box::new(move |t| opt(t.converge_frames))),
+        ("  ... after the restart", Box::new(move |t| opt(t.reconverge_frames))),
+        ("frames to converge: in bound, below median / 3", Box::new(move |t| opt(t.converge_third_frames))),
+        ("  ... after the restart", Box::new(move |t| opt(t.reconverge_third_frames))),
         (
             "injected wrong fixes: rejected / out of bound",
             Box::new(|t| format!("{} of {} / {}", t.injected_rejected, t.injected, t.injected_out_of_bound)),

@@ -336,8 +336,13 @@ impl NavFilter {
         // The mean's sigma, plus what an unknown velocity moves over the collection span.
         let span = (last - first) as f64 / 1e9;
         let sv = self.cfg.init_velocity_sigma_mps;
-        let var_r = var / (k as f64 * k as f64) + (sv * span).powi(2);
         let r = sum / k as f64;
+        // Not var / k^2: consecutive fixes' errors are correlated (the same terrain, the
+        // same net), so their mean is hardly better than one of them; the agreeing fixes'
+        // own spread counts when larger.
+        let spread =
+            self.collected.iter().filter(|c| (c.r_i - med).norm() <= tol).map(|c| (c.r_i - r).norm_squared()).sum::<f64>() / (3.0 * k as f64);
+        let var_r = (var / k as f64).max(spread) + (sv * span).powi(2);
         // Velocity unknown: zero with sigma sv (inertial; a spacecraft hovering in the body
         // frame moves at w x r inertially, within sv at these ranges). The mean of the
         // fixes carries their bias too.

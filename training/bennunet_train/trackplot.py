@@ -1,0 +1,109 @@
+"""Plots of the navigation filter on a trajectory set: `bennunet eval`'s filter.csv (error
+of the raw fixes and of the filtered state against time, with the filter's 3-sigma
+bound; NEES with its 95 % band; gated fixes), and the arc itself from the set's
+labels.csv in 3-D. `python -m bennunet_train plot-track out/eval/filter.csv
+[--labels data/trajectories/mapcam_arc_24h/labels.csv] [--out DIR]`."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import numpy as np
+
+NEES3_BAND = (0.2158, 9.348)  # two-sided 95 %, chi-square with 3 dof (src/eval/track.rs)
+
+
+def _num(v: str) -> float:
+    try:
+        return float(v)
+    except ValueError:
+        return float("nan")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="bennunet-plot-track", description=__doc__.splitlines()[0])
+    ap.add_argument("csv", type=Path, help="filter.csv written by bennunet eval on a trajectory set")
+    ap.add_argument("--labels", type=Path, help="the set's labels.csv: also plot the arc in 3-D")
+    ap.add_argument("--split", default="test")
+    ap.add_argument("--out", type=Path)
+    a = ap.parse_args(argv)
+    out = a.out or a.csv.parent
+    out.mkdir(parents=True, exist_ok=True)
+    rows = list(csv.DictReader(open(a.csv, newline="")))
+    if not rows:
+        raise SystemExit(f"{a.csv}: no rows; run `bennunet eval --data <trajectory set>` with [filter] enabled first")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    for variant in sorted({r["variant"] for r in rows}):
+        v = [r for r in rows if r["variant"] == variant]
+        t = np.array([_num(r["time_s"]) for r in v]) / 3600.0
+        rng = np.array([_num(r["range_m"]) for r in v])
+        raw = 100 * np.array([_num(r["raw_err_m"]) for r in v]) / rng
+        filt = 100 * np.array([_num(r["filtered_err_m"]) for r in v]) / rng
+        bound = 100 * np.array([_num(r["bound_3sigma_m"]) for r in v]) / rng
+        nees = np.array([_num(r["nees_pos"]) for r in v])
+        gate = np.array([int(r["gate"]) for r in v])
+        inj = np.array([r["injected"] == "1" for r in v])
+        fig, ax = plt.subplots(2, 1, figsize=(11, 7.5), sharex=True)
+        ax[0].plot(t, raw, ".", ms=2, color="0.6", label="raw fixes")
+        ax[0].plot(t[gate == 2], raw[gate == 2], "x", ms=4, color="tab:red", label="gated (rejected)")
+        if inj.any():
+            ax[0].plot(t[inj], raw[inj], "v", ms=5, color="tab:purple", label="injected wrong fix")
+        ax[0].plot(t, filt, "-", lw=1.2, color="tab:blue", label="filtered")
+        ax[0].plot(t, bound, "--", lw=1, color="tab:green", label="3-sigma bound")
+        ax[0].set_yscale("log")
+        ax[0].set_ylabel("position error, % of range")
+        ax[0].legend(loc="upper right", fontsize=8)
+        ax[0].set_title(f"{a.csv.parent.name} ({variant}): raw median {np.nanmedian(raw):.2f} %, filtered {np.nanmedian(filt):.2f} %")
+        ax[1].plot(t, nees, ".", ms=2, color="tab:blue")
+        ax[1].axhspan(*NEES3_BAND, color="tab:green", alpha=0.15, label="95 % band (3 dof)")
+        ax[1].set_yscale("log")
+        ax[1].set_ylabel("position NEES")
+        ax[1].set_xlabel("time, h")
+        inside = np.mean((nees >= NEES3_BAND[0]) & (nees <= NEES3_BAND[1])) if np.isfinite(nees).any() else 0.0
+        ax[1].legend(loc="upper right", fontsize=8, title=f"{100 * inside:.1f} % of frames inside")
+        fig.tight_layout()
+        p = out / f"track_{variant}.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        written.append(p)
+    if a.labels:
+        lab = [r for r in csv.DictReader(open(a.labels, newline="")) if r["split"] == a.split]
+        if not lab:
+            raise SystemExit(f"{a.labels}: no rows of split {a.split}")
+        pos = np.array([[float(r["x_m"]), float(r["y_m"]), float(r["z_m"])] for r in lab]) / 1000
+        ts = np.array([float(r["time_s"]) for r in lab])
+        # The inertial view: the body frame turned back by its rotation (the period from
+        # the manifest's spec).
+        import json
+
+        m = json.load(open(a.labels.parent / "manifest.json"))
+        w = 2 * np.pi / (m["spec"]["trajectory"]["rotation_period_h"] * 3600)
+        c, s = np.cos(w * ts), np.sin(w * ts)
+        inertial = np.stack([c * pos[:, 0] - s * pos[:, 1], s * pos[:, 0] + c * pos[:, 1], pos[:, 2]], axis=1)
+        fig = plt.figure(figsize=(11, 5.5))
+        for k, (xyz, name) in enumerate([(pos, "body frame (rotating)"), (inertial, "inertial (body frame at t = 0)")]):
+            ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+            ax.scatter(xyz[:, 0], xyz[:, 1], xyz[:, 2], c=ts / 3600, s=2, cmap="viridis")
+            ax.scatter([0], [0], [0], color="k", s=20)
+            ax.set_title(name, fontsize=9)
+            ax.set_xlabel("x km")
+            ax.set_ylabel("y km")
+            ax.set_zlabel("z km")
+        fig.suptitle(f"{a.labels.parent.name} ({a.split}): {len(lab)} frames over {ts[-1] / 3600:.1f} h, colour = time")
+        p = out / "trajectory_3d.png"
+        fig.savefig(p, dpi=100)
+        plt.close(fig)
+        written.append(p)
+    for p in written:
+        print(f"wrote {p}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,45 @@
+"""The navigation filter end to end on a tiny trajectory set of the embedded asteroid:
+`bennunet dataset` (trajectory kind), `bennunet eval` with injected faults (the filter on
+the committed bundle's fixes), and `plot-track`."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from bennunet_train.trackplot import main as plot_track
+
+ROOT = Path(__file__).resolve().parents[2]
+BIN = Path(os.environ.get("BENNUNET_BIN", ROOT / "target" / "release" / "bennunet"))
+
+
+def test_a_trajectory_runs_through_the_filter_with_faults_and_plots(tmp_path):
+    if not BIN.exists():
+        pytest.fail(f"{BIN} not found: run `cargo build --release` first (or set BENNUNET_BIN)")
+    spec = ROOT / "config" / "trajectories" / "mapcam_arc_24h.toml"
+    subprocess.run([str(BIN), "dataset", str(spec), "--count", "1", "--test-count", "40", "--shape", "procedural", "--size", "64",
+                    "--out", str(tmp_path / "data")], check=True, cwd=ROOT, capture_output=True)
+    labels = tmp_path / "data" / "mapcam_arc_24h" / "labels.csv"
+    test = [r for r in csv.DictReader(open(labels)) if r["split"] == "test"]
+    assert [float(r["time_s"]) for r in test] == [60.0 * k for k in range(40)]
+    out = tmp_path / "eval"
+    r = subprocess.run([str(BIN), "eval", "--data", str(labels.parent), "--precision", "int8", "--inject-wrong", "20,3",
+                        "--inject-restart", "30", "--out", str(out)], check=True, cwd=ROOT, capture_output=True, text=True)
+    assert "navigation filter" in r.stdout, r.stdout
+    rows = list(csv.DictReader(open(out / "filter.csv")))
+    assert [int(x["index"]) for x in rows] == list(range(40))
+    # Only the three frames asked for carry an injected fix (where the estimator posed).
+    assert {int(x["index"]) for x in rows if x["injected"] == "1"} <= {20, 21, 22}
+    # The restart drops the state: frame 30 is not tracking (its fix, if any, is collected).
+    assert rows[30]["filter_status"] == "1" and rows[30]["gate"] in ("0", "3"), rows[30]
+    # Faults need a timed set: an untimed one is refused with the reason.
+    bad = subprocess.run([str(BIN), "eval", "--data", str(ROOT / "cross" / "frames"), "--precision", "int8", "--inject-restart", "3",
+                          "--out", str(tmp_path / "bad")], cwd=ROOT, capture_output=True, text=True)
+    assert bad.returncode != 0 and "trajectory set" in bad.stderr, bad.stderr
+    plot_track([str(out / "filter.csv"), "--labels", str(labels), "--out", str(tmp_path / "plots")])
+    assert (tmp_path / "plots" / "track_int8.png").stat().st_size > 10_000
+    assert (tmp_path / "plots" / "trajectory_3d.png").stat().st_size > 10_000
