@@ -156,8 +156,8 @@ pub struct PoseMessage {
     pub filter_position_m: [f64; 3],
     pub filter_velocity_mps: [f64; 3],
     pub filter_covariance: [f32; 21],
-    /// This frame's fix against the prediction: normalised innovation squared (NaN when
-    /// not compared).
+    /// This frame's fix against the prediction: normalised innovation squared; -1 when
+    /// not compared (no fix, or no state yet). Not NaN, so that messages compare equal.
     pub filter_nis: f32,
     /// `filter::FilterStatus` (0 off, 1 initialising, 2 tracking).
     pub filter_status: u8,
@@ -191,7 +191,7 @@ impl Default for PoseMessage {
             filter_position_m: [0.0; 3],
             filter_velocity_mps: [0.0; 3],
             filter_covariance: [0.0; 21],
-            filter_nis: f32::NAN,
+            filter_nis: -1.0,
             filter_status: 0,
             filter_gate: 0,
             filter_rejected_run: 0,
@@ -251,7 +251,7 @@ impl PoseMessage {
             filter_position_m: [e.position_b.x, e.position_b.y, e.position_b.z],
             filter_velocity_mps: [e.velocity_b.x, e.velocity_b.y, e.velocity_b.z],
             filter_covariance: cov,
-            filter_nis: f.measurement.nis as f32,
+            filter_nis: if f.measurement.nis.is_finite() { f.measurement.nis as f32 } else { -1.0 },
             filter_status: e.status as u8,
             filter_gate: f.measurement.gate as u8,
             filter_rejected_run: f.rejected_run.min(u16::MAX as u32) as u16,
