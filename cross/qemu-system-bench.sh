@@ -9,7 +9,7 @@
 #   then ROUNDS rounds, interleaved (A B A B ...), each variant in each round:
 #   1. lockstep (each frame waits for its pose): the loop's full speed;
 #   2. 1,020 frames at 12 frames/s (the sample 17 times over): deadline misses, drops.
-# A calibration workload (the committed shift net alone, `nn-check --runs 20`) runs at the
+# A calibration workload (the image's shift net alone, `nn-check --runs 20`) runs at the
 # start and at the end of the boot; the host's CPU model and load average are logged
 # before and after. The guest prints one `BENCH {json}` line per variant per round;
 # cross/bench_report.py turns the log into target/qemu-system/bench.json and the report
@@ -253,5 +253,5 @@ limit=$((240 + 180 * ${#names[@]} * (ROUNDS + 1)))
         -kernel "$kernel" -initrd "$work/initramfs.gz" -append "console=ttyAMA0 rdinit=/init quiet loglevel=3$append" || echo "qemu exit $? (124: past the ${limit} s bound)"
     echo "host wall time of the boot: $(( $(date +%s) - t0 )) s"
     host_line end "${hargs[@]}"
-} | tr -d '\r' | tee "$work/bench.log"
+} | sed -u 's/\r//g' | tee "$work/bench.log"
 python3 cross/bench_report.py "$work/bench.log" --json "$work/bench.json" | tee "$work/report.txt"
