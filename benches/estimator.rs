@@ -71,5 +71,36 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
+/// The navigation filter per frame, tracking: time update (60 s: one propagation step,
+/// or 83 ms at 12 frames/s), the sector prior, and a measurement update of a fix.
+fn filter(c: &mut Criterion) {
+    use bennunet::filter::{FilterConfig, Fix, NavFilter};
+    use nalgebra::Vector3;
+    let mut g = c.benchmark_group("filter");
+    g.sample_size(20).measurement_time(Duration::from_secs(2)).warm_up_time(Duration::from_millis(500));
+    for (label, step_ns) in [("60s", 60_000_000_000u64), ("12Hz", 83_333_333)] {
+        let mut f = NavFilter::new(&FilterConfig::default(), None).expect("default config");
+        let r = Vector3::new(8000.0, 1000.0, 3000.0);
+        let mut t = 0u64;
+        let mut prior = [0f32; 32];
+        // Initialise (init_fixes agreeing fixes), then time each frame.
+        for _ in 0..8 {
+            t += step_ns;
+            f.time_update(t);
+            f.measurement_update(t, Some(&Fix { position_b: r, sector: 20, confidence: 0.9 }));
+        }
+        g.bench_function(format!("frame/{label}"), |b| {
+            b.iter(|| {
+                t += step_ns;
+                f.time_update(t);
+                let has = f.sector_prior(&mut prior);
+                let m = f.measurement_update(t, Some(&Fix { position_b: r, sector: 20, confidence: 0.9 }));
+                (has, m.gate)
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench, filter);
 criterion_main!(benches);
