@@ -6,7 +6,7 @@
 # one or more variants (a bundle and a navd config each), side by side in the same boot:
 #   0. warm-up: each variant's navd and one lockstep pass, not counted (the emulator's
 #      first translation of every code path);
-#   then ROUNDS rounds, interleaved (A B A B ...), each variant in each round:
+#   then ROUNDS rounds, interleaved (A B, then B A, ...), each variant in each round:
 #   1. lockstep (each frame waits for its pose): the loop's full speed;
 #   2. 1,020 frames at 12 frames/s (the sample 17 times over): deadline misses, drops.
 # A calibration workload (the image's shift net alone, `nn-check --runs 20`) runs at the
@@ -122,6 +122,9 @@ for i in "${!names[@]}"; do
     cp "${configs[$i]}" "$v/navd.toml"
     list="$list ${names[$i]}"
 done
+# The same names reversed (the even rounds' order).
+rlist=""
+for n in $list; do rlist=" $n$rlist"; done
 mode=wallclock; ((ICOUNT)) && mode="icount shift=$SHIFT"
 cat > "$rd/init" <<INIT
 #!/bin/busybox sh
@@ -200,7 +203,10 @@ calib start
 for n in$list; do variant \$n 0; done
 r=1
 while [ \$r -le $ROUNDS ]; do
-    for n in$list; do variant \$n \$r; done
+    # Odd rounds in the given order, even rounds reversed (A B, B A, ...): a host that
+    # drifts steadily during the boot then weighs on every variant alike.
+    if [ \$((r % 2)) -eq 1 ]; then order="$list"; else order="$rlist"; fi
+    for n in \$order; do variant \$n \$r; done
     r=\$((r + 1))
 done
 echo "== one net alone (tract, one core), ms, per variant's bundle:"
