@@ -87,14 +87,14 @@ fn filter(c: &mut Criterion) {
         for _ in 0..8 {
             t += step_ns;
             f.time_update(t);
-            f.measurement_update(t, Some(&Fix { position_b: r, sector: 20, confidence: 0.9 }));
+            f.measurement_update(Some(&Fix { position_b: r, sector: 20, confidence: 0.9 }));
         }
         g.bench_function(format!("frame/{label}"), |b| {
             b.iter(|| {
                 t += step_ns;
                 f.time_update(t);
                 let has = f.sector_prior(&mut prior);
-                let m = f.measurement_update(t, Some(&Fix { position_b: r, sector: 20, confidence: 0.9 }));
+                let m = f.measurement_update(Some(&Fix { position_b: r, sector: 20, confidence: 0.9 }));
                 (has, m.gate)
             })
         });

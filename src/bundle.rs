@@ -163,10 +163,10 @@ struct RawManifest {
 #[serde(deny_unknown_fields)]
 pub struct Residuals {
     /// Per sector the estimator chose: the median 3-D position error of its fixes with
-    /// status ok, as a fraction of the range (int8, full estimator).
-    pub position_fraction: Vec<f64>,
+    /// status ok, as a fraction of the range (int8, full estimator); 0 = not measured.
+    pub position_fraction: [f64; SECTOR_COUNT],
     /// Frames behind each value.
-    pub frames: Vec<u32>,
+    pub frames: [u32; SECTOR_COUNT],
     /// The labelled set (and split) they were measured on.
     pub measured_on: String,
 }
@@ -223,14 +223,9 @@ impl Bundle {
             }
         }
         if let Some(r) = &raw.residuals
-            && (r.position_fraction.len() != SECTOR_COUNT
-                || r.frames.len() != SECTOR_COUNT
-                || r.position_fraction.iter().any(|v| !(v.is_finite() && *v >= 0.0)))
+            && let Some(v) = r.position_fraction.iter().find(|v| !(v.is_finite() && **v >= 0.0))
         {
-            return Err(BundleError::Parse {
-                path,
-                message: format!("[residuals] needs {SECTOR_COUNT} finite non-negative position_fraction values and {SECTOR_COUNT} frames counts"),
-            });
+            return Err(BundleError::Parse { path, message: format!("[residuals] position_fraction must be finite and non-negative, found {v}") });
         }
         let bundle = Bundle { dir: dir.to_path_buf(), nets: raw.net, residuals: raw.residuals };
         bundle.check_complete(&path)?;
@@ -299,15 +294,12 @@ impl Bundle {
         self.nets.iter().find(|n| n.role == role && sector.is_none_or(|s| n.sector == s as i32))
     }
 
-    /// Total size of the bundle's (quantized) model files, bytes.
     /// The per-sector fix residuals as the filter takes them (`[residuals]`).
-    pub fn residual_fractions(&self) -> Option<[f64; SECTOR_COUNT]> {
-        let r = self.residuals.as_ref()?;
-        let mut out = [0.0; SECTOR_COUNT];
-        out.iter_mut().zip(&r.position_fraction).for_each(|(o, v)| *o = *v);
-        Some(out)
+    pub fn residual_fractions(&self) -> Option<&[f64; SECTOR_COUNT]> {
+        self.residuals.as_ref().map(|r| &r.position_fraction)
     }
 
+    /// Total size of the bundle's (quantized) model files, bytes.
     pub fn size_bytes(&self) -> u64 {
         self.nets.iter().filter_map(|n| std::fs::metadata(self.dir.join(&n.file)).ok()).map(|m| m.len()).sum()
     }

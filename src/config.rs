@@ -69,7 +69,12 @@ pub struct BodyConfig {
 
 impl Default for BodyConfig {
     fn default() -> Self {
-        BodyConfig { name: "Bennu".into(), mean_radius_m: crate::geometry::BENNU_MEAN_RADIUS_M, gm_m3_s2: 4.892, rotation_period_h: 4.296 }
+        BodyConfig {
+            name: "Bennu".into(),
+            mean_radius_m: crate::geometry::BENNU_MEAN_RADIUS_M,
+            gm_m3_s2: crate::geometry::BENNU_GM_M3_S2,
+            rotation_period_h: crate::geometry::BENNU_ROTATION_PERIOD_H,
+        }
     }
 }
 

@@ -11,6 +11,11 @@ use thiserror::Error;
 /// Bennu's mean radius (m), used only to turn a range into an altitude label.
 pub const BENNU_MEAN_RADIUS_M: f64 = 245.0;
 
+/// Bennu's GM (m^3/s^2) and sidereal rotation period (h): the defaults of the project's
+/// `[body]` (ground) and navd's `[filter]` (flight), which the config files set.
+pub const BENNU_GM_M3_S2: f64 = 4.892;
+pub const BENNU_ROTATION_PERIOD_H: f64 = 4.296;
+
 /// Number of navigation sectors (8 longitude bins x 4 latitude bins of 45 deg).
 pub const SECTOR_COUNT: usize = 32;
 /// Width of one sector bin in degrees, in latitude and in longitude.

@@ -902,18 +902,13 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     let mut track_csv = String::from(ev::track::CSV_HEADER);
     track_csv.push('\n');
     let mut report = serde_json::Map::new();
-    let residuals = bundle.residual_fractions();
-    let mut all_int8: Vec<ev::Row> = Vec::new();
+    let tracking = fcfg.as_ref().map(|cfg| ev::Tracking { cfg, residuals: bundle.residual_fractions(), faults });
+    // (chosen sector, error / range) of the int8 fixes with status ok, for --record-residuals.
+    let mut fixes: Vec<(u8, f64)> = Vec::new();
     if a.record_residuals && !precisions.contains(&Precision::Int8) {
         bail!("--record-residuals measures the int8 estimator: use --precision int8 or both");
     }
     for set in &a.data {
-        // A trajectory set (its labels carry time) runs through the filter too.
-        let timed = bennunet::dataset::labels::read_split(set, split, Some(2))?.iter().any(|r| r.time_s > 0.0);
-        let fc = fcfg.as_ref().filter(|_| timed);
-        if fc.is_none() && (faults != ev::track::Faults::default()) {
-            bail!("--inject-* needs a trajectory set and the filter on; {} has no frame times or the filter is off", set.display());
-        }
         let mut sums = Vec::new();
         let mut tracks = Vec::new();
         for (name, est) in estimators.iter_mut() {
@@ -921,23 +916,20 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
             bar.set_style(indicatif::ProgressStyle::with_template(&format!(
                 "{name:>5} {{bar:40}} {{pos}}/{{len}} frames, {{per_sec}}, eta {{eta}}"
             ))?);
-            let progress = |k: usize, n: usize| {
+            // A trajectory set (its labels carry time) runs through the filter too.
+            let (rows, track) = ev::evaluate_set(est, set, split, a.limit, prior, tracking.as_ref(), |k, n| {
                 bar.set_length(n as u64);
                 bar.set_position(k as u64);
-            };
-            let rows = match fc {
-                Some(fc) => {
-                    let (rows, track) = ev::track::track_set(est, fc, residuals.as_ref(), set, split, a.limit, prior, faults, progress)?;
-                    ev::track::csv_lines(name, &track, &mut track_csv);
-                    tracks.push((name.clone(), ev::track::summarise(&track, &faults)));
-                    rows
-                }
-                None => ev::evaluate_set(est, set, split, a.limit, prior, progress)?,
-            };
+            })?;
+            if let Some(track) = track {
+                ev::track::csv_lines(name, &track, &mut track_csv);
+                tracks.push((name.clone(), ev::track::summarise(&track, &faults)));
+            }
             bar.finish_and_clear();
             ev::csv_lines(name, &rows, &mut csv);
             if name == "int8" && a.record_residuals {
-                all_int8.extend(rows.iter().cloned());
+                let ok = rows.iter().filter(|r| r.estimate.status == bennunet::estimator::Status::Ok);
+                fixes.extend(ok.map(|r| (r.estimate.sector, r.err.position_pct / 100.0)));
             }
             let seq = rows.iter().any(|r| r.sequence_id >= 0);
             sums.push((name.clone(), ev::summarise(&rows, if seq { window } else { None })));
@@ -954,16 +946,11 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         }
     }
     if a.record_residuals {
-        let rows: Vec<(u8, f64)> = all_int8
-            .iter()
-            .filter(|r| r.estimate.status == bennunet::estimator::Status::Ok)
-            .map(|r| (r.estimate.sector, r.err.position_pct / 100.0))
-            .collect();
         let names: Vec<String> = a.data.iter().map(|d| format!("{} ({} split)", d.display(), split.as_str())).collect();
-        let r = ev::residuals(&rows, 10, names.join(", "));
+        let r = ev::residuals(&fixes, names.join(", "));
         let path = ev::record_residuals(&a.models, &r)?;
-        let measured = r.frames.iter().filter(|&&n| n >= 10).count();
-        println!("\nwrote [residuals] into {} ({measured} of 32 sectors measured, {} fixes)", path.display(), rows.len());
+        let measured = r.frames.iter().filter(|&&n| n as usize >= ev::RESIDUAL_MIN_FRAMES).count();
+        println!("\nwrote [residuals] into {} ({measured} of 32 sectors measured, {} fixes)", path.display(), fixes.len());
     }
     if track_csv.lines().count() > 1 {
         let p = a.out.join("filter.csv");

@@ -143,8 +143,7 @@ pub fn load_frames(dir: &Path, split: Split, limit: Option<usize>) -> Result<Vec
     let mut out = Vec::new();
     if dir.join("labels.csv").exists() {
         let rows = labels::read_split(dir, split, limit)?;
-        // A trajectory's frames carry their time (the first one's is 0).
-        let timed = rows.iter().any(|r| r.time_s > 0.0);
+        let timed = labels::timed(&rows);
         for r in rows {
             let path = dir.join(&r.file);
             let w = load(&path)?;
@@ -334,7 +333,7 @@ pub struct Summary {
 fn filtered_err_m(f: &ReplayFrame, p: &PoseMessage) -> Option<f64> {
     let t = f.truth.as_ref()?;
     (p.filter_status == crate::filter::FilterStatus::Tracking as u8)
-        .then(|| (0..3).map(|k| (p.filter_position_m[k] - t.position_m[k]).powi(2)).sum::<f64>().sqrt())
+        .then(|| (nalgebra::Vector3::from(p.filter_position_m) - nalgebra::Vector3::from(t.position_m)).norm())
 }
 
 /// Errors against the labels of a frame with a pose (None without labels or a pose).

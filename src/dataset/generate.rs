@@ -174,6 +174,14 @@ pub fn generate(
 ) -> Result<GenerateReport, DatasetError> {
     let t0 = std::time::Instant::now();
     let dir = out.join(&spec.name);
+    let body_set = spec.trajectory.as_ref().is_some_and(|t| t.gm_m3_s2.is_some() && t.rotation_period_h.is_some());
+    if spec.kind == SetKind::Trajectory && !body_set {
+        return Err(DatasetError::Key {
+            path: dir,
+            key: "trajectory.gm_m3_s2".into(),
+            message: "the body's GM and rotation period are not set: give them in the spec's [trajectory], or fill them with TrajectorySpec::with_body (`bennunet dataset` takes config/bennunet.toml's [body])".into(),
+        });
+    }
     let manifest_path = dir.join("manifest.json");
     let camera = spec.camera().map_err(|e| DatasetError::Key { path: dir.clone(), key: "camera".into(), message: e.to_string() })?;
     let frames = spec.frames() as usize;

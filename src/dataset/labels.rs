@@ -78,18 +78,23 @@ pub struct LabelRow {
     pub velocity_mps: [f64; 3],
 }
 
-/// The CSV header, in column order.
-pub const HEADER: &str = "file,split,x_m,y_m,z_m,lat_deg,lon_deg,altitude_m,range_m,sector,ext_sector_mask,\
+/// The columns of labels files before the time and velocity: [`HEADER_V1`], and the
+/// start of [`HEADER`].
+macro_rules! columns_v1 {
+    () => {
+        "file,split,x_m,y_m,z_m,lat_deg,lon_deg,altitude_m,range_m,sector,ext_sector_mask,\
 qw,qx,qy,qz,roll_deg,shift_dx_px,shift_dy_px,sun_x,sun_y,sun_z,phase_deg,brightness,noise_sigma,\
 eraser_sides,erase_left_px,erase_top_px,erase_right_px,erase_bottom_px,lit_fraction,body_fraction,\
-camera,fov_deg,size,shape,albedo,sequence_id,frame_index,time_s,vx_mps,vy_mps,vz_mps";
+camera,fov_deg,size,shape,albedo,sequence_id,frame_index"
+    };
+}
+
+/// The CSV header, in column order.
+pub const HEADER: &str = concat!(columns_v1!(), ",time_s,vx_mps,vy_mps,vz_mps");
 
 /// The header of labels files written before the time and velocity columns (read with
 /// those as zero).
-pub const HEADER_V1: &str = "file,split,x_m,y_m,z_m,lat_deg,lon_deg,altitude_m,range_m,sector,ext_sector_mask,\
-qw,qx,qy,qz,roll_deg,shift_dx_px,shift_dy_px,sun_x,sun_y,sun_z,phase_deg,brightness,noise_sigma,\
-eraser_sides,erase_left_px,erase_top_px,erase_right_px,erase_bottom_px,lit_fraction,body_fraction,\
-camera,fov_deg,size,shape,albedo,sequence_id,frame_index";
+pub const HEADER_V1: &str = columns_v1!();
 
 impl LabelRow {
     /// The CSV line (no newline).
@@ -194,7 +199,11 @@ impl LabelRow {
     }
 }
 
-/// Reads a labels file; errors name the file and line.
+/// Whether rows carry their frames' time (a trajectory set's; its first frame's is 0).
+pub fn timed(rows: &[LabelRow]) -> bool {
+    rows.iter().any(|r| r.time_s > 0.0)
+}
+
 /// The rows of one split of the set in `set_dir`, in sequence order (sequence id, then
 /// frame index; file order for global sets), at most `limit`.
 pub fn read_split(set_dir: &Path, split: Split, limit: Option<usize>) -> Result<Vec<LabelRow>, DatasetError> {
@@ -204,6 +213,7 @@ pub fn read_split(set_dir: &Path, split: Split, limit: Option<usize>) -> Result<
     Ok(rows)
 }
 
+/// Reads a labels file; errors name the file and line.
 pub fn read(path: &Path) -> Result<Vec<LabelRow>, DatasetError> {
     let text = std::fs::read_to_string(path).map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
     let mut lines = text.lines();

@@ -12,6 +12,7 @@ use crate::dataset::DatasetError;
 use crate::dataset::labels::{self, LabelRow, Split};
 use crate::estimator::frame::Frame;
 use crate::estimator::{Estimate, Estimator, StageLatency, Status};
+use crate::filter::{FilterConfig, Navigation};
 use crate::geometry::{LatLon, SectorId};
 use crate::imaging;
 use crate::imaging::{GrayImage, ImagingError};
@@ -39,6 +40,8 @@ pub enum EvalError {
     Write { path: PathBuf, source: std::io::Error },
     #[error("{path}: {message}")]
     Pose { path: PathBuf, message: String },
+    #[error("{path}: --inject-* needs a trajectory set (labels with frame times) and the filter on ([filter] enabled, no --no-filter)")]
+    Untimed { path: PathBuf },
 }
 
 /// The truth of one frame, in label terms.
@@ -158,40 +161,80 @@ pub fn compare(file: &str, seq: (i64, u32), truth: Truth, e: Estimate, scale: f6
     }
 }
 
+/// The navigation filter of an evaluation: it runs on sets whose labels carry time
+/// (trajectory sets), with the faults injected.
+#[derive(Debug, Clone, Copy)]
+pub struct Tracking<'a> {
+    pub cfg: &'a FilterConfig,
+    pub residuals: Option<&'a [f64; crate::geometry::SECTOR_COUNT]>,
+    pub faults: track::Faults,
+}
+
 /// Runs the estimator over a labelled set's split (in file order; sequences in frame
-/// order with the window reset at each new sequence). `progress` is called per image.
+/// order with the window reset at each new sequence); with `tracking`, a trajectory set
+/// also runs through the filter as in navd (its prediction the classifier's prior), and
+/// its rows come back too. `progress` is called per image.
 pub fn evaluate_set(
     est: &mut Estimator,
     set_dir: &Path,
     split: Split,
     limit: Option<usize>,
     prior: Option<RollPriorSim>,
+    tracking: Option<&Tracking>,
     mut progress: impl FnMut(usize, usize),
-) -> Result<Vec<Row>, EvalError> {
+) -> Result<(Vec<Row>, Option<Vec<track::TrackRow>>), EvalError> {
     let rows = labels::read_split(set_dir, split, limit)?;
     if rows.is_empty() {
         return Err(EvalError::Empty { path: set_dir.join("labels.csv"), split: split.as_str() });
     }
+    let faults = tracking.map(|t| t.faults).unwrap_or_default();
+    let mut nav = match tracking.filter(|_| labels::timed(&rows)) {
+        Some(t) => Some(Navigation::new(t.cfg, t.residuals).map_err(|e| EvalError::Pose { path: set_dir.to_path_buf(), message: e.to_string() })?),
+        None => None,
+    };
+    if nav.is_none() && faults != track::Faults::default() {
+        return Err(EvalError::Untimed { path: set_dir.to_path_buf() });
+    }
     let mut out = Vec::with_capacity(rows.len());
+    let mut tracked = nav.as_ref().map(|_| Vec::with_capacity(rows.len()));
     let mut last_seq = i64::MIN;
     for (k, r) in rows.iter().enumerate() {
+        progress(k + 1, rows.len());
+        if faults.dropped_at(k) {
+            continue;
+        }
         let p = set_dir.join(&r.file);
         let img = imaging::load_words(&p)?;
         if img.width != r.size || img.height != r.size {
             return Err(EvalError::Size { path: p, got: img.width, got2: img.height, want: r.size });
         }
-        if r.sequence_id != last_seq || r.sequence_id < 0 {
+        if r.sequence_id != last_seq || r.sequence_id < 0 || faults.restart == Some(k) {
             est.reset();
             last_seq = r.sequence_id;
         }
+        let t_ns = (r.time_s * 1e9).round().max(0.0) as u64;
+        if let Some(n) = nav.as_mut() {
+            if faults.restart == Some(k) {
+                n.restart();
+            }
+            n.before_frame(t_ns, est);
+        }
         let roll = prior.map(|p| p.prior_deg(r.roll_deg, k as u64) as f32);
-        let e = est.estimate(&Frame::u16_bits(img.width, img.height, &img.pixels, img.bits).with_roll_prior(roll));
+        let mut e = est.estimate(&Frame::u16_bits(img.width, img.height, &img.pixels, img.bits).with_roll_prior(roll));
+        let injected = faults.wrong_at(k) && e.status.has_pose();
+        if injected {
+            e = track::wrong_fix(e);
+        }
+        let filtered = nav.as_mut().map(|n| n.after_frame(Some(&e)));
         let camera = Camera::new(r.fov_deg, r.size, r.size).map_err(|e| EvalError::Pose { path: p.clone(), message: e.to_string() })?;
         let scale = r.size as f64 / est.source_size() as f64;
-        out.push(compare(&r.file, (r.sequence_id, r.frame_index), Truth::of_label(r), e, scale, &camera));
-        progress(k + 1, rows.len());
+        let row = compare(&r.file, (r.sequence_id, r.frame_index), Truth::of_label(r), e, scale, &camera);
+        if let (Some(f), Some(t)) = (filtered, tracked.as_mut()) {
+            t.push(track::TrackRow::of(k, r, &row, &f, injected));
+        }
+        out.push(row);
     }
-    Ok(out)
+    Ok((out, tracked))
 }
 
 /// A real frame with its true geometry.
@@ -317,21 +360,45 @@ pub fn summarise(rows: &[Row], window: Option<u32>) -> Summary {
     }
 }
 
-/// The summary table, one column per labelled variant (e.g. int8, float).
-pub fn table(columns: &[(&str, &Summary)]) -> String {
-    let mut s = String::new();
-    let _ = write!(s, "{:<34}", "metric");
-    for (name, _) in columns {
-        let _ = write!(s, "{name:>22}");
-    }
-    s.push('\n');
-    let mut line = |label: &str, f: &dyn Fn(&Summary) -> String| {
-        let _ = write!(s, "{label:<34}");
-        for (_, c) in columns {
-            let _ = write!(s, "{:>22}", f(c));
+/// A text table of one column per variant (`table`, `track::table`): a label column of
+/// `label` characters, then the variants right-aligned in `width`.
+pub(crate) struct Columns<'a, T> {
+    s: String,
+    columns: &'a [(&'a str, &'a T)],
+    label: usize,
+    width: usize,
+}
+
+impl<'a, T> Columns<'a, T> {
+    pub(crate) fn new(title: &str, columns: &'a [(&'a str, &'a T)], label: usize, width: usize) -> Self {
+        let mut s = String::new();
+        let _ = write!(s, "{title:<label$}");
+        for (name, _) in columns {
+            let _ = write!(s, "{name:>width$}");
         }
         s.push('\n');
-    };
+        Columns { s, columns, label, width }
+    }
+
+    /// One line: the label, then `f` of each variant.
+    pub(crate) fn line(&mut self, label: &str, f: impl Fn(&T) -> String) {
+        let (lw, w) = (self.label, self.width);
+        let _ = write!(self.s, "{label:<lw$}");
+        for (_, c) in self.columns {
+            let _ = write!(self.s, "{:>w$}", f(c));
+        }
+        self.s.push('\n');
+    }
+
+    pub(crate) fn finish(self) -> String {
+        self.s
+    }
+}
+
+/// The summary table, one column per labelled variant (e.g. int8, float).
+pub fn table(columns: &[(&str, &Summary)]) -> String {
+    let mut t = Columns::new("metric", columns, 34, 22);
+    let mut line = |label: &str, f: &dyn Fn(&Summary) -> String| t.line(label, f);
     let pair = |p: (f64, f64), d: usize| format!("{:.d$} / {:.d$}", p.0, p.1);
     line("frames", &|c| c.frames.to_string());
     line("shift error px (mean length)", &|c| format!("{:.2}", c.shift_mae_px));
@@ -353,7 +420,7 @@ pub fn table(columns: &[(&str, &Summary)]) -> String {
     line("latency us: regressors", &|c| c.latency_mean_us.regress_us.to_string());
     line("latency us: pose", &|c| c.latency_mean_us.pose_us.to_string());
     line("latency us: total (p50 / p95)", &|c| pair(c.latency_total_us, 0));
-    s
+    t.finish()
 }
 
 pub const CSV_HEADER: &str = "variant,file,sequence_id,frame_index,status,confidence,true_sector,sector,second_sector,blended,lat_deg,lon_deg,range_m,\
@@ -456,15 +523,18 @@ pub fn real_table_row(frame: &str, variant: &str, r: &Row) -> String {
     )
 }
 
+/// Fewest fixes of a sector for its residual to be recorded.
+pub const RESIDUAL_MIN_FRAMES: usize = 10;
+
 /// The per-sector residuals of fixes `(chosen sector, error / range)`: the median where a
-/// sector has at least `min_frames` of them, else 0 (not measured).
-pub fn residuals(fixes: &[(u8, f64)], min_frames: usize, measured_on: String) -> crate::bundle::Residuals {
-    let mut position_fraction = vec![0.0; crate::geometry::SECTOR_COUNT];
-    let mut frames = vec![0u32; crate::geometry::SECTOR_COUNT];
+/// sector has at least `RESIDUAL_MIN_FRAMES` of them, else 0 (not measured).
+pub fn residuals(fixes: &[(u8, f64)], measured_on: String) -> crate::bundle::Residuals {
+    let mut position_fraction = [0.0; crate::geometry::SECTOR_COUNT];
+    let mut frames = [0u32; crate::geometry::SECTOR_COUNT];
     for (s, (pf, n)) in position_fraction.iter_mut().zip(frames.iter_mut()).enumerate() {
         let v: Vec<f64> = fixes.iter().filter(|f| f.0 as usize == s && f.1.is_finite()).map(|f| f.1).collect();
         *n = v.len() as u32;
-        if v.len() >= min_frames {
+        if v.len() >= RESIDUAL_MIN_FRAMES {
             *pf = percentile(v.into_iter(), 0.5);
         }
     }

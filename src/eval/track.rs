@@ -3,19 +3,14 @@
 //! injected faults, against the labels' truth: raw fix and filtered errors, the filter's
 //! 3-sigma bound, NEES and NIS consistency, gated fixes, convergence and recovery.
 
-use super::{EvalError, Row, Truth, compare, median_p95};
-use crate::attitude::RollPriorSim;
-use crate::camera::Camera;
-use crate::dataset::labels::{self, Split};
-use crate::estimator::frame::Frame;
-use crate::estimator::{Estimate, Estimator};
-use crate::filter::{FilterConfig, FilterOutput, FilterStatus, Gate, Navigation};
+use super::{Columns, Row, median_p95};
+use crate::dataset::labels::LabelRow;
+use crate::estimator::Estimate;
+use crate::filter::{FilterOutput, FilterStatus, Gate};
 use crate::geometry::{LatLon, SectorId};
-use crate::imaging;
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 use serde::Serialize;
 use std::fmt::Write as _;
-use std::path::Path;
 
 /// Two-sided 95 % bands of chi-square with 3 and 6 degrees of freedom (the NEES of a
 /// consistent filter, position alone and the full state).
@@ -35,10 +30,10 @@ pub struct Faults {
 }
 
 impl Faults {
-    fn wrong_at(&self, k: usize) -> bool {
+    pub(super) fn wrong_at(&self, k: usize) -> bool {
         self.wrong.is_some_and(|(s, n)| (s..s + n).contains(&k))
     }
-    fn dropped_at(&self, k: usize) -> bool {
+    pub(super) fn dropped_at(&self, k: usize) -> bool {
         self.drop.is_some_and(|(s, n)| (s..s + n).contains(&k))
     }
 }
@@ -82,7 +77,7 @@ fn nees_of(e: &FilterOutput, truth_r: &Vector3<f64>, truth_v: &Vector3<f64>) -> 
 }
 
 /// The wrong-sector fix of a fault: the estimate turned 180 deg about body +Z.
-fn wrong_fix(mut e: Estimate) -> Estimate {
+pub(super) fn wrong_fix(mut e: Estimate) -> Estimate {
     e.position_m = [-e.position_m[0], -e.position_m[1], e.position_m[2]];
     if let Ok(ll) = LatLon::of(&Vector3::from(e.position_m)) {
         e.sector = SectorId::from_lat_lon(ll).index() as u8;
@@ -90,60 +85,16 @@ fn wrong_fix(mut e: Estimate) -> Estimate {
     e
 }
 
-/// Runs the arc of `set_dir`'s split (time order) through the estimator and a filter of
-/// `cfg`; returns the estimator's rows (as `evaluate_set`) and the filter's.
-#[allow(clippy::too_many_arguments)]
-pub fn track_set(
-    est: &mut Estimator,
-    cfg: &FilterConfig,
-    residuals: Option<&[f64; crate::geometry::SECTOR_COUNT]>,
-    set_dir: &Path,
-    split: Split,
-    limit: Option<usize>,
-    prior: Option<RollPriorSim>,
-    faults: Faults,
-    mut progress: impl FnMut(usize, usize),
-) -> Result<(Vec<Row>, Vec<TrackRow>), EvalError> {
-    let rows = labels::read_split(set_dir, split, limit)?;
-    if rows.is_empty() {
-        return Err(EvalError::Empty { path: set_dir.join("labels.csv"), split: split.as_str() });
-    }
-    let mut nav = Navigation::new(cfg, residuals).map_err(|e| EvalError::Pose { path: set_dir.to_path_buf(), message: e.to_string() })?;
-    est.reset();
-    let (mut out, mut track) = (Vec::with_capacity(rows.len()), Vec::with_capacity(rows.len()));
-    for (k, r) in rows.iter().enumerate() {
-        progress(k + 1, rows.len());
-        if faults.dropped_at(k) {
-            continue;
-        }
-        if faults.restart == Some(k) {
-            est.reset();
-            nav.restart();
-        }
-        let p = set_dir.join(&r.file);
-        let img = imaging::load_words(&p)?;
-        if img.width != r.size || img.height != r.size {
-            return Err(EvalError::Size { path: p, got: img.width, got2: img.height, want: r.size });
-        }
-        let t_ns = (r.time_s * 1e9).round().max(0.0) as u64;
-        nav.before_frame(t_ns, est);
-        let roll = prior.map(|p| p.prior_deg(r.roll_deg, k as u64) as f32);
-        let mut e = est.estimate(&Frame::u16_bits(img.width, img.height, &img.pixels, img.bits).with_roll_prior(roll));
-        let injected = faults.wrong_at(k) && e.status.has_pose();
-        if injected {
-            e = wrong_fix(e);
-        }
-        let f = nav.after_frame(t_ns, Some(&e));
-        let camera = Camera::new(r.fov_deg, r.size, r.size).map_err(|e| EvalError::Pose { path: p.clone(), message: e.to_string() })?;
-        let scale = r.size as f64 / est.source_size() as f64;
-        let row = compare(&r.file, (r.sequence_id, r.frame_index), Truth::of_label(r), e, scale, &camera);
+impl TrackRow {
+    /// Frame `index` of the arc: its label, the estimator's row and the filter's output.
+    pub(super) fn of(index: usize, r: &LabelRow, row: &Row, f: &FilterOutput, injected: bool) -> TrackRow {
         let truth_r = Vector3::from(r.position_m);
         let truth_v = Vector3::from(r.velocity_mps);
         let tracking = f.estimate.status == FilterStatus::Tracking;
-        let (nees_pos, nees) = if tracking { nees_of(&f, &truth_r, &truth_v) } else { (f64::NAN, f64::NAN) };
+        let (nees_pos, nees) = if tracking { nees_of(f, &truth_r, &truth_v) } else { (f64::NAN, f64::NAN) };
         let nan_unless = |v: f64| if tracking { v } else { f64::NAN };
-        track.push(TrackRow {
-            index: k,
+        TrackRow {
+            index,
             time_s: r.time_s,
             range_m: r.range_m,
             raw_m: if row.estimate.status.has_pose() { row.err.position_m } else { f64::NAN },
@@ -156,10 +107,8 @@ pub fn track_set(
             velocity_mps: nan_unless((f.estimate.velocity_b - truth_v).norm()),
             nees_pos,
             nees,
-        });
-        out.push(row);
+        }
     }
-    Ok((out, track))
 }
 
 /// What a tracked arc shows.
@@ -238,42 +187,25 @@ pub fn summarise(track: &[TrackRow], faults: &Faults) -> TrackSummary {
 
 /// The filter table, one column per variant.
 pub fn table(columns: &[(&str, &TrackSummary)]) -> String {
-    let mut s = String::new();
-    let _ = write!(s, "{:<50}", "filter");
-    for (n, _) in columns {
-        let _ = write!(s, "{n:>18}");
-    }
-    s.push('\n');
+    let mut t = Columns::new("filter", columns, 50, 18);
     let opt = |v: Option<usize>| v.map_or("never".to_string(), |v| v.to_string());
-    type Line = (&'static str, Box<dyn Fn(&TrackSummary) -> String>);
-    let lines: Vec<Line> = vec![
-        ("frames (tracking)", Box::new(|t| format!("{} ({})", t.frames, t.tracking_frames))),
-        ("raw fixes % range (median / p95)", Box::new(|t| format!("{:.2} / {:.2}", t.raw_pct.0, t.raw_pct.1))),
-        ("filtered % range (median / p95)", Box::new(|t| format!("{:.2} / {:.2}", t.filtered_pct.0, t.filtered_pct.1))),
-        ("filtered / raw (median, p95)", Box::new(|t| format!("{:.3}, {:.3}", t.filtered_pct.0 / t.raw_pct.0, t.filtered_pct.1 / t.raw_pct.1))),
-        ("velocity error m/s (median / p95)", Box::new(|t| format!("{:.3} / {:.3}", t.velocity_mps.0, t.velocity_mps.1))),
-        ("within 3-sigma bound", Box::new(|t| format!("{:.3}", t.within_bound))),
-        ("NEES in 95 % band: position (3) / state (6)", Box::new(|t| format!("{:.3} / {:.3}", t.nees_pos_in_band, t.nees_in_band))),
-        ("NIS mean of accepted fixes (3 if consistent)", Box::new(|t| format!("{:.2}", t.nis_mean_accepted))),
-        ("fixes accepted / rejected", Box::new(|t| format!("{} / {}", t.accepted, t.rejected))),
-        ("(re)initialisations", Box::new(|t| t.initialisations.to_string())),
-        ("frames to converge: in bound, below raw median", Box::new(move |t| opt(t.converge_frames))),
-        ("  ... after the restart", Box::new(move |t| opt(t.reconverge_frames))),
-        ("frames to converge: in bound, below median / 3", Box::new(move |t| opt(t.converge_third_frames))),
-        ("  ... after the restart", Box::new(move |t| opt(t.reconverge_third_frames))),
-        (
-            "injected wrong fixes: rejected / out of bound",
-            Box::new(|t| format!("{} of {} / {}", t.injected_rejected, t.injected, t.injected_out_of_bound)),
-        ),
-    ];
-    for (name, f) in lines {
-        let _ = write!(s, "{name:<50}");
-        for (_, t) in columns {
-            let _ = write!(s, "{:>18}", f(t));
-        }
-        s.push('\n');
-    }
-    s
+    let pair = |p: (f64, f64), d: usize| format!("{:.d$} / {:.d$}", p.0, p.1);
+    t.line("frames (tracking)", |t| format!("{} ({})", t.frames, t.tracking_frames));
+    t.line("raw fixes % range (median / p95)", |t| pair(t.raw_pct, 2));
+    t.line("filtered % range (median / p95)", |t| pair(t.filtered_pct, 2));
+    t.line("filtered / raw (median, p95)", |t| format!("{:.3}, {:.3}", t.filtered_pct.0 / t.raw_pct.0, t.filtered_pct.1 / t.raw_pct.1));
+    t.line("velocity error m/s (median / p95)", |t| pair(t.velocity_mps, 3));
+    t.line("within 3-sigma bound", |t| format!("{:.3}", t.within_bound));
+    t.line("NEES in 95 % band: position (3) / state (6)", |t| format!("{:.3} / {:.3}", t.nees_pos_in_band, t.nees_in_band));
+    t.line("NIS mean of accepted fixes (3 if consistent)", |t| format!("{:.2}", t.nis_mean_accepted));
+    t.line("fixes accepted / rejected", |t| format!("{} / {}", t.accepted, t.rejected));
+    t.line("(re)initialisations", |t| t.initialisations.to_string());
+    t.line("frames to converge: in bound, below raw median", |t| opt(t.converge_frames));
+    t.line("  ... after the restart", |t| opt(t.reconverge_frames));
+    t.line("frames to converge: in bound, below median / 3", |t| opt(t.converge_third_frames));
+    t.line("  ... after the restart", |t| opt(t.reconverge_third_frames));
+    t.line("injected wrong fixes: rejected / out of bound", |t| format!("{} of {} / {}", t.injected_rejected, t.injected, t.injected_out_of_bound));
+    t.finish()
 }
 
 pub const CSV_HEADER: &str =

@@ -66,8 +66,8 @@ impl Default for FilterConfig {
     fn default() -> Self {
         FilterConfig {
             enabled: true,
-            gm_m3_s2: 4.892,
-            rotation_period_h: 4.296,
+            gm_m3_s2: crate::geometry::BENNU_GM_M3_S2,
+            rotation_period_h: crate::geometry::BENNU_ROTATION_PERIOD_H,
             accel_psd_m2_s3: 1e-12,
             max_step_s: 60.0,
             fix_sigma_fraction: 0.1,

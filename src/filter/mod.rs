@@ -74,7 +74,7 @@ pub struct Fix {
     pub confidence: f32,
 }
 
-/// The result of a measurement update.
+/// The result of a measurement update: what became of the fix, and its residual.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Measurement {
     pub gate: Gate,
@@ -82,8 +82,13 @@ pub struct Measurement {
     pub nis: f64,
     /// Fix minus prediction, body frame, m (zero when not compared).
     pub innovation_b: Vector3<f64>,
-    /// The fix's per-axis 1-sigma, m.
-    pub sigma_m: f64,
+}
+
+impl Measurement {
+    /// A fix not compared with a state.
+    fn uncompared(gate: Gate) -> Measurement {
+        Measurement { gate, nis: f64::NAN, innovation_b: Vector3::zeros() }
+    }
 }
 
 /// The state as published: body frame, velocity relative to the rotating body.
@@ -96,13 +101,11 @@ pub struct FilterEstimate {
     pub covariance_b: Matrix6<f64>,
 }
 
-/// Running counts since construction.
+/// Running counts since construction (navd's heartbeat reports them).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct FilterCounts {
-    pub accepted: u64,
     pub rejected: u64,
     pub initialisations: u64,
-    pub gaps: u64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -122,7 +125,8 @@ pub struct NavFilter {
     status: FilterStatus,
     /// Time of the inertial frame's definition (the body frame frozen then).
     epoch_ns: u64,
-    /// Time of `x` and `p`.
+    /// Time of the last time update: of `x` and `p` while tracking, of the frame whose
+    /// fix the next measurement update takes in any case.
     t_ns: u64,
     /// (r_I, v_I, b_B): the fixes' error is correlated from frame to frame (the same
     /// terrain in view, a range bias of the nets), so it is a state of its own, a
@@ -186,19 +190,15 @@ impl NavFilter {
         (t_ns as i128 - self.epoch_ns as i128) as f64 / 1e9
     }
 
-    /// Propagates the state to `t_ns` (the frame's time). A clock that went back or a gap
-    /// beyond `max_gap_s` drops the state (counted as a gap).
+    /// Propagates the state to `t_ns`, the time of the frame whose fix the next
+    /// [`NavFilter::measurement_update`] takes. A clock that went back or a gap beyond
+    /// `max_gap_s` drops the state.
     pub fn time_update(&mut self, t_ns: u64) {
-        if self.status != FilterStatus::Tracking {
-            return;
-        }
         let dt = (t_ns as f64 - self.t_ns as f64) / 1e9;
-        if !(0.0..=self.cfg.max_gap_s).contains(&dt) {
-            self.counts.gaps += 1;
+        if self.status == FilterStatus::Tracking && !(0.0..=self.cfg.max_gap_s).contains(&dt) {
             self.restart();
-            return;
         }
-        if dt > 0.0 {
+        if self.status == FilterStatus::Tracking && dt > 0.0 {
             let (orbit, phi6) = self.dynamics.propagate(&self.orbit_state(), dt, self.cfg.max_step_s);
             let q = self.cfg.accel_psd_m2_s3;
             let i = Matrix3::<f64>::identity();
@@ -241,15 +241,14 @@ impl NavFilter {
         frac * fix.position_b.norm() * self.cfg.fix_sigma_scale / conf as f64
     }
 
-    /// Uses the fix of the frame last passed to [`NavFilter::time_update`] (`t_ns`).
-    pub fn measurement_update(&mut self, t_ns: u64, fix: Option<&Fix>) -> Measurement {
-        let none = Measurement { gate: Gate::NoFix, nis: f64::NAN, innovation_b: Vector3::zeros(), sigma_m: f64::NAN };
+    /// The fix of the frame last passed to [`NavFilter::time_update`].
+    pub fn measurement_update(&mut self, fix: Option<&Fix>) -> Measurement {
         let Some(fix) = fix.filter(|f| f.position_b.iter().all(|v| v.is_finite()) && f.position_b.norm() > 0.0) else {
-            return none;
+            return Measurement::uncompared(Gate::NoFix);
         };
         let sigma = self.sigma_of(fix);
         if self.status != FilterStatus::Tracking {
-            return self.collect(t_ns, fix, sigma);
+            return self.collect(fix, sigma);
         }
         let rot = *self.dynamics.body_from_inertial(self.secs(self.t_ns)).matrix();
         let mut h = SMatrix::<f64, 3, N>::zeros();
@@ -259,11 +258,11 @@ impl NavFilter {
         let nu = fix.position_b - h * self.x;
         let s = h * self.p * h.transpose() + r;
         let Some(s_inv) = s.try_inverse() else {
-            return self.reject(t_ns, fix, sigma, f64::INFINITY, nu);
+            return self.reject(fix, sigma, f64::INFINITY, nu);
         };
         let nis = (nu.transpose() * s_inv * nu)[0];
         if !(nis.is_finite() && nis <= self.cfg.gate_chi2) {
-            return self.reject(t_ns, fix, sigma, nis, nu);
+            return self.reject(fix, sigma, nis, nu);
         }
         let k = self.p * h.transpose() * s_inv;
         let ikh = StateMatrix::identity() - k * h;
@@ -271,23 +270,27 @@ impl NavFilter {
         // Joseph form: stays symmetric positive definite whatever the rounding.
         self.p = ikh * self.p * ikh.transpose() + k * r * k.transpose();
         self.rejected_run = 0;
-        self.counts.accepted += 1;
-        Measurement { gate: Gate::Accepted, nis, innovation_b: nu, sigma_m: sigma }
+        Measurement { gate: Gate::Accepted, nis, innovation_b: nu }
     }
 
-    fn reject(&mut self, t_ns: u64, fix: &Fix, sigma: f64, nis: f64, nu: Vector3<f64>) -> Measurement {
+    fn reject(&mut self, fix: &Fix, sigma: f64, nis: f64, nu: Vector3<f64>) -> Measurement {
         self.counts.rejected += 1;
         self.rejected_run += 1;
         if self.rejected_run >= self.cfg.reinit_after_rejections {
             // The state, not the fixes, is wrong: start again from this fix on.
             self.restart();
-            let _ = self.collect(t_ns, fix, sigma);
+            let _ = self.collect(fix, sigma);
         }
-        Measurement { gate: Gate::Rejected, nis, innovation_b: nu, sigma_m: sigma }
+        Measurement { gate: Gate::Rejected, nis, innovation_b: nu }
     }
 
     /// Keeps a fix for the (re)initialisation and initialises once enough agree.
-    fn collect(&mut self, t_ns: u64, fix: &Fix, sigma: f64) -> Measurement {
+    fn collect(&mut self, fix: &Fix, sigma: f64) -> Measurement {
+        let t_ns = self.t_ns;
+        // A clock that went back starts the collection again (it stays in time order).
+        if self.collected.last().is_some_and(|c| c.t_ns > t_ns) {
+            self.collected.clear();
+        }
         if self.collected.is_empty() {
             self.epoch_ns = t_ns;
         }
@@ -296,15 +299,14 @@ impl NavFilter {
             self.collected.remove(0);
         }
         let _ = self.collected.push(Collected { t_ns, r_i, sigma });
-        let mut m = Measurement { gate: Gate::Collected, nis: f64::NAN, innovation_b: Vector3::zeros(), sigma_m: sigma };
-        if self.collected.len() >= self.cfg.init_fixes as usize {
-            if self.try_initialise() {
-                m.gate = Gate::Initialised;
-            } else {
-                self.collected.remove(0);
-            }
+        if self.collected.len() < self.cfg.init_fixes as usize {
+            return Measurement::uncompared(Gate::Collected);
         }
-        m
+        if self.try_initialise() {
+            return Measurement::uncompared(Gate::Initialised);
+        }
+        self.collected.remove(0);
+        Measurement::uncompared(Gate::Collected)
     }
 
     /// The mean of the collected fixes within `init_agree_fraction` of their
@@ -322,8 +324,9 @@ impl NavFilter {
             med[k] = if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) };
         }
         let tol = self.cfg.init_agree_fraction * med.norm();
+        let agrees = |c: &&Collected| (c.r_i - med).norm() <= tol;
         let (mut sum, mut var, mut k) = (Vector3::zeros(), 0.0, 0u32);
-        for c in self.collected.iter().filter(|c| (c.r_i - med).norm() <= tol) {
+        for c in self.collected.iter().filter(agrees) {
             sum += c.r_i;
             var += c.sigma * c.sigma;
             k += 1;
@@ -331,17 +334,15 @@ impl NavFilter {
         if k < self.cfg.init_min_agree {
             return false;
         }
-        let last = self.collected.iter().map(|c| c.t_ns).max().unwrap_or(self.epoch_ns);
-        let first = self.collected.iter().map(|c| c.t_ns).min().unwrap_or(self.epoch_ns);
-        // The mean's sigma, plus what an unknown velocity moves over the collection span.
+        // Collected in time order.
+        let (first, last) = (self.collected[0].t_ns, self.collected[n - 1].t_ns);
         let span = (last - first) as f64 / 1e9;
         let sv = self.cfg.init_velocity_sigma_mps;
         let r = sum / k as f64;
         // Not var / k^2: consecutive fixes' errors are correlated (the same terrain, the
         // same net), so their mean is hardly better than one of them; the agreeing fixes'
-        // own spread counts when larger.
-        let spread =
-            self.collected.iter().filter(|c| (c.r_i - med).norm() <= tol).map(|c| (c.r_i - r).norm_squared()).sum::<f64>() / (3.0 * k as f64);
+        // own spread counts when larger; plus what an unknown velocity moves over the span.
+        let spread = self.collected.iter().filter(agrees).map(|c| (c.r_i - r).norm_squared()).sum::<f64>() / (3.0 * k as f64);
         let var_r = (var / k as f64).max(spread) + (sv * span).powi(2);
         // Velocity unknown: zero with sigma sv (inertial; a spacecraft hovering in the body
         // frame moves at w x r inertially, within sv at these ranges). The mean of the

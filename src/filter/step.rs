@@ -2,7 +2,7 @@
 //! a fix and the filter's prediction into the classifier's prior (navd and `bennunet
 //! eval` both run frames through it).
 
-use super::{FilterConfig, FilterError, FilterEstimate, FilterStatus, Fix, Gate, Measurement, NavFilter};
+use super::{FilterConfig, FilterError, FilterEstimate, Fix, Measurement, NavFilter};
 use crate::estimator::{Estimate, Estimator, Status};
 use crate::geometry::SECTOR_COUNT;
 use nalgebra::Vector3;
@@ -14,22 +14,6 @@ pub struct FilterOutput {
     pub estimate: FilterEstimate,
     /// Rejections in a row after this frame.
     pub rejected_run: u32,
-}
-
-impl FilterOutput {
-    /// The output of a frame when no filter runs.
-    pub fn off() -> FilterOutput {
-        FilterOutput {
-            measurement: Measurement { gate: Gate::NoFix, nis: f64::NAN, innovation_b: Vector3::zeros(), sigma_m: f64::NAN },
-            estimate: FilterEstimate {
-                status: FilterStatus::Off,
-                position_b: Vector3::zeros(),
-                velocity_b: Vector3::zeros(),
-                covariance_b: nalgebra::Matrix6::zeros(),
-            },
-            rejected_run: 0,
-        }
-    }
 }
 
 /// The filter and its prior buffer (no allocation per frame).
@@ -63,13 +47,13 @@ impl Navigation {
 
     /// After it: an estimate with status ok is a fix (`None`: a frame refused before the
     /// estimator, which the filter only propagates over).
-    pub fn after_frame(&mut self, t_ns: u64, e: Option<&Estimate>) -> FilterOutput {
+    pub fn after_frame(&mut self, e: Option<&Estimate>) -> FilterOutput {
         let fix = e.filter(|e| e.status == Status::Ok).map(|e| Fix {
             position_b: Vector3::new(e.position_m[0], e.position_m[1], e.position_m[2]),
             sector: e.sector,
             confidence: e.confidence,
         });
-        let measurement = self.filter.measurement_update(t_ns, fix.as_ref());
+        let measurement = self.filter.measurement_update(fix.as_ref());
         FilterOutput { measurement, estimate: self.filter.estimate(), rejected_run: self.filter.rejected_run() }
     }
 }

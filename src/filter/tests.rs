@@ -43,7 +43,7 @@ fn run(n: usize, seed: u64, wrong: impl Fn(usize, &Vector3<f64>) -> Option<Vecto
         let tk = 1_000_000_000 + k as u64 * CADENCE_NS;
         f.time_update(tk);
         let z = wrong(k, &s.r).unwrap_or_else(|| noisy(&mut rng, &s.r, 0.05));
-        let m = f.measurement_update(tk, Some(&fix(z)));
+        let m = f.measurement_update(Some(&fix(z)));
         let e = f.estimate();
         let err = e.position_b - s.r;
         let nees = if e.status == FilterStatus::Tracking {
@@ -103,7 +103,7 @@ fn a_restart_reinitialises_from_the_next_fixes_and_reconverges() {
             assert_eq!(f.status(), FilterStatus::Initialising);
         }
         f.time_update(tk);
-        let m = f.measurement_update(tk, Some(&fix(noisy(&mut rng, &s.r, 0.05))));
+        let m = f.measurement_update(Some(&fix(noisy(&mut rng, &s.r, 0.05))));
         if k >= 100 && m.gate == Gate::Initialised {
             first_track.get_or_insert(k);
         }
@@ -151,7 +151,7 @@ fn the_sector_prior_favours_the_true_sector_once_tracking() {
             assert_eq!(w[truth_sector], 1.0);
             assert!(w.iter().filter(|&&x| x == 1.0).count() <= 4, "{w:?}");
         }
-        f.measurement_update(tk, Some(&fix(noisy(&mut rng, &s.r, 0.05))));
+        f.measurement_update(Some(&fix(noisy(&mut rng, &s.r, 0.05))));
     }
 }
 
@@ -178,7 +178,7 @@ fn a_bias_state_keeps_the_covariance_honest_under_biased_fixes() {
             let tk = k as u64 * CADENCE_NS;
             f.time_update(tk);
             let z = noisy(&mut rng, &s.r, 0.05) + Vector3::new(0.0, 0.0, 0.08 * s.r.norm());
-            f.measurement_update(tk, Some(&fix(z)));
+            f.measurement_update(Some(&fix(z)));
             let e = f.estimate();
             if k >= 100 {
                 let bound = 3.0 * e.covariance_b.fixed_view::<3, 3>(0, 0).trace().sqrt();

@@ -180,7 +180,7 @@ impl Processor {
     pub fn of_config(cfg: &NavdConfig, models: &Path) -> Result<Processor, NavdError> {
         let bundle = crate::bundle::Bundle::load(models).map_err(EstimatorError::from)?;
         let estimator = Estimator::new(&bundle, &cfg.estimator)?;
-        let navigation = if cfg.filter.enabled { Some(Navigation::new(&cfg.filter, bundle.residual_fractions().as_ref())?) } else { None };
+        let navigation = if cfg.filter.enabled { Some(Navigation::new(&cfg.filter, bundle.residual_fractions())?) } else { None };
         Ok(Processor::new(estimator, navigation, cfg.deadline_ms, cfg.estimator.max_frame_side))
     }
 
@@ -244,7 +244,7 @@ impl Processor {
             }
         };
         if let Some(n) = self.navigation.as_mut() {
-            m = m.with_filter(&n.after_frame(t, estimate.as_ref()));
+            m = m.with_filter(&n.after_frame(estimate.as_ref()));
         }
         m.dropped = dropped;
         if dropped > 0 {
@@ -391,7 +391,7 @@ impl Navd {
     }
 
     fn heartbeat(&mut self, seq: u64, start: Instant, last: &PoseMessage, state: u32) {
-        let c = self.counters;
+        let (c, filter) = (self.counters, self.processor.filter_counts());
         let h = HealthMessage {
             format: MESSAGE_FORMAT,
             sequence: seq,
@@ -401,8 +401,8 @@ impl Navd {
             frames_dropped: c.dropped,
             frames_missed: c.missed,
             camera_restarts: c.camera_restarts,
-            fixes_rejected: self.processor.filter_counts().rejected,
-            filter_initialisations: self.processor.filter_counts().initialisations,
+            fixes_rejected: filter.rejected,
+            filter_initialisations: filter.initialisations,
             telemetry_state: self.telemetry_state,
             deadline_misses: c.deadline_misses,
             invalid_frames: c.invalid,
