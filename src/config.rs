@@ -6,6 +6,7 @@
 //! `BENNUNET_DATA` environment variable, the config key `data_dir`, `../shared/data`.
 
 use crate::photometry::Photometry;
+use crate::refine::RefineConfig;
 use crate::render::RenderSettings;
 use crate::shape::procedural::ProceduralSpec;
 use serde::{Deserialize, Serialize};
@@ -94,6 +95,8 @@ pub struct ProjectConfig {
     /// estimator settings have one source, the flight daemon's (relative to the working
     /// directory).
     pub navd_config: String,
+    /// Render-and-compare refinement (`bennunet refine`).
+    pub refine: RefineConfig,
 }
 
 impl Default for ProjectConfig {
@@ -117,6 +120,7 @@ impl Default for ProjectConfig {
             photometry: Photometry::default(),
             procedural: ProceduralSpec::default(),
             navd_config: "config/navd.toml".into(),
+            refine: RefineConfig::default(),
         }
     }
 }
@@ -137,6 +141,7 @@ impl ProjectConfig {
         if !(b.rotation_period_h > 0.0 && b.rotation_period_h.is_finite()) {
             return bad("body.rotation_period_h", "must be a positive number of hours");
         }
+        c.refine.validate().map_err(|e| ConfigError::Parse { path: path.to_path_buf(), message: format!("[refine]: {e}") })?;
         Ok(c)
     }
 

@@ -71,6 +71,18 @@ impl LatLon {
     pub fn sector(&self) -> SectorId {
         SectorId::from_lat_lon(*self)
     }
+
+    /// Great-circle distance (deg) to the nearest sector border: the parallels at
+    /// -45, 0 and 45 deg and the meridians every 45 deg (pole to pole, since every
+    /// latitude band has the same longitude bins), where a wrong sector is likeliest.
+    pub fn border_distance_deg(&self) -> f64 {
+        let lat = self.lat_deg;
+        let to_parallel = [-SECTOR_WIDTH_DEG, 0.0, SECTOR_WIDTH_DEG].iter().map(|b| (lat - b).abs()).fold(f64::INFINITY, f64::min);
+        // the nearest meridian is at most half a bin away in longitude
+        let dlon = (wrap_lon(self.lon_deg) % SECTOR_WIDTH_DEG).min(SECTOR_WIDTH_DEG - wrap_lon(self.lon_deg) % SECTOR_WIDTH_DEG);
+        let to_meridian = (lat.to_radians().cos() * dlon.to_radians().sin()).clamp(0.0, 1.0).asin().to_degrees();
+        to_parallel.min(to_meridian)
+    }
 }
 
 /// Wraps a longitude in degrees into [0, 360).

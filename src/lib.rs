@@ -4,6 +4,7 @@
 //! - [`geometry`], [`camera`], [`attitude`]: the conventions (docs/conventions.md);
 //! - [`shape`], [`albedo`], [`photometry`], [`render`]: the synthetic image renderer;
 //! - [`imaging`]: images, PNG input/output and similarity metrics;
+//! - [`refine`]: render-and-compare pose refinement (ground reference);
 //! - [`sumfile`]: SPC SUMFILE geometry of real frames;
 //! - [`config`]: configuration files and the data directory.
 //!
@@ -33,6 +34,8 @@ pub mod imaging;
 pub mod nn;
 pub mod orbit;
 pub mod photometry;
+#[cfg(feature = "ground")]
+pub mod refine;
 #[cfg(feature = "ground")]
 pub mod render;
 #[cfg(feature = "ground")]

@@ -43,6 +43,8 @@ enum Cmd {
     NnCheck(NnCheckArgs),
     /// Run the estimator over a labelled data set (and the real frames): errors, status counts, latency per stage, int8 vs float.
     Eval(EvalArgs),
+    /// Render-and-compare refinement over a labelled set: from the estimator's fixes and/or the truth moved by given errors (the basin of convergence).
+    Refine(RefineArgs),
     /// Hardware-in-the-loop replay: publish image files as camera frames to a running navd and report its poses.
     Replay(ReplayArgs),
     /// Print a navd telemetry log (postcard records), or convert it to CSV.
@@ -179,6 +181,38 @@ struct EvalArgs {
     /// navigation filter's measurement model. Measured over every --data set given.
     #[arg(long)]
     record_residuals: bool,
+}
+
+#[derive(Args)]
+struct RefineArgs {
+    /// Labelled data set directory written by `bennunet dataset`.
+    #[arg(long)]
+    data: PathBuf,
+    /// Split: test (held out), val or train.
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// Refine at most this many frames (each refinement renders up to [refine]
+    /// max_renders candidates).
+    #[arg(long, default_value_t = 30)]
+    limit: usize,
+    /// Model bundle of the estimator whose fixes are the first start.
+    #[arg(long, default_value = "models")]
+    models: PathBuf,
+    /// Also start from the truth moved by each of these errors, % of range in a random
+    /// direction (comma-separated): the basin of convergence.
+    #[arg(long, value_delimiter = ',')]
+    basin_pct: Vec<f64>,
+    /// Do not start from the estimator's fixes (only the --basin-pct starts).
+    #[arg(long)]
+    no_estimator: bool,
+    /// Shape model of the candidates (overrides [refine] shape).
+    #[arg(long)]
+    shape: Option<String>,
+    #[command(flatten)]
+    prior: RollPriorArgs,
+    /// Output directory for refine.csv and summary.json.
+    #[arg(long, default_value = "out/refine")]
+    out: PathBuf,
 }
 
 fn parse_pair(s: &str) -> std::result::Result<(usize, usize), String> {
@@ -459,6 +493,7 @@ fn main() -> Result<()> {
         Cmd::Dataset(a) => dataset(&cfg, cli.data_dir.as_deref(), a),
         Cmd::NnCheck(a) => nn_check(a),
         Cmd::Eval(a) => eval(&cfg, cli.data_dir.as_deref(), a),
+        Cmd::Refine(a) => refine(&cfg, cli.data_dir.as_deref(), a),
         Cmd::Replay(a) => replay(a),
         Cmd::Telemetry(a) => telemetry(a),
     }
@@ -850,6 +885,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     use bennunet::dataset::labels::Split;
     use bennunet::estimator::{Estimator, Precision};
     use bennunet::eval as ev;
+    use std::fmt::Write as _;
     let Some(split) = Split::parse(&a.split) else { bail!("--split must be test, val or train, got '{}'", a.split) };
     let precisions: Vec<Precision> = match a.precision {
         EvalPrecision::Int8 => vec![Precision::Int8],
@@ -908,6 +944,8 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     if a.record_residuals && !precisions.contains(&Precision::Int8) {
         bail!("--record-residuals measures the int8 estimator: use --precision int8 or both");
     }
+    // where the error lives (by phase, range, sector-border distance), breakdown.txt
+    let mut breakdown = String::new();
     for set in &a.data {
         let mut sums = Vec::new();
         let mut tracks = Vec::new();
@@ -933,6 +971,10 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
             }
             let seq = rows.iter().any(|r| r.sequence_id >= 0);
             sums.push((name.clone(), ev::summarise(&rows, if seq { window } else { None })));
+            let _ = writeln!(breakdown, "{} ({} split)", set.display(), split.as_str());
+            breakdown.push_str(&ev::breakdown_table(name, &rows));
+            let bins: Vec<_> = ev::Axis::ALL.iter().map(|&axis| (format!("{axis:?}").to_lowercase(), ev::breakdown(&rows, axis))).collect();
+            report.insert(format!("{} {name} breakdown", set.display()), serde_json::to_value(bins)?);
         }
         println!("\n{} ({} split, classifier {:?}):", set.display(), split.as_str(), ecfg.classifier);
         let cols: Vec<(&str, &ev::Summary)> = sums.iter().map(|(n, s)| (n.as_str(), s)).collect();
@@ -982,8 +1024,114 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     }
     let csv_path = a.out.join("eval.csv");
     ev::write(&csv_path, &csv)?;
+    if !breakdown.is_empty() {
+        let p = a.out.join("breakdown.txt");
+        ev::write(&p, &breakdown)?;
+        println!("\nwhere the error lives (by phase, range, distance to a sector border): {}", p.display());
+    }
     ev::write(&a.out.join("summary.json"), &serde_json::to_string_pretty(&report)?)?;
     println!("\nwrote {} and summary.json; plots: training/py -m bennunet_train plot-eval {}", csv_path.display(), csv_path.display());
+    Ok(())
+}
+
+fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
+    use bennunet::dataset::labels::{self, Split};
+    use bennunet::estimator::{Estimator, Precision};
+    use bennunet::eval as ev;
+    use bennunet::refine::tool::{self as rt, Case, StartFrom};
+    use bennunet::refine::{RefineConfig, Refiner};
+    use rayon::prelude::*;
+    let Some(split) = Split::parse(&a.split) else { bail!("--split must be test, val or train, got '{}'", a.split) };
+    if a.no_estimator && a.basin_pct.is_empty() {
+        bail!("nothing to start from: drop --no-estimator or give --basin-pct");
+    }
+    if let Some(p) = a.basin_pct.iter().find(|p| !(p.is_finite() && **p >= 0.0 && **p <= 100.0)) {
+        bail!("--basin-pct values must be in [0, 100] % of range, got {p}");
+    }
+    let rcfg = RefineConfig { shape: a.shape.clone().unwrap_or_else(|| cfg.refine.shape.clone()), ..cfg.refine.clone() };
+    let Some(prior) = a.prior.sim()? else { bail!("refine needs the roll about the boresight (the attitude system's): drop --no-roll-prior") };
+    let rows = labels::read_split(&a.data, split, Some(a.limit))?;
+    let Some(first) = rows.first() else { bail!("{}: no {} frames", a.data.join("labels.csv").display(), split.as_str()) };
+    if let Some(r) = rows.iter().find(|r| r.fov_deg != first.fov_deg) {
+        bail!(
+            "{}: frame {} has a {} deg field of view, the first {} deg: refine one camera at a time",
+            a.data.display(),
+            r.file,
+            r.fov_deg,
+            first.fov_deg
+        );
+    }
+    let dd = data_dir_for(cfg, dd, &rcfg.shape)?;
+    let assets = load_assets(cfg, dd.as_deref(), &rcfg.shape, LengthUnit::Auto, true)?;
+    // checks the settings once (each worker thread builds its own below)
+    Refiner::new(&rcfg, assets.scene(), &cfg.render, first.fov_deg)?;
+    let mut cases = Vec::with_capacity(rows.len());
+    for (k, r) in rows.iter().enumerate() {
+        let p = a.data.join(&r.file);
+        let img = bennunet::imaging::GrayImage::load(&p)?;
+        cases.push(Case::of_label(k, r, img));
+    }
+    // the roll the attitude system gives (the same simulated prior as `eval`'s)
+    let roll: Vec<f64> = rows.iter().enumerate().map(|(k, r)| prior.prior_deg(r.roll_deg, k as u64)).collect();
+    let mut starts: Vec<(StartFrom, Vec<Option<bennunet::refine::Start>>)> = Vec::new();
+    if !a.no_estimator {
+        let bundle = bennunet::bundle::Bundle::load(&a.models)?;
+        let navd = bennunet::flight::navd::NavdConfig::load(Path::new(&cfg.navd_config))?;
+        let mut est = Estimator::new(&bundle, &bennunet::estimator::EstimatorConfig { precision: Precision::Int8, ..navd.estimator })?;
+        let (erows, _) = ev::evaluate_set(&mut est, &a.data, split, Some(a.limit), Some(prior), None, |_, _| {})?;
+        let s = cases
+            .iter()
+            .zip(&erows)
+            .zip(&roll)
+            .map(|((c, e), &rl)| {
+                e.estimate.status.has_pose().then(|| c.start(StartFrom::Estimator, rl, Some((e.estimate.position_m, e.est_shift_px)))).flatten()
+            })
+            .collect();
+        starts.push((StartFrom::Estimator, s));
+    }
+    for &p in &a.basin_pct {
+        let from = StartFrom::Perturbed { fraction: p / 100.0 };
+        starts.push((from, cases.iter().zip(&roll).map(|(c, &rl)| c.start(from, rl, None)).collect()));
+    }
+    let total: usize = starts.iter().map(|(_, s)| s.iter().flatten().count()).sum();
+    eprintln!(
+        "refine: {} frames of {} ({} split), candidates from {} at {} px, {total} refinements",
+        cases.len(),
+        a.data.display(),
+        split.as_str(),
+        rcfg.shape,
+        rcfg.size
+    );
+    let bar = indicatif::ProgressBar::new(total as u64);
+    bar.set_style(indicatif::ProgressStyle::with_template("refine {bar:40} {pos}/{len}, {per_sec}, eta {eta}")?);
+    let mut csv = String::from(rt::CSV_HEADER);
+    csv.push('\n');
+    let mut sums = Vec::new();
+    for (from, s) in &starts {
+        let work: Vec<(&Case, bennunet::refine::Start)> = cases.iter().zip(s).filter_map(|(c, st)| st.map(|st| (c, st))).collect();
+        let outcomes: Vec<rt::Outcome> = work
+            .par_iter()
+            .map_init(
+                || Refiner::new(&rcfg, assets.scene(), &cfg.render, first.fov_deg),
+                |r, (c, st)| {
+                    bar.inc(1);
+                    match r {
+                        Ok(r) => rt::refine_case(r, c, *from, st).map_err(|e| anyhow::anyhow!("{}: {e}", c.file)),
+                        Err(e) => Err(anyhow::anyhow!("{e}")),
+                    }
+                },
+            )
+            .collect::<Result<_>>()?;
+        rt::csv_lines(&outcomes, &mut csv);
+        sums.push(rt::summarise(&from.name(), &outcomes));
+    }
+    bar.finish_and_clear();
+    println!("\n{} ({} split), refined against {} at {} then {} px:", a.data.display(), split.as_str(), rcfg.shape, rcfg.size, rcfg.fine_size);
+    print!("{}", rt::table(&sums));
+    let p = a.out.join("refine.csv");
+    ev::write(&p, &csv)?;
+    ev::write(&a.out.join("summary.json"), &serde_json::to_string_pretty(&serde_json::json!({"config": rcfg, "starts": sums}))?)?;
+    println!("\nwrote {} and summary.json; plots: training/py -m bennunet_train plot-refine {}", p.display(), p.display());
     Ok(())
 }
 

@@ -113,3 +113,43 @@ fn replay_and_dataset_refuse_what_they_cannot_do() {
     assert_eq!(code, Some(1), "{err}");
     assert!(err.contains("no data-set specs"), "{err}");
 }
+
+/// `bennunet refine` end to end on the committed sample (49k-model MapCam renders, the
+/// real shape model from the data directory): from the truth moved by 2 % of range the
+/// refined fixes are closer to the truth than the starts, refine.csv lists every
+/// refinement, and what it cannot do is refused with the flag named.
+#[test]
+fn refine_moves_perturbed_starts_towards_the_truth() {
+    let Some(dd) = common::data_dir() else { return };
+    let d = common::temp_dir("cli-refine");
+    let o = d.join("out");
+    let (o, dd) = (o.to_str().unwrap(), dd.to_str().unwrap());
+    let out =
+        bennunet().args(["--data-dir", dd, "refine", "--data", "cross/frames", "--limit", "4", "--basin-pct", "2", "--out", o]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let csv = std::fs::read_to_string(d.join("out/refine.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = csv.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    let head: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let col = |k: &str| head.iter().position(|h| *h == k).unwrap();
+    // the estimator's fixes (where it posed) and the four perturbed truths
+    let basin: Vec<&Vec<&str>> = rows.iter().filter(|r| r[col("start")] == "truth+2.0%").collect();
+    assert_eq!(basin.len(), 4, "{csv}");
+    assert!(rows.len() > 4 && rows.len() <= 8, "{csv}");
+    let mut after: Vec<f64> = basin.iter().map(|r| r[col("err_pct")].parse().unwrap()).collect();
+    for r in &basin {
+        assert!((r[col("start_err_pct")].parse::<f64>().unwrap() - 2.0).abs() < 1e-3, "{r:?}");
+    }
+    after.sort_by(f64::total_cmp);
+    assert!(after[1] < 1.5, "refined errors {after:?} % of range from 2 %");
+    for (args, want) in [
+        (vec!["refine", "--data", "cross/frames", "--basin-pct", "200", "--out", o], "--basin-pct"),
+        (vec!["refine", "--data", "cross/frames", "--no-estimator", "--out", o], "--no-estimator"),
+        (vec!["refine", "--data", "cross/frames", "--no-roll-prior", "--out", o], "--no-roll-prior"),
+        (vec!["refine", "--data", "/nonexistent", "--out", o], "/nonexistent"),
+    ] {
+        let out = bennunet().args(["--data-dir", dd]).args(&args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(want) && !err.contains("panicked"), "{args:?}: {err}");
+    }
+}

@@ -33,6 +33,39 @@ fn sector_ids_at_boundaries() {
     assert_eq!(SectorId::all().count(), 32);
 }
 
+/// The border distance against brute force: the smallest angle to points sampled along
+/// the three border parallels and the eight border meridians.
+#[test]
+fn border_distance_is_the_angle_to_the_nearest_border_point() {
+    let mut border = Vec::new();
+    for k in 0..=7200 {
+        let t = k as f64 * 0.05;
+        for lat in [-45.0, 0.0, 45.0] {
+            border.push(ll(lat, t).unit_vector());
+        }
+        if t <= 180.0 {
+            for m in 0..8 {
+                border.push(ll(t - 90.0, 45.0 * m as f64).unit_vector());
+            }
+        }
+    }
+    let mut rng = SplitMix64::new(22);
+    for _ in 0..300 {
+        let p = ll((2.0 * rng.uniform() - 1.0).asin().to_degrees(), 360.0 * rng.uniform());
+        let u = p.unit_vector();
+        let brute = border.iter().map(|b| u.dot(b).clamp(-1.0, 1.0).acos().to_degrees()).fold(f64::INFINITY, f64::min);
+        let d = p.border_distance_deg();
+        assert!((d - brute).abs() < 0.05, "{p:?}: {d} vs brute force {brute}");
+    }
+    // a sector's centre: 22.5 deg to the parallels, asin(cos 22.5 sin 22.5) to the meridians
+    let c = ll(22.5, 22.5).border_distance_deg();
+    assert!((c - (22.5f64.to_radians().cos() * 22.5f64.to_radians().sin()).asin().to_degrees()).abs() < 1e-9);
+    assert!(ll(10.0, 90.0).border_distance_deg() < 1e-9);
+    // near the pole every meridian is close
+    let near_pole = (89.0f64.to_radians().cos() * 10.0f64.to_radians().sin()).asin().to_degrees();
+    assert!((ll(89.0, 10.0).border_distance_deg() - near_pole).abs() < 1e-9);
+}
+
 #[test]
 fn sector_bounds_and_ids_agree() {
     for s in SectorId::all() {

@@ -55,9 +55,16 @@ pub struct Truth {
     pub lat_deg: f64,
     pub lon_deg: f64,
     pub range_m: f64,
+    /// Sun-body-camera angle, where the labels give it (rendered sets; not real frames).
+    pub phase_deg: Option<f64>,
 }
 
 impl Truth {
+    /// Great-circle distance to the nearest sector border, deg.
+    pub fn border_deg(&self) -> f64 {
+        LatLon { lat_deg: self.lat_deg, lon_deg: self.lon_deg }.border_distance_deg()
+    }
+
     pub fn of_label(r: &LabelRow) -> Truth {
         Truth {
             position_m: r.position_m,
@@ -68,6 +75,7 @@ impl Truth {
             lat_deg: r.lat_deg,
             lon_deg: r.lon_deg,
             range_m: r.range_m,
+            phase_deg: Some(r.phase_deg),
         }
     }
 
@@ -86,6 +94,7 @@ impl Truth {
             lat_deg: ll.lat_deg,
             lon_deg: ll.lon_deg,
             range_m: r.norm(),
+            phase_deg: None,
         })
     }
 }
@@ -423,9 +432,104 @@ pub fn table(columns: &[(&str, &Summary)]) -> String {
     t.finish()
 }
 
+/// What a breakdown bins the frames by (issue "Accuracy", lever 6: where the error lives).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Axis {
+    Phase,
+    Range,
+    Border,
+}
+
+impl Axis {
+    pub const ALL: [Axis; 3] = [Axis::Phase, Axis::Range, Axis::Border];
+
+    fn name(self) -> &'static str {
+        match self {
+            Axis::Phase => "phase angle deg",
+            Axis::Range => "range km",
+            Axis::Border => "distance to a sector border deg",
+        }
+    }
+
+    fn value(self, t: &Truth) -> Option<f64> {
+        match self {
+            Axis::Phase => t.phase_deg,
+            Axis::Range => Some(t.range_m / 1000.0),
+            Axis::Border => Some(t.border_deg()),
+        }
+    }
+
+    /// Bin edges: fixed for the phase and the border distance (comparable across sets
+    /// and bundles); the range in quartiles of the set's own band (any camera's).
+    fn edges(self, values: &[f64]) -> Vec<f64> {
+        match self {
+            Axis::Phase => vec![0.0, 30.0, 60.0, 90.0, 120.0, 180.0],
+            Axis::Border => vec![0.0, 2.0, 5.0, 10.0, 15.0, 25.0],
+            Axis::Range => {
+                let q = |p: f64| percentile(values.iter().copied(), p);
+                let (lo, hi) = (q(0.0), q(1.0));
+                let mut e = vec![lo, q(0.25), q(0.5), q(0.75), hi + 1e-9 * hi.abs().max(1.0)];
+                e.dedup_by(|a, b| *a <= *b);
+                e
+            }
+        }
+    }
+}
+
+/// One bin of a breakdown: frames whose axis value lies in [lo, hi).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Bin {
+    pub lo: f64,
+    pub hi: f64,
+    pub frames: usize,
+    pub sector_top1: f64,
+    /// Median and p95 of the posed frames' position error, % of range.
+    pub position_pct: (f64, f64),
+}
+
+/// The frames' errors binned along `axis` (frames without a value, e.g. the phase of a
+/// real frame, are left out; empty bins are kept, with NaN errors).
+pub fn breakdown(rows: &[Row], axis: Axis) -> Vec<Bin> {
+    let vals: Vec<(f64, &Row)> = rows.iter().filter_map(|r| axis.value(&r.truth).map(|v| (v, r))).collect();
+    let edges = axis.edges(&vals.iter().map(|v| v.0).collect::<Vec<_>>());
+    edges
+        .windows(2)
+        .map(|w| {
+            let inside: Vec<&Row> = vals.iter().filter(|(v, _)| *v >= w[0] && *v < w[1]).map(|(_, r)| *r).collect();
+            let n = inside.len();
+            Bin {
+                lo: w[0],
+                hi: w[1],
+                frames: n,
+                sector_top1: if n == 0 { f64::NAN } else { inside.iter().filter(|r| r.err.sector_ok).count() as f64 / n as f64 },
+                position_pct: median_p95(inside.iter().filter(|r| r.estimate.status.has_pose()).map(|r| r.err.position_pct)),
+            }
+        })
+        .collect()
+}
+
+/// The breakdown of one variant along every axis, as text.
+pub fn breakdown_table(variant: &str, rows: &[Row]) -> String {
+    let mut s = String::new();
+    for axis in Axis::ALL {
+        let bins = breakdown(rows, axis);
+        if bins.iter().all(|b| b.frames == 0) {
+            continue;
+        }
+        let _ = writeln!(s, "{variant}: by {}", axis.name());
+        let _ = writeln!(s, "{:>16}{:>8}{:>14}{:>26}", "bin", "frames", "sector top-1", "position % range med/p95");
+        for b in &bins {
+            let (m, p) = b.position_pct;
+            let _ = writeln!(s, "{:>16}{:>8}{:>14.3}{:>26}", format!("{:.1}-{:.1}", b.lo, b.hi), b.frames, b.sector_top1, format!("{m:.2} / {p:.2}"));
+        }
+        s.push('\n');
+    }
+    s
+}
+
 pub const CSV_HEADER: &str = "variant,file,sequence_id,frame_index,status,confidence,true_sector,sector,second_sector,blended,lat_deg,lon_deg,range_m,\
 true_x_m,true_y_m,true_z_m,x_m,y_m,z_m,position_err_m,position_err_pct,true_roll_deg,roll_deg,roll_err_deg,true_dx_px,true_dy_px,dx_px,dy_px,\
-shift_err_px,shift_err_deg,attitude_err_deg,latency_us";
+shift_err_px,shift_err_deg,attitude_err_deg,latency_us,phase_deg,border_deg";
 
 /// Per-frame CSV lines of a variant.
 pub fn csv_lines(variant: &str, rows: &[Row], out: &mut String) {
@@ -433,7 +537,7 @@ pub fn csv_lines(variant: &str, rows: &[Row], out: &mut String) {
         let (t, e) = (&r.truth, &r.estimate);
         let _ = writeln!(
             out,
-            "{variant},{},{},{},{},{:.4},{},{},{},{},{:.4},{:.4},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.3},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{:.3},{:.5},{:.4},{}",
+            "{variant},{},{},{},{},{:.4},{},{},{},{},{:.4},{:.4},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.3},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{:.3},{:.5},{:.4},{},{},{:.3}",
             r.file,
             r.sequence_id,
             r.frame_index,
@@ -464,7 +568,9 @@ pub fn csv_lines(variant: &str, rows: &[Row], out: &mut String) {
             r.err.shift_px,
             r.shift_err_deg,
             r.err.attitude_deg,
-            e.latency.total_us()
+            e.latency.total_us(),
+            t.phase_deg.map_or(String::new(), |p| format!("{p:.2}")),
+            t.border_deg()
         );
     }
 }

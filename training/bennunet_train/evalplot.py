@@ -1,6 +1,7 @@
 """Plots of `bennunet eval`'s per-frame CSV: position and roll error over latitude and
-longitude, error histograms, the sector confusion matrix, and the border-sector
-effect. `python -m bennunet_train plot-eval out/eval/eval.csv [--out DIR]`."""
+longitude, error histograms, the sector confusion matrix, and where the error lives
+(median error and sector top-1 against the phase angle, the range and the distance to a
+sector border, the bins of `bennunet eval`'s breakdown.txt). `python -m bennunet_train plot-eval out/eval/eval.csv [--out DIR]`."""
 
 from __future__ import annotations
 
@@ -63,6 +64,10 @@ def plot(variant: str, rows: list[dict], out: Path) -> list[Path]:
         p = out / f"{variant}_error_hist.png"
         fig.savefig(p, dpi=80), plt.close(fig), paths.append(p)
 
+    p = where_plot(variant, rows, out)
+    if p:
+        paths.append(p)
+
     cm = np.zeros((32, 32))
     for r in rows:
         if r["status"] in ("ok", "low_confidence"):
@@ -78,6 +83,59 @@ def plot(variant: str, rows: list[dict], out: Path) -> list[Path]:
     p = out / f"{variant}_confusion.png"
     fig.savefig(p, dpi=80), plt.close(fig), paths.append(p)
     return paths
+
+
+# The bins of eval::Axis (src/eval/mod.rs); the range in quartiles of the set's own band.
+PHASE_EDGES = [0, 30, 60, 90, 120, 180]
+BORDER_EDGES = [0, 2, 5, 10, 15, 25]
+
+
+def binned(x, err, ok, edges):
+    """(centre, median error, top-1, frames) per bin [lo, hi)."""
+    out = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        m = (x >= lo) & (x < hi)
+        if m.any():
+            out.append(((lo + hi) / 2, float(np.median(err[m])), float(ok[m].mean()), int(m.sum())))
+    return out
+
+
+def where_plot(variant: str, rows: list[dict], out: Path):
+    """Median position error (left axis) and sector top-1 (right) against the phase
+    angle, the range and the distance to a sector border; None for CSVs without the
+    breakdown's columns (written before it) or without posed frames."""
+    rows = [r for r in rows if r["status"] in ("ok", "low_confidence") and r.get("border_deg") not in (None, "")]
+    if not rows:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    err = col(rows, "position_err_pct")
+    ok = np.array([r["true_sector"] == r["sector"] for r in rows], dtype=float)
+    rng_km = col(rows, "range_m") / 1000
+    axes_def = [("range, km", rng_km, list(np.quantile(rng_km, [0, 0.25, 0.5, 0.75])) + [rng_km.max() + 1e-9]),
+                ("distance to a sector border, deg", col(rows, "border_deg"), BORDER_EDGES)]
+    with_phase = [r for r in rows if r["phase_deg"] != ""]
+    if len(with_phase) == len(rows):
+        axes_def.insert(0, ("phase angle, deg", col(rows, "phase_deg"), PHASE_EDGES))
+    fig, axes = plt.subplots(1, len(axes_def), figsize=(5 * len(axes_def), 3.8))
+    for ax, (label, x, edges) in zip(np.atleast_1d(axes), axes_def):
+        b = binned(x, err, ok, edges)
+        c = [v[0] for v in b]
+        ax.plot(c, [v[1] for v in b], "o-", color="tab:red", label="median position error")
+        for ci, v in zip(c, b):
+            ax.annotate(str(v[3]), (ci, v[1]), textcoords="offset points", xytext=(0, 6), ha="center", fontsize=7)
+        ax.set_xlabel(label), ax.set_ylabel("median position error, % of range", color="tab:red"), ax.grid(alpha=0.3)
+        ax2 = ax.twinx()
+        ax2.plot(c, [v[2] for v in b], "s--", color="tab:blue")
+        ax2.set_ylim(0, 1), ax2.set_ylabel("sector top-1", color="tab:blue")
+    fig.suptitle(f"{variant}: where the error lives (numbers: frames per bin)")
+    fig.tight_layout()
+    p = out / f"{variant}_where.png"
+    fig.savefig(p, dpi=80), plt.close(fig)
+    return p
 
 
 def main(argv=None):

@@ -145,15 +145,63 @@ class SharedNet(nn.Module):
         self.head = Dense(features, 32 + 3 + 1)
         self.n_aux = n_aux
 
-    def forward(self, x, aux):
+    def forward(self, x, aux, sector=None):
         f = torch.flatten(self.convs(x), 1)
         if self.n_aux:
             f = torch.cat([f, aux], dim=1)
         return self.head(F.relu(self.fc1(f)))
 
 
+class SectorHeadNet(nn.Module):
+    """Lever 2 of issue "Accuracy": one trunk, a sector head, and one regression head per
+    sector (its own dense layer on the trunk's flattened features and the aux inputs, then
+    a direction (3) and a log range (1)), so the flight side keeps dispatching to the
+    chosen sector's head as it dispatches to that sector's net today, while the
+    convolutions learn from every sector's frames. `forward(x, aux, sector)` returns the
+    32 logits beside the outputs of head `sector` (B,) for each frame."""
+
+    def __init__(self, width: int, n_aux: int, features: int = 64):
+        super().__init__()
+        self.convs = CompactCnn(SIZE, 0, width, features).convs
+        s = SIZE // 16
+        n_in = width * s * s + n_aux
+        self.fc1 = Dense(n_in, features)
+        self.head = Dense(features, 32)
+        # per-sector heads as stacked weights (gathered per frame), initialised like Dense
+        self.w1 = nn.Parameter(torch.randn(32, n_in, features) * math.sqrt(2.0 / n_in))
+        self.b1 = nn.Parameter(torch.zeros(32, features))
+        self.w2 = nn.Parameter(torch.randn(32, features, 4) * math.sqrt(1.0 / features))
+        self.b2 = nn.Parameter(torch.zeros(32, 4))
+        self.n_aux = n_aux
+
+    def forward(self, x, aux, sector):
+        f = torch.flatten(self.convs(x), 1)
+        if self.n_aux:
+            f = torch.cat([f, aux], dim=1)
+        logits = self.head(F.relu(self.fc1(f)))
+        h = F.relu(torch.bmm(f[:, None, :], self.w1[sector])[:, 0] + self.b1[sector])
+        reg = torch.bmm(h[:, None, :], self.w2[sector])[:, 0] + self.b2[sector]
+        return torch.cat([logits, reg], dim=1)
+
+
+def overlap_sector(direction: np.ndarray, margin_deg: float, rng: np.random.Generator | None) -> np.ndarray:
+    """The head a training frame teaches: the sector of its direction moved by up to
+    `margin_deg` in latitude and (great-circle) longitude, so each sector's head also
+    learns the frames just beyond its borders and a classifier that picks the neighbour
+    of a border frame still gets a head that knows it (lever 3's overlapping sectors)."""
+    if margin_deg <= 0 or rng is None:
+        return sector_of(direction)
+    lat = np.degrees(np.arcsin(np.clip(direction[:, 2], -1, 1)))
+    lon = np.degrees(np.arctan2(direction[:, 1], direction[:, 0]))
+    dlat = rng.uniform(-margin_deg, margin_deg, len(lat))
+    dlon = rng.uniform(-margin_deg, margin_deg, len(lat)) / np.maximum(np.cos(np.radians(lat)), 0.2)
+    la, lo = np.radians(np.clip(lat + dlat, -89.9, 89.9)), np.radians(lon + dlon)
+    return sector_of(np.stack([np.cos(la) * np.cos(lo), np.cos(la) * np.sin(lo), np.sin(la)], axis=1))
+
+
 class Arm:
-    KEYS = {"label", "slug", "input", "sun", "width", "epochs", "lr", "batch_size", "centre_jitter_px", "seed", "w_dir", "w_range", "w_sector", "online_noise"}
+    KEYS = {"label", "slug", "input", "sun", "width", "epochs", "lr", "batch_size", "centre_jitter_px", "seed", "w_dir", "w_range", "w_sector",
+            "online_noise", "heads", "sector_overlap_deg"}
 
     def __init__(self, cfg: dict, defaults: dict):
         c = {**defaults, **cfg}
@@ -176,6 +224,15 @@ class Arm:
         self.w_range = float(c.get("w_range", 4.0))
         self.w_sector = float(c.get("w_sector", 1.0))
         self.noise = float(c.get("online_noise", 0.02))
+        self.heads = c.get("heads", "shared")
+        if self.heads not in ("shared", "sector"):
+            raise ValueError(f"arm '{self.label}': heads must be 'shared' or 'sector', not '{self.heads}'")
+        self.overlap = float(c.get("sector_overlap_deg", 0.0))
+        if self.overlap and self.heads != "sector":
+            raise ValueError(f"arm '{self.label}': sector_overlap_deg needs heads = 'sector'")
+
+    def model(self) -> nn.Module:
+        return (SectorHeadNet if self.heads == "sector" else SharedNet)(self.width, self.n_aux())
 
     def n_aux(self):
         return (1 if self.input == "descale" else 0) + (3 if self.sun else 0)
@@ -223,12 +280,20 @@ def losses(out, base, fs: FrameSet, idx, arm: Arm):
 def evaluate(model, arm: Arm, fs: FrameSet, k_range: float, seed: int = 12345) -> dict:
     model.eval()
     rng = np.random.default_rng(seed)
-    errs, top1, top1_dir, ang, rng_err = [], [], [], [], []
+    errs, top1, top1_dir, ang, rng_err, oracle = [], [], [], [], [], []
     with torch.no_grad():
         for b in range(0, len(fs), 256):
             idx = np.arange(b, min(b + 256, len(fs)))
             x, aux, base = arm.prepare(fs, idx, k_range, rng, noise=False)
-            out = model(x, aux)
+            true_sector = torch.from_numpy(fs.sector[idx])
+            out = model(x, aux, true_sector)
+            if arm.heads == "sector":
+                # the true sector's head (the regressors alone), then the classifier's
+                # choice (what flies)
+                _, dh_t, lr_t = losses(out, base, fs, idx, arm)
+                p_t = dh_t.numpy() * np.exp(lr_t.numpy())[:, None]
+                oracle.append(np.linalg.norm(p_t - fs.direction[idx] * fs.range[idx, None], axis=1) / fs.range[idx] * 100)
+                out = model(x, aux, out[:, :32].argmax(1))
             _, dh, lr_hat = losses(out, base, fs, idx, arm)
             p_hat = dh.numpy() * np.exp(lr_hat.numpy())[:, None]
             p = fs.direction[idx] * fs.range[idx, None]
@@ -241,7 +306,8 @@ def evaluate(model, arm: Arm, fs: FrameSet, k_range: float, seed: int = 12345) -
     return {"frames": int(len(e)), "position_median_pct": float(np.median(e)), "position_p95_pct": float(np.percentile(e, 95)),
             "sector_top1": float(np.concatenate(top1).mean()), "sector_top1_from_direction": float(np.concatenate(top1_dir).mean()),
             "direction_median_deg": float(np.median(np.concatenate(ang))), "range_median_pct": float(np.median(np.concatenate(rng_err))),
-            "errors_pct": e.tolist(), "phase_deg": fs.phase.tolist()}
+            "errors_pct": e.tolist(), "phase_deg": fs.phase.tolist(), "range_m": fs.range.tolist(),
+            **({"position_median_pct_true_sector": float(np.median(np.concatenate(oracle)))} if oracle else {})}
 
 
 def fit_k(arm: Arm, fs: FrameSet) -> float:
@@ -261,7 +327,7 @@ def train_arm(arm: Arm, train: FrameSet, val: FrameSet, test: FrameSet, out: Pat
         return json.loads(done.read_text())
     seed_everything(arm.seed)
     k_range = fit_k(arm, train)
-    model = SharedNet(arm.width, arm.n_aux())
+    model = arm.model()
     opt = torch.optim.AdamW(model.parameters(), lr=arm.lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, arm.epochs)
     rng = np.random.default_rng(arm.seed)
@@ -280,7 +346,8 @@ def train_arm(arm: Arm, train: FrameSet, val: FrameSet, test: FrameSet, out: Pat
         for b in range(0, len(perm) - arm.batch + 1, arm.batch):
             idx = perm[b:b + arm.batch]
             x, aux, base = arm.prepare(train, idx, k_range, rng, noise=True)
-            loss, _, _ = losses(model(x, aux), base, train, idx, arm)
+            head = torch.from_numpy(overlap_sector(train.direction[idx], arm.overlap, rng)) if arm.heads == "sector" else None
+            loss, _, _ = losses(model(x, aux, head), base, train, idx, arm)
             opt.zero_grad(); loss.backward(); opt.step()
             tot += loss.item() * len(idx); n += len(idx)
         sched.step()
@@ -299,15 +366,22 @@ def train_arm(arm: Arm, train: FrameSet, val: FrameSet, test: FrameSet, out: Pat
     return res
 
 
-def table(exp: dict, results: list[dict]) -> str:
-    lines = [f"# {exp.get('title', exp['name'])}", "", f"Data set `{exp['dataset']}`, held-out test split ({results[0]['test']['frames'] if results else 0} frames); "
-             "position error in % of range.", "",
-             "| arm | sector top-1 | top-1 from direction | direction median deg | range median % | position median % | p95 % |", "|---|---:|---:|---:|---:|---:|---:|"]
+def arm_rows(results: list[dict]) -> list[str]:
+    """The arms' test figures as a Markdown table (levers.md and docs/results.md)."""
+    lines = ["| arm | sector top-1 (logits) | top-1 of the direction's sector | direction error median deg | range error median % | position median % of range | p95 % | "
+             "median % with the true sector's head |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in results:
         t = r["test"]
+        oracle = t.get("position_median_pct_true_sector")
         lines.append(f"| {r['label']} | {t['sector_top1']:.3f} | {t['sector_top1_from_direction']:.3f} | {t['direction_median_deg']:.2f} | "
-                     f"{t['range_median_pct']:.2f} | {t['position_median_pct']:.2f} | {t['position_p95_pct']:.1f} |")
-    return "\n".join(lines) + "\n"
+                     f"{t['range_median_pct']:.2f} | {t['position_median_pct']:.2f} | {t['position_p95_pct']:.1f} | {'-' if oracle is None else f'{oracle:.2f}'} |")
+    return lines
+
+
+def table(exp: dict, results: list[dict]) -> str:
+    n = results[0]["test"]["frames"] if results else 0
+    return "\n".join([f"# {exp.get('title', exp['name'])}", "", f"Data set `{exp['dataset']}`, held-out test split ({n} frames); position error in % of range.", "",
+                      *arm_rows(results)]) + "\n"
 
 
 def run_levers(exp: dict, root: Path, log=print) -> dict:

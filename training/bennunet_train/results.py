@@ -210,14 +210,11 @@ def section_levers(exp: dict, results: dict, img: Path, rel: str, summary: list)
     if not results:
         return [f"Not run yet: `training/py -m bennunet_train experiment {exp['path']}`.", ""]
     rows = [(slug, r) for slug, r in results.items()]
+    from .levers import arm_rows
+
     lines = [f"Data set `{exp['dataset']}` (made from `{exp['spec']}`), held-out test split ({rows[0][1]['test']['frames']} frames); "
-             "one shared compact net (width 8, 112 px) per lever, trained for the same epochs on the same frames.", "",
-             "| lever | sector top-1 (logits) | top-1 of the direction's sector | direction error median deg | range error median % | position median % of range | p95 % |",
-             "|---|---:|---:|---:|---:|---:|---:|"]
-    for _, r in rows:
-        t = r["test"]
-        lines.append(f"| {r['label']} | {t['sector_top1']:.3f} | {t['sector_top1_from_direction']:.3f} | {t['direction_median_deg']:.2f} | "
-                     f"{t['range_median_pct']:.2f} | {t['position_median_pct']:.2f} | {t['position_p95_pct']:.1f} |")
+             f"{exp.get('arms_note', 'one shared compact net (width 8, 112 px) per lever, trained for the same epochs on the same frames')}.", "",
+             *arm_rows([r for _, r in rows])]
     lines.append("")
     base = rows[0][1]["test"]["position_median_pct"]
     best = min(rows[1:], key=lambda x: x[1]["test"]["position_median_pct"], default=None)

@@ -1,0 +1,452 @@
+//! Render-and-compare pose refinement (issue "Refine"), the ground reference: from a
+//! coarse position (the estimator's fix, the filter's prediction, or a perturbed truth),
+//! the frame, the roll and the Sun direction in the camera frame (both known onboard from
+//! the attitude system and the ephemeris), find the position and pointing whose rendering
+//! best matches the frame.
+//!
+//! The unknowns are the camera position (two tangent angles about the coarse direction
+//! and the log of the range), the pixel shift of the target (two pixels) and a small roll
+//! residual about the attitude system's roll: the attitude follows from them exactly as
+//! the data sets label it (`attitude::attitude`), and the Sun in the body frame from the
+//! attitude. A search at a coarse size finds the place, a second at a finer size (the
+//! frame's) the last fraction of a pixel. The score is
+//! the normalised cross-correlation of the rendering and the frame over the whole image
+//! (the silhouette and the terminator count as much as the surface; gain and offset do
+//! not). The search is a pattern search (Hooke-Jeeves): each unknown is moved by plus
+//! and minus its step, the first improvement is kept, a sweep that improved is followed
+//! by a move along its displacement, and the steps halve when none improves, down to the
+//! configured resolution. It needs no gradient of the renderer and is
+//! deterministic. The answer is `converged` only if the steps reached their floor within
+//! the render budget and the match is at least `min_ncc`: a frame the search could not
+//! explain is reported as such, never as a silent bad fix.
+
+pub mod tool;
+
+use crate::attitude::{Pointing, attitude};
+use crate::camera::Camera;
+use crate::geometry::GeometryError;
+use crate::imaging::{GrayImage, ImagingError, metrics};
+use crate::render::{RenderError, RenderSettings, Renderer, Scene, View};
+use nalgebra::{Rotation3, Vector3};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum RefineError {
+    #[error("refine: {key} = {value} is out of range: {hint}")]
+    Config { key: &'static str, value: f64, hint: &'static str },
+    #[error("refine: the frame is {width} x {height} px: give a square frame of at least 16 px")]
+    FrameSize { width: u32, height: u32 },
+    #[error("refine: the coarse position is not usable")]
+    Geometry(#[from] GeometryError),
+    #[error("refine: rendering a candidate failed")]
+    Render(#[from] RenderError),
+    #[error("refine: comparing a candidate with the frame failed")]
+    Imaging(#[from] ImagingError),
+}
+
+/// Refinement settings (config key `[refine]` of config/bennunet.toml).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RefineConfig {
+    /// Shape model the candidates are rendered from (an alias or a path); a coarser one
+    /// than the frames' renders faster.
+    pub shape: String,
+    /// Side of the compared images, px (the frame is area-resampled to it).
+    pub size: u32,
+    /// Side of a second, finer search from the first one's answer, from steps of four
+    /// times the floors down to half of them (0: none).
+    pub fine_size: u32,
+    /// Visibility samples per pixel along each axis of the candidate renders.
+    pub supersample: u32,
+    /// First and last step of the two direction angles, deg.
+    pub step_deg: f64,
+    pub min_step_deg: f64,
+    /// First and last step of the log range.
+    pub range_step: f64,
+    pub min_range_step: f64,
+    /// First and last step of the target's pixel shift, px at `size`.
+    pub shift_step_px: f64,
+    pub min_shift_step_px: f64,
+    /// First and last step of the roll residual about the start's roll, deg.
+    pub roll_step_deg: f64,
+    pub min_roll_step_deg: f64,
+    /// Renders allowed per refinement.
+    pub max_renders: u32,
+    /// Below this final match the answer is "not converged".
+    pub min_ncc: f64,
+    /// Below this final match of the surface detail (`detail_ncc`) too.
+    pub min_detail_ncc: f64,
+}
+
+impl Default for RefineConfig {
+    fn default() -> Self {
+        RefineConfig {
+            shape: "spo-v054-49k".into(),
+            size: 112,
+            fine_size: 224,
+            supersample: 1,
+            step_deg: 2.0,
+            min_step_deg: 0.03,
+            range_step: 0.02,
+            min_range_step: 0.0005,
+            shift_step_px: 1.0,
+            min_shift_step_px: 0.05,
+            roll_step_deg: 0.5,
+            min_roll_step_deg: 0.02,
+            max_renders: 600,
+            min_ncc: 0.95,
+            min_detail_ncc: 0.5,
+        }
+    }
+}
+
+impl RefineConfig {
+    pub fn validate(&self) -> Result<(), RefineError> {
+        let checks: [(&'static str, f64, bool, &'static str); 13] = [
+            ("size", self.size as f64, (16..=1024).contains(&self.size), "use 16..=1024 px"),
+            (
+                "fine_size",
+                self.fine_size as f64,
+                self.fine_size == 0 || (self.size..=1024).contains(&self.fine_size),
+                "use 0 (none) or size..=1024 px",
+            ),
+            ("roll_step_deg", self.roll_step_deg, self.roll_step_deg > 0.0 && self.roll_step_deg <= 10.0, "use (0, 10] deg"),
+            (
+                "min_roll_step_deg",
+                self.min_roll_step_deg,
+                self.min_roll_step_deg > 0.0 && self.min_roll_step_deg <= self.roll_step_deg,
+                "use (0, roll_step_deg]",
+            ),
+            ("supersample", self.supersample as f64, (1..=4).contains(&self.supersample), "use 1..=4"),
+            ("step_deg", self.step_deg, self.step_deg > 0.0 && self.step_deg <= 30.0, "use (0, 30] deg"),
+            ("min_step_deg", self.min_step_deg, self.min_step_deg > 0.0 && self.min_step_deg <= self.step_deg, "use (0, step_deg]"),
+            ("range_step", self.range_step, self.range_step > 0.0 && self.range_step <= 0.5, "use (0, 0.5]"),
+            ("min_range_step", self.min_range_step, self.min_range_step > 0.0 && self.min_range_step <= self.range_step, "use (0, range_step]"),
+            ("shift_step_px", self.shift_step_px, self.shift_step_px > 0.0 && self.shift_step_px <= 16.0, "use (0, 16] px"),
+            (
+                "min_shift_step_px",
+                self.min_shift_step_px,
+                self.min_shift_step_px > 0.0 && self.min_shift_step_px <= self.shift_step_px,
+                "use (0, shift_step_px]",
+            ),
+            ("min_ncc", self.min_ncc, (-1.0..=1.0).contains(&self.min_ncc), "use [-1, 1]"),
+            ("min_detail_ncc", self.min_detail_ncc, (-1.0..=1.0).contains(&self.min_detail_ncc), "use [-1, 1]"),
+        ];
+        for (key, value, ok, hint) in checks {
+            if !ok {
+                return Err(RefineError::Config { key, value, hint });
+            }
+        }
+        if self.max_renders < 13 {
+            return Err(RefineError::Config {
+                key: "max_renders",
+                value: self.max_renders as f64,
+                hint: "use at least 13 (one round of the search)",
+            });
+        }
+        Ok(())
+    }
+}
+
+/// What the refinement starts from: the coarse position and what is known of the frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Start {
+    /// Coarse camera position in B, m.
+    pub position_m: Vector3<f64>,
+    /// The roll about the boresight relative to nadir (the attitude system's), deg.
+    pub roll_deg: f64,
+    /// Coarse target shift, px at the frame's own size.
+    pub shift_px: [f64; 2],
+    /// Direction to the Sun in the camera frame (any length).
+    pub sun_c: Vector3<f64>,
+}
+
+/// The refined pose and how it was found.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Refined {
+    pub position_m: [f64; 3],
+    /// Target shift, px at the frame's own size.
+    pub shift_px: [f64; 2],
+    /// Roll about the boresight, deg (the start's plus the refined residual).
+    pub roll_deg: f64,
+    /// Match of the start (at `size`) and of the answer (at the last stage's size).
+    pub ncc_start: f64,
+    pub ncc: f64,
+    /// Match of the surface detail at the answer (`detail_ncc`).
+    pub detail_ncc: f64,
+    pub renders: u32,
+    /// The steps reached their floor within the budget and both matches are at least
+    /// their thresholds.
+    pub converged: bool,
+}
+
+/// The refiner: the render model, a renderer with its buffers, the compared sizes.
+pub struct Refiner<'a> {
+    cfg: RefineConfig,
+    scene: Scene<'a>,
+    settings: RenderSettings,
+    renderer: Renderer,
+    fov_deg: f64,
+}
+
+/// The unknowns: east and north angle about the start's direction (rad), log range,
+/// target shift x and y (px at the frame's size), roll offset (deg).
+type Params = [f64; 6];
+
+impl<'a> Refiner<'a> {
+    /// `settings`: the renderer's (the project's `[render]`); its supersampling is the
+    /// refiner's own.
+    pub fn new(cfg: &RefineConfig, scene: Scene<'a>, settings: &RenderSettings, fov_deg: f64) -> Result<Refiner<'a>, RefineError> {
+        cfg.validate()?;
+        if !(fov_deg > 0.0 && fov_deg < 180.0) {
+            return Err(RefineError::Config { key: "fov_deg", value: fov_deg, hint: "use the frame's field of view, (0, 180) deg" });
+        }
+        let settings = RenderSettings { supersample: cfg.supersample, ..settings.clone() };
+        settings.validate()?;
+        Ok(Refiner { cfg: cfg.clone(), scene, settings, renderer: Renderer::new(), fov_deg })
+    }
+
+    pub fn config(&self) -> &RefineConfig {
+        &self.cfg
+    }
+
+    /// The rendering at a candidate pose (shift in px of `camera`), clamped to full scale.
+    pub fn render(
+        &mut self,
+        camera: &Camera,
+        position_m: &Vector3<f64>,
+        roll_deg: f64,
+        shift_px: [f64; 2],
+        sun_c: &Vector3<f64>,
+    ) -> Result<GrayImage, RefineError> {
+        let r_bc: Rotation3<f64> = attitude(position_m, &Pointing { roll_deg, shift_px }, camera)?;
+        let view = View { camera: camera.clone(), position_b: *position_m, attitude_bc: r_bc, sun_b: r_bc * sun_c, brightness: 1.0 };
+        let mut img = self.renderer.render(&self.scene, &view, &self.settings)?.image;
+        for v in img.data.iter_mut() {
+            *v = v.clamp(0.0, 1.0);
+        }
+        Ok(img)
+    }
+
+    /// The (whole-image, detail) match of the rendering at a pose with `frame`, compared
+    /// at `size` px (shift in px of the frame): what the search maximises, e.g. at the
+    /// true pose, to tell a search that stopped early from a displaced optimum.
+    pub fn score_at(
+        &mut self,
+        frame: &GrayImage,
+        size: u32,
+        position_m: &Vector3<f64>,
+        roll_deg: f64,
+        shift_px: [f64; 2],
+        sun_c: &Vector3<f64>,
+    ) -> Result<(f64, f64), RefineError> {
+        let img = if size == frame.width { frame.clone() } else { frame.resize(size, size) };
+        let camera = self.camera(size)?;
+        let k = size as f64 / frame.width as f64;
+        let r = self.render(&camera, position_m, roll_deg, [shift_px[0] * k, shift_px[1] * k], sun_c)?;
+        Target::of(&img).score(&r)
+    }
+
+    /// Refines `start` against `frame` (square, linear values; the start's shift is in
+    /// its pixels): a search at `size`, then, with `fine_size`, one at that size from
+    /// steps of four times the floors down to half of them.
+    pub fn refine(&mut self, frame: &GrayImage, start: &Start) -> Result<Refined, RefineError> {
+        let c = self.cfg.clone();
+        if frame.width != frame.height || frame.width < 16 {
+            return Err(RefineError::FrameSize { width: frame.width, height: frame.height });
+        }
+        let r0 = start.position_m;
+        let range0 = r0.norm();
+        if !(range0.is_finite() && range0 > 0.0) {
+            return Err(GeometryError::DegeneratePosition([r0.x, r0.y, r0.z]).into());
+        }
+        let u0 = r0 / range0;
+        // tangent axes at the start's direction (east, north; near a pole, any pair)
+        let east = Vector3::z().cross(&u0).try_normalize(1e-9).unwrap_or_else(|| Vector3::x().cross(&u0).normalize());
+        let north = u0.cross(&east);
+        let position = |p: &Params| (u0 + east * p[0] + north * p[1]).normalize() * range0 * p[2].exp();
+        let full = frame.width as f64;
+        let px = c.size as f64 / full;
+        let floor: Params = [
+            c.min_step_deg.to_radians(),
+            c.min_step_deg.to_radians(),
+            c.min_range_step,
+            c.min_shift_step_px / px,
+            c.min_shift_step_px / px,
+            c.min_roll_step_deg,
+        ];
+        let first: Params =
+            [c.step_deg.to_radians(), c.step_deg.to_radians(), c.range_step, c.shift_step_px / px, c.shift_step_px / px, c.roll_step_deg];
+        let (mut p, mut renders) = ([0.0f64; 6], 0u32);
+        let mut stages = vec![(c.size, first, floor)];
+        if c.fine_size > 0 {
+            stages.push((c.fine_size, floor.map(|f| 4.0 * f), floor.map(|f| 0.5 * f)));
+        }
+        let (mut ncc_start, mut best, mut at_floor) = (None, (0.0, 0.0), false);
+        for (size, step, floor) in stages {
+            (best, at_floor) = self.search(frame, size, start, &position, &mut p, step, floor, &mut renders)?;
+            ncc_start.get_or_insert(best.0);
+            if !at_floor {
+                break;
+            }
+        }
+        let r = position(&p);
+        let (ncc, detail) = best;
+        Ok(Refined {
+            position_m: [r.x, r.y, r.z],
+            shift_px: [start.shift_px[0] + p[3], start.shift_px[1] + p[4]],
+            roll_deg: start.roll_deg + p[5],
+            ncc_start: ncc_start.unwrap_or(ncc),
+            ncc,
+            detail_ncc: detail,
+            renders,
+            converged: at_floor && ncc >= c.min_ncc && detail >= c.min_detail_ncc,
+        })
+    }
+
+    /// One pattern search at `size` from `p` (updated), from `step` down to `floor`;
+    /// returns the best (whole, detail) match and whether the floor was reached within
+    /// the render budget. It maximises the whole image's match (a smooth, wide basin);
+    /// the detail's decides only whether the answer is trusted (it is the part a
+    /// different shape model of the same body renders differently).
+    #[allow(clippy::too_many_arguments)]
+    fn search(
+        &mut self,
+        frame: &GrayImage,
+        size: u32,
+        start: &Start,
+        position: &dyn Fn(&Params) -> Vector3<f64>,
+        p: &mut Params,
+        mut step: Params,
+        floor: Params,
+        renders: &mut u32,
+    ) -> Result<((f64, f64), bool), RefineError> {
+        let budget = self.cfg.max_renders;
+        let img = if size == frame.width { frame.clone() } else { frame.resize(size, size) };
+        let target = Target::of(&img);
+        let camera = self.camera(size)?;
+        let k = size as f64 / frame.width as f64;
+        let score = |q: &Params, renders: &mut u32, me: &mut Self| -> Result<(f64, f64), RefineError> {
+            *renders += 1;
+            let shift = [(start.shift_px[0] + q[3]) * k, (start.shift_px[1] + q[4]) * k];
+            let img = me.render(&camera, &position(q), start.roll_deg + q[5], shift, &start.sun_c)?;
+            target.score(&img)
+        };
+        let mut best = score(p, renders, self)?;
+        loop {
+            let mut improved = false;
+            let base = *p;
+            for i in 0..p.len() {
+                for sign in [1.0, -1.0] {
+                    if *renders >= budget {
+                        return Ok((best, false));
+                    }
+                    let mut q = *p;
+                    q[i] += sign * step[i];
+                    let v = score(&q, renders, self)?;
+                    if v.0 > best.0 {
+                        (best, *p, improved) = (v, q, true);
+                        break;
+                    }
+                }
+            }
+            if improved {
+                if *renders >= budget {
+                    return Ok((best, false));
+                }
+                // Hooke-Jeeves pattern move: on along the sweep's displacement, which
+                // follows a valley coupling the unknowns (roll and direction) faster
+                // than moves along one axis at a time
+                let q: Params = std::array::from_fn(|i| 2.0 * p[i] - base[i]);
+                let v = score(&q, renders, self)?;
+                if v.0 > best.0 {
+                    (best, *p) = (v, q);
+                }
+            } else {
+                if step.iter().zip(&floor).all(|(s, f)| s <= f) {
+                    return Ok((best, true));
+                }
+                for (s, f) in step.iter_mut().zip(&floor) {
+                    *s = (*s * 0.5).max(*f);
+                }
+            }
+        }
+    }
+
+    fn camera(&self, size: u32) -> Result<Camera, RefineError> {
+        Camera::new(self.fov_deg, size, size).map_err(|_| RefineError::Config {
+            key: "fov_deg",
+            value: self.fov_deg,
+            hint: "use the frame's field of view, (0, 180) deg",
+        })
+    }
+}
+
+/// The image minus its 5 x 5 local mean (zero outside the frame's edge rows): the surface
+/// detail (albedo, boulders, shading) without the disk and terminator that dominate a
+/// whole-image correlation.
+fn high_pass(img: &GrayImage) -> GrayImage {
+    let (w, h) = (img.width as usize, img.height as usize);
+    let mut out = GrayImage::new(img.width, img.height);
+    for y in 2..h.saturating_sub(2) {
+        for x in 2..w.saturating_sub(2) {
+            let mut sum = 0.0f32;
+            for dy in 0..5 {
+                let row = (y + dy - 2) * w + x - 2;
+                sum += img.data[row..row + 5].iter().sum::<f32>();
+            }
+            out.data[y * w + x] = img.data[y * w + x] - sum / 25.0;
+        }
+    }
+    out
+}
+
+/// Frame levels at or above this are saturated (the camera clipped them): left out of
+/// both matches, since the renders are not clipped alike.
+const SATURATED: f32 = 0.98;
+/// A pixel lit in either image above this takes part in the detail match.
+const LIT: f32 = 0.02;
+
+/// The frame as the matches need it: its detail and the pixels that count.
+struct Target<'f> {
+    frame: &'f GrayImage,
+    detail: GrayImage,
+    unsaturated: Vec<bool>,
+}
+
+impl<'f> Target<'f> {
+    fn of(frame: &'f GrayImage) -> Target<'f> {
+        // a saturated pixel's 5 x 5 neighbourhood has a clipped local mean too
+        let (w, h) = (frame.width as usize, frame.height as usize);
+        let mut unsaturated = vec![true; w * h];
+        for (i, &v) in frame.data.iter().enumerate() {
+            if v >= SATURATED {
+                let (x, y) = (i % w, i / w);
+                for yy in y.saturating_sub(2)..(y + 3).min(h) {
+                    for xx in x.saturating_sub(2)..(x + 3).min(w) {
+                        unsaturated[yy * w + xx] = false;
+                    }
+                }
+            }
+        }
+        Target { frame, detail: high_pass(frame), unsaturated }
+    }
+
+    /// (whole-image NCC, detail NCC) of a rendering, over the unsaturated pixels (the
+    /// detail's over those lit in either image).
+    fn score(&self, img: &GrayImage) -> Result<(f64, f64), RefineError> {
+        let whole = metrics::ncc(img, self.frame, Some(&self.unsaturated))?;
+        let lit: Vec<bool> = img.data.iter().zip(&self.frame.data).zip(&self.unsaturated).map(|((a, b), &u)| u && a.max(*b) > LIT).collect();
+        let detail = metrics::ncc(&high_pass(img), &self.detail, Some(&lit))?;
+        Ok((whole, detail))
+    }
+}
+
+/// Normalised cross-correlation of the two images' surface detail (`high_pass`) over the
+/// pixels lit in either and unsaturated in `b`: a render from the wrong place on a
+/// near-spheroidal body matches the disk and terminator (whole-image NCC above 0.9) but
+/// not the detail.
+pub fn detail_ncc(a: &GrayImage, b: &GrayImage) -> Result<f64, RefineError> {
+    Ok(Target::of(b).score(a)?.1)
+}

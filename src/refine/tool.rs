@@ -1,0 +1,191 @@
+//! `bennunet refine`: the refinement over a labelled set, from the estimator's fixes or
+//! from the truth moved by a given error (the basin of convergence), with the errors
+//! before and after, the match, the renders and the time per refinement.
+
+use super::{RefineError, Refined, Refiner, Start};
+use crate::dataset::labels::LabelRow;
+use crate::eval::{Truth, median_p95};
+use crate::imaging::GrayImage;
+use crate::rng::SplitMix64;
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use serde::Serialize;
+use std::fmt::Write as _;
+
+/// Where a refinement starts.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub enum StartFrom {
+    /// The estimator's fix (its position, shift and roll).
+    Estimator,
+    /// The true position moved by this fraction of the range in a random direction
+    /// (seeded per frame), the true shift, the roll prior.
+    Perturbed { fraction: f64 },
+}
+
+impl StartFrom {
+    pub fn name(&self) -> String {
+        match self {
+            StartFrom::Estimator => "estimator".into(),
+            StartFrom::Perturbed { fraction } => format!("truth+{:.1}%", 100.0 * fraction),
+        }
+    }
+}
+
+/// One frame to refine: the compared image, its truth and what is known onboard.
+#[derive(Debug, Clone)]
+pub struct Case {
+    pub file: String,
+    pub index: usize,
+    /// The frame at its own size (linear values).
+    pub frame: GrayImage,
+    pub truth: Truth,
+    /// Direction to the Sun in the camera frame (from the labels' Sun in B and q_BC:
+    /// what the attitude system and the ephemeris give onboard).
+    pub sun_c: Vector3<f64>,
+}
+
+impl Case {
+    pub fn of_label(index: usize, r: &LabelRow, frame: GrayImage) -> Case {
+        let q = UnitQuaternion::from_quaternion(Quaternion::new(r.q_bc[0], r.q_bc[1], r.q_bc[2], r.q_bc[3]));
+        Case { file: r.file.clone(), index, frame, truth: Truth::of_label(r), sun_c: q.inverse() * Vector3::from(r.sun_dir) }
+    }
+
+    /// The start of `from` (the estimator's fix, when that is the start, is given).
+    pub fn start(&self, from: StartFrom, roll_prior_deg: f64, fix: Option<([f64; 3], [f64; 2])>) -> Option<Start> {
+        let (position_m, shift_px) = match from {
+            StartFrom::Estimator => {
+                let (p, s) = fix?;
+                (Vector3::from(p), s)
+            }
+            StartFrom::Perturbed { fraction } => {
+                let mut rng = SplitMix64::stream(0x5EF1_4E00, self.index as u64);
+                let d = Vector3::from(rng.unit_vector());
+                (Vector3::from(self.truth.position_m) + d * fraction * self.truth.range_m, self.truth.shift_px)
+            }
+        };
+        Some(Start { position_m, roll_deg: roll_prior_deg, shift_px, sun_c: self.sun_c })
+    }
+
+    pub fn error_pct(&self, position_m: &[f64; 3]) -> f64 {
+        100.0 * (Vector3::from(*position_m) - Vector3::from(self.truth.position_m)).norm() / self.truth.range_m.max(1.0)
+    }
+}
+
+/// One refinement's outcome.
+#[derive(Debug, Clone, Serialize)]
+pub struct Outcome {
+    pub file: String,
+    pub start: String,
+    pub start_err_pct: f64,
+    pub err_pct: f64,
+    pub refined: Refined,
+    pub ms: f64,
+}
+
+pub fn refine_case(refiner: &mut Refiner, case: &Case, from: StartFrom, start: &Start) -> Result<Outcome, RefineError> {
+    let t = std::time::Instant::now();
+    let refined = refiner.refine(&case.frame, start)?;
+    let p = start.position_m;
+    Ok(Outcome {
+        file: case.file.clone(),
+        start: from.name(),
+        start_err_pct: case.error_pct(&[p.x, p.y, p.z]),
+        err_pct: case.error_pct(&refined.position_m),
+        refined,
+        ms: t.elapsed().as_secs_f64() * 1e3,
+    })
+}
+
+/// The figures of one start over a set.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub start: String,
+    pub frames: usize,
+    /// Median and p95 of the start's and the answer's error, % of range.
+    pub start_pct: (f64, f64),
+    pub refined_pct: (f64, f64),
+    pub converged: usize,
+    /// Median and p95 of the converged answers' error.
+    pub converged_pct: (f64, f64),
+    /// Of the answers off by more than 5 % of range, the fraction declared not converged.
+    pub bad_declared: Option<f64>,
+    /// Fraction of the frames whose answer is within 1 % of range.
+    pub within_1pct: f64,
+    pub renders_mean: f64,
+    pub ms_mean: f64,
+}
+
+/// Outcomes off by more than this (% of range) must be declared not converged.
+pub const BAD_PCT: f64 = 5.0;
+
+pub fn summarise(start: &str, o: &[Outcome]) -> Summary {
+    let n = o.len().max(1) as f64;
+    let conv: Vec<&Outcome> = o.iter().filter(|x| x.refined.converged).collect();
+    let bad: Vec<&Outcome> = o.iter().filter(|x| x.err_pct > BAD_PCT).collect();
+    Summary {
+        start: start.to_string(),
+        frames: o.len(),
+        start_pct: median_p95(o.iter().map(|x| x.start_err_pct)),
+        refined_pct: median_p95(o.iter().map(|x| x.err_pct)),
+        converged: conv.len(),
+        converged_pct: median_p95(conv.iter().map(|x| x.err_pct)),
+        bad_declared: (!bad.is_empty()).then(|| bad.iter().filter(|x| !x.refined.converged).count() as f64 / bad.len() as f64),
+        within_1pct: o.iter().filter(|x| x.err_pct <= 1.0).count() as f64 / n,
+        renders_mean: o.iter().map(|x| x.refined.renders as f64).sum::<f64>() / n,
+        ms_mean: o.iter().map(|x| x.ms).sum::<f64>() / n,
+    }
+}
+
+pub fn table(s: &[Summary]) -> String {
+    let mut t = String::new();
+    let _ = writeln!(
+        t,
+        "{:<14}{:>7}{:>18}{:>18}{:>11}{:>18}{:>13}{:>10}{:>9}{:>9}",
+        "start", "frames", "start % med/p95", "refined med/p95", "converged", "converged med/p95", "bad declared", "<= 1 %", "renders", "ms"
+    );
+    for x in s {
+        let pair = |p: (f64, f64)| format!("{:.2} / {:.2}", p.0, p.1);
+        let _ = writeln!(
+            t,
+            "{:<14}{:>7}{:>18}{:>18}{:>11}{:>18}{:>13}{:>10.3}{:>9.0}{:>9.0}",
+            x.start,
+            x.frames,
+            pair(x.start_pct),
+            pair(x.refined_pct),
+            format!("{}/{}", x.converged, x.frames),
+            pair(x.converged_pct),
+            x.bad_declared.map_or("-".into(), |v| format!("{v:.3}")),
+            x.within_1pct,
+            x.renders_mean,
+            x.ms_mean
+        );
+    }
+    t
+}
+
+pub const CSV_HEADER: &str = "start,file,start_err_pct,err_pct,ncc_start,ncc,detail_ncc,renders,converged,ms,x_m,y_m,z_m,dx_px,dy_px,roll_deg";
+
+pub fn csv_lines(o: &[Outcome], out: &mut String) {
+    for x in o {
+        let r = &x.refined;
+        let _ = writeln!(
+            out,
+            "{},{},{:.4},{:.4},{:.5},{:.5},{:.5},{},{},{:.1},{:.2},{:.2},{:.2},{:.3},{:.3},{:.3}",
+            x.start,
+            x.file,
+            x.start_err_pct,
+            x.err_pct,
+            r.ncc_start,
+            r.ncc,
+            r.detail_ncc,
+            r.renders,
+            r.converged as u8,
+            x.ms,
+            r.position_m[0],
+            r.position_m[1],
+            r.position_m[2],
+            r.shift_px[0],
+            r.shift_px[1],
+            r.roll_deg
+        );
+    }
+}

@@ -1,0 +1,100 @@
+//! Render-and-compare refinement against frames rendered at a known pose (the embedded
+//! procedural asteroid with its albedo map): the frame is rendered at 224 px with the
+//! data sets' settings, the refiner compares at 112 px with its own, so the match is
+//! never exact.
+
+use bennunet::albedo::{Albedo, AlbedoMap};
+use bennunet::attitude::{self, Pointing};
+use bennunet::camera::{Camera, CameraPreset};
+use bennunet::geometry::LatLon;
+use bennunet::imaging::GrayImage;
+use bennunet::refine::{RefineConfig, Refiner, Start};
+use bennunet::render::{RenderSettings, Renderer, View};
+use bennunet::scene::SceneAssets;
+use nalgebra::Vector3;
+
+fn assets() -> SceneAssets {
+    let cfg = bennunet::config::ProjectConfig::default();
+    let spec = bennunet::shape::procedural::ProceduralSpec { subdivisions: 5, ..cfg.procedural.clone() };
+    let mesh = bennunet::shape::procedural::generate(&spec).unwrap();
+    let albedo = Albedo::Map(AlbedoMap::procedural(spec.seed, 512, cfg.body.mean_radius_m));
+    SceneAssets::from_mesh(mesh, albedo, cfg.photometry.clone())
+}
+
+struct Truth {
+    r: Vector3<f64>,
+    roll_deg: f64,
+    shift_px: [f64; 2],
+    sun_c: Vector3<f64>,
+}
+
+/// The frame (224 px, MapCam, brightness 1.3 so that some pixels clip) at a pose, and
+/// that pose.
+fn frame(a: &SceneAssets) -> (GrayImage, Truth) {
+    let cam = Camera::from_preset(CameraPreset::MapCam, 224).unwrap();
+    let r = LatLon { lat_deg: 25.0, lon_deg: 130.0 }.at_range(9000.0);
+    let p = Pointing { roll_deg: 10.0, shift_px: [6.0, -4.0] };
+    let att = attitude::attitude(&r, &p, &cam).unwrap();
+    let sun_b = LatLon { lat_deg: 5.0, lon_deg: 165.0 }.unit_vector();
+    let v = View { camera: cam, position_b: r, attitude_bc: att, sun_b, brightness: 1.3 };
+    let img = Renderer::new().render(&a.scene(), &v, &RenderSettings::default()).unwrap().image;
+    (img, Truth { r, roll_deg: p.roll_deg, shift_px: p.shift_px, sun_c: att.inverse() * sun_b })
+}
+
+fn pct(a: &[f64; 3], b: &Vector3<f64>) -> f64 {
+    100.0 * (Vector3::from(*a) - b).norm() / b.norm()
+}
+
+#[test]
+fn a_start_a_few_percent_off_converges_to_the_rendered_pose() {
+    let a = assets();
+    let (img, t) = frame(&a);
+    let cfg = RefineConfig::default();
+    let mut refiner = Refiner::new(&cfg, a.scene(), &RenderSettings::default(), CameraPreset::MapCam.fov_deg()).unwrap();
+    // 3 % of range off: 1.5 deg in direction (north-east) and 1 % in range, shift 3 px off
+    let u = t.r.normalize();
+    let east = Vector3::z().cross(&u).normalize();
+    let off = (u + (east + u.cross(&east)) * (1.5f64.to_radians() / 2f64.sqrt())).normalize() * t.r.norm() * 1.01;
+    let start = Start { position_m: off, roll_deg: t.roll_deg, shift_px: [t.shift_px[0] + 3.0, t.shift_px[1] - 2.0], sun_c: t.sun_c };
+    let before = pct(&[off.x, off.y, off.z], &t.r);
+    let out = refiner.refine(&img, &start).unwrap();
+    let after = pct(&out.position_m, &t.r);
+    assert!(before > 2.0, "start {before} %");
+    assert!(out.converged, "{out:?}");
+    // a third of the start's error at most (the search's resolution at 9 km and 112 then
+    // 224 px is a few tenths of a per cent of range, docs/refine.md)
+    assert!(after < 1.0 && after < before / 3.0, "refined to {after} % of range from {before} %: {out:?}");
+    assert!(out.ncc >= cfg.min_ncc && out.detail_ncc >= cfg.min_detail_ncc, "{out:?}");
+    let shift_err = (out.shift_px[0] - t.shift_px[0]).hypot(out.shift_px[1] - t.shift_px[1]);
+    assert!(shift_err < 1.0, "shift off by {shift_err} px: {out:?}");
+    assert!(out.renders <= cfg.max_renders);
+}
+
+#[test]
+fn a_start_on_the_wrong_side_is_never_a_converged_bad_answer() {
+    let a = assets();
+    let (img, t) = frame(&a);
+    let cfg = RefineConfig { max_renders: 200, ..RefineConfig::default() };
+    let mut refiner = Refiner::new(&cfg, a.scene(), &RenderSettings::default(), CameraPreset::MapCam.fov_deg()).unwrap();
+    let wrong = LatLon { lat_deg: -30.0, lon_deg: 300.0 }.at_range(9000.0);
+    let start = Start { position_m: wrong, roll_deg: t.roll_deg, shift_px: t.shift_px, sun_c: t.sun_c };
+    let out = refiner.refine(&img, &start).unwrap();
+    let err = pct(&out.position_m, &t.r);
+    assert!(err <= 5.0 || !out.converged, "a {err} % answer declared converged: {out:?}");
+    // the budget holds
+    assert!(out.renders <= 200, "{out:?}");
+}
+
+#[test]
+fn bad_settings_and_frames_are_refused_with_the_key() {
+    let a = assets();
+    let bad = RefineConfig { min_step_deg: 5.0, step_deg: 2.0, ..RefineConfig::default() };
+    let e = Refiner::new(&bad, a.scene(), &RenderSettings::default(), 4.0).err().unwrap().to_string();
+    assert!(e.contains("min_step_deg"), "{e}");
+    let mut r = Refiner::new(&RefineConfig::default(), a.scene(), &RenderSettings::default(), 4.0).unwrap();
+    let start = Start { position_m: Vector3::new(9000.0, 0.0, 0.0), roll_deg: 0.0, shift_px: [0.0; 2], sun_c: Vector3::z() };
+    let e = r.refine(&GrayImage::new(64, 48), &start).err().unwrap().to_string();
+    assert!(e.contains("64 x 48"), "{e}");
+    let zero = Start { position_m: Vector3::zeros(), ..start };
+    assert!(r.refine(&GrayImage::new(112, 112), &zero).is_err());
+}

@@ -1,0 +1,85 @@
+"""Plots of `bennunet refine`'s refine.csv: the error before and after each refinement,
+the basin of convergence (how often a start that far off ends within 1 % of range) and
+the match score against the final error, where the convergence threshold separates
+right from wrong answers. `python -m bennunet_train plot-refine out/refine/refine.csv`."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import numpy as np
+
+
+def read(path: Path) -> dict[str, dict[str, np.ndarray]]:
+    by: dict[str, list[dict]] = {}
+    with open(path, newline="") as f:
+        for r in csv.DictReader(f):
+            by.setdefault(r["start"], []).append(r)
+    if not by:
+        raise SystemExit(f"{path}: no rows; run `bennunet refine` first")
+    keys = ("start_err_pct", "err_pct", "ncc", "converged")
+    return {s: {k: np.array([float(r[k]) for r in rows]) for k in keys} for s, rows in by.items()}
+
+
+def basin(by: dict[str, dict[str, np.ndarray]]) -> list[tuple[float, float, float]]:
+    """(start error %, fraction within 1 %, fraction converged) of the truth+P% starts,
+    by P."""
+    out = []
+    for s, v in by.items():
+        if s.startswith("truth+"):
+            p = float(s[len("truth+"):].rstrip("%"))
+            out.append((p, float((v["err_pct"] <= 1.0).mean()), float(v["converged"].mean())))
+    return sorted(out)
+
+
+def plot(path: Path, out: Path, min_ncc: float | None = None) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    by = read(path)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.3))
+    for s, v in by.items():
+        axes[0].scatter(np.maximum(v["start_err_pct"], 1e-3), np.maximum(v["err_pct"], 1e-3), s=10, label=s)
+    lim = [1e-2, 300]
+    axes[0].plot(lim, lim, "k:", lw=0.8)
+    axes[0].axhline(1.0, color="g", lw=0.8, ls="--")
+    axes[0].set_xscale("log"), axes[0].set_yscale("log"), axes[0].set_xlim(*lim), axes[0].set_ylim(*lim)
+    axes[0].set_xlabel("start error, % of range"), axes[0].set_ylabel("refined error, % of range"), axes[0].legend(fontsize=7)
+    axes[0].set_title("before and after (dotted: no change; dashed: 1 %)")
+    b = basin(by)
+    if b:
+        axes[1].plot([x[0] for x in b], [x[1] for x in b], "o-", label="ends within 1 % of range")
+        axes[1].plot([x[0] for x in b], [x[2] for x in b], "s--", label="declared converged")
+        axes[1].set_ylim(0, 1.02), axes[1].legend(fontsize=8)
+    axes[1].set_xlabel("start: truth moved by, % of range"), axes[1].set_ylabel("fraction of frames")
+    axes[1].set_title("basin of convergence"), axes[1].grid(alpha=0.3)
+    for s, v in by.items():
+        axes[2].scatter(v["ncc"], np.maximum(v["err_pct"], 1e-3), s=10, label=s)
+    if min_ncc is not None:
+        axes[2].axvline(min_ncc, color="r", lw=0.8, label=f"min_ncc {min_ncc}")
+    axes[2].axhline(5.0, color="k", lw=0.8, ls=":")
+    axes[2].set_yscale("log"), axes[2].set_xlabel("final match (NCC)"), axes[2].set_ylabel("refined error, % of range")
+    axes[2].set_title("match against error (dotted: 5 %)"), axes[2].legend(fontsize=7)
+    fig.tight_layout()
+    out.mkdir(parents=True, exist_ok=True)
+    p = out / "refine.png"
+    fig.savefig(p, dpi=80)
+    plt.close(fig)
+    return p
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="bennunet-plot-refine", description=__doc__.splitlines()[0])
+    ap.add_argument("csv", type=Path)
+    ap.add_argument("--out", type=Path, help="default: the CSV's directory")
+    ap.add_argument("--min-ncc", type=float, help="draw the convergence threshold ([refine] min_ncc)")
+    a = ap.parse_args(argv)
+    print(plot(a.csv, a.out or a.csv.parent, a.min_ncc))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,75 @@
+"""The lever study's pieces (bennunet_train.levers) and the eval breakdown's plot
+(bennunet_train.evalplot), against independent expectations."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from bennunet_train.evalplot import binned, where_plot
+from bennunet_train.levers import SectorHeadNet, overlap_sector, sector_of
+
+
+def unit(lat, lon):
+    la, lo = np.radians(lat), np.radians(lon)
+    return np.stack([np.cos(la) * np.cos(lo), np.cos(la) * np.sin(lo), np.sin(la)], axis=-1)
+
+
+def test_each_frame_trains_only_the_head_of_its_sector():
+    torch.manual_seed(0)
+    net = SectorHeadNet(width=4, n_aux=1)
+    x, aux = torch.rand(3, 1, 112, 112), torch.rand(3, 1)
+    out = net(x, aux, torch.tensor([5, 5, 17]))
+    assert out.shape == (3, 36)
+    out[:, 32:].sum().backward()
+    touched = {int(s) for s in torch.nonzero(net.w1.grad.abs().sum(dim=(1, 2)) > 0)}
+    assert touched == {5, 17}
+    # a frame's head output is the same whatever the other frames' heads are
+    with torch.no_grad():
+        a = net(x, aux, torch.tensor([5, 9, 17]))[0]
+        b = net(x, aux, torch.tensor([5, 5, 5]))[0]
+    assert torch.allclose(a, b)
+
+
+def test_overlap_picks_only_sectors_within_the_margin():
+    rng = np.random.default_rng(3)
+    lat = np.degrees(np.arcsin(rng.uniform(-0.95, 0.95, 4000)))
+    lon = rng.uniform(0, 360, 4000)
+    d = unit(lat, lon)
+    assert (overlap_sector(d, 0.0, rng) == sector_of(d)).all()
+    margin = 10.0
+    picked = overlap_sector(d, margin, rng)
+    lat_bin, lon_bin = picked // 8, picked % 8
+    # the picked sector's bounds widened by the margin (longitude by margin / cos(lat))
+    lat_ok = (lat >= -90 + 45 * lat_bin - margin - 1e-9) & (lat <= -45 + 45 * lat_bin + margin + 1e-9)
+    dlon = (lon - 45 * lon_bin - 22.5 + 180) % 360 - 180
+    lon_ok = np.abs(dlon) <= 22.5 + margin / np.maximum(np.cos(np.radians(lat)), 0.2) + 1e-6
+    assert (lat_ok & lon_ok).all()
+    # near a border both sides get frames; deep inside a sector only its own head
+    centre = unit(np.full(200, 22.5), np.full(200, 22.5))
+    assert set(overlap_sector(centre, margin, rng)) == {sector_of(centre[:1])[0]}
+    border = unit(np.full(400, 20.0), np.full(400, 45.0))
+    assert set(overlap_sector(border, margin, rng)) == {16 + 0, 16 + 1}
+
+
+def test_where_plot_bins_like_the_eval_breakdown(tmp_path):
+    # independent expectation: phase bins of 30 deg with errors 1, 2, 3, 4 % and every
+    # third frame in the wrong sector
+    rows = []
+    for k in range(120):
+        phase = 15 + 30 * (k % 4)
+        rows.append({"variant": "int8", "status": "ok", "true_sector": "3", "sector": "3" if k % 3 else "4",
+                     "position_err_pct": str(1 + k % 4), "range_m": str(6000 + 100 * k), "phase_deg": str(phase),
+                     "border_deg": str(k % 20)})
+    x = np.array([float(r["phase_deg"]) for r in rows])
+    err = np.array([float(r["position_err_pct"]) for r in rows])
+    ok = np.array([r["true_sector"] == r["sector"] for r in rows], dtype=float)
+    b = binned(x, err, ok, [0, 30, 60, 90, 120, 180])
+    assert [v[1] for v in b] == [1.0, 2.0, 3.0, 4.0]
+    assert [v[3] for v in b] == [30, 30, 30, 30]
+    assert all(abs(v[2] - 2 / 3) < 0.05 for v in b)
+    p = where_plot("int8", rows, tmp_path)
+    assert p is not None and p.stat().st_size > 5_000
+    # a CSV written before the breakdown's columns is left out, not an error
+    old = [{k: v for k, v in r.items() if k not in ("phase_deg", "border_deg")} for r in rows]
+    assert where_plot("int8", old, tmp_path) is None
