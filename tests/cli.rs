@@ -114,42 +114,87 @@ fn replay_and_dataset_refuse_what_they_cannot_do() {
     assert!(err.contains("no data-set specs"), "{err}");
 }
 
-/// `bennunet refine` end to end on the committed sample (49k-model MapCam renders, the
-/// real shape model from the data directory): from the truth moved by 2 % of range the
-/// refined fixes are closer to the truth than the starts, refine.csv lists every
-/// refinement, and what it cannot do is refused with the flag named.
+/// Reads refine.csv: the header and the rows.
+fn refine_rows(path: &std::path::Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let csv = std::fs::read_to_string(path).unwrap();
+    let mut lines = csv.lines();
+    let head = lines.next().unwrap().split(',').map(String::from).collect();
+    (head, lines.map(|l| l.split(',').map(String::from).collect()).collect())
+}
+
+/// `bennunet refine` end to end on a small centred set of the embedded asteroid (the
+/// candidates rendered from the same model): from the truth moved by 2 % of range most
+/// refined fixes are within 1.5 %, refine.csv lists every refinement, and what the tool
+/// cannot do is refused with the flag named.
 #[test]
 fn refine_moves_perturbed_starts_towards_the_truth() {
-    let Some(dd) = common::data_dir() else { return };
     let d = common::temp_dir("cli-refine");
-    let o = d.join("out");
-    let (o, dd) = (o.to_str().unwrap(), dd.to_str().unwrap());
-    let out =
-        bennunet().args(["--data-dir", dd, "refine", "--data", "cross/frames", "--limit", "4", "--basin-pct", "2", "--out", o]).output().unwrap();
+    let data = d.join("data");
+    let (o, ds) = (d.join("out"), data.to_str().unwrap());
+    let o = o.to_str().unwrap();
+    let out = bennunet()
+        .args([
+            "dataset",
+            "config/datasets/sr_rr_br.toml",
+            "--count",
+            "1",
+            "--test-count",
+            "4",
+            "--shape",
+            "procedural",
+            "--set",
+            "sun.max_phase_deg=90",
+        ])
+        .args(["--set", "augment.roll_deg=[-2, 2]", "--set", "augment.brightness=[-0.5, 1.0]", "--out", ds])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let set = data.join("sr_rr_br");
+    let set = set.to_str().unwrap();
+    let out = bennunet().args(["refine", "--data", set, "--shape", "procedural", "--limit", "4", "--basin-pct", "2", "--out", o]).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
-    let csv = std::fs::read_to_string(d.join("out/refine.csv")).unwrap();
-    let rows: Vec<Vec<&str>> = csv.lines().skip(1).map(|l| l.split(',').collect()).collect();
-    let head: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
-    let col = |k: &str| head.iter().position(|h| *h == k).unwrap();
-    // the estimator's fixes (where it posed) and the four perturbed truths
-    let basin: Vec<&Vec<&str>> = rows.iter().filter(|r| r[col("start")] == "truth+2.0%").collect();
-    assert_eq!(basin.len(), 4, "{csv}");
-    assert!(rows.len() > 4 && rows.len() <= 8, "{csv}");
+    let (head, rows) = refine_rows(&d.join("out/refine.csv"));
+    let col = |k: &str| head.iter().position(|h| h == k).unwrap();
+    let basin: Vec<&Vec<String>> = rows.iter().filter(|r| r[col("start")] == "truth+2.0%").collect();
+    assert_eq!(basin.len(), 4, "{rows:?}");
+    // the estimator's fixes where it posed, then the four perturbed truths
+    assert!(rows.len() > 4 && rows.len() <= 8, "{rows:?}");
     let mut after: Vec<f64> = basin.iter().map(|r| r[col("err_pct")].parse().unwrap()).collect();
     for r in &basin {
         assert!((r[col("start_err_pct")].parse::<f64>().unwrap() - 2.0).abs() < 1e-3, "{r:?}");
     }
     after.sort_by(f64::total_cmp);
-    assert!(after[1] < 1.5, "refined errors {after:?} % of range from 2 %");
+    assert!(after[2] < 1.5, "refined errors {after:?} % of range from 2 %");
     for (args, want) in [
-        (vec!["refine", "--data", "cross/frames", "--basin-pct", "200", "--out", o], "--basin-pct"),
-        (vec!["refine", "--data", "cross/frames", "--no-estimator", "--out", o], "--no-estimator"),
-        (vec!["refine", "--data", "cross/frames", "--no-roll-prior", "--out", o], "--no-roll-prior"),
+        (vec!["refine", "--data", set, "--basin-pct", "200", "--out", o], "--basin-pct"),
+        (vec!["refine", "--data", set, "--no-estimator", "--out", o], "--no-estimator"),
+        (vec!["refine", "--data", set, "--no-roll-prior", "--out", o], "--no-roll-prior"),
         (vec!["refine", "--data", "/nonexistent", "--out", o], "/nonexistent"),
     ] {
-        let out = bennunet().args(["--data-dir", dd]).args(&args).output().unwrap();
+        let out = bennunet().args(&args).output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success() && err.contains(want) && !err.contains("panicked"), "{args:?}: {err}");
+    }
+}
+
+/// On the committed hostile sample (shifts up to 100 px, the shift eraser, noise, dark
+/// frames: bodies half out of the frame or erased) the refinement may fail, but every
+/// answer off by more than 5 % of range is declared not converged.
+#[test]
+fn refine_declares_what_it_cannot_explain() {
+    let Some(dd) = common::data_dir() else { return };
+    let d = common::temp_dir("cli-refine-hostile");
+    let o = d.join("out");
+    let args =
+        ["--data-dir", dd.to_str().unwrap(), "refine", "--data", "cross/frames", "--limit", "4", "--basin-pct", "2", "--out", o.to_str().unwrap()];
+    let out = bennunet().args(args).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (head, rows) = refine_rows(&o.join("refine.csv"));
+    let col = |k: &str| head.iter().position(|h| h == k).unwrap();
+    assert!(rows.len() >= 4, "{rows:?}");
+    for r in &rows {
+        let err: f64 = r[col("err_pct")].parse().unwrap();
+        assert!(err <= 5.0 || r[col("converged")] == "0", "a {err} % answer declared converged: {r:?}");
     }
 }
