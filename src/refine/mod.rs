@@ -138,11 +138,11 @@ impl RefineConfig {
                 return Err(RefineError::Config { key, value, hint });
             }
         }
-        if self.max_renders < 13 {
+        if self.max_renders < 13 + PEAK_RENDERS {
             return Err(RefineError::Config {
                 key: "max_renders",
                 value: self.max_renders as f64,
-                hint: "use at least 13 (one round of the search)",
+                hint: "use at least 18 (one round of the search and the detail peak)",
             });
         }
         Ok(())
@@ -175,6 +175,9 @@ pub struct Refined {
     pub ncc: f64,
     /// Match of the surface detail at the answer (`detail_ncc`).
     pub detail_ncc: f64,
+    /// The detail match at the answer minus the best of four candidates PEAK_OFFSET_DEG
+    /// away in direction (at the coarse size).
+    pub detail_peak: f64,
     pub renders: u32,
     /// The steps reached their floor within the budget and both matches are at least
     /// their thresholds.
@@ -291,6 +294,23 @@ impl<'a> Refiner<'a> {
                 break;
             }
         }
+        // how much the detail match falls a little away from the answer (four candidates
+        // PEAK_OFFSET_DEG east, west, north and south at the coarse size): a place the frame
+        // shows has a detail peak, a wrong place a flat one, whatever the model's mismatch
+        let img = if c.size == frame.width { frame.clone() } else { frame.resize(c.size, c.size) };
+        let target = Target::of(&img);
+        let camera = self.camera(c.size)?;
+        let k = c.size as f64 / full;
+        let shift = [(start.shift_px[0] + p[3]) * k, (start.shift_px[1] + p[4]) * k];
+        let here = target.score(&self.render(&camera, &position(&p), start.roll_deg + p[5], shift, &start.sun_c)?)?.1;
+        let mut around = f64::NEG_INFINITY;
+        for (i, sign) in [(0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0)] {
+            let mut q = p;
+            q[i] += sign * PEAK_OFFSET_DEG.to_radians();
+            around = around.max(target.score(&self.render(&camera, &position(&q), start.roll_deg + p[5], shift, &start.sun_c)?)?.1);
+        }
+        renders += PEAK_RENDERS;
+        let detail_peak = here - around;
         let r = position(&p);
         let (ncc, detail) = best;
         Ok(Refined {
@@ -300,6 +320,7 @@ impl<'a> Refiner<'a> {
             ncc_start: ncc_start.unwrap_or(ncc),
             ncc,
             detail_ncc: detail,
+            detail_peak,
             renders,
             converged: at_floor && ncc >= c.min_ncc && detail >= c.min_detail_ncc,
         })
@@ -322,7 +343,8 @@ impl<'a> Refiner<'a> {
         floor: Params,
         renders: &mut u32,
     ) -> Result<((f64, f64), bool), RefineError> {
-        let budget = self.cfg.max_renders;
+        // the last renders are the detail peak's
+        let budget = self.cfg.max_renders - PEAK_RENDERS;
         let img = if size == frame.width { frame.clone() } else { frame.resize(size, size) };
         let target = Target::of(&img);
         let camera = self.camera(size)?;
@@ -401,6 +423,11 @@ fn high_pass(img: &GrayImage) -> GrayImage {
     }
     out
 }
+
+/// How far from the answer the detail peak is measured, deg of direction.
+pub const PEAK_OFFSET_DEG: f64 = 0.75;
+/// Renders of the detail peak (the answer and four around it), within `max_renders`.
+const PEAK_RENDERS: u32 = 5;
 
 /// Frame levels at or above this are saturated (the camera clipped them): left out of
 /// both matches, since the renders are not clipped alike.

@@ -162,14 +162,15 @@ pub fn table(s: &[Summary]) -> String {
     t
 }
 
-pub const CSV_HEADER: &str = "start,file,start_err_pct,err_pct,ncc_start,ncc,detail_ncc,renders,converged,ms,x_m,y_m,z_m,dx_px,dy_px,roll_deg";
+pub const CSV_HEADER: &str =
+    "start,file,start_err_pct,err_pct,ncc_start,ncc,detail_ncc,detail_peak,renders,converged,ms,x_m,y_m,z_m,dx_px,dy_px,roll_deg";
 
 pub fn csv_lines(o: &[Outcome], out: &mut String) {
     for x in o {
         let r = &x.refined;
         let _ = writeln!(
             out,
-            "{},{},{:.4},{:.4},{:.5},{:.5},{:.5},{},{},{:.1},{:.2},{:.2},{:.2},{:.3},{:.3},{:.3}",
+            "{},{},{:.4},{:.4},{:.5},{:.5},{:.5},{:.5},{},{},{:.1},{:.2},{:.2},{:.2},{:.3},{:.3},{:.3}",
             x.start,
             x.file,
             x.start_err_pct,
@@ -177,6 +178,7 @@ pub fn csv_lines(o: &[Outcome], out: &mut String) {
             r.ncc_start,
             r.ncc,
             r.detail_ncc,
+            r.detail_peak,
             r.renders,
             r.converged as u8,
             x.ms,
