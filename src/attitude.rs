@@ -97,6 +97,11 @@ pub fn quaternion(r_bc: &Rotation3<f64>) -> UnitQuaternion<f64> {
     UnitQuaternion::from_rotation_matrix(r_bc)
 }
 
+/// A quaternion as the labels and messages write it, (w, x, y, z), normalised.
+pub fn quaternion_wxyz(q: [f64; 4]) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]))
+}
+
 /// The attitude system's roll from north-up as ground runs simulate it (eval, replay):
 /// the true roll plus a Gaussian error of `sigma_deg` (star tracker and spin-axis
 /// knowledge), the same draw for the same seed and frame index, so runs repeat.

@@ -79,7 +79,8 @@ impl LatLon {
         let lat = self.lat_deg;
         let to_parallel = [-SECTOR_WIDTH_DEG, 0.0, SECTOR_WIDTH_DEG].iter().map(|b| (lat - b).abs()).fold(f64::INFINITY, f64::min);
         // the nearest meridian is at most half a bin away in longitude
-        let dlon = (wrap_lon(self.lon_deg) % SECTOR_WIDTH_DEG).min(SECTOR_WIDTH_DEG - wrap_lon(self.lon_deg) % SECTOR_WIDTH_DEG);
+        let into_bin = wrap_lon(self.lon_deg) % SECTOR_WIDTH_DEG;
+        let dlon = into_bin.min(SECTOR_WIDTH_DEG - into_bin);
         let to_meridian = (lat.to_radians().cos() * dlon.to_radians().sin()).clamp(0.0, 1.0).asin().to_degrees();
         to_parallel.min(to_meridian)
     }

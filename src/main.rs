@@ -215,6 +215,14 @@ struct RefineArgs {
     out: PathBuf,
 }
 
+/// `--split` of eval, refine and replay.
+fn parse_split(s: &str) -> Result<bennunet::dataset::labels::Split> {
+    match bennunet::dataset::labels::Split::parse(s) {
+        Some(split) => Ok(split),
+        None => bail!("--split must be test, val or train, got '{s}'"),
+    }
+}
+
 fn parse_pair(s: &str) -> std::result::Result<(usize, usize), String> {
     let (a, b) = s.split_once(',').ok_or_else(|| format!("'{s}' is not START,COUNT"))?;
     let n = |v: &str| v.trim().parse::<usize>().map_err(|_| format!("'{v}' in '{s}' is not a frame count"));
@@ -882,11 +890,10 @@ fn nn_check(a: NnCheckArgs) -> Result<()> {
 }
 
 fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
-    use bennunet::dataset::labels::Split;
     use bennunet::estimator::{Estimator, Precision};
     use bennunet::eval as ev;
     use std::fmt::Write as _;
-    let Some(split) = Split::parse(&a.split) else { bail!("--split must be test, val or train, got '{}'", a.split) };
+    let split = parse_split(&a.split)?;
     let precisions: Vec<Precision> = match a.precision {
         EvalPrecision::Int8 => vec![Precision::Int8],
         EvalPrecision::Float => vec![Precision::Float],
@@ -972,8 +979,8 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
             let seq = rows.iter().any(|r| r.sequence_id >= 0);
             sums.push((name.clone(), ev::summarise(&rows, if seq { window } else { None })));
             let _ = writeln!(breakdown, "{} ({} split)", set.display(), split.as_str());
-            breakdown.push_str(&ev::breakdown_table(name, &rows));
-            let bins: Vec<_> = ev::Axis::ALL.iter().map(|&axis| (format!("{axis:?}").to_lowercase(), ev::breakdown(&rows, axis))).collect();
+            let bins = ev::Axis::ALL.map(|axis| (axis, ev::breakdown(&rows, axis)));
+            breakdown.push_str(&ev::breakdown_table(name, &bins));
             report.insert(format!("{} {name} breakdown", set.display()), serde_json::to_value(bins)?);
         }
         println!("\n{} ({} split, classifier {:?}):", set.display(), split.as_str(), ecfg.classifier);
@@ -1035,13 +1042,13 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
 }
 
 fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
-    use bennunet::dataset::labels::{self, Split};
+    use bennunet::dataset::labels;
     use bennunet::estimator::{Estimator, Precision};
     use bennunet::eval as ev;
     use bennunet::refine::tool::{self as rt, Case, StartFrom};
     use bennunet::refine::{RefineConfig, Refiner};
     use rayon::prelude::*;
-    let Some(split) = Split::parse(&a.split) else { bail!("--split must be test, val or train, got '{}'", a.split) };
+    let split = parse_split(&a.split)?;
     if a.no_estimator && a.basin_pct.is_empty() {
         bail!("nothing to start from: drop --no-estimator or give --basin-pct");
     }
@@ -1083,15 +1090,13 @@ fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
             .iter()
             .zip(&erows)
             .zip(&roll)
-            .map(|((c, e), &rl)| {
-                e.estimate.status.has_pose().then(|| c.start(StartFrom::Estimator, rl, Some((e.estimate.position_m, e.est_shift_px)))).flatten()
-            })
+            .map(|((c, e), &rl)| e.estimate.status.has_pose().then(|| c.start_at(e.estimate.position_m.into(), e.est_shift_px, rl)))
             .collect();
         starts.push((StartFrom::Estimator, s));
     }
     for &p in &a.basin_pct {
         let from = StartFrom::Perturbed { fraction: p / 100.0 };
-        starts.push((from, cases.iter().zip(&roll).map(|(c, &rl)| c.start(from, rl, None)).collect()));
+        starts.push((from, cases.iter().zip(&roll).map(|(c, &rl)| Some(c.perturbed(p / 100.0, rl))).collect()));
     }
     let total: usize = starts.iter().map(|(_, s)| s.iter().flatten().count()).sum();
     eprintln!(
@@ -1142,10 +1147,9 @@ const MAX_RATE_HZ: f64 = 10_000.0;
 const MAX_REPLAY_FRAMES: usize = 2_000_000;
 
 fn replay(a: ReplayArgs) -> Result<()> {
-    use bennunet::dataset::labels::Split;
     use bennunet::flight::navd::NavdConfig;
     use bennunet::replay as rp;
-    let Some(split) = Split::parse(&a.split) else { bail!("--split must be test, val or train, got '{}'", a.split) };
+    let split = parse_split(&a.split)?;
     if let Some(r) = a.rate
         && !(MIN_RATE_HZ..=MAX_RATE_HZ).contains(&r)
     {

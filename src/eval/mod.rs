@@ -6,7 +6,7 @@
 
 pub mod track;
 
-use crate::attitude::{RollPriorSim, pointing_of};
+use crate::attitude::{RollPriorSim, pointing_of, quaternion_wxyz};
 use crate::camera::Camera;
 use crate::dataset::DatasetError;
 use crate::dataset::labels::{self, LabelRow, Split};
@@ -17,7 +17,7 @@ use crate::geometry::{LatLon, SectorId};
 use crate::imaging;
 use crate::imaging::{GrayImage, ImagingError};
 use crate::validate::{RealFrame, ValidateError};
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector3};
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -60,6 +60,15 @@ pub struct Truth {
 }
 
 impl Truth {
+    /// Distance of a position from the true one, m, and as % of the true range.
+    pub fn position_error_m(&self, position_m: [f64; 3]) -> f64 {
+        (Vector3::from(position_m) - Vector3::from(self.position_m)).norm()
+    }
+
+    pub fn position_error_pct(&self, position_m: [f64; 3]) -> f64 {
+        100.0 * self.position_error_m(position_m) / self.range_m.max(1.0)
+    }
+
     /// Great-circle distance to the nearest sector border, deg.
     pub fn border_deg(&self) -> f64 {
         LatLon { lat_deg: self.lat_deg, lon_deg: self.lon_deg }.border_distance_deg()
@@ -114,11 +123,10 @@ pub struct Errors {
 
 impl Errors {
     pub fn of(t: &Truth, position_m: [f64; 3], q_bc: [f64; 4], roll_deg: f64, shift_label_px: [f64; 2], sector: u8, posed: bool) -> Errors {
-        let pe = (Vector3::from(position_m) - Vector3::from(t.position_m)).norm();
         Errors {
             shift_px: (shift_label_px[0] - t.shift_px[0]).hypot(shift_label_px[1] - t.shift_px[1]),
-            position_m: pe,
-            position_pct: 100.0 * pe / t.range_m.max(1.0),
+            position_m: t.position_error_m(position_m),
+            position_pct: t.position_error_pct(position_m),
             roll_deg: angle_diff_deg(roll_deg, t.roll_deg),
             attitude_deg: attitude_err_deg(q_bc, t.q_bc),
             sector_ok: posed && sector as u32 == t.sector,
@@ -148,9 +156,7 @@ pub fn angle_diff_deg(a: f64, b: f64) -> f64 {
 
 /// Rotation angle between two attitudes q_BC (w, x, y, z), degrees.
 pub fn attitude_err_deg(a: [f64; 4], b: [f64; 4]) -> f64 {
-    let qa = UnitQuaternion::from_quaternion(Quaternion::new(a[0], a[1], a[2], a[3]));
-    let qb = UnitQuaternion::from_quaternion(Quaternion::new(b[0], b[1], b[2], b[3]));
-    qa.angle_to(&qb).to_degrees()
+    quaternion_wxyz(a).angle_to(&quaternion_wxyz(b)).to_degrees()
 }
 
 /// Compares an estimate with the truth; `scale` converts estimator px (source size) to
@@ -433,7 +439,8 @@ pub fn table(columns: &[(&str, &Summary)]) -> String {
 }
 
 /// What a breakdown bins the frames by (issue "Accuracy", lever 6: where the error lives).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Axis {
     Phase,
     Range,
@@ -508,17 +515,16 @@ pub fn breakdown(rows: &[Row], axis: Axis) -> Vec<Bin> {
         .collect()
 }
 
-/// The breakdown of one variant along every axis, as text.
-pub fn breakdown_table(variant: &str, rows: &[Row]) -> String {
+/// A variant's breakdowns (`breakdown` along each axis) as text.
+pub fn breakdown_table(variant: &str, axes: &[(Axis, Vec<Bin>)]) -> String {
     let mut s = String::new();
-    for axis in Axis::ALL {
-        let bins = breakdown(rows, axis);
+    for (axis, bins) in axes {
         if bins.iter().all(|b| b.frames == 0) {
             continue;
         }
         let _ = writeln!(s, "{variant}: by {}", axis.name());
         let _ = writeln!(s, "{:>16}{:>8}{:>14}{:>26}", "bin", "frames", "sector top-1", "position % range med/p95");
-        for b in &bins {
+        for b in bins {
             let (m, p) = b.position_pct;
             let _ = writeln!(s, "{:>16}{:>8}{:>14.3}{:>26}", format!("{:.1}-{:.1}", b.lo, b.hi), b.frames, b.sector_top1, format!("{m:.2} / {p:.2}"));
         }

@@ -17,8 +17,9 @@
 //! by a move along its displacement, and the steps halve when none improves, down to the
 //! configured resolution. It needs no gradient of the renderer and is
 //! deterministic. The answer is `converged` only if the steps reached their floor within
-//! the render budget and the match is at least `min_ncc`: a frame the search could not
-//! explain is reported as such, never as a silent bad fix.
+//! the render budget, the whole-image match is at least `min_ncc` and the match of the
+//! surface detail at least `min_detail_ncc`: a frame the search could not explain is
+//! reported as such, never as a silent bad fix.
 
 pub mod tool;
 
@@ -197,6 +198,9 @@ pub struct Refiner<'a> {
 /// target shift x and y (px at the frame's size), roll offset (deg).
 type Params = [f64; 6];
 
+/// A candidate's (whole-image, surface-detail) match with the frame.
+type Match = (f64, f64);
+
 impl<'a> Refiner<'a> {
     /// `settings`: the renderer's (the project's `[render]`); its supersampling is the
     /// refiner's own.
@@ -210,12 +214,8 @@ impl<'a> Refiner<'a> {
         Ok(Refiner { cfg: cfg.clone(), scene, settings, renderer: Renderer::new(), fov_deg })
     }
 
-    pub fn config(&self) -> &RefineConfig {
-        &self.cfg
-    }
-
     /// The rendering at a candidate pose (shift in px of `camera`), clamped to full scale.
-    pub fn render(
+    fn render(
         &mut self,
         camera: &Camera,
         position_m: &Vector3<f64>,
@@ -224,7 +224,7 @@ impl<'a> Refiner<'a> {
         sun_c: &Vector3<f64>,
     ) -> Result<GrayImage, RefineError> {
         let r_bc: Rotation3<f64> = attitude(position_m, &Pointing { roll_deg, shift_px }, camera)?;
-        let view = View { camera: camera.clone(), position_b: *position_m, attitude_bc: r_bc, sun_b: r_bc * sun_c, brightness: 1.0 };
+        let view = View { camera: *camera, position_b: *position_m, attitude_bc: r_bc, sun_b: r_bc * sun_c, brightness: 1.0 };
         let mut img = self.renderer.render(&self.scene, &view, &self.settings)?.image;
         for v in img.data.iter_mut() {
             *v = v.clamp(0.0, 1.0);
@@ -232,23 +232,24 @@ impl<'a> Refiner<'a> {
         Ok(img)
     }
 
-    /// The (whole-image, detail) match of the rendering at a pose with `frame`, compared
-    /// at `size` px (shift in px of the frame): what the search maximises, e.g. at the
-    /// true pose, to tell a search that stopped early from a displaced optimum.
-    pub fn score_at(
-        &mut self,
-        frame: &GrayImage,
-        size: u32,
-        position_m: &Vector3<f64>,
-        roll_deg: f64,
-        shift_px: [f64; 2],
-        sun_c: &Vector3<f64>,
-    ) -> Result<(f64, f64), RefineError> {
+    /// The frame compared at `size` px.
+    fn stage(&self, frame: &GrayImage, size: u32) -> Result<Stage, RefineError> {
         let img = if size == frame.width { frame.clone() } else { frame.resize(size, size) };
-        let camera = self.camera(size)?;
-        let k = size as f64 / frame.width as f64;
-        let r = self.render(&camera, position_m, roll_deg, [shift_px[0] * k, shift_px[1] * k], sun_c)?;
-        Target::of(&img).score(&r)
+        let camera = Camera::new(self.fov_deg, size, size).map_err(|_| RefineError::Config {
+            key: "fov_deg",
+            value: self.fov_deg,
+            hint: "use the frame's field of view, (0, 180) deg",
+        })?;
+        Ok(Stage { target: Target::of(img), camera, k: size as f64 / frame.width as f64 })
+    }
+
+    /// The (whole-image, detail) match of the candidate `p` at `position` with a stage's
+    /// frame.
+    fn score(&mut self, st: &Stage, start: &Start, position: &Vector3<f64>, p: &Params, renders: &mut u32) -> Result<Match, RefineError> {
+        *renders += 1;
+        let shift = [(start.shift_px[0] + p[3]) * st.k, (start.shift_px[1] + p[4]) * st.k];
+        let img = self.render(&st.camera, position, start.roll_deg + p[5], shift, &start.sun_c)?;
+        st.target.score(&img)
     }
 
     /// Refines `start` against `frame` (square, linear values; the start's shift is in
@@ -269,8 +270,7 @@ impl<'a> Refiner<'a> {
         let east = Vector3::z().cross(&u0).try_normalize(1e-9).unwrap_or_else(|| Vector3::x().cross(&u0).normalize());
         let north = u0.cross(&east);
         let position = |p: &Params| (u0 + east * p[0] + north * p[1]).normalize() * range0 * p[2].exp();
-        let full = frame.width as f64;
-        let px = c.size as f64 / full;
+        let px = c.size as f64 / frame.width as f64;
         let floor: Params = [
             c.min_step_deg.to_radians(),
             c.min_step_deg.to_radians(),
@@ -282,91 +282,68 @@ impl<'a> Refiner<'a> {
         let first: Params =
             [c.step_deg.to_radians(), c.step_deg.to_radians(), c.range_step, c.shift_step_px / px, c.shift_step_px / px, c.roll_step_deg];
         let (mut p, mut renders) = ([0.0f64; 6], 0u32);
-        let mut stages = vec![(c.size, first, floor)];
-        if c.fine_size > 0 {
-            stages.push((c.fine_size, floor.map(|f| 4.0 * f), floor.map(|f| 0.5 * f)));
-        }
-        let (mut ncc_start, mut best, mut at_floor) = (None, (0.0, 0.0), false);
-        for (size, step, floor) in stages {
-            (best, at_floor) = self.search(frame, size, start, &position, &mut p, step, floor, &mut renders)?;
-            ncc_start.get_or_insert(best.0);
-            if !at_floor {
-                break;
-            }
+        let coarse = self.stage(frame, c.size)?;
+        let (at_start, mut best, mut at_floor) = self.search(&coarse, start, &position, &mut p, first, floor, &mut renders)?;
+        if at_floor && c.fine_size > 0 {
+            let fine = self.stage(frame, c.fine_size)?;
+            (_, best, at_floor) = self.search(&fine, start, &position, &mut p, floor.map(|f| 4.0 * f), floor.map(|f| 0.5 * f), &mut renders)?;
         }
         // how much the detail match falls a little away from the answer (four candidates
         // PEAK_OFFSET_DEG east, west, north and south at the coarse size): a place the frame
         // shows has a detail peak, a wrong place a flat one, whatever the model's mismatch
-        let img = if c.size == frame.width { frame.clone() } else { frame.resize(c.size, c.size) };
-        let target = Target::of(&img);
-        let camera = self.camera(c.size)?;
-        let k = c.size as f64 / full;
-        let shift = [(start.shift_px[0] + p[3]) * k, (start.shift_px[1] + p[4]) * k];
-        let here = target.score(&self.render(&camera, &position(&p), start.roll_deg + p[5], shift, &start.sun_c)?)?.1;
+        let here = self.score(&coarse, start, &position(&p), &p, &mut renders)?.1;
         let mut around = f64::NEG_INFINITY;
         for (i, sign) in [(0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0)] {
             let mut q = p;
             q[i] += sign * PEAK_OFFSET_DEG.to_radians();
-            around = around.max(target.score(&self.render(&camera, &position(&q), start.roll_deg + p[5], shift, &start.sun_c)?)?.1);
+            around = around.max(self.score(&coarse, start, &position(&q), &q, &mut renders)?.1);
         }
-        renders += PEAK_RENDERS;
-        let detail_peak = here - around;
         let r = position(&p);
         let (ncc, detail) = best;
         Ok(Refined {
             position_m: [r.x, r.y, r.z],
             shift_px: [start.shift_px[0] + p[3], start.shift_px[1] + p[4]],
             roll_deg: start.roll_deg + p[5],
-            ncc_start: ncc_start.unwrap_or(ncc),
+            ncc_start: at_start.0,
             ncc,
             detail_ncc: detail,
-            detail_peak,
+            detail_peak: here - around,
             renders,
             converged: at_floor && ncc >= c.min_ncc && detail >= c.min_detail_ncc,
         })
     }
 
-    /// One pattern search at `size` from `p` (updated), from `step` down to `floor`;
-    /// returns the best (whole, detail) match and whether the floor was reached within
-    /// the render budget. It maximises the whole image's match (a smooth, wide basin);
+    /// One pattern search on a stage from `p` (updated), from `step` down to `floor`;
+    /// returns the (whole, detail) match at the entry `p` and the best one, and whether
+    /// the floor was reached within the render budget. It maximises the whole image's match (a smooth, wide basin);
     /// the detail's decides only whether the answer is trusted (it is the part a
     /// different shape model of the same body renders differently).
     #[allow(clippy::too_many_arguments)]
     fn search(
         &mut self,
-        frame: &GrayImage,
-        size: u32,
+        st: &Stage,
         start: &Start,
         position: &dyn Fn(&Params) -> Vector3<f64>,
         p: &mut Params,
         mut step: Params,
         floor: Params,
         renders: &mut u32,
-    ) -> Result<((f64, f64), bool), RefineError> {
+    ) -> Result<(Match, Match, bool), RefineError> {
         // the last renders are the detail peak's
         let budget = self.cfg.max_renders - PEAK_RENDERS;
-        let img = if size == frame.width { frame.clone() } else { frame.resize(size, size) };
-        let target = Target::of(&img);
-        let camera = self.camera(size)?;
-        let k = size as f64 / frame.width as f64;
-        let score = |q: &Params, renders: &mut u32, me: &mut Self| -> Result<(f64, f64), RefineError> {
-            *renders += 1;
-            let shift = [(start.shift_px[0] + q[3]) * k, (start.shift_px[1] + q[4]) * k];
-            let img = me.render(&camera, &position(q), start.roll_deg + q[5], shift, &start.sun_c)?;
-            target.score(&img)
-        };
-        let mut best = score(p, renders, self)?;
+        let entry = self.score(st, start, &position(p), p, renders)?;
+        let mut best = entry;
         loop {
             let mut improved = false;
             let base = *p;
             for i in 0..p.len() {
                 for sign in [1.0, -1.0] {
                     if *renders >= budget {
-                        return Ok((best, false));
+                        return Ok((entry, best, false));
                     }
                     let mut q = *p;
                     q[i] += sign * step[i];
-                    let v = score(&q, renders, self)?;
+                    let v = self.score(st, start, &position(&q), &q, renders)?;
                     if v.0 > best.0 {
                         (best, *p, improved) = (v, q, true);
                         break;
@@ -375,19 +352,19 @@ impl<'a> Refiner<'a> {
             }
             if improved {
                 if *renders >= budget {
-                    return Ok((best, false));
+                    return Ok((entry, best, false));
                 }
                 // Hooke-Jeeves pattern move: on along the sweep's displacement, which
                 // follows a valley coupling the unknowns (roll and direction) faster
                 // than moves along one axis at a time
                 let q: Params = std::array::from_fn(|i| 2.0 * p[i] - base[i]);
-                let v = score(&q, renders, self)?;
+                let v = self.score(st, start, &position(&q), &q, renders)?;
                 if v.0 > best.0 {
                     (best, *p) = (v, q);
                 }
             } else {
                 if step.iter().zip(&floor).all(|(s, f)| s <= f) {
-                    return Ok((best, true));
+                    return Ok((entry, best, true));
                 }
                 for (s, f) in step.iter_mut().zip(&floor) {
                     *s = (*s * 0.5).max(*f);
@@ -395,14 +372,14 @@ impl<'a> Refiner<'a> {
             }
         }
     }
+}
 
-    fn camera(&self, size: u32) -> Result<Camera, RefineError> {
-        Camera::new(self.fov_deg, size, size).map_err(|_| RefineError::Config {
-            key: "fov_deg",
-            value: self.fov_deg,
-            hint: "use the frame's field of view, (0, 180) deg",
-        })
-    }
+/// One compared size: the frame's target there, the camera of that size, and the scale
+/// from the frame's pixels to it.
+struct Stage {
+    target: Target,
+    camera: Camera,
+    k: f64,
 }
 
 /// The image minus its 5 x 5 local mean (zero outside the frame's edge rows): the surface
@@ -436,14 +413,14 @@ const SATURATED: f32 = 0.98;
 const LIT: f32 = 0.02;
 
 /// The frame as the matches need it: its detail and the pixels that count.
-struct Target<'f> {
-    frame: &'f GrayImage,
+struct Target {
+    frame: GrayImage,
     detail: GrayImage,
     unsaturated: Vec<bool>,
 }
 
-impl<'f> Target<'f> {
-    fn of(frame: &'f GrayImage) -> Target<'f> {
+impl Target {
+    fn of(frame: GrayImage) -> Target {
         // a saturated pixel's 5 x 5 neighbourhood has a clipped local mean too
         let (w, h) = (frame.width as usize, frame.height as usize);
         let mut unsaturated = vec![true; w * h];
@@ -457,23 +434,16 @@ impl<'f> Target<'f> {
                 }
             }
         }
-        Target { frame, detail: high_pass(frame), unsaturated }
+        let detail = high_pass(&frame);
+        Target { frame, detail, unsaturated }
     }
 
     /// (whole-image NCC, detail NCC) of a rendering, over the unsaturated pixels (the
     /// detail's over those lit in either image).
-    fn score(&self, img: &GrayImage) -> Result<(f64, f64), RefineError> {
-        let whole = metrics::ncc(img, self.frame, Some(&self.unsaturated))?;
+    fn score(&self, img: &GrayImage) -> Result<Match, RefineError> {
+        let whole = metrics::ncc(img, &self.frame, Some(&self.unsaturated))?;
         let lit: Vec<bool> = img.data.iter().zip(&self.frame.data).zip(&self.unsaturated).map(|((a, b), &u)| u && a.max(*b) > LIT).collect();
         let detail = metrics::ncc(&high_pass(img), &self.detail, Some(&lit))?;
         Ok((whole, detail))
     }
-}
-
-/// Normalised cross-correlation of the two images' surface detail (`high_pass`) over the
-/// pixels lit in either and unsaturated in `b`: a render from the wrong place on a
-/// near-spheroidal body matches the disk and terminator (whole-image NCC above 0.9) but
-/// not the detail.
-pub fn detail_ncc(a: &GrayImage, b: &GrayImage) -> Result<f64, RefineError> {
-    Ok(Target::of(b).score(a)?.1)
 }

@@ -3,11 +3,12 @@
 //! before and after, the match, the renders and the time per refinement.
 
 use super::{RefineError, Refined, Refiner, Start};
+use crate::attitude::quaternion_wxyz;
 use crate::dataset::labels::LabelRow;
 use crate::eval::{Truth, median_p95};
 use crate::imaging::GrayImage;
 use crate::rng::SplitMix64;
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 use serde::Serialize;
 use std::fmt::Write as _;
 
@@ -45,28 +46,22 @@ pub struct Case {
 
 impl Case {
     pub fn of_label(index: usize, r: &LabelRow, frame: GrayImage) -> Case {
-        let q = UnitQuaternion::from_quaternion(Quaternion::new(r.q_bc[0], r.q_bc[1], r.q_bc[2], r.q_bc[3]));
-        Case { file: r.file.clone(), index, frame, truth: Truth::of_label(r), sun_c: q.inverse() * Vector3::from(r.sun_dir) }
+        let sun_c = quaternion_wxyz(r.q_bc).inverse() * Vector3::from(r.sun_dir);
+        Case { file: r.file.clone(), index, frame, truth: Truth::of_label(r), sun_c }
     }
 
-    /// The start of `from` (the estimator's fix, when that is the start, is given).
-    pub fn start(&self, from: StartFrom, roll_prior_deg: f64, fix: Option<([f64; 3], [f64; 2])>) -> Option<Start> {
-        let (position_m, shift_px) = match from {
-            StartFrom::Estimator => {
-                let (p, s) = fix?;
-                (Vector3::from(p), s)
-            }
-            StartFrom::Perturbed { fraction } => {
-                let mut rng = SplitMix64::stream(0x5EF1_4E00, self.index as u64);
-                let d = Vector3::from(rng.unit_vector());
-                (Vector3::from(self.truth.position_m) + d * fraction * self.truth.range_m, self.truth.shift_px)
-            }
-        };
-        Some(Start { position_m, roll_deg: roll_prior_deg, shift_px, sun_c: self.sun_c })
+    /// A start at `position_m` with the target at `shift_px` (px of the frame) and the
+    /// attitude system's roll.
+    pub fn start_at(&self, position_m: Vector3<f64>, shift_px: [f64; 2], roll_prior_deg: f64) -> Start {
+        Start { position_m, roll_deg: roll_prior_deg, shift_px, sun_c: self.sun_c }
     }
 
-    pub fn error_pct(&self, position_m: &[f64; 3]) -> f64 {
-        100.0 * (Vector3::from(*position_m) - Vector3::from(self.truth.position_m)).norm() / self.truth.range_m.max(1.0)
+    /// The basin's start: the true position moved by `fraction` of the range in a random
+    /// direction (seeded per frame), the true shift.
+    pub fn perturbed(&self, fraction: f64, roll_prior_deg: f64) -> Start {
+        let mut rng = SplitMix64::stream(0x5EF1_4E00, self.index as u64);
+        let d = Vector3::from(rng.unit_vector());
+        self.start_at(Vector3::from(self.truth.position_m) + d * fraction * self.truth.range_m, self.truth.shift_px, roll_prior_deg)
     }
 }
 
@@ -88,8 +83,8 @@ pub fn refine_case(refiner: &mut Refiner, case: &Case, from: StartFrom, start: &
     Ok(Outcome {
         file: case.file.clone(),
         start: from.name(),
-        start_err_pct: case.error_pct(&[p.x, p.y, p.z]),
-        err_pct: case.error_pct(&refined.position_m),
+        start_err_pct: case.truth.position_error_pct([p.x, p.y, p.z]),
+        err_pct: case.truth.position_error_pct(refined.position_m),
         refined,
         ms: t.elapsed().as_secs_f64() * 1e3,
     })

@@ -90,13 +90,16 @@ PHASE_EDGES = [0, 30, 60, 90, 120, 180]
 BORDER_EDGES = [0, 2, 5, 10, 15, 25]
 
 
-def binned(x, err, ok, edges):
-    """(centre, median error, top-1, frames) per bin [lo, hi)."""
+def binned(x, err, ok, edges, posed=None):
+    """(centre, median error, top-1, frames) per bin [lo, hi), as `bennunet eval`'s
+    breakdown counts them: top-1 over every frame of the bin (`ok`: posed and the right
+    sector), the error over the posed ones (`posed`, default all)."""
+    posed = np.ones(len(x), dtype=bool) if posed is None else posed
     out = []
     for lo, hi in zip(edges[:-1], edges[1:]):
         m = (x >= lo) & (x < hi)
-        if m.any():
-            out.append(((lo + hi) / 2, float(np.median(err[m])), float(ok[m].mean()), int(m.sum())))
+        if (m & posed).any():
+            out.append(((lo + hi) / 2, float(np.median(err[m & posed])), float(ok[m].mean()), int(m.sum())))
     return out
 
 
@@ -104,8 +107,9 @@ def where_plot(variant: str, rows: list[dict], out: Path):
     """Median position error (left axis) and sector top-1 (right) against the phase
     angle, the range and the distance to a sector border; None for CSVs without the
     breakdown's columns (written before it) or without posed frames."""
-    rows = [r for r in rows if r["status"] in ("ok", "low_confidence") and r.get("border_deg") not in (None, "")]
-    if not rows:
+    rows = [r for r in rows if r.get("border_deg") not in (None, "")]
+    posed = np.array([r["status"] in ("ok", "low_confidence") for r in rows], dtype=bool)
+    if not posed.any():
         return None
     import matplotlib
 
@@ -113,16 +117,15 @@ def where_plot(variant: str, rows: list[dict], out: Path):
     import matplotlib.pyplot as plt
 
     err = col(rows, "position_err_pct")
-    ok = np.array([r["true_sector"] == r["sector"] for r in rows], dtype=float)
+    ok = posed & np.array([r["true_sector"] == r["sector"] for r in rows])
     rng_km = col(rows, "range_m") / 1000
     axes_def = [("range, km", rng_km, list(np.quantile(rng_km, [0, 0.25, 0.5, 0.75])) + [rng_km.max() + 1e-9]),
                 ("distance to a sector border, deg", col(rows, "border_deg"), BORDER_EDGES)]
-    with_phase = [r for r in rows if r["phase_deg"] != ""]
-    if len(with_phase) == len(rows):
+    if all(r["phase_deg"] != "" for r in rows):
         axes_def.insert(0, ("phase angle, deg", col(rows, "phase_deg"), PHASE_EDGES))
     fig, axes = plt.subplots(1, len(axes_def), figsize=(5 * len(axes_def), 3.8))
     for ax, (label, x, edges) in zip(np.atleast_1d(axes), axes_def):
-        b = binned(x, err, ok, edges)
+        b = binned(x, err, ok, edges, posed)
         c = [v[0] for v in b]
         ax.plot(c, [v[1] for v in b], "o-", color="tab:red", label="median position error")
         for ci, v in zip(c, b):

@@ -175,13 +175,20 @@ class SectorHeadNet(nn.Module):
         self.n_aux = n_aux
 
     def forward(self, x, aux, sector):
+        f, logits = self.trunk(x, aux)
+        return torch.cat([logits, self.regress(f, sector)], dim=1)
+
+    def trunk(self, x, aux):
+        """The features (with the aux inputs) and the sector logits."""
         f = torch.flatten(self.convs(x), 1)
         if self.n_aux:
             f = torch.cat([f, aux], dim=1)
-        logits = self.head(F.relu(self.fc1(f)))
+        return f, self.head(F.relu(self.fc1(f)))
+
+    def regress(self, f, sector):
+        """Head `sector` (B,) of each frame on its features: direction (3), log range (1)."""
         h = F.relu(torch.bmm(f[:, None, :], self.w1[sector])[:, 0] + self.b1[sector])
-        reg = torch.bmm(h[:, None, :], self.w2[sector])[:, 0] + self.b2[sector]
-        return torch.cat([logits, reg], dim=1)
+        return torch.bmm(h[:, None, :], self.w2[sector])[:, 0] + self.b2[sector]
 
 
 def overlap_sector(direction: np.ndarray, margin_deg: float, rng: np.random.Generator | None) -> np.ndarray:
@@ -285,15 +292,16 @@ def evaluate(model, arm: Arm, fs: FrameSet, k_range: float, seed: int = 12345) -
         for b in range(0, len(fs), 256):
             idx = np.arange(b, min(b + 256, len(fs)))
             x, aux, base = arm.prepare(fs, idx, k_range, rng, noise=False)
-            true_sector = torch.from_numpy(fs.sector[idx])
-            out = model(x, aux, true_sector)
             if arm.heads == "sector":
-                # the true sector's head (the regressors alone), then the classifier's
-                # choice (what flies)
-                _, dh_t, lr_t = losses(out, base, fs, idx, arm)
+                # one trunk pass; the true sector's head (the regressors alone), then the
+                # classifier's choice (what flies)
+                f, logits = model.trunk(x, aux)
+                _, dh_t, lr_t = losses(torch.cat([logits, model.regress(f, torch.from_numpy(fs.sector[idx]))], dim=1), base, fs, idx, arm)
                 p_t = dh_t.numpy() * np.exp(lr_t.numpy())[:, None]
                 oracle.append(np.linalg.norm(p_t - fs.direction[idx] * fs.range[idx, None], axis=1) / fs.range[idx] * 100)
-                out = model(x, aux, out[:, :32].argmax(1))
+                out = torch.cat([logits, model.regress(f, logits.argmax(1))], dim=1)
+            else:
+                out = model(x, aux)
             _, dh, lr_hat = losses(out, base, fs, idx, arm)
             p_hat = dh.numpy() * np.exp(lr_hat.numpy())[:, None]
             p = fs.direction[idx] * fs.range[idx, None]
