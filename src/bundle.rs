@@ -38,24 +38,55 @@ pub enum Role {
     SectorTdGru,
     Position,
     Roll,
+    /// Trunk bundles: the convolutional trunk on the de-scaled crop (features out).
+    Trunk,
+    /// Trunk bundles: the sector head on the trunk's features (and the aux inputs).
+    SectorHead,
+    /// Trunk bundles: a sector's position head on the same vector (direction and
+    /// log-range residual out).
+    PositionHead,
 }
 
 /// The table of roles: what each role's net gives and whether there is one per sector.
 /// The bundle checks and the estimator's stages read it, so a new role is one row here
 /// (and its stage), not edits across the crate.
 impl Role {
-    pub const ALL: [Role; 6] = [Role::Shift, Role::Sector, Role::SectorTdCnn, Role::SectorTdGru, Role::Position, Role::Roll];
+    pub const ALL: [Role; 9] = [
+        Role::Shift,
+        Role::Sector,
+        Role::SectorTdCnn,
+        Role::SectorTdGru,
+        Role::Position,
+        Role::Roll,
+        Role::Trunk,
+        Role::SectorHead,
+        Role::PositionHead,
+    ];
 
     /// Length of the net's first output: `None` where any length is taken (the
-    /// time-distributed CNN's features, which the GRU step's input must match).
+    /// time-distributed CNN's and the trunk's features, which the next net's input must
+    /// match).
     pub fn outputs(self) -> Option<usize> {
         match self {
             Role::Shift => Some(2),
-            Role::Sector | Role::SectorTdGru => Some(SECTOR_COUNT),
-            Role::SectorTdCnn => None,
+            Role::Sector | Role::SectorTdGru | Role::SectorHead => Some(SECTOR_COUNT),
+            Role::SectorTdCnn | Role::Trunk => None,
             Role::Position => Some(3),
             Role::Roll => Some(2),
+            Role::PositionHead => Some(4),
         }
+    }
+
+    /// Whether the net takes an image (input_size^2 values) rather than a feature vector
+    /// (the GRU step's and the heads', whose length the ONNX file declares).
+    pub fn takes_image(self) -> bool {
+        !matches!(self, Role::SectorTdGru | Role::SectorHead | Role::PositionHead)
+    }
+
+    /// Whether the role belongs to a trunk bundle (one trunk on the de-scaled crop, its
+    /// heads) rather than to a bundle of whole-frame nets; a bundle is one or the other.
+    pub fn of_trunk(self) -> bool {
+        matches!(self, Role::Trunk | Role::SectorHead | Role::PositionHead)
     }
 
     /// Whether the manifest's `output_scale` / `output_offset` map each output to physical
@@ -66,7 +97,7 @@ impl Role {
 
     /// One net per sector (0..SECTOR_COUNT) rather than one for the bundle.
     pub fn per_sector(self) -> bool {
-        matches!(self, Role::Position | Role::Roll)
+        matches!(self, Role::Position | Role::Roll | Role::PositionHead)
     }
 }
 
@@ -131,7 +162,34 @@ pub struct NetEntry {
     pub roll_deg: [f64; 2],
     #[serde(default)]
     pub metrics: BTreeMap<String, f64>,
+    /// The trunk's de-scale (trunk bundles: required on the trunk, absent elsewhere).
+    #[serde(default)]
+    pub descale: Option<Descale>,
 }
+
+/// How a trunk bundle's de-scale stage crops the frame (the training side's
+/// `levers.lit_mask` / `apparent_radius` / `crop`, docs/models.md): on the source image,
+/// peak-normalised, a pixel of the half-size mask is lit when its 2x2 mean exceeds
+/// `threshold` and stays lit after a 3x3 erosion; the apparent radius r is the distance
+/// from the target's centre to the farthest lit pixel; the crop's half-side is
+/// `margin * r`, resampled to the trunk's input size; the range is
+/// `exp(ln(range_k_m_px / r) + residual)`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Descale {
+    pub threshold: f32,
+    pub margin: f32,
+    /// r of the aux input `log_radius` = ln(r / radius_ref_px) (px at the source size).
+    pub radius_ref_px: f32,
+    /// range (m) times apparent radius (px at the source size): the range base.
+    pub range_k_m_px: f64,
+}
+
+/// The aux inputs a trunk bundle's heads may take after the trunk's features, in this
+/// order, each with its length; the names are the manifest's `inputs` entries. `sun_cam`
+/// is an onboard assumption (the Sun direction from the attitude system and the
+/// ephemeris, `Frame::sun_cam`).
+pub const HEAD_AUX: [(&str, usize); 2] = [("log_radius", 1), ("sun_cam", 3)];
 
 fn one() -> u32 {
     1
@@ -197,6 +255,26 @@ impl Bundle {
             let bad = |message: String| BundleError::Net { path: path.clone(), name: n.name.clone(), message };
             if n.role.per_sector() && !(0..SECTOR_COUNT as i32).contains(&n.sector) {
                 return Err(bad(format!("a {:?} net needs a sector in 0..={}, got {}", n.role, SECTOR_COUNT - 1, n.sector)));
+            }
+            if n.descale.is_some() != (n.role == Role::Trunk) {
+                return Err(bad(format!(
+                    "a {:?} net {} a [descale] table (only the trunk has one)",
+                    n.role,
+                    if n.descale.is_some() { "must not have" } else { "needs" }
+                )));
+            }
+            if let Some(d) = &n.descale
+                && !(d.threshold > 0.0
+                    && d.threshold < 1.0
+                    && d.margin > 0.0
+                    && d.radius_ref_px > 0.0
+                    && d.range_k_m_px > 0.0
+                    && d.range_k_m_px.is_finite())
+            {
+                return Err(bad(format!("descale {d:?}: threshold must be in (0, 1) and margin, radius_ref_px, range_k_m_px positive")));
+            }
+            if let Some(bad_in) = n.role.of_trunk().then(|| n.inputs.iter().skip(1).find(|i| !HEAD_AUX.iter().any(|(a, _)| a == i))).flatten() {
+                return Err(bad(format!("unknown input '{bad_in}': a head takes 'features' then any of {:?}", HEAD_AUX.map(|a| a.0))));
             }
             if n.input_size == 0 || n.source_size == 0 || n.source_size % n.input_size != 0 {
                 return Err(bad(format!("input_size {} must divide source_size {}", n.input_size, n.source_size)));
@@ -266,13 +344,28 @@ impl Bundle {
         if count(Role::Shift) != 1 {
             return inc(format!("{} shift nets, need exactly 1", count(Role::Shift)));
         }
-        if count(Role::Sector) == 0 && count(Role::SectorTdCnn) == 0 {
-            return inc("no sector classifier (sector or sector_td_cnn + sector_td_gru)".into());
+        let trunk = self.is_trunk();
+        if let Some(n) = self.nets.iter().find(|n| n.role != Role::Shift && n.role.of_trunk() != trunk) {
+            return inc(format!("net '{}' ({:?}) mixes a trunk bundle's nets with whole-frame nets: a bundle is one or the other", n.name, n.role));
         }
-        if count(Role::SectorTdCnn) != count(Role::SectorTdGru) {
-            return inc("sector_td_cnn and sector_td_gru come in pairs".into());
+        if trunk {
+            if count(Role::Trunk) != 1 || count(Role::SectorHead) != 1 {
+                return inc(format!("{} trunk and {} sector_head nets, need exactly 1 each", count(Role::Trunk), count(Role::SectorHead)));
+            }
+            if !self.north_up() {
+                return inc(
+                    "a trunk bundle's roll is the attitude system's prior: its nets must be trained north-up (roll_deg narrower than a turn)".into(),
+                );
+            }
+        } else {
+            if count(Role::Sector) == 0 && count(Role::SectorTdCnn) == 0 {
+                return inc("no sector classifier (sector or sector_td_cnn + sector_td_gru)".into());
+            }
+            if count(Role::SectorTdCnn) != count(Role::SectorTdGru) {
+                return inc("sector_td_cnn and sector_td_gru come in pairs".into());
+            }
         }
-        for role in Role::ALL.into_iter().filter(|r| r.per_sector()) {
+        for role in Role::ALL.into_iter().filter(|r| r.per_sector() && r.of_trunk() == trunk) {
             let mut seen = [0usize; SECTOR_COUNT];
             for n in self.nets.iter().filter(|n| n.role == role) {
                 seen[n.sector as usize] += 1;
@@ -287,6 +380,18 @@ impl Bundle {
             }
         }
         Ok(())
+    }
+
+    /// One trunk on the de-scaled crop and its heads (`Role::of_trunk`), not whole-frame
+    /// nets.
+    pub fn is_trunk(&self) -> bool {
+        self.nets.iter().any(|n| n.role == Role::Trunk)
+    }
+
+    /// Whether the nets take the Sun direction in the camera frame (`Frame::sun_cam`), an
+    /// onboard assumption the manifest records as a head input `sun_cam`.
+    pub fn needs_sun(&self) -> bool {
+        self.nets.iter().any(|n| n.inputs.iter().any(|i| i == "sun_cam"))
     }
 
     /// The net of a role (and sector, for per-sector roles).

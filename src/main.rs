@@ -93,7 +93,9 @@ struct ReplayArgs {
     out: PathBuf,
 }
 
-/// The simulated attitude system's roll prior of the ground tools (eval, replay).
+/// The simulated attitude system of the ground tools (eval, replay, refine): the roll
+/// prior and the Sun direction each labelled frame carries (issue "Accuracy" lever 4;
+/// the bundle's manifest says which it needs).
 #[derive(Args)]
 struct RollPriorArgs {
     /// The simulated attitude system's roll error (deg): each labelled frame carries its
@@ -103,6 +105,10 @@ struct RollPriorArgs {
     /// Send no roll prior (a north-up bundle then answers every frame no_roll_prior).
     #[arg(long)]
     no_roll_prior: bool,
+    /// Send no Sun direction (a bundle whose heads take `sun_cam` then answers every frame
+    /// with a target no_sun_direction).
+    #[arg(long)]
+    no_sun: bool,
 }
 
 impl RollPriorArgs {
@@ -112,6 +118,10 @@ impl RollPriorArgs {
             bail!("--roll-prior-sigma-deg must be a non-negative number of degrees, got {sigma_deg}");
         }
         Ok((!self.no_roll_prior).then_some(bennunet::attitude::RollPriorSim { sigma_deg, ..Default::default() }))
+    }
+
+    fn onboard(&self) -> Result<bennunet::eval::Onboard> {
+        Ok(bennunet::eval::Onboard { roll: self.sim()?, sun: !self.no_sun })
     }
 }
 
@@ -933,11 +943,19 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
             Err(e) => return Err(e.into()),
         }
     }
-    let prior = a.prior.sim()?;
+    let onboard = a.prior.onboard()?;
     if bundle.north_up() {
-        match prior {
+        match onboard.roll {
             Some(p) => eprintln!("north-up bundle: each frame's roll prior is its true roll + N(0, {} deg)", p.sigma_deg),
             None => eprintln!("north-up bundle with --no-roll-prior: every frame with a target is answered no_roll_prior"),
+        }
+    }
+    if bundle.needs_sun() {
+        match onboard.sun {
+            true => eprintln!("the bundle's heads take the Sun direction: each frame carries its label's"),
+            false => eprintln!(
+                "the bundle's heads take the Sun direction and --no-sun withholds it: every frame with a target is answered no_sun_direction"
+            ),
         }
     }
     let mut csv = String::from(ev::CSV_HEADER);
@@ -962,7 +980,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
                 "{name:>5} {{bar:40}} {{pos}}/{{len}} frames, {{per_sec}}, eta {{eta}}"
             ))?);
             // A trajectory set (its labels carry time) runs through the filter too.
-            let (rows, track) = ev::evaluate_set(est, set, split, a.limit, prior, tracking.as_ref(), |k, n| {
+            let (rows, track) = ev::evaluate_set(est, set, split, a.limit, onboard, tracking.as_ref(), |k, n| {
                 bar.set_length(n as u64);
                 bar.set_position(k as u64);
             })?;
@@ -1014,7 +1032,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         let mut real = Vec::new();
         for c in &cases {
             for (name, est) in estimators.iter_mut() {
-                let r = ev::evaluate_real(est, c, prior);
+                let r = ev::evaluate_real(est, c, onboard);
                 let overlay = a.out.join(format!("deshift_{}_{name}.png", c.name.replace(['/', ' ', '.'], "_")));
                 ev::deshift_overlay(&c.image, est, r.estimate.shift_px).save_png(&overlay, 8)?;
                 println!("{}", ev::real_table_row(&c.name, name, &r));
@@ -1085,7 +1103,8 @@ fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
         let bundle = bennunet::bundle::Bundle::load(&a.models)?;
         let navd = bennunet::flight::navd::NavdConfig::load(Path::new(&cfg.navd_config))?;
         let mut est = Estimator::new(&bundle, &bennunet::estimator::EstimatorConfig { precision: Precision::Int8, ..navd.estimator })?;
-        let (erows, _) = ev::evaluate_set(&mut est, &a.data, split, Some(a.limit), Some(prior), None, |_, _| {})?;
+        let (erows, _) =
+            ev::evaluate_set(&mut est, &a.data, split, Some(a.limit), ev::Onboard { roll: Some(prior), sun: !a.prior.no_sun }, None, |_, _| {})?;
         let s = cases
             .iter()
             .zip(&erows)
@@ -1185,8 +1204,15 @@ fn replay(a: ReplayArgs) -> Result<()> {
     let (_node, cam, sink) = rp::ports(&format!("replay-{}", std::process::id()), &ncfg.services)?;
     let timeout = std::time::Duration::from_millis(a.timeout_ms);
     rp::wait_for_navd(&sink, &ncfg.services, timeout.max(std::time::Duration::from_secs(2)))?;
-    let opt =
-        rp::ReplayOptions { rate_hz: a.rate, timeout, start_sequence: a.start_seq, camera_id: 1, exposure_us: 1000, roll_prior: a.prior.sim()? };
+    let opt = rp::ReplayOptions {
+        rate_hz: a.rate,
+        timeout,
+        start_sequence: a.start_seq,
+        camera_id: 1,
+        exposure_us: 1000,
+        roll_prior: a.prior.sim()?,
+        sun: !a.prior.no_sun,
+    };
     let bar = indicatif::ProgressBar::new(frames.len() as u64);
     bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames, {per_sec}, eta {eta}")?);
     let run = rp::run(&cam, &sink, frames, &opt, |k| bar.set_position(k as u64))?;

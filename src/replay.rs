@@ -90,6 +90,8 @@ pub struct ReplayFrame {
     pub pixels: Vec<u16>,
     /// From the labels; its shift is at this frame's pixel scale (`width`).
     pub truth: Option<Truth>,
+    /// The Sun direction in the camera frame sent with a labelled frame (its label's).
+    pub sun_cam: Option<[f64; 3]>,
     /// The roll prior (deg) sent with an unlabelled frame (`attach_roll_priors`, or one
     /// value for all); a labelled frame's comes from its label and the simulated error.
     pub roll_prior_deg: Option<f64>,
@@ -156,6 +158,7 @@ pub fn load_frames(dir: &Path, split: Split, limit: Option<usize>) -> Result<Vec
                 bit_depth: w.bits,
                 pixels: w.pixels,
                 truth: Some(Truth::of_label(&r)),
+                sun_cam: Some(crate::eval::label_sun_cam(&r).into()),
                 roll_prior_deg: None,
                 time_s: timed.then_some(r.time_s),
             });
@@ -171,7 +174,16 @@ pub fn load_frames(dir: &Path, split: Split, limit: Option<usize>) -> Result<Vec
         for p in files {
             let w = load(&p)?;
             let file = p.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default();
-            out.push(ReplayFrame { file, width: w.width, bit_depth: w.bits, pixels: w.pixels, truth: None, roll_prior_deg: None, time_s: None });
+            out.push(ReplayFrame {
+                file,
+                width: w.width,
+                bit_depth: w.bits,
+                pixels: w.pixels,
+                truth: None,
+                sun_cam: None,
+                roll_prior_deg: None,
+                time_s: None,
+            });
         }
     }
     if out.is_empty() {
@@ -194,6 +206,9 @@ pub struct ReplayOptions {
     /// simulated error); None: headers carry no roll prior. Unlabelled frames carry their
     /// own (`ReplayFrame::roll_prior_deg`).
     pub roll_prior: Option<RollPriorSim>,
+    /// Send each labelled frame's Sun direction (the attitude system's, from its label);
+    /// unlabelled frames carry none.
+    pub sun: bool,
 }
 
 /// What came back.
@@ -275,7 +290,8 @@ pub fn run(
         .with_roll_prior(match &f.truth {
             Some(t) => opt.roll_prior.map(|p| p.prior_deg(t.roll_deg, k as u64)),
             None => f.roll_prior_deg,
-        });
+        })
+        .with_sun(f.sun_cam.filter(|_| opt.sun));
         camera.send(h, &f.pixels)?;
         if opt.rate_hz.is_none() {
             let t = Instant::now();

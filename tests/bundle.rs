@@ -71,14 +71,23 @@ fn contract_errors_name_the_problem() {
 }
 
 #[test]
-fn committed_bundle_runs_in_tract_on_integer_kernels() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
-    let b = Bundle::load(&dir).unwrap();
+fn committed_bundles_run_in_tract_on_integer_kernels() {
+    for sub in ["models", "models/trunk"] {
+        committed_bundle_runs(&Path::new(env!("CARGO_MANIFEST_DIR")).join(sub));
+    }
+}
+
+fn committed_bundle_runs(dir: &Path) {
+    let b = Bundle::load(dir).unwrap();
     assert!(b.size_bytes() < 16_000_000, "bundle is {} bytes", b.size_bytes());
     for n in &b.nets {
         let s = n.input_size as usize;
         let shapes: Vec<Vec<usize>> = match n.role {
             Role::SectorTdGru => vec![vec![1, 64], vec![1, 64]],
+            // the trunk's 392 features (width 8 x 7 x 7) and the aux inputs
+            Role::SectorHead | Role::PositionHead => {
+                vec![vec![1, 392 + n.inputs[1..].iter().map(|i| if i == "sun_cam" { 3 } else { 1 }).sum::<usize>()]]
+            }
             _ => vec![vec![1, 1, s, s]],
         };
         let net = Net::load(&dir.join(&n.file), &shapes).unwrap();
@@ -92,6 +101,9 @@ fn committed_bundle_runs_in_tract_on_integer_kernels() {
             Role::Sector => 32,
             Role::SectorTdCnn => 64,
             Role::SectorTdGru => 32,
+            Role::Trunk => 392,
+            Role::SectorHead => 32,
+            Role::PositionHead => 4,
         };
         assert_eq!(out[0].len(), want, "{}", n.name);
         if n.quantization == Quantization::Int8QOperator {

@@ -153,7 +153,7 @@ impl ClassifyStage {
     }
 }
 
-fn softmax_into(logits: &[f32], out: &mut [f32; SECTOR_COUNT]) {
+pub(super) fn softmax_into(logits: &[f32], out: &mut [f32; SECTOR_COUNT]) {
     let m = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let mut sum = 0.0;
     for (o, &l) in out.iter_mut().zip(logits) {

@@ -25,6 +25,10 @@ pub struct Frame<'a> {
     /// spin axis; `None` when the attitude system gives none. A north-up bundle needs it
     /// (docs/estimator.md), a free-roll bundle ignores it.
     pub roll_prior_deg: Option<f32>,
+    /// The unit vector to the Sun in the camera frame at capture, from the attitude
+    /// system and the ephemeris; `None` when there is none. A bundle whose heads take
+    /// `sun_cam` needs it (`Bundle::needs_sun`), any other ignores it.
+    pub sun_cam: Option<[f32; 3]>,
 }
 
 /// Why a frame cannot be used (answered with an invalid-frame status): the one fault
@@ -62,10 +66,13 @@ pub enum FrameFault {
     Inference = 13,
     /// The frame header's format version is not the one this navd reads.
     Format = 14,
+    /// The Sun direction is malformed (valid flag not 0/1, not a direction), or missing
+    /// while the bundle's heads take it (`sun_cam`).
+    NoSunDirection = 15,
 }
 
 impl FrameFault {
-    pub const ALL: [FrameFault; 13] = [
+    pub const ALL: [FrameFault; 14] = [
         FrameFault::PixelCount,
         FrameFault::Crc,
         FrameFault::Exposure,
@@ -79,6 +86,7 @@ impl FrameFault {
         FrameFault::NonFinite,
         FrameFault::Inference,
         FrameFault::Format,
+        FrameFault::NoSunDirection,
     ];
 
     /// The wire code (`PoseMessage::fault`) of an optional fault: 0 for none.
@@ -107,29 +115,36 @@ impl FrameFault {
             FrameFault::NonFinite => "non_finite",
             FrameFault::Inference => "inference",
             FrameFault::Format => "format",
+            FrameFault::NoSunDirection => "no_sun_direction",
         }
     }
 }
 
 impl<'a> Frame<'a> {
     pub fn u8(width: u32, height: u32, pixels: &'a [u8]) -> Frame<'a> {
-        Frame { width, height, pixels: Pixels::U8(pixels), roll_prior_deg: None }
+        Frame { width, height, pixels: Pixels::U8(pixels), roll_prior_deg: None, sun_cam: None }
     }
 
     pub fn u16(width: u32, height: u32, pixels: &'a [u16]) -> Frame<'a> {
-        Frame { width, height, pixels: Pixels::U16 { data: pixels, max: u16::MAX }, roll_prior_deg: None }
+        Frame { width, height, pixels: Pixels::U16 { data: pixels, max: u16::MAX }, roll_prior_deg: None, sun_cam: None }
     }
 
     /// `bits`-bit pixels (1..=16) in 16-bit words.
     pub fn u16_bits(width: u32, height: u32, pixels: &'a [u16], bits: u32) -> Frame<'a> {
         let max = ((1u32 << bits.clamp(1, 16)) - 1) as u16;
-        Frame { width, height, pixels: Pixels::U16 { data: pixels, max }, roll_prior_deg: None }
+        Frame { width, height, pixels: Pixels::U16 { data: pixels, max }, roll_prior_deg: None, sun_cam: None }
     }
 
     /// The same frame with the attitude system's roll (deg); the estimator takes a
     /// non-finite one as none.
     pub fn with_roll_prior(self, roll_deg: Option<f32>) -> Frame<'a> {
         Frame { roll_prior_deg: roll_deg, ..self }
+    }
+
+    /// The same frame with the Sun direction in the camera frame (any length; the
+    /// estimator normalises it and takes a zero or non-finite one as none).
+    pub fn with_sun(self, sun_cam: Option<[f32; 3]>) -> Frame<'a> {
+        Frame { sun_cam, ..self }
     }
 
     fn len(&self) -> usize {

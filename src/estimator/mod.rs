@@ -14,6 +14,7 @@
 mod classify;
 mod compose;
 mod config;
+mod descale;
 mod estimate;
 pub mod frame;
 pub mod preprocess;
@@ -22,6 +23,7 @@ mod shift;
 mod slot;
 #[cfg(all(test, feature = "ground"))]
 mod testing;
+mod trunk;
 
 pub use classify::MAX_WINDOW;
 pub use config::{Classifier, EstimatorConfig, EstimatorError, Precision, RollSource};
@@ -38,6 +40,15 @@ use regress::RegressStage;
 use shift::ShiftStage;
 use slot::{InputCache, RunError};
 use std::time::Instant;
+use trunk::TrunkStage;
+
+/// The nets after the shift net: whole-frame nets (a sector classifier, per-sector
+/// regressors) on the de-shifted frame, or a trunk bundle's de-scale, trunk and heads.
+#[derive(Debug)]
+enum Nets {
+    Frame { classify: ClassifyStage, regress: RegressStage },
+    Trunk(Box<TrunkStage>),
+}
 
 /// The estimator. Built once; `estimate` per frame.
 #[derive(Debug)]
@@ -46,8 +57,7 @@ pub struct Estimator {
     camera: Camera,
     source_size: usize,
     shift: ShiftStage,
-    classify: ClassifyStage,
-    regress: RegressStage,
+    nets: Nets,
     /// The frame as the 8-bit source image (source_size^2).
     src: Vec<u8>,
     /// Float scratch for frames whose side is not a multiple of the source size.
@@ -85,7 +95,6 @@ impl Estimator {
         let camera = Camera::new(cfg.fov_deg, source_size as u32, source_size as u32)
             .map_err(|e| EstimatorError::Config { key: "fov_deg", message: e.to_string() })?;
         let shift = ShiftStage::new(bundle, cfg.precision)?;
-        let classify = ClassifyStage::new(bundle, cfg.classifier, cfg.precision)?;
         let north_up = bundle.north_up();
         let roll_from_prior = match (cfg.roll_source, north_up) {
             (RollSource::Auto, n) => n,
@@ -98,14 +107,29 @@ impl Estimator {
                 });
             }
         };
-        let regress = RegressStage::new(bundle, cfg.precision, roll_from_prior, cfg.lanes, source_size)?;
+        let nets = if bundle.is_trunk() {
+            if cfg.classifier == Classifier::Sequence {
+                return Err(EstimatorError::NoClassifier("sequence (a trunk bundle has the single-frame sector head)"));
+            }
+            if !roll_from_prior {
+                return Err(EstimatorError::Config {
+                    key: "roll_source",
+                    message: "a trunk bundle has no roll nets: set \"auto\" or \"prior\"".into(),
+                });
+            }
+            Nets::Trunk(Box::new(TrunkStage::new(bundle, cfg.precision, source_size)?))
+        } else {
+            Nets::Frame {
+                classify: ClassifyStage::new(bundle, cfg.classifier, cfg.precision)?,
+                regress: RegressStage::new(bundle, cfg.precision, roll_from_prior, cfg.lanes, source_size)?,
+            }
+        };
         Ok(Estimator {
             cfg: cfg.clone(),
             camera,
             source_size,
             shift,
-            classify,
-            regress,
+            nets,
             src: vec![0; source_size * source_size],
             scratch: vec![0.0; source_size * source_size],
             centred: vec![0; source_size * source_size],
@@ -128,7 +152,9 @@ impl Estimator {
 
     /// Forgets the sequence window (a new, unrelated frame sequence starts).
     pub fn reset(&mut self) {
-        self.classify.reset();
+        if let Nets::Frame { classify, .. } = &mut self.nets {
+            classify.reset();
+        }
     }
 
     /// Whether frames need the attitude system's roll (`Frame::roll_prior_deg`): the
@@ -137,15 +163,33 @@ impl Estimator {
         self.north_up
     }
 
+    /// Whether frames need the Sun direction in the camera frame (`Frame::sun_cam`): the
+    /// bundle's heads take it (an onboard assumption, `Bundle::needs_sun`).
+    pub fn needs_sun(&self) -> bool {
+        matches!(&self.nets, Nets::Trunk(t) if t.needs_sun())
+    }
+
+    /// A trunk bundle's de-scaled crop of the last frame (input_size^2, 0..1) and the
+    /// target's apparent radius (px at the source size); `None` for whole-frame nets.
+    pub fn descaled(&self) -> Option<(&[f32], f32)> {
+        match &self.nets {
+            Nets::Trunk(t) => Some((t.crop(), t.apparent().radius_px)),
+            Nets::Frame { .. } => None,
+        }
+    }
+
     /// The de-shifted (north-up: and de-rotated) 8-bit source image of the last frame
-    /// (for inspection).
+    /// (for inspection; whole-frame bundles: a trunk bundle crops instead, `descaled`).
     pub fn centred_image(&self) -> &[u8] {
         &self.centred
     }
 
     /// Class probabilities of the last frame (the classifier's, before any prior).
     pub fn probabilities(&self) -> &[f32; SECTOR_COUNT] {
-        self.classify.probabilities()
+        match &self.nets {
+            Nets::Frame { classify, .. } => classify.probabilities(),
+            Nets::Trunk(t) => t.probabilities(),
+        }
     }
 
     /// Weights on the classifier's probabilities for the frames that follow (the
@@ -172,9 +216,12 @@ impl Estimator {
                 if x * x + y * y < (0.3 * s as f32).powi(2) { (140.0 + 0.3 * x) as u8 } else { 0 }
             })
             .collect();
-        let frame = Frame::u8(s as u32, s as u32, &disc).with_roll_prior(Some(0.0));
+        let frame = Frame::u8(s as u32, s as u32, &disc).with_roll_prior(Some(0.0)).with_sun(Some([0.0, 0.0, -1.0]));
         // A sequence classifier runs its GRU once its window is full.
-        let runs = self.classify.window_frames();
+        let runs = match &self.nets {
+            Nets::Frame { classify, .. } => classify.window_frames(),
+            Nets::Trunk(_) => 1,
+        };
         let mut lat = StageLatency::default();
         for _ in 0..runs {
             lat = match self.try_estimate_as(&frame, true) {
@@ -221,48 +268,55 @@ impl Estimator {
             return Ok(e);
         }
 
-        // (2) de-shift, (3) classify
+        // (2) de-shift or de-scale, (3) classify, (4) the regressors of the chosen sector(s)
         let t = Instant::now();
         let shift_f = [shift[0] as f32, shift[1] as f32];
-        match prior {
-            None => preprocess::deshift_into(&self.src, s, shift_f, &mut self.centred),
-            Some(r) => preprocess::derotate_into(&self.src, s, shift_f, r, &mut self.centred),
-        }
-        self.centred_input.invalidate();
-        let cst = preprocess::stats(&self.centred);
-        let probs = self.classify.run(&self.centred, s, &cst, &mut self.centred_input)?;
-        lat.sector_us = micros(t);
-        if probs.iter().any(|p| !p.is_finite()) {
-            return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite)));
-        }
-        self.posterior = *probs;
-        if let Some(w) = &self.sector_prior {
-            let mut sum = 0.0;
-            for (p, w) in self.posterior.iter_mut().zip(w) {
-                *p *= w;
-                sum += *p;
+        let (ca, cb, a, b, pa, pb, border) = match &mut self.nets {
+            Nets::Frame { classify, regress } => {
+                match prior {
+                    None => preprocess::deshift_into(&self.src, s, shift_f, &mut self.centred),
+                    Some(r) => preprocess::derotate_into(&self.src, s, shift_f, r, &mut self.centred),
+                }
+                self.centred_input.invalidate();
+                let cst = preprocess::stats(&self.centred);
+                let probs = classify.run(&self.centred, s, &cst, &mut self.centred_input)?;
+                lat.sector_us = micros(t);
+                let Some((a, b, pa, pb, border)) = choose(probs, self.sector_prior.as_ref(), &mut self.posterior, self.cfg.border_margin, warm_up)
+                else {
+                    return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite)));
+                };
+                let t = Instant::now();
+                let [ca, cb] = regress.run([a, b], if border { 2 } else { 1 }, &self.centred, s, &cst, &mut self.centred_input)?;
+                lat.regress_us = micros(t);
+                (ca, cb, a, b, pa, pb, border)
             }
-            // A prior that rules out every sector the classifier sees is ignored.
-            if sum > 0.0 {
-                self.posterior.iter_mut().for_each(|p| *p /= sum);
-            } else {
-                self.posterior = *probs;
+            Nets::Trunk(trunk) => {
+                // Trunk bundles are north-up (Bundle::load), so `prior` is there.
+                let roll = prior.unwrap_or(0.0);
+                if trunk.needs_sun() && frame.sun_cam.and_then(|v| descale::sun_north_up(v, roll)).is_none() {
+                    let mut e = Estimate::empty(Status::InvalidFrame, Some(FrameFault::NoSunDirection));
+                    e.peak_level = st.peak_level;
+                    return Ok(e);
+                }
+                let probs = trunk.classify(&self.src, st.peak_level, shift_f, roll, frame.sun_cam)?;
+                lat.sector_us = micros(t);
+                let Some((a, b, pa, pb, border)) = choose(probs, self.sector_prior.as_ref(), &mut self.posterior, self.cfg.border_margin, warm_up)
+                else {
+                    return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite)));
+                };
+                let t = Instant::now();
+                let pa_pos = trunk.position(a)?;
+                let pb_pos = if border { trunk.position(b)? } else { pa_pos };
+                lat.regress_us = micros(t);
+                ((pa_pos, 0.0), (pb_pos, 0.0), a, b, pa, pb, border)
             }
-        }
-        let probs = &self.posterior;
-        let (a, b) = top2(probs);
-        let (pa, pb) = (probs[a], probs[b]);
-        let border = pa - pb < self.cfg.border_margin || warm_up;
-
-        // (4) regressors of the chosen sector(s)
-        let t = Instant::now();
-        let [mut ca, mut cb] = self.regress.run([a, b], if border { 2 } else { 1 }, &self.centred, s, &cst, &mut self.centred_input)?;
+        };
+        let (mut ca, mut cb) = (ca, cb);
         if let Some(r) = prior {
             // North-up nets answer the roll left after the de-rotation.
             ca.1 += r as f64;
             cb.1 += r as f64;
         }
-        lat.regress_us = micros(t);
 
         // (5) compose
         let t = Instant::now();
@@ -337,11 +391,49 @@ impl Estimator {
     /// How many nets run in flight (for logs; the lane's copies of the position nets
     /// not counted twice).
     pub fn net_count(&self) -> usize {
-        1 + self.classify.net_count() + self.regress.net_count()
+        1 + match &self.nets {
+            Nets::Frame { classify, regress } => classify.net_count() + regress.net_count(),
+            Nets::Trunk(t) => t.net_count(),
+        }
     }
 
     /// Whether the reported roll is the frame's prior alone (the roll nets do not run).
     pub fn roll_from_prior(&self) -> bool {
-        self.regress.roll_from_prior()
+        match &self.nets {
+            Nets::Frame { regress, .. } => regress.roll_from_prior(),
+            Nets::Trunk(_) => true,
+        }
     }
+}
+
+/// The sector(s) to regress from the classifier's probabilities and the navigation
+/// filter's prior (written to `posterior`): (top-1, runner-up, their probabilities, a
+/// border frame); `None` for non-finite probabilities. A prior that rules out every
+/// sector the classifier sees is ignored.
+fn choose(
+    probs: &[f32; SECTOR_COUNT],
+    prior: Option<&[f32; SECTOR_COUNT]>,
+    posterior: &mut [f32; SECTOR_COUNT],
+    border_margin: f32,
+    warm_up: bool,
+) -> Option<(usize, usize, f32, f32, bool)> {
+    if probs.iter().any(|p| !p.is_finite()) {
+        return None;
+    }
+    *posterior = *probs;
+    if let Some(w) = prior {
+        let mut sum = 0.0;
+        for (p, w) in posterior.iter_mut().zip(w) {
+            *p *= w;
+            sum += *p;
+        }
+        if sum > 0.0 {
+            posterior.iter_mut().for_each(|p| *p /= sum);
+        } else {
+            *posterior = *probs;
+        }
+    }
+    let (a, b) = top2(posterior);
+    let (pa, pb) = (posterior[a], posterior[b]);
+    Some((a, b, pa, pb, pa - pb < border_margin || warm_up))
 }

@@ -185,6 +185,30 @@ pub struct Tracking<'a> {
     pub faults: track::Faults,
 }
 
+/// What the simulated attitude system tells the estimator about each frame (issue
+/// "Accuracy" lever 4, docs/estimator.md "Onboard assumptions"): the roll prior (the
+/// label's roll plus a simulated error) and the Sun direction in the camera frame (the
+/// label's); each a switch, so a bundle is scored at each assumption level.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Onboard {
+    pub roll: Option<RollPriorSim>,
+    pub sun: bool,
+}
+
+impl Onboard {
+    /// The frame with what the attitude system gives: `index` seeds the roll error.
+    pub fn apply<'a>(&self, frame: Frame<'a>, roll_deg: f64, sun_cam: Vector3<f64>, index: u64) -> Frame<'a> {
+        let roll = self.roll.map(|p| p.prior_deg(roll_deg, index) as f32);
+        let sun = self.sun.then(|| [sun_cam.x as f32, sun_cam.y as f32, sun_cam.z as f32]);
+        frame.with_roll_prior(roll).with_sun(sun)
+    }
+}
+
+/// The Sun direction in the camera frame of a label (its q_BC and Sun direction in B).
+pub fn label_sun_cam(r: &LabelRow) -> Vector3<f64> {
+    quaternion_wxyz(r.q_bc).inverse() * Vector3::from(r.sun_dir)
+}
+
 /// Runs the estimator over a labelled set's split (in file order; sequences in frame
 /// order with the window reset at each new sequence); with `tracking`, a trajectory set
 /// also runs through the filter as in navd (its prediction the classifier's prior), and
@@ -194,7 +218,7 @@ pub fn evaluate_set(
     set_dir: &Path,
     split: Split,
     limit: Option<usize>,
-    prior: Option<RollPriorSim>,
+    onboard: Onboard,
     tracking: Option<&Tracking>,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<(Vec<Row>, Option<Vec<track::TrackRow>>), EvalError> {
@@ -234,8 +258,8 @@ pub fn evaluate_set(
             }
             n.before_frame(t_ns, est);
         }
-        let roll = prior.map(|p| p.prior_deg(r.roll_deg, k as u64) as f32);
-        let mut e = est.estimate(&Frame::u16_bits(img.width, img.height, &img.pixels, img.bits).with_roll_prior(roll));
+        let frame = onboard.apply(Frame::u16_bits(img.width, img.height, &img.pixels, img.bits), r.roll_deg, label_sun_cam(r), k as u64);
+        let mut e = est.estimate(&frame);
         let injected = faults.wrong_at(k) && e.status.has_pose();
         if injected {
             e = track::wrong_fix(e);
@@ -260,6 +284,8 @@ pub struct RealCase {
     pub truth: Truth,
     pub camera: Camera,
     pub note: String,
+    /// The Sun direction in the camera frame (the pose's).
+    pub sun_cam: Vector3<f64>,
 }
 
 /// Real frames the MapCam bundle can be evaluated on, and those it cannot (with why).
@@ -276,6 +302,7 @@ pub fn real_cases(data_dir: &Path) -> (Vec<RealCase>, Vec<(String, String)>) {
                     truth: t,
                     camera: f.view.camera,
                     note: "MapCam 2019-03-14, SPC SUMFILE pose".into(),
+                    sun_cam: f.view.attitude_bc.inverse() * f.view.sun_b,
                 }),
                 None => skipped.push((crate::validate::MAPCAM_FRAME.to_string(), "target behind the camera in its SUMFILE pose".into())),
             }
@@ -298,11 +325,10 @@ pub fn real_cases(data_dir: &Path) -> (Vec<RealCase>, Vec<(String, String)>) {
 }
 
 /// Runs the estimator on a real case (the frame is resampled to the bundle's source size).
-pub fn evaluate_real(est: &mut Estimator, case: &RealCase, prior: Option<RollPriorSim>) -> Row {
+pub fn evaluate_real(est: &mut Estimator, case: &RealCase, onboard: Onboard) -> Row {
     est.reset();
     let px = case.image.to_u16();
-    let roll = prior.map(|p| p.prior_deg(case.truth.roll_deg, 0) as f32);
-    let e = est.estimate(&Frame::u16(case.image.width, case.image.height, &px).with_roll_prior(roll));
+    let e = est.estimate(&onboard.apply(Frame::u16(case.image.width, case.image.height, &px), case.truth.roll_deg, case.sun_cam, 0));
     let scale = case.image.width as f64 / est.source_size() as f64;
     compare(&case.name, (-1, 0), case.truth.clone(), e, scale, &case.camera)
 }

@@ -9,8 +9,9 @@ use serde::{Deserialize, Serialize};
 
 /// Format version of every message here and of the telemetry records: a reader refuses
 /// another version instead of misreading it (2: the first with a version field; 3: the
-/// frame's mission time and the navigation filter's state in the pose).
-pub const MESSAGE_FORMAT: u32 = 3;
+/// frame's mission time and the navigation filter's state in the pose; 4: the Sun
+/// direction in the frame header).
+pub const MESSAGE_FORMAT: u32 = 4;
 
 /// Largest frame the frame service carries: 1024 x 1024 pixels in 16-bit words.
 pub const MAX_FRAME_PIXELS: usize = 1024 * 1024;
@@ -43,6 +44,12 @@ pub struct FrameHeader {
     /// The camera's roll about the boresight from north-up at capture (millidegrees),
     /// from the star tracker and the body's spin axis (`Frame::roll_prior_deg`).
     pub roll_prior_mdeg: i32,
+    /// 1 when `sun_cam` holds the Sun direction, 0 when there is none.
+    pub sun_valid: u32,
+    /// The unit vector to the Sun in the camera frame at capture, in millionths, from
+    /// the attitude system and the ephemeris (`Frame::sun_cam`; a trunk bundle's heads
+    /// may take it).
+    pub sun_cam_e6: [i32; 3],
 }
 
 impl Default for FrameHeader {
@@ -60,6 +67,8 @@ impl Default for FrameHeader {
             crc32: 0,
             roll_prior_valid: 0,
             roll_prior_mdeg: 0,
+            sun_valid: 0,
+            sun_cam_e6: [0; 3],
         }
     }
 }
@@ -68,6 +77,24 @@ impl FrameHeader {
     /// The attitude system's roll (deg), if the header carries one.
     pub fn roll_prior_deg(&self) -> Option<f32> {
         (self.roll_prior_valid == 1).then_some(self.roll_prior_mdeg as f32 / 1000.0)
+    }
+
+    /// The Sun direction, if the header carries one.
+    pub fn sun_cam(&self) -> Option<[f32; 3]> {
+        (self.sun_valid == 1).then_some(self.sun_cam_e6.map(|v| v as f32 * 1e-6))
+    }
+
+    /// The header with a Sun direction (normalised) or none (also for a zero or
+    /// non-finite vector).
+    pub fn with_sun(self, sun_cam: Option<[f64; 3]>) -> FrameHeader {
+        let unit = sun_cam.and_then(|v| {
+            let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+            (n.is_finite() && n > 1e-9).then(|| v.map(|x| (x / n * 1e6).round() as i32))
+        });
+        match unit {
+            Some(u) => FrameHeader { sun_valid: 1, sun_cam_e6: u, ..self },
+            None => FrameHeader { sun_valid: 0, sun_cam_e6: [0; 3], ..self },
+        }
     }
 
     /// The header with a roll (deg, wrapped to [-180, 180)) or none (also for a

@@ -219,6 +219,11 @@ impl Processor {
         if h.roll_prior_valid > 1 || h.roll_prior_mdeg.unsigned_abs() > 180_000 {
             return Some(FrameFault::NoRollPrior);
         }
+        // A valid Sun direction is a unit vector (to the millionths' rounding).
+        let sun_norm = h.sun_cam_e6.iter().map(|&v| (v as f64 * 1e-6).powi(2)).sum::<f64>().sqrt();
+        if h.sun_valid > 1 || (h.sun_valid == 1 && (sun_norm - 1.0).abs() > 1e-3) {
+            return Some(FrameFault::NoSunDirection);
+        }
         let (crc, max) = scan_pixels(px);
         if crc != h.crc32 {
             return Some(FrameFault::Crc);
@@ -239,7 +244,9 @@ impl Processor {
         let (mut m, estimate) = match Processor::check(h, px, self.max_frame_side) {
             Some(f) => (PoseMessage::refused(h, f), None),
             None => {
-                let e = self.estimator.estimate(&Frame::u16_bits(h.width, h.height, px, h.bit_depth).with_roll_prior(h.roll_prior_deg()));
+                let e = self
+                    .estimator
+                    .estimate(&Frame::u16_bits(h.width, h.height, px, h.bit_depth).with_roll_prior(h.roll_prior_deg()).with_sun(h.sun_cam()));
                 (PoseMessage::answer(h, &e), Some(e))
             }
         };

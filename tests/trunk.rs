@@ -1,0 +1,150 @@
+//! The committed trunk bundle (`models/trunk`, docs/models.md "Trunk bundles") through
+//! the estimator: its onboard assumptions (roll prior, Sun direction) refused when
+//! missing, bit-identical poses for the same frames, the range from the de-scale on
+//! re-renders of known range, and the manifest checks of the trunk roles.
+
+mod common;
+
+use bennunet::attitude::{self, Pointing};
+use bennunet::bundle::Bundle;
+use bennunet::camera::Camera;
+use bennunet::config::{PROCEDURAL, ProjectConfig};
+use bennunet::dataset::labels;
+use bennunet::estimator::frame::{Frame, FrameFault};
+use bennunet::estimator::{Classifier, Estimator, EstimatorConfig, EstimatorError, Status};
+use bennunet::eval::label_sun_cam;
+use bennunet::geometry::LatLon;
+use bennunet::imaging::GrayImage;
+use bennunet::render::{RenderSettings, Renderer, View};
+use bennunet::scene::SceneAssets;
+use bennunet::shape::LengthUnit;
+use nalgebra::Vector3;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+fn trunk() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("models/trunk")
+}
+
+/// The labelled sample frames (Bennu renders, cross/frames) as (label, 8-bit pixels).
+fn frames() -> Vec<(labels::LabelRow, Vec<u8>)> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("cross/frames");
+    labels::read(&dir.join("labels.csv"))
+        .unwrap()
+        .into_iter()
+        .map(|r| {
+            let img = GrayImage::load(&dir.join(&r.file)).unwrap();
+            (r, img.to_u8())
+        })
+        .collect()
+}
+
+fn sun(r: &labels::LabelRow) -> Option<[f32; 3]> {
+    let s = label_sun_cam(r);
+    Some([s.x as f32, s.y as f32, s.z as f32])
+}
+
+#[test]
+fn the_trunk_bundle_needs_its_assumptions_and_says_which() {
+    let b = Bundle::load(&trunk()).unwrap();
+    assert!(b.is_trunk() && b.north_up() && b.needs_sun());
+    let mut est = Estimator::load(&trunk(), &EstimatorConfig::default()).unwrap();
+    assert!(est.needs_roll_prior() && est.needs_sun() && est.roll_from_prior());
+    let fs = frames();
+    let (r, px) = fs.iter().find(|(r, _)| r.body_fraction > 0.05 && r.eraser_sides.is_empty()).unwrap();
+    let frame = Frame::u8(r.size, r.size, px);
+    let e = est.estimate(&frame.with_sun(sun(r)));
+    assert_eq!((e.status, e.fault), (Status::InvalidFrame, Some(FrameFault::NoRollPrior)));
+    let roll = Some(r.roll_deg as f32);
+    for bad in [None, Some([0.0; 3]), Some([f32::NAN, 0.0, 1.0])] {
+        let e = est.estimate(&frame.with_roll_prior(roll).with_sun(bad));
+        assert_eq!((e.status, e.fault), (Status::InvalidFrame, Some(FrameFault::NoSunDirection)), "sun {bad:?}");
+    }
+    let e = est.estimate(&frame.with_roll_prior(roll).with_sun(sun(r)));
+    assert!(e.status.has_pose(), "{e:?}");
+    // the crop the trunk saw and the apparent radius it measured
+    let (crop, radius) = est.descaled().unwrap();
+    assert_eq!(crop.len(), 112 * 112);
+    assert!(radius > 4.0 && crop.iter().all(|v| (0.0..=1.0).contains(v)));
+    // the sequence classifier and the roll nets are not a trunk bundle's
+    let e = Estimator::load(&trunk(), &EstimatorConfig { classifier: Classifier::Sequence, ..EstimatorConfig::default() }).unwrap_err();
+    assert!(matches!(e, EstimatorError::NoClassifier(_)), "{e}");
+}
+
+fn assets() -> &'static SceneAssets {
+    static A: OnceLock<SceneAssets> = OnceLock::new();
+    A.get_or_init(|| SceneAssets::load(&ProjectConfig::default(), None, PROCEDURAL, LengthUnit::Auto, true).unwrap())
+}
+
+/// The range follows from the apparent radius (plus the heads' residual): on re-renders
+/// of the procedural asteroid (Bennu's size, 262 m equatorial radius; not a shape the
+/// nets were trained on), centred, north-up, at a low phase, from 7 to 19 km.
+#[test]
+fn the_range_follows_the_apparent_size() {
+    let mut est = Estimator::load(&trunk(), &EstimatorConfig::default()).unwrap();
+    let camera = Camera::new(3.97, 224, 224).unwrap();
+    let mut errs: Vec<f64> = Vec::new();
+    for (k, range) in [7000.0, 9000.0, 11000.0, 13000.0, 15000.0, 17000.0, 19000.0].into_iter().enumerate() {
+        let r = LatLon { lat_deg: -30.0 + 12.0 * k as f64, lon_deg: 50.0 * k as f64 }.at_range(range);
+        let att = attitude::attitude(&r, &Pointing { roll_deg: 0.0, shift_px: [0.0, 0.0] }, &camera).unwrap();
+        let sun_b = r + Vector3::new(0.0, 0.0, range * 0.3);
+        let view = View { camera, position_b: r, attitude_bc: att, sun_b, brightness: 1.0 };
+        let px = Renderer::new().render(&assets().scene(), &view, &RenderSettings::default()).unwrap().image.to_u8();
+        let s = att.inverse() * sun_b.normalize();
+        let e = est.estimate(&Frame::u8(224, 224, &px).with_roll_prior(Some(0.0)).with_sun(Some([s.x as f32, s.y as f32, s.z as f32])));
+        assert!(e.status.has_pose(), "range {range}: {e:?}");
+        let got = e.position_m.iter().map(|v| v * v).sum::<f64>().sqrt();
+        errs.push((got / range - 1.0).abs() * 100.0);
+    }
+    errs.sort_by(f64::total_cmp);
+    assert!(errs[errs.len() / 2] < 8.0 && errs[errs.len() - 1] < 20.0, "range errors % {errs:?}");
+}
+
+#[test]
+fn same_frames_give_bit_identical_trunk_poses() {
+    let fs = frames();
+    let run = |est: &mut Estimator| -> Vec<[u64; 11]> {
+        fs.iter()
+            .take(12)
+            .map(|(r, px)| est.estimate(&Frame::u8(r.size, r.size, px).with_roll_prior(Some(r.roll_deg as f32)).with_sun(sun(r))).pose_bits())
+            .collect()
+    };
+    let cfg = EstimatorConfig { border_margin: 0.6, ..EstimatorConfig::default() };
+    let mut a = Estimator::load(&trunk(), &cfg).unwrap();
+    let mut b = Estimator::load(&trunk(), &cfg).unwrap();
+    let ra = run(&mut a);
+    assert_eq!(ra, run(&mut b));
+    let lat = b.warm_up();
+    assert!(lat.shift_us > 0 && lat.sector_us > 0 && lat.regress_us > 0, "the warm-up skipped a stage: {lat:?}");
+    assert_eq!(ra, run(&mut b), "after the warm-up");
+}
+
+fn copy_of_trunk(tag: &str) -> PathBuf {
+    let d = common::temp_dir(tag);
+    for entry in std::fs::read_dir(trunk()).unwrap() {
+        let p = entry.unwrap().path();
+        if p.is_file() {
+            std::fs::copy(&p, d.join(p.file_name().unwrap())).unwrap();
+        }
+    }
+    d
+}
+
+#[test]
+fn trunk_manifest_errors_name_the_net() {
+    let d = copy_of_trunk("trunk-manifest");
+    let manifest = std::fs::read_to_string(d.join("manifest.toml")).unwrap();
+    let no_descale: String = manifest.lines().filter(|l| !l.starts_with("descale =")).map(|l| format!("{l}\n")).collect();
+    std::fs::write(d.join("manifest.toml"), &no_descale).unwrap();
+    let e = Bundle::load(&d).unwrap_err().to_string();
+    assert!(e.contains("'trunk'") && e.contains("descale"), "{e}");
+    let bad_aux = manifest.replacen("\"sun_cam\"]", "\"moon_cam\"]", 1);
+    std::fs::write(d.join("manifest.toml"), &bad_aux).unwrap();
+    let e = Bundle::load(&d).unwrap_err().to_string();
+    assert!(e.contains("moon_cam"), "{e}");
+    let no_head = manifest.replacen("role = \"position_head\"\nfile = \"position_head_s07", "role = \"roll\"\nfile = \"position_head_s07", 1);
+    assert_ne!(no_head, manifest);
+    std::fs::write(d.join("manifest.toml"), &no_head).unwrap();
+    let e = Bundle::load(&d).unwrap_err().to_string();
+    assert!(e.contains("position_head_s07") && e.contains("mixes"), "{e}");
+}
