@@ -80,13 +80,15 @@ fn committed_bundles_run_in_tract_on_integer_kernels() {
 fn committed_bundle_runs(dir: &Path) {
     let b = Bundle::load(dir).unwrap();
     assert!(b.size_bytes() < 16_000_000, "bundle is {} bytes", b.size_bytes());
+    // a trunk's features: its last 1x1 convolution's `width` channels at 112 / 16 = 7 px
+    let features = b.net(Role::Trunk, None).map_or(0, |t| t.width as usize * 7 * 7);
     for n in &b.nets {
         let s = n.input_size as usize;
         let shapes: Vec<Vec<usize>> = match n.role {
             Role::SectorTdGru => vec![vec![1, 64], vec![1, 64]],
-            // the trunk's 392 features (width 8 x 7 x 7) and the aux inputs
+            // the trunk's features and the aux inputs
             Role::SectorHead | Role::PositionHead => {
-                vec![vec![1, 392 + n.inputs[1..].iter().map(|i| if i == "sun_cam" { 3 } else { 1 }).sum::<usize>()]]
+                vec![vec![1, features + n.inputs[1..].iter().map(|i| if i == "sun_cam" { 3 } else { 1 }).sum::<usize>()]]
             }
             _ => vec![vec![1, 1, s, s]],
         };
@@ -101,7 +103,7 @@ fn committed_bundle_runs(dir: &Path) {
             Role::Sector => 32,
             Role::SectorTdCnn => 64,
             Role::SectorTdGru => 32,
-            Role::Trunk => 392,
+            Role::Trunk => features,
             Role::SectorHead => 32,
             Role::PositionHead => 4,
         };

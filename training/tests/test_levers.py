@@ -73,3 +73,33 @@ def test_where_plot_bins_like_the_eval_breakdown(tmp_path):
     # a CSV written before the breakdown's columns is left out, not an error
     old = [{k: v for k, v in r.items() if k not in ("phase_deg", "border_deg")} for r in rows]
     assert where_plot("int8", old, tmp_path) is None
+
+
+def test_the_exported_graphs_compute_what_the_trained_net_does():
+    """trunk.Trunk + the sector head, and trunk.Head per sector, after the batch norm is
+    folded (export), against SectorHeadNet's own trunk / regress in eval mode."""
+    import copy
+
+    from bennunet_train.models import fold_batchnorm
+    from bennunet_train.trunk import Head, Trunk
+
+    torch.manual_seed(1)
+    net = SectorHeadNet(width=4, n_aux=4)
+    # non-trivial batch-norm statistics, so that folding them matters
+    net.train()
+    with torch.no_grad():
+        for _ in range(3):
+            net(torch.rand(8, 1, 112, 112), torch.rand(8, 4), torch.zeros(8, dtype=torch.long))
+    net.eval()
+    x, aux = torch.rand(5, 1, 112, 112), torch.randn(5, 4)
+    folded = fold_batchnorm(copy.deepcopy(net)).eval()
+    with torch.no_grad():
+        f, logits = net.trunk(x, aux)
+        feats = torch.cat([Trunk(folded.convs)(x), aux], 1)
+        assert torch.allclose(feats, f, atol=1e-4)
+        head = torch.nn.Sequential(folded.fc1, torch.nn.ReLU(), folded.head)
+        assert torch.allclose(head(feats), logits, atol=1e-4)
+        for s in (0, 13, 31):
+            h = Head(net.w1[s], net.b1[s], net.w2[s], net.b2[s])
+            want = net.regress(f, torch.full((5,), s))
+            assert torch.allclose(h(feats), want, atol=1e-4)
