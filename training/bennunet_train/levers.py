@@ -44,6 +44,9 @@ from .models import CompactCnn, Dense
 from .train import seed_everything
 
 SIZE = 112
+# Training and scoring run on a CUDA GPU when there is one (training/gpu_suite.sh), else
+# on the CPU; the frames stay in host memory and each batch is prepared on the device.
+DEVICE = torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
 def quat_to_matrix(q):
@@ -112,7 +115,7 @@ def lit_mask(x: torch.Tensor, threshold: float = 0.12) -> torch.Tensor:
 def apparent_radius(mask: torch.Tensor, centre: torch.Tensor, s: int) -> torch.Tensor:
     """The distance (px at the frame's size s) from `centre` (B, 2; x, y) to the farthest
     lit pixel of `mask` (B, S/2, S/2)."""
-    c = (torch.arange(s // 2, dtype=torch.float32) + 0.5) * 2
+    c = (torch.arange(s // 2, dtype=torch.float32, device=mask.device) + 0.5) * 2
     dx = c[None, None, :] - centre[:, 0, None, None]
     dy = c[None, :, None] - centre[:, 1, None, None]
     d = torch.sqrt(dx * dx + dy * dy) * mask
@@ -124,7 +127,7 @@ def crop(x: torch.Tensor, centre: torch.Tensor, half: torch.Tensor, out: int = S
     """Bilinear resample of the square of half-side `half` around `centre` to out x out
     (zeros outside the frame)."""
     s = x.shape[-1]
-    u = (torch.arange(out, dtype=torch.float32) + 0.5) / out * 2 - 1
+    u = (torch.arange(out, dtype=torch.float32, device=x.device) + 0.5) / out * 2 - 1
     gx = (centre[:, 0, None, None] + u[None, None, :] * half[:, None, None]) / s * 2 - 1
     gy = (centre[:, 1, None, None] + u[None, :, None] * half[:, None, None]) / s * 2 - 1
     grid = torch.stack([gx.expand(-1, out, out), gy.expand(-1, out, out)], dim=-1)
@@ -247,16 +250,16 @@ class Arm:
     def prepare(self, fs: FrameSet, idx: np.ndarray, k_range: float, rng: np.random.Generator | None, noise: bool):
         """Net inputs of frames idx: (x, aux, log-range base)."""
         s = fs.size
-        x = torch.from_numpy(fs.images[idx].astype(np.float32) / 255.0)[:, None]
+        x = torch.from_numpy(fs.images[idx].astype(np.float32) / 255.0)[:, None].to(DEVICE)
         if noise and self.noise > 0 and rng is not None:
-            sig = torch.from_numpy(rng.uniform(0, self.noise, size=(len(idx), 1, 1, 1)).astype(np.float32))
+            sig = torch.from_numpy(rng.uniform(0, self.noise, size=(len(idx), 1, 1, 1)).astype(np.float32)).to(DEVICE)
             x = (x + torch.randn_like(x) * sig).clamp(0, 1)
         j = rng.uniform(-self.jitter, self.jitter, size=(len(idx), 2)) if rng is not None else np.zeros((len(idx), 2))
         # The test split gets a fixed jitter of the same size (seeded), not none.
-        centre = torch.from_numpy((s / 2 + fs.shift[idx] + j).astype(np.float32))
+        centre = torch.from_numpy((s / 2 + fs.shift[idx] + j).astype(np.float32)).to(DEVICE)
         aux = []
         if self.input == "descale":
-            r = apparent_radius(torch.from_numpy(fs.mask[idx]), centre, s)
+            r = apparent_radius(torch.from_numpy(fs.mask[idx]).to(DEVICE), centre, s)
             x = crop(x, centre, 1.15 * r)
             aux.append(torch.log(r / 64.0)[:, None])
             base = torch.log(k_range / r)
@@ -265,17 +268,17 @@ class Arm:
             dx, dy = (centre - s / 2).round().long().T
             x = torch.stack([torch.roll(x[i], shifts=(int(-dy[i]), int(-dx[i])), dims=(1, 2)) for i in range(len(idx))])
             x = F.avg_pool2d(x, s // SIZE)
-            base = torch.full((len(idx),), math.log(10000.0))
+            base = torch.full((len(idx),), math.log(10000.0), device=DEVICE)
         if self.sun:
-            aux.append(torch.from_numpy(fs.sun_cam[idx].astype(np.float32)))
-        aux = torch.cat(aux, dim=1) if aux else torch.zeros(len(idx), 0)
+            aux.append(torch.from_numpy(fs.sun_cam[idx].astype(np.float32)).to(DEVICE))
+        aux = torch.cat(aux, dim=1) if aux else torch.zeros(len(idx), 0, device=DEVICE)
         return x, aux, base
 
 
 def losses(out, base, fs: FrameSet, idx, arm: Arm):
-    sector = torch.from_numpy(fs.sector[idx])
-    d = torch.from_numpy(fs.direction[idx].astype(np.float32))
-    logr = torch.from_numpy(np.log(fs.range[idx]).astype(np.float32))
+    sector = torch.from_numpy(fs.sector[idx]).to(out.device)
+    d = torch.from_numpy(fs.direction[idx].astype(np.float32)).to(out.device)
+    logr = torch.from_numpy(np.log(fs.range[idx]).astype(np.float32)).to(out.device)
     dh = F.normalize(out[:, 32:35], dim=1)
     lr_hat = base + out[:, 35]
     l_sec = F.cross_entropy(out[:, :32], sector)
@@ -296,13 +299,14 @@ def evaluate(model, arm: Arm, fs: FrameSet, k_range: float, seed: int = 12345) -
                 # one trunk pass; the true sector's head (the regressors alone), then the
                 # classifier's choice (what flies)
                 f, logits = model.trunk(x, aux)
-                _, dh_t, lr_t = losses(torch.cat([logits, model.regress(f, torch.from_numpy(fs.sector[idx]))], dim=1), base, fs, idx, arm)
-                p_t = dh_t.numpy() * np.exp(lr_t.numpy())[:, None]
+                _, dh_t, lr_t = losses(torch.cat([logits, model.regress(f, torch.from_numpy(fs.sector[idx]).to(DEVICE))], dim=1), base, fs, idx, arm)
+                p_t = dh_t.cpu().numpy() * np.exp(lr_t.cpu().numpy())[:, None]
                 oracle.append(np.linalg.norm(p_t - fs.direction[idx] * fs.range[idx, None], axis=1) / fs.range[idx] * 100)
                 out = torch.cat([logits, model.regress(f, logits.argmax(1))], dim=1)
             else:
                 out = model(x, aux)
             _, dh, lr_hat = losses(out, base, fs, idx, arm)
+            out, dh, lr_hat = out.cpu(), dh.cpu(), lr_hat.cpu()
             p_hat = dh.numpy() * np.exp(lr_hat.numpy())[:, None]
             p = fs.direction[idx] * fs.range[idx, None]
             errs.append(np.linalg.norm(p_hat - p, axis=1) / fs.range[idx] * 100)
@@ -335,14 +339,14 @@ def train_arm(arm: Arm, train: FrameSet, val: FrameSet, test: FrameSet, out: Pat
         return json.loads(done.read_text())
     seed_everything(arm.seed)
     k_range = fit_k(arm, train)
-    model = arm.model()
+    model = arm.model().to(DEVICE)
     opt = torch.optim.AdamW(model.parameters(), lr=arm.lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, arm.epochs)
     rng = np.random.default_rng(arm.seed)
     start, best, curves = 0, math.inf, []
     ck = out / "checkpoint.pt"
     if ck.exists():
-        st = torch.load(ck, weights_only=False)
+        st = torch.load(ck, weights_only=False, map_location="cpu")
         model.load_state_dict(st["model"]); opt.load_state_dict(st["opt"]); sched.load_state_dict(st["sched"])
         rng.bit_generator.state = st["rng"]; torch.set_rng_state(st["torch_rng"])
         start, best, curves = st["epoch"], st["best"], st["curves"]
@@ -354,7 +358,7 @@ def train_arm(arm: Arm, train: FrameSet, val: FrameSet, test: FrameSet, out: Pat
         for b in range(0, len(perm) - arm.batch + 1, arm.batch):
             idx = perm[b:b + arm.batch]
             x, aux, base = arm.prepare(train, idx, k_range, rng, noise=True)
-            head = torch.from_numpy(overlap_sector(train.direction[idx], arm.overlap, rng)) if arm.heads == "sector" else None
+            head = torch.from_numpy(overlap_sector(train.direction[idx], arm.overlap, rng)).to(DEVICE) if arm.heads == "sector" else None
             loss, _, _ = losses(model(x, aux, head), base, train, idx, arm)
             opt.zero_grad(); loss.backward(); opt.step()
             tot += loss.item() * len(idx); n += len(idx)
@@ -368,7 +372,7 @@ def train_arm(arm: Arm, train: FrameSet, val: FrameSet, test: FrameSet, out: Pat
                     "torch_rng": torch.get_rng_state(), "epoch": ep + 1, "best": best, "curves": curves}, ck)
         log(f"  {arm.slug} epoch {ep + 1}/{arm.epochs}: loss {tot / n:.4f}, val median {v['position_median_pct']:.2f} % of range, "
             f"top-1 {v['sector_top1']:.3f}, direction {v['direction_median_deg']:.2f} deg, range {v['range_median_pct']:.2f} % ({time.time() - t0:.0f} s)")
-    model.load_state_dict(torch.load(out / "best.pt"))
+    model.load_state_dict(torch.load(out / "best.pt", map_location=DEVICE))
     res = {"label": arm.label, "k_range": k_range, "curves": curves, "test": evaluate(model, arm, test, k_range)}
     done.write_text(json.dumps(res))
     return res
@@ -392,9 +396,10 @@ def table(exp: dict, results: list[dict]) -> str:
                       *arm_rows(results)]) + "\n"
 
 
-def run_levers(exp: dict, root: Path, log=print) -> dict:
-    """Every lever of an experiment config (`kind = "levers"`), each resumed from its
-    checkpoint; writes `<root>/<name>/results.json` ({slug: result}) and levers.md."""
+def run_levers(exp: dict, root: Path, log=print, only: list[str] | None = None) -> dict:
+    """Every lever of an experiment config (`kind = "levers"`), or those in `only`, each
+    resumed from its checkpoint; writes `<root>/<name>/results.json` ({slug: result}) and
+    levers.md."""
     set_dir = Path(exp["dataset"])
     if not set_dir.is_absolute():
         set_dir = root / "datasets" / set_dir
@@ -407,7 +412,14 @@ def run_levers(exp: dict, root: Path, log=print) -> dict:
     val = FrameSet(set_dir, ("val",), exp.get("val_limit", 1000), log)
     test = FrameSet(set_dir, ("test",), exp.get("test_limit"), log)
     arms = [Arm(c, exp.get("defaults", {})) for c in exp["lever"]]
-    results = {}
+    if only:
+        unknown = sorted(set(only) - {a.slug for a in arms})
+        if unknown:
+            raise ValueError(f"{exp.get('path', exp['name'])}: no arm(s) {unknown}; known: {[a.slug for a in arms]}")
+        arms = [a for a in arms if a.slug in only]
+    # The other arms' finished results stay in results.json (a run of some arms only).
+    done = out / "results.json"
+    results = json.loads(done.read_text()) if only and done.exists() else {}
     for arm in arms:
         log(f"lever '{arm.label}' ({arm.slug})")
         r = train_arm(arm, train, val, test, out / arm.slug, log)
@@ -424,6 +436,7 @@ def main(argv=None):
     ap.add_argument("config", type=Path)
     ap.add_argument("--root", type=Path, default=Path("data/experiments"))
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    ap.add_argument("--only", action="append", default=[], metavar="SLUG", help="run only this arm (repeatable)")
     a = ap.parse_args(argv)
     if a.threads:
         torch.set_num_threads(a.threads)
@@ -439,7 +452,8 @@ def main(argv=None):
         log_file.write(line + "\n")
         log_file.flush()
 
-    results = run_levers(exp, a.root, log)
+    log(f"device {DEVICE}")
+    results = run_levers(exp, a.root, log, a.only)
     print(table(exp, list(results.values())))
 
 

@@ -104,7 +104,7 @@ def inputs_of(arm: Arm, fs: FrameSet, k_range: float, limit: int, seed: int):
     """Crops, aux vectors and log-range bases of the first `limit` frames (seeded jitter)."""
     idx = np.arange(min(limit, len(fs)))
     x, aux, base = arm.prepare(fs, idx, k_range, np.random.default_rng(seed), noise=False)
-    return idx, x, aux, base
+    return idx, x.cpu(), aux.cpu(), base.cpu()
 
 
 def export_trunk(config: Path, slug: str, root: Path, base: Path, out: Path, calib: int = 256, test_limit: int = 500, log=print) -> Path:
