@@ -257,14 +257,7 @@ fn sequence_classifier_runs_the_gru_over_the_window() {
 
 /// A copy of the committed bundle's files (not its float twins) in a fresh directory.
 fn bundle_copy(tag: &str) -> PathBuf {
-    let d = common::temp_dir(tag);
-    for entry in std::fs::read_dir(models()).unwrap() {
-        let p = entry.unwrap().path();
-        if p.is_file() {
-            std::fs::copy(&p, d.join(p.file_name().unwrap())).unwrap();
-        }
-    }
-    d
+    common::bundle_copy(&models(), tag)
 }
 
 #[test]

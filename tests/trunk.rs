@@ -119,20 +119,9 @@ fn same_frames_give_bit_identical_trunk_poses() {
     assert_eq!(ra, run(&mut b), "after the warm-up");
 }
 
-fn copy_of_trunk(tag: &str) -> PathBuf {
-    let d = common::temp_dir(tag);
-    for entry in std::fs::read_dir(trunk()).unwrap() {
-        let p = entry.unwrap().path();
-        if p.is_file() {
-            std::fs::copy(&p, d.join(p.file_name().unwrap())).unwrap();
-        }
-    }
-    d
-}
-
 #[test]
 fn trunk_manifest_errors_name_the_net() {
-    let d = copy_of_trunk("trunk-manifest");
+    let d = common::bundle_copy(&trunk(), "trunk-manifest");
     let manifest = std::fs::read_to_string(d.join("manifest.toml")).unwrap();
     let no_descale: String = manifest.lines().filter(|l| !l.starts_with("descale =")).map(|l| format!("{l}\n")).collect();
     std::fs::write(d.join("manifest.toml"), &no_descale).unwrap();

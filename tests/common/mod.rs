@@ -51,3 +51,16 @@ pub fn temp_dir(name: &str) -> PathBuf {
     std::fs::create_dir_all(&d).expect("create temp dir");
     d
 }
+
+/// A temporary copy (`temp_dir(tag)`) of the files of a bundle directory (not its
+/// sub-folders), for tests that break a manifest or a model.
+pub fn bundle_copy(from: &std::path::Path, tag: &str) -> PathBuf {
+    let d = temp_dir(tag);
+    for entry in std::fs::read_dir(from).expect("read the bundle directory") {
+        let p = entry.expect("a directory entry").path();
+        if p.is_file() {
+            std::fs::copy(&p, d.join(p.file_name().expect("a file name"))).expect("copy a bundle file");
+        }
+    }
+    d
+}
