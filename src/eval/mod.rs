@@ -309,6 +309,10 @@ pub fn real_cases(data_dir: &Path) -> (Vec<RealCase>, Vec<(String, String)>) {
         }
         Err(e) => skipped.push(("MapCam SUMFILE frame".into(), e.to_string())),
     }
+    match mapcam_20190509(data_dir) {
+        Ok(c) => ok.push(c),
+        Err(why) => skipped.push((format!("{MAPCAM_20190509_DIR}/{MAPCAM_20190509_CUBE}"), why)),
+    }
     let isis = [
         (
             "20190425T211232S312_map_iofL2pan-crop.cub",
@@ -322,6 +326,62 @@ pub fn real_cases(data_dir: &Path) -> (Vec<RealCase>, Vec<(String, String)>) {
         skipped.push((format!("isis3_testdata/{name}"), why.to_string()));
     }
     (ok, skipped)
+}
+
+/// The whole MapCam frame of 2019-05-09 18:05:52 (SOURCES.md 3c), reduced 2x to 512 px.
+pub const MAPCAM_20190509_DIR: &str = "bennu/real_images/isis3_mapcam_20190509";
+pub const MAPCAM_20190509_CUBE: &str = "20190509T180552S020_DSK_reduced.cub";
+
+/// The whole 2019-05-09 MapCam frame (5.0 km, about half the body in frame) with its SPICE
+/// pose from `derived_pose.json`: the cube as stored is a mirror image (sample along
+/// MapCam +Y, line along +X), so its lines are flipped and the camera axes are
+/// x = +Y_mapcam, y = -X_mapcam, z = +Z_mapcam (SOURCES.md 3c); the I/F values are scaled
+/// so the frame's 99.9th percentile is 0.8 of full scale.
+pub fn mapcam_20190509(data_dir: &Path) -> Result<RealCase, String> {
+    let dir = data_dir.join(MAPCAM_20190509_DIR);
+    let cube = imaging::isis::load_cube(&dir.join(MAPCAM_20190509_CUBE)).map_err(|e| e.to_string())?;
+    let pose_path = dir.join("derived_pose.json");
+    let text = std::fs::read_to_string(&pose_path).map_err(|e| format!("{}: {e}", pose_path.display()))?;
+    let json: serde_json::Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", pose_path.display()))?;
+    let entry = &json[MAPCAM_20190509_CUBE];
+    let num = |v: &serde_json::Value| v.as_f64().ok_or_else(|| format!("{}: '{MAPCAM_20190509_CUBE}': a number expected", pose_path.display()));
+    let vec3 = |k: &str| -> Result<Vector3<f64>, String> { Ok(Vector3::new(num(&entry[k][0])?, num(&entry[k][1])?, num(&entry[k][2])?)) };
+    let mut m = nalgebra::Matrix3::zeros();
+    for i in 0..3 {
+        for j in 0..3 {
+            m[(i, j)] = num(&entry["R_bennufixed_to_mapcam"][i][j])?;
+        }
+    }
+    let position_b = vec3("spacecraft_pos_bennu_fixed_km")? * 1000.0;
+    let sun_b = vec3("sun_pos_bennu_fixed_km")? * 1000.0 - position_b;
+    // B -> the physical view's camera axes (x right, y down, z forward)
+    let p = nalgebra::Matrix3::new(0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 1.0);
+    let r_cb = nalgebra::Rotation3::from_matrix(&(p * m));
+    let attitude_bc = r_cb.inverse();
+    let (w, h) = (cube.samples as u32, cube.lines as u32);
+    // k = 14729.4 px at the full 1024 px frame, half in the 2x reduced cube
+    let fov_deg = 2.0 * (w as f64 / 2.0 / (14729.4 * w as f64 / 1024.0)).atan().to_degrees();
+    let camera = Camera::new(fov_deg, w, h).map_err(|e| e.to_string())?;
+    let mut finite: Vec<f32> = cube.values.iter().copied().filter(|v| v.is_finite()).collect();
+    finite.sort_by(f32::total_cmp);
+    let p999 = finite.get(finite.len() * 999 / 1000).copied().filter(|v| *v > 0.0).ok_or("no positive pixel in the cube")?;
+    let mut image = GrayImage::new(w, h);
+    for line in 0..cube.lines {
+        let src = &cube.values[(cube.lines - 1 - line) * cube.samples..][..cube.samples];
+        for (o, v) in image.data[line * cube.samples..][..cube.samples].iter_mut().zip(src) {
+            *o = if v.is_finite() { (v / p999 * 0.8).clamp(0.0, 1.0) } else { 0.0 };
+        }
+    }
+    let q = UnitQuaternion::from_rotation_matrix(&attitude_bc);
+    let truth = Truth::of_pose(position_b, q, &camera, w).ok_or("the body centre is behind the camera in its pose")?;
+    Ok(RealCase {
+        name: MAPCAM_20190509_CUBE.to_string(),
+        image,
+        truth,
+        camera,
+        note: "MapCam 2019-05-09, SPICE pose (derived_pose.json), whole frame reduced to 512 px, about half the body in frame".into(),
+        sun_cam: r_cb * sun_b.normalize(),
+    })
 }
 
 /// Runs the estimator on a real case (the frame is resampled to the bundle's source size).

@@ -1,0 +1,38 @@
+//! The real MapCam frames `bennunet eval --real` scores: the 2019-05-09 whole frame read
+//! from its ISIS3 cube (flipped to a physical view) with its SPICE pose, against the
+//! derived pose's own prediction of the body centre and against the frame's silhouette.
+
+mod common;
+
+use bennunet::eval::{MAPCAM_20190509_DIR, mapcam_20190509};
+
+#[test]
+fn the_2019_05_09_frame_has_its_body_where_its_pose_puts_it() {
+    let Some(dd) = common::data_dir() else { return };
+    let c = mapcam_20190509(&dd).unwrap();
+    assert_eq!((c.image.width, c.image.height), (512, 512));
+    // derived_pose.json's predicted centre (ISIS full-frame 1-based sample, line, as
+    // stored): pixel edges at x - 0.5, lines flipped (1024 - y), halved to 512 px.
+    let text = std::fs::read_to_string(dd.join(MAPCAM_20190509_DIR).join("derived_pose.json")).unwrap();
+    let j: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let pred = &j["20190509T180552S020_DSK_reduced.cub"]["bennu_centre_fullframe_sample_line_predicted"];
+    let (s, l) = (pred[0].as_f64().unwrap(), pred[1].as_f64().unwrap());
+    let want = [(s - 0.5) / 2.0 - 256.0, (1024.0 - (l - 0.5)) / 2.0 - 256.0];
+    for k in 0..2 {
+        assert!((c.truth.shift_px[k] - want[k]).abs() < 0.5, "centre offset {:?} vs the derived pose's {want:?}", c.truth.shift_px);
+    }
+    assert!((c.truth.range_m - 5021.3).abs() < 1.0, "range {}", c.truth.range_m);
+    // The body (about 380 px in radius around that centre, right of the frame centre) fills
+    // the frame but for its left edge, where the limb is: the columns there are dark.
+    let col_lit = |x0: usize, x1: usize| -> f64 {
+        let mut lit = 0usize;
+        for y in 0..512 {
+            for x in x0..x1 {
+                lit += (c.image.data[y * 512 + x] > 0.1) as usize;
+            }
+        }
+        lit as f64 / (512 * (x1 - x0)) as f64
+    };
+    let (left, right) = (col_lit(0, 16), col_lit(300, 512));
+    assert!(left < 0.3 && right > 0.9, "lit fraction: left edge {left:.2}, right part {right:.2}");
+}
