@@ -77,12 +77,6 @@ impl Role {
         }
     }
 
-    /// Whether the net takes an image (input_size^2 values) rather than a feature vector
-    /// (the GRU step's and the heads', whose length the ONNX file declares).
-    pub fn takes_image(self) -> bool {
-        !matches!(self, Role::SectorTdGru | Role::SectorHead | Role::PositionHead)
-    }
-
     /// Whether the role belongs to a trunk bundle (one trunk on the de-scaled crop, its
     /// heads) rather than to a bundle of whole-frame nets; a bundle is one or the other.
     pub fn of_trunk(self) -> bool {

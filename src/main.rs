@@ -88,7 +88,7 @@ struct ReplayArgs {
     #[arg(long)]
     roll_priors: Option<PathBuf>,
     #[command(flatten)]
-    prior: RollPriorArgs,
+    onboard: OnboardArgs,
     #[arg(long, default_value = "out/replay")]
     out: PathBuf,
 }
@@ -97,7 +97,7 @@ struct ReplayArgs {
 /// prior and the Sun direction each labelled frame carries (issue "Accuracy" lever 4;
 /// the bundle's manifest says which it needs).
 #[derive(Args)]
-struct RollPriorArgs {
+struct OnboardArgs {
     /// The simulated attitude system's roll error (deg): each labelled frame carries its
     /// true roll plus this Gaussian error as the roll prior (north-up bundles need it).
     #[arg(long, default_value_t = 1.0)]
@@ -111,7 +111,7 @@ struct RollPriorArgs {
     no_sun: bool,
 }
 
-impl RollPriorArgs {
+impl OnboardArgs {
     fn sim(&self) -> Result<Option<bennunet::attitude::RollPriorSim>> {
         let sigma_deg = self.roll_prior_sigma_deg;
         if !(sigma_deg.is_finite() && sigma_deg >= 0.0) {
@@ -120,7 +120,7 @@ impl RollPriorArgs {
         Ok((!self.no_roll_prior).then_some(bennunet::attitude::RollPriorSim { sigma_deg, ..Default::default() }))
     }
 
-    fn onboard(&self) -> Result<bennunet::eval::Onboard> {
+    fn get(&self) -> Result<bennunet::eval::Onboard> {
         Ok(bennunet::eval::Onboard { roll: self.sim()?, sun: !self.no_sun })
     }
 }
@@ -167,7 +167,7 @@ struct EvalArgs {
     #[arg(long)]
     real: bool,
     #[command(flatten)]
-    prior: RollPriorArgs,
+    onboard: OnboardArgs,
     /// Output directory for eval.csv and summary.json.
     #[arg(long, default_value = "out/eval")]
     out: PathBuf,
@@ -219,7 +219,7 @@ struct RefineArgs {
     #[arg(long)]
     shape: Option<String>,
     #[command(flatten)]
-    prior: RollPriorArgs,
+    onboard: OnboardArgs,
     /// Output directory for refine.csv and summary.json.
     #[arg(long, default_value = "out/refine")]
     out: PathBuf,
@@ -943,7 +943,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
             Err(e) => return Err(e.into()),
         }
     }
-    let onboard = a.prior.onboard()?;
+    let onboard = a.onboard.get()?;
     if bundle.north_up() {
         match onboard.roll {
             Some(p) => eprintln!("north-up bundle: each frame's roll prior is its true roll + N(0, {} deg)", p.sigma_deg),
@@ -1074,7 +1074,8 @@ fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
         bail!("--basin-pct values must be in [0, 100] % of range, got {p}");
     }
     let rcfg = RefineConfig { shape: a.shape.clone().unwrap_or_else(|| cfg.refine.shape.clone()), ..cfg.refine.clone() };
-    let Some(prior) = a.prior.sim()? else { bail!("refine needs the roll about the boresight (the attitude system's): drop --no-roll-prior") };
+    let onboard = a.onboard.get()?;
+    let Some(prior) = onboard.roll else { bail!("refine needs the roll about the boresight (the attitude system's): drop --no-roll-prior") };
     let rows = labels::read_split(&a.data, split, Some(a.limit))?;
     let Some(first) = rows.first() else { bail!("{}: no {} frames", a.data.join("labels.csv").display(), split.as_str()) };
     if let Some(r) = rows.iter().find(|r| r.fov_deg != first.fov_deg) {
@@ -1103,8 +1104,7 @@ fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
         let bundle = bennunet::bundle::Bundle::load(&a.models)?;
         let navd = bennunet::flight::navd::NavdConfig::load(Path::new(&cfg.navd_config))?;
         let mut est = Estimator::new(&bundle, &bennunet::estimator::EstimatorConfig { precision: Precision::Int8, ..navd.estimator })?;
-        let (erows, _) =
-            ev::evaluate_set(&mut est, &a.data, split, Some(a.limit), ev::Onboard { roll: Some(prior), sun: !a.prior.no_sun }, None, |_, _| {})?;
+        let (erows, _) = ev::evaluate_set(&mut est, &a.data, split, Some(a.limit), onboard, None, |_, _| {})?;
         let s = cases
             .iter()
             .zip(&erows)
@@ -1204,14 +1204,15 @@ fn replay(a: ReplayArgs) -> Result<()> {
     let (_node, cam, sink) = rp::ports(&format!("replay-{}", std::process::id()), &ncfg.services)?;
     let timeout = std::time::Duration::from_millis(a.timeout_ms);
     rp::wait_for_navd(&sink, &ncfg.services, timeout.max(std::time::Duration::from_secs(2)))?;
+    let onboard = a.onboard.get()?;
     let opt = rp::ReplayOptions {
         rate_hz: a.rate,
         timeout,
         start_sequence: a.start_seq,
         camera_id: 1,
         exposure_us: 1000,
-        roll_prior: a.prior.sim()?,
-        sun: !a.prior.no_sun,
+        roll_prior: onboard.roll,
+        sun: onboard.sun,
     };
     let bar = indicatif::ProgressBar::new(frames.len() as u64);
     bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames, {per_sec}, eta {eta}")?);

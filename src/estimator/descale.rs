@@ -24,13 +24,6 @@ pub(super) struct Descaler {
     crop: Vec<f32>,
 }
 
-/// Where the target is and how large it looks (px at the source size).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub(super) struct Apparent {
-    pub(super) centre: [f32; 2],
-    pub(super) radius_px: f32,
-}
-
 impl Descaler {
     pub(super) fn new(spec: Descale, source_size: usize, crop_size: usize) -> Descaler {
         let h = source_size / 2;
@@ -55,8 +48,9 @@ impl Descaler {
     }
 
     /// De-scales the source image `src` (s^2, peak level `peak`) around the target at
-    /// `shift_px` from the frame centre, de-rotated by `roll_deg` (north-up bundles).
-    pub(super) fn run(&mut self, src: &[u8], peak: u8, shift_px: [f32; 2], roll_deg: f32) -> Apparent {
+    /// `shift_px` from the frame centre, de-rotated by `roll_deg` (north-up bundles); the
+    /// target's apparent radius (px at the source size).
+    pub(super) fn run(&mut self, src: &[u8], peak: u8, shift_px: [f32; 2], roll_deg: f32) -> f32 {
         let s = self.s;
         let p = peak.max(1) as f32 / 255.0;
         // The training side's float image x = min((v / 255) / p, 1); its mask is made from
@@ -99,7 +93,7 @@ impl Descaler {
         let r = r2.sqrt();
         let radius_px = if r > 4.0 { r } else { s as f32 / 4.0 };
         self.crop_into(centre, self.spec.margin * radius_px, roll_deg);
-        Apparent { centre, radius_px }
+        radius_px
     }
 
     /// Bilinear resample of the square of half-side `half` around `centre`, rotated by
@@ -174,9 +168,9 @@ mod tests {
             let src = disc(s, cx, cy, r);
             let peak = crate::estimator::preprocess::stats(&src).peak_level;
             let mut d = Descaler::new(spec(), s, 112);
-            let a = d.run(&src, peak, [cx - 112.0, cy - 112.0], 0.0);
+            let radius = d.run(&src, peak, [cx - 112.0, cy - 112.0], 0.0);
             // The 3x3 erosion of the half-size mask takes its outer ring (2 px).
-            assert!(a.radius_px <= r + 1.0 && a.radius_px >= r - 4.0, "disc r {r} at ({cx}, {cy}): apparent radius {}", a.radius_px);
+            assert!(radius <= r + 1.0 && radius >= r - 4.0, "disc r {r} at ({cx}, {cy}): apparent radius {radius}");
         }
     }
 
@@ -189,9 +183,9 @@ mod tests {
             let src = disc(s, 112.0, 112.0, r);
             let peak = crate::estimator::preprocess::stats(&src).peak_level;
             let mut d = Descaler::new(spec(), s, n);
-            let a = d.run(&src, peak, [0.0, 0.0], 0.0);
-            let want = n as f32 / 2.0 * r / (1.15 * a.radius_px);
-            assert!(want > 45.0 && want < 55.0, "disc r {r}: apparent radius {}", a.radius_px);
+            let radius = d.run(&src, peak, [0.0, 0.0], 0.0);
+            let want = n as f32 / 2.0 * r / (1.15 * radius);
+            assert!(want > 45.0 && want < 55.0, "disc r {r}: apparent radius {radius}");
             let row = &d.crop()[(n / 2) * n..(n / 2 + 1) * n];
             let lit: Vec<usize> = (0..n).filter(|&i| row[i] > 0.2).collect();
             let width = (lit.last().unwrap() - lit.first().unwrap() + 1) as f32;

@@ -44,10 +44,13 @@ use trunk::TrunkStage;
 
 /// The nets after the shift net: whole-frame nets (a sector classifier, per-sector
 /// regressors) on the de-shifted frame, or a trunk bundle's de-scale, trunk and heads.
+// Built once per estimator: the whole-frame variant's size (its sequence window, ~9.7 kB
+// inline) costs nothing per frame.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
 enum Nets {
     Frame { classify: ClassifyStage, regress: RegressStage },
-    Trunk(Box<TrunkStage>),
+    Trunk(TrunkStage),
 }
 
 /// The estimator. Built once; `estimate` per frame.
@@ -117,7 +120,7 @@ impl Estimator {
                     message: "a trunk bundle has no roll nets: set \"auto\" or \"prior\"".into(),
                 });
             }
-            Nets::Trunk(Box::new(TrunkStage::new(bundle, cfg.precision, source_size)?))
+            Nets::Trunk(TrunkStage::new(bundle, cfg.precision, source_size)?)
         } else {
             Nets::Frame {
                 classify: ClassifyStage::new(bundle, cfg.classifier, cfg.precision)?,
@@ -173,7 +176,7 @@ impl Estimator {
     /// target's apparent radius (px at the source size); `None` for whole-frame nets.
     pub fn descaled(&self) -> Option<(&[f32], f32)> {
         match &self.nets {
-            Nets::Trunk(t) => Some((t.crop(), t.apparent().radius_px)),
+            Nets::Trunk(t) => Some((t.crop(), t.radius_px())),
             Nets::Frame { .. } => None,
         }
     }
@@ -247,7 +250,7 @@ impl Estimator {
     /// regressors run, so that every stage runs whatever the nets make of the frame.
     fn try_estimate_as(&mut self, frame: &Frame, warm_up: bool) -> Result<Estimate, RunError> {
         let mut lat = StageLatency::default();
-        let (st, prior) = match self.source(frame, &mut lat) {
+        let Source { stats: st, roll: prior, sun } = match self.source(frame, &mut lat) {
             Ok(v) => v,
             Err(e) => return Ok(e),
         };
@@ -268,50 +271,40 @@ impl Estimator {
             return Ok(e);
         }
 
-        // (2) de-shift or de-scale, (3) classify, (4) the regressors of the chosen sector(s)
+        // (2) de-shift or de-scale, (3) classify
         let t = Instant::now();
         let shift_f = [shift[0] as f32, shift[1] as f32];
-        let (ca, cb, a, b, pa, pb, border) = match &mut self.nets {
-            Nets::Frame { classify, regress } => {
+        // The de-shifted frame's statistics (whole-frame nets; the trunk's crop has none).
+        let mut cst = Stats::default();
+        let probs = match &mut self.nets {
+            Nets::Frame { classify, .. } => {
                 match prior {
                     None => preprocess::deshift_into(&self.src, s, shift_f, &mut self.centred),
                     Some(r) => preprocess::derotate_into(&self.src, s, shift_f, r, &mut self.centred),
                 }
                 self.centred_input.invalidate();
-                let cst = preprocess::stats(&self.centred);
-                let probs = classify.run(&self.centred, s, &cst, &mut self.centred_input)?;
-                lat.sector_us = micros(t);
-                let Some((a, b, pa, pb, border)) = choose(probs, self.sector_prior.as_ref(), &mut self.posterior, self.cfg.border_margin, warm_up)
-                else {
-                    return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite)));
-                };
-                let t = Instant::now();
-                let [ca, cb] = regress.run([a, b], if border { 2 } else { 1 }, &self.centred, s, &cst, &mut self.centred_input)?;
-                lat.regress_us = micros(t);
-                (ca, cb, a, b, pa, pb, border)
+                cst = preprocess::stats(&self.centred);
+                *classify.run(&self.centred, s, &cst, &mut self.centred_input)?
             }
+            // Trunk bundles are north-up (Bundle::load), so `prior` is there.
+            Nets::Trunk(trunk) => *trunk.classify(&self.src, st.peak_level, shift_f, prior.unwrap_or(0.0), sun)?,
+        };
+        lat.sector_us = micros(t);
+        let Some((a, b, pa, pb, border)) = choose(&probs, self.sector_prior.as_ref(), &mut self.posterior, self.cfg.border_margin, warm_up) else {
+            return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite)));
+        };
+
+        // (4) the regressors of the chosen sector(s)
+        let t = Instant::now();
+        let [mut ca, mut cb] = match &mut self.nets {
+            Nets::Frame { regress, .. } => regress.run([a, b], if border { 2 } else { 1 }, &self.centred, s, &cst, &mut self.centred_input)?,
             Nets::Trunk(trunk) => {
-                // Trunk bundles are north-up (Bundle::load), so `prior` is there.
-                let roll = prior.unwrap_or(0.0);
-                if trunk.needs_sun() && frame.sun_cam.and_then(|v| descale::sun_north_up(v, roll)).is_none() {
-                    let mut e = Estimate::empty(Status::InvalidFrame, Some(FrameFault::NoSunDirection));
-                    e.peak_level = st.peak_level;
-                    return Ok(e);
-                }
-                let probs = trunk.classify(&self.src, st.peak_level, shift_f, roll, frame.sun_cam)?;
-                lat.sector_us = micros(t);
-                let Some((a, b, pa, pb, border)) = choose(probs, self.sector_prior.as_ref(), &mut self.posterior, self.cfg.border_margin, warm_up)
-                else {
-                    return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite)));
-                };
-                let t = Instant::now();
                 let pa_pos = trunk.position(a)?;
                 let pb_pos = if border { trunk.position(b)? } else { pa_pos };
-                lat.regress_us = micros(t);
-                ((pa_pos, 0.0), (pb_pos, 0.0), a, b, pa, pb, border)
+                [(pa_pos, 0.0), (pb_pos, 0.0)]
             }
         };
-        let (mut ca, mut cb) = (ca, cb);
+        lat.regress_us = micros(t);
         if let Some(r) = prior {
             // North-up nets answer the roll left after the de-rotation.
             ca.1 += r as f64;
@@ -354,9 +347,10 @@ impl Estimator {
     }
 
     /// The frame checks and the source image: the frame resampled to the source size, its
-    /// statistics, and (north-up bundles) its roll prior; or the estimate of a frame that
-    /// stops here (invalid, saturated, too dark, no roll prior).
-    fn source(&mut self, frame: &Frame, lat: &mut StageLatency) -> Result<(Stats, Option<f32>), Estimate> {
+    /// statistics, (north-up bundles) its roll prior, and (bundles that take it) the Sun
+    /// direction turned north-up; or the estimate of a frame that stops here (invalid,
+    /// saturated, too dark, no roll prior, no Sun direction).
+    fn source(&mut self, frame: &Frame, lat: &mut StageLatency) -> Result<Source, Estimate> {
         let t0 = Instant::now();
         if let Err(f) = frame.check(self.cfg.max_frame_side) {
             return Err(Estimate::empty(Status::InvalidFrame, Some(f)));
@@ -381,11 +375,18 @@ impl Estimator {
             return Err(e);
         }
         // A frame with a target that a north-up bundle cannot use without the roll.
-        match (self.north_up, frame.roll_prior_deg) {
-            (false, _) => Ok((st, None)),
-            (true, Some(r)) if r.is_finite() => Ok((st, Some(r))),
-            (true, _) => Err(with_level(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NoRollPrior)))),
+        let roll = match (self.north_up, frame.roll_prior_deg) {
+            (false, _) => None,
+            (true, Some(r)) if r.is_finite() => Some(r),
+            (true, _) => return Err(with_level(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NoRollPrior)))),
+        };
+        // ... or without the Sun direction its heads take.
+        let needs_sun = self.needs_sun();
+        let sun = frame.sun_cam.filter(|_| needs_sun).and_then(|v| descale::sun_north_up(v, roll.unwrap_or(0.0)));
+        if needs_sun && sun.is_none() {
+            return Err(with_level(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NoSunDirection))));
         }
+        Ok(Source { stats: st, roll, sun })
     }
 
     /// How many nets run in flight (for logs; the lane's copies of the position nets
@@ -404,6 +405,14 @@ impl Estimator {
             Nets::Trunk(_) => true,
         }
     }
+}
+
+/// What the frame checks hand on: the source image's statistics, the roll prior
+/// (north-up bundles) and the Sun direction turned north-up (bundles whose heads take it).
+struct Source {
+    stats: Stats,
+    roll: Option<f32>,
+    sun: Option<[f32; 3]>,
 }
 
 /// The sector(s) to regress from the classifier's probabilities and the navigation

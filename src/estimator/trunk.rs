@@ -5,18 +5,36 @@
 
 use super::classify::softmax_into;
 use super::config::{EstimatorError, Precision};
-use super::descale::{self, Apparent, Descaler};
+use super::descale::Descaler;
 use super::slot::{Slot, net_error, net_file};
 use crate::bundle::{Bundle, BundleError, HEAD_AUX, NetEntry, Role};
 use crate::geometry::SECTOR_COUNT;
 use crate::nn::{Net, NnError, Session};
 use nalgebra::Vector3;
 
-/// The head input's aux values after the features, in `HEAD_AUX` order.
+/// The head input's aux values after the features (`HEAD_AUX` gives each one's length).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Aux {
     LogRadius,
     SunCam,
+}
+
+impl Aux {
+    fn of(name: &str) -> Option<Aux> {
+        match name {
+            "log_radius" => Some(Aux::LogRadius),
+            "sun_cam" => Some(Aux::SunCam),
+            _ => None,
+        }
+    }
+
+    fn len(self) -> usize {
+        let name = match self {
+            Aux::LogRadius => "log_radius",
+            Aux::SunCam => "sun_cam",
+        };
+        HEAD_AUX.iter().find(|(n, _)| *n == name).map_or(0, |(_, l)| *l)
+    }
 }
 
 /// Widest aux layout: every `HEAD_AUX` entry once.
@@ -33,7 +51,8 @@ pub(super) struct TrunkStage {
     aux: heapless::Vec<Aux, MAX_AUX>,
     /// The heads' input: the trunk's features, then the aux values (made at start-up).
     input: Vec<f32>,
-    apparent: Apparent,
+    /// The target's apparent radius in the last frame (px at the source size).
+    radius_px: f32,
     probs: [f32; SECTOR_COUNT],
 }
 
@@ -44,20 +63,14 @@ fn aux_of(bundle: &Bundle, n: &NetEntry) -> Result<heapless::Vec<Aux, MAX_AUX>, 
     }
     let mut aux = heapless::Vec::new();
     for name in &n.inputs[1..] {
-        let a = match name.as_str() {
-            "log_radius" => Aux::LogRadius,
-            "sun_cam" => Aux::SunCam,
-            other => return Err(net_error(bundle, n, format!("unknown head input '{other}'; known: {:?}", HEAD_AUX.map(|a| a.0)))),
+        let Some(a) = Aux::of(name) else {
+            return Err(net_error(bundle, n, format!("unknown head input '{name}'; known: {:?}", HEAD_AUX.map(|a| a.0))));
         };
         if aux.contains(&a) || aux.push(a).is_err() {
             return Err(net_error(bundle, n, format!("inputs {:?}: each aux input at most once", n.inputs)));
         }
     }
     Ok(aux)
-}
-
-fn aux_len(aux: &[Aux]) -> usize {
-    aux.iter().map(|a| if *a == Aux::SunCam { 3 } else { 1 }).sum()
 }
 
 /// A head's session on a `[1, len]` vector, its declared input and first output checked.
@@ -91,7 +104,7 @@ impl TrunkStage {
         let features = trunk.output().len();
         let sn = bundle.net(Role::SectorHead, None).ok_or_else(|| incomplete("no sector_head net".into()))?;
         let aux = aux_of(bundle, sn)?;
-        let len = features + aux_len(&aux);
+        let len = features + aux.iter().map(|a| a.len()).sum::<usize>();
         let sector = head(bundle, sn, len, precision)?;
         let mut heads = Vec::with_capacity(SECTOR_COUNT);
         for s in 0..SECTOR_COUNT as u32 {
@@ -113,7 +126,7 @@ impl TrunkStage {
             features,
             aux,
             input: vec![0.0; len],
-            apparent: Apparent { centre: [0.0; 2], radius_px: 0.0 },
+            radius_px: 0.0,
             probs: [0.0; SECTOR_COUNT],
         })
     }
@@ -128,22 +141,23 @@ impl TrunkStage {
         self.descale.crop()
     }
 
-    /// The target's centre and apparent radius in the last frame (px at the source size).
-    pub(super) fn apparent(&self) -> Apparent {
-        self.apparent
+    /// The target's apparent radius in the last frame (px at the source size).
+    pub(super) fn radius_px(&self) -> f32 {
+        self.radius_px
     }
 
     /// De-scale, trunk and sector head on the source image: the sector probabilities.
-    /// `sun_cam` must be a direction when `needs_sun` (the caller checks).
+    /// `sun_north_up`: the Sun direction turned north-up (`descale::sun_north_up`), there
+    /// when `needs_sun` (the caller's frame check).
     pub(super) fn classify(
         &mut self,
         src: &[u8],
         peak: u8,
         shift_px: [f32; 2],
         roll_deg: f32,
-        sun_cam: Option<[f32; 3]>,
+        sun_north_up: Option<[f32; 3]>,
     ) -> Result<&[f32; SECTOR_COUNT], NnError> {
-        self.apparent = self.descale.run(src, peak, shift_px, roll_deg);
+        self.radius_px = self.descale.run(src, peak, shift_px, roll_deg);
         self.trunk.run_on(self.descale.crop())?;
         let f = self.features;
         self.input[..f].copy_from_slice(&self.trunk.output()[..f]);
@@ -151,12 +165,11 @@ impl TrunkStage {
         for a in &self.aux {
             match a {
                 Aux::LogRadius => {
-                    self.input[k] = (self.apparent.radius_px / self.descale.spec().radius_ref_px).ln();
+                    self.input[k] = (self.radius_px / self.descale.spec().radius_ref_px).ln();
                     k += 1;
                 }
                 Aux::SunCam => {
-                    let sun = sun_cam.and_then(|v| descale::sun_north_up(v, roll_deg)).unwrap_or([0.0; 3]);
-                    self.input[k..k + 3].copy_from_slice(&sun);
+                    self.input[k..k + 3].copy_from_slice(&sun_north_up.unwrap_or([0.0; 3]));
                     k += 3;
                 }
             }
@@ -175,7 +188,7 @@ impl TrunkStage {
         h.run()?;
         let o = h.output(0);
         let d = Vector3::new(o[0] as f64, o[1] as f64, o[2] as f64);
-        let range = (self.descale.spec().range_k_m_px / self.apparent.radius_px as f64).ln() + o[3] as f64;
+        let range = (self.descale.spec().range_k_m_px / self.radius_px as f64).ln() + o[3] as f64;
         Ok(d.normalize() * range.exp())
     }
 

@@ -1,6 +1,7 @@
 //! Grey images in linear float (1.0 = full scale), PNG input/output, resampling, and
 //! the image-similarity metrics used to validate the renderer.
 
+#[cfg(feature = "ground")]
 pub mod isis;
 pub mod metrics;
 
@@ -24,6 +25,7 @@ pub enum ImagingError {
     SizeMismatch { a: (u32, u32), b: (u32, u32) },
     #[error("bit depth {0} is not supported: use 8 or 16")]
     BitDepth(u32),
+    #[cfg(feature = "ground")]
     #[error("cannot read ISIS3 cube {path}: {message}")]
     Cube { path: PathBuf, message: String },
 }

@@ -3,7 +3,6 @@
 //! before and after, the match, the renders and the time per refinement.
 
 use super::{RefineError, Refined, Refiner, Start};
-use crate::attitude::quaternion_wxyz;
 use crate::dataset::labels::LabelRow;
 use crate::eval::{Truth, median_p95};
 use crate::imaging::GrayImage;
@@ -46,8 +45,7 @@ pub struct Case {
 
 impl Case {
     pub fn of_label(index: usize, r: &LabelRow, frame: GrayImage) -> Case {
-        let sun_c = quaternion_wxyz(r.q_bc).inverse() * Vector3::from(r.sun_dir);
-        Case { file: r.file.clone(), index, frame, truth: Truth::of_label(r), sun_c }
+        Case { file: r.file.clone(), index, frame, truth: Truth::of_label(r), sun_c: crate::eval::label_sun_cam(r) }
     }
 
     /// A start at `position_m` with the target at `shift_px` (px of the frame) and the

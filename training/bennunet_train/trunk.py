@@ -19,6 +19,7 @@ float twin on the held-out test split and the figures go into its `metrics`.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import shutil
 import sys
@@ -30,10 +31,10 @@ import torch
 from torch import nn
 
 from . import __version__
-from .bundle import entry, sha256, write_manifest
+from .bundle import entry, write_manifest
 from .export import check_against_onnxruntime, quantize
-from .levers import SIZE, Arm, FrameSet, lit_mask  # noqa: F401  (lit_mask: the rule the flight side mirrors)
-from .models import Dense, fold_batchnorm
+from .levers import SIZE, Arm, FrameSet
+from .models import Dense, count_macs, fold_batchnorm
 
 THRESHOLD, MARGIN, RADIUS_REF = 0.12, 1.15, 64.0
 
@@ -123,7 +124,7 @@ def export_trunk(config: Path, slug: str, root: Path, base: Path, out: Path, cal
 
     train = FrameSet(set_dir, ("train",), calib, log)
     test = FrameSet(set_dir, ("test",), test_limit, log)
-    folded = fold_batchnorm(__import__("copy").deepcopy(model)).eval()
+    folded = fold_batchnorm(copy.deepcopy(model)).eval()
     trunk = Trunk(folded.convs).eval()
     _, xc, auxc, _ = inputs_of(arm, train, k_range, calib, 1)
     idx, xt, auxt, base_t = inputs_of(arm, test, k_range, test_limit, 12345)
@@ -144,8 +145,7 @@ def export_trunk(config: Path, slug: str, root: Path, base: Path, out: Path, cal
         q = quantize(fp, out / f"{name}.int8.onnx", calib_x.numpy().astype(np.float32), input_name=ins[0])
         a, b = run_onnx(fp, ins[0], test_x.numpy()), run_onnx(q, ins[0], test_x.numpy())
         rel = float(np.abs(a - b).mean() / (np.abs(a).mean() + 1e-12))
-        n_params = sum(p.numel() for p in mod.parameters())
-        macs = sum(m.weight.numel() for m in mod.modules() if isinstance(m, Dense)) if role != "trunk" else int(res_macs(mod))
+        macs, n_params = count_macs(mod, tuple(example.shape[1:]))
         e = entry(q, {**summary, "sector": sector, "macs": macs, "params": n_params, "val": {"int8_vs_float_mean_abs_rel": rel}}, role,
                   "int8-qoperator", ins, outs, fp)
         e["roll_deg"] = roll
@@ -179,12 +179,6 @@ def export_trunk(config: Path, slug: str, root: Path, base: Path, out: Path, cal
                                                  "true_sector_median_pct": {k: float(np.median(v)) for k, v in errs.items()}}, indent=1))
     log(f"bundle written to {out} ({sum(f.stat().st_size for f in out.glob('*.onnx')) / 1e6:.2f} MB of int8 files)")
     return out
-
-
-def res_macs(trunk: Trunk) -> int:
-    from .models import count_macs
-
-    return count_macs(trunk, (1, SIZE, SIZE))[0]
 
 
 def main(argv=None):
