@@ -15,6 +15,7 @@ in FILE with this run's markdown table (calibration line, host, mode and date ke
 
 import argparse
 import json
+import math
 import re
 import sys
 from pathlib import Path
@@ -121,6 +122,32 @@ def ratio(a, b):
     return None if a is None or b in (None, 0) else a / b
 
 
+def paired_ratios(records, name, first, snames):
+    """Each figure's ratio to the first variant's, taken within each round (the two ran
+    minutes apart in the same boot) and combined over the rounds as a geometric mean: a
+    host that drifts during the boot moves both figures of a round alike, and with the
+    rounds' order alternating (A B, B A) a steady drift cancels; a ratio of means over
+    the whole boot would keep it."""
+    by_round = {}
+    for r in records:
+        by_round.setdefault(r.get("round", 0), {})[r.get("variant")] = r
+    keys = [f"{p}.{k}" for p, k in RATIO_KEYS] + [f"rate.stages.{n}" for n in snames]
+    logs = {k: [] for k in keys}
+    for rd in sorted(by_round):
+        a, b = by_round[rd].get(name), by_round[rd].get(first)
+        if a is None or b is None:
+            continue
+        pa = {p: phase([a], p, p + "_stages", snames) for p in ("lockstep", "rate")}
+        pb = {p: phase([b], p, p + "_stages", snames) for p in ("lockstep", "rate")}
+        for k in keys:
+            p, fig = k.split(".", 1)
+            x = ratio(pa[p]["stages_ms"].get(fig.split(".", 1)[1]), pb[p]["stages_ms"].get(fig.split(".", 1)[1])) if fig.startswith("stages.") \
+                else ratio(pa[p][fig], pb[p][fig])
+            if x is not None and x > 0:
+                logs[k].append(math.log(x))
+    return {k: (math.exp(sum(v) / len(v)) if v else None) for k, v in logs.items()}
+
+
 def summarise(run):
     host = run["host"]
     names = [v["name"] for v in host["variants"]]
@@ -140,8 +167,9 @@ def summarise(run):
         )
     first = variants[0] if variants else None
     for v in variants:
-        v["ratio_to_first"] = {f"{p}.{k}": ratio(v[p][k], first[p][k]) for p, k in RATIO_KEYS}
-        v["ratio_to_first"].update({f"rate.stages.{n}": ratio(v["rate"]["stages_ms"].get(n), first["rate"]["stages_ms"].get(n)) for n in snames})
+        v["ratio_of_means"] = {f"{p}.{k}": ratio(v[p][k], first[p][k]) for p, k in RATIO_KEYS}
+        v["ratio_of_means"].update({f"rate.stages.{n}": ratio(v["rate"]["stages_ms"].get(n), first["rate"]["stages_ms"].get(n)) for n in snames})
+        v["ratio_to_first"] = paired_ratios(run["records"], v["name"], first["name"], snames)
     cal = {k: c.get("ms") for k, c in run["calibration"].items()}
     return {
         "host": host,
@@ -180,7 +208,9 @@ def header_lines(s):
         f"host: {h['cpu_model']}, {h['host_cpus']} CPUs; load average before {' '.join(h['loadavg'])}, after {' '.join(e.get('loadavg', ['?']))}"
         + (f"; boot {s['boot_wall_s']} s wall" if s.get("boot_wall_s") is not None else ""),
         f"calibration ({c.get('workload')}): {f(c.get('start_ms'), 2)} ms at the start, {f(c.get('end_ms'), 2)} ms at the end of the boot",
-        f"{h['rounds']} rounds interleaved, each: lockstep over the 60-frame sample, then {frames:,} frames at {h['rate_hz']:g} frames/s",
+        f"{h['rounds']} rounds interleaved, each: lockstep over the 60-frame sample"
+        + (f" x {h['lockstep_repeat']}" if h.get("lockstep_repeat", 1) > 1 else "")
+        + f", then {frames:,} frames at {h['rate_hz']:g} frames/s; ratios to the first variant paired by round (geometric mean over the rounds)",
     ]
     return lines
 

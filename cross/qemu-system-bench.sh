@@ -16,7 +16,7 @@
 # (each variant's figures and their ratios to the first variant).
 #
 # Usage: cross/qemu-system-bench.sh [VARIANT...] [--rounds N] [--rate HZ] [--repeat N]
-#                                   [--icount [--icount-shift N]] [--extras]
+#                                   [--lockstep-repeat N] [--icount [--icount-shift N]] [--extras]
 #   VARIANT: --bundle DIR | --bundle ref:REV   [--navd-config FILE] [--name NAME]
 #     --bundle DIR      a models directory (manifest.toml and *.onnx), e.g. models
 #     --bundle ref:REV  the models/ folder of git revision REV (git archive, into
@@ -29,6 +29,10 @@
 #                     lanes = 1 (the configurations of the runs before issue 19)
 #   --rounds N        rounds (default 2); --repeat N: the 60-frame sample N times at the
 #                     rate (default 17: 1,020 frames); --rate HZ (default 12)
+#   --lockstep-repeat N  the sample N times in each lockstep pass (default 5: 300 frames,
+#                     long enough that host drift averages out in wall-clock mode, and
+#                     that with --icount the two or three of navd's heartbeats a 60-frame
+#                     pass holds no longer move its mean by 1.2 %)
 #   --icount          deterministic mode: -icount shift=N,align=off,sleep=off (default
 #                     N = 0: the guest's two cores together execute 10^9 instructions per
 #                     second of guest time); single-threaded TCG (the vCPUs round-robin),
@@ -36,7 +40,7 @@
 # Output in target/qemu-system/: bench.log (the console), bench.json, report.txt.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-RATE=12; REPEAT=17; ROUNDS=2; ICOUNT=0; SHIFT=0; EXTRAS=0
+RATE=12; REPEAT=17; ROUNDS=2; ICOUNT=0; SHIFT=0; EXTRAS=0; LREPEAT=
 bundles=(); configs=(); names=()
 while [[ $# -gt 0 ]]; do
     case $1 in
@@ -49,6 +53,7 @@ while [[ $# -gt 0 ]]; do
             names[-1]=${2:?--name needs a name}; shift 2 ;;
         --rate) RATE=$2; shift 2 ;;
         --repeat) REPEAT=$2; shift 2 ;;
+        --lockstep-repeat) LREPEAT=$2; shift 2 ;;
         --rounds) ROUNDS=$2; shift 2 ;;
         --icount) ICOUNT=1; shift ;;
         --icount-shift) ICOUNT=1; SHIFT=$2; shift 2 ;;
@@ -57,7 +62,8 @@ while [[ $# -gt 0 ]]; do
         *) echo "unknown argument $1 (see --help)"; exit 2 ;;
     esac
 done
-[[ $ROUNDS =~ ^[1-9][0-9]*$ && $REPEAT =~ ^[1-9][0-9]*$ && $SHIFT =~ ^[0-9]+$ ]] || { echo "--rounds, --repeat and --icount-shift take whole numbers"; exit 2; }
+[[ -n $LREPEAT ]] || LREPEAT=5
+[[ $ROUNDS =~ ^[1-9][0-9]*$ && $REPEAT =~ ^[1-9][0-9]*$ && $LREPEAT =~ ^[1-9][0-9]*$ && $SHIFT =~ ^[0-9]+$ ]] || { echo "--rounds, --repeat, --lockstep-repeat and --icount-shift take whole numbers"; exit 2; }
 if [[ ${#bundles[@]} -eq 0 ]]; then bundles=(models); configs=(config/navd.toml); names=(""); fi
 work=target/qemu-system
 mkdir -p "$work/debs" "$work/refs" "$work/configs"
@@ -169,12 +175,14 @@ js() { if [ -f \$1/summary.json ]; then tr -d ' \n' < \$1/summary.json; else ech
 # Round 0 is the warm-up: lockstep only, no BENCH line.
 variant() {
     name=\$1; rn=\$2; v=variants/\$1
+    # the warm-up's lockstep pass only translates the code: the sample once
+    lrep=${LREPEAT}; [ \$rn = 0 ] && lrep=1
     echo "==== \$name, round \$rn\$([ \$rn = 0 ] && echo ' (warm-up, not counted)')"
     bin/navd --config \$v/navd.toml --models \$v/models --telemetry /tmp/telemetry.bin --log-level warn &
     NAVD=\$!
     c0=\$(cpu); u0=\$(up)
-    echo "== lockstep, \$(grep -c ',test,' frames/labels.csv) frames"
-    replay /tmp/lockstep --frames frames --navd-config \$v/navd.toml --models \$v/models
+    echo "== lockstep, \$(grep -c ',test,' frames/labels.csv) frames x \$lrep"
+    replay /tmp/lockstep --frames frames --repeat \$lrep --navd-config \$v/navd.toml --models \$v/models
     c1=\$(cpu); u1=\$(up)
     if [ \$rn != 0 ]; then
         echo "== ${RATE} frames/s, \$((60 * ${REPEAT})) frames"
@@ -235,22 +243,23 @@ fi
 host_line() {
     python3 - "$@" <<'PY'
 import json, sys, os, platform, subprocess, datetime
-tag, mode, qemu, kernel, rounds, rate, repeat, *variants = sys.argv[1:]
+tag, mode, qemu, kernel, rounds, rate, repeat, lrepeat, *variants = sys.argv[1:]
 model = next((l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name")), platform.processor())
 rev = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True).stdout.strip()
 dirty = subprocess.run(["git", "--no-optional-locks", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True).stdout.strip() != ""
 line = {"at": tag, "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
         "cpu_model": model, "host_cpus": os.cpu_count(), "loadavg": open("/proc/loadavg").read().split()[:3],
         "mode": mode, "qemu": qemu, "kernel": kernel, "git": rev + ("+dirty" if dirty else ""),
-        "rounds": int(rounds), "rate_hz": float(rate), "repeat": int(repeat),
+        "rounds": int(rounds), "rate_hz": float(rate), "repeat": int(repeat), "lockstep_repeat": int(lrepeat),
         "variants": [dict(zip(("name", "bundle", "config"), v.split("|"))) for v in variants]}
 print(("HOST " if tag == "start" else "HOSTEND ") + json.dumps(line))
 PY
 }
 vspec=(); for i in "${!names[@]}"; do vspec+=("${names[$i]}|${bundles[$i]}|${configs[$i]}"); done
-hargs=("$mode" "$qemu_version" "$(basename "$kernel")" "$ROUNDS" "$RATE" "$REPEAT" "${vspec[@]}")
-# a bound on the boot: ~4 min of start-up, calibration and warm-up, ~3 min per variant and round
-limit=$((240 + 180 * ${#names[@]} * (ROUNDS + 1)))
+hargs=("$mode" "$qemu_version" "$(basename "$kernel")" "$ROUNDS" "$RATE" "$REPEAT" "$LREPEAT" "${vspec[@]}")
+# a bound on the boot: ~4 min of start-up, calibration and warm-up, ~3 min per variant and
+# round, and 20 s more per repeat of the lockstep sample
+limit=$((240 + (160 + 20 * LREPEAT) * ${#names[@]} * (ROUNDS + 1)))
 {
     host_line start "${hargs[@]}"
     echo "qemu: $qemu_version; kernel $(basename "$kernel"); mode $mode; variants:$list; rounds $ROUNDS"

@@ -68,13 +68,25 @@ def sector_of(d: np.ndarray) -> np.ndarray:
 class FrameSet:
     """A split of a data set held at its own size (uint8) with the labels the study needs."""
 
-    def __init__(self, set_dir: Path, splits: tuple[str, ...], limit: int | None = None, log=print):
-        read_manifest(set_dir)
-        rows = [r for r in read_labels(set_dir) if r["split"] in splits][:limit]
-        if not rows:
-            raise ValueError(f"{set_dir}: no rows in splits {splits}")
+    def __init__(self, set_dir: Path | list[Path], splits: tuple[str, ...], limit: int | None = None, log=print):
+        # Several data sets (e.g. one per shape model) are read as one: `limit` is shared
+        # evenly among them, and every image must have the same size.
+        dirs = set_dir if isinstance(set_dir, list) else [set_dir]
+        per = None if limit is None else -(-limit // len(dirs))
+        rows, files = [], []
+        for d in dirs:
+            read_manifest(d)
+            rs = [r for r in read_labels(d) if r["split"] in splits][:per]
+            if not rs:
+                raise ValueError(f"{d}: no rows in splits {splits}")
+            rows += rs
+            files += [d / r["file"] for r in rs]
         t0 = time.time()
-        images = np.stack([np.asarray(Image.open(set_dir / r["file"]).convert("L"), dtype=np.uint8) for r in rows])
+        images = [np.asarray(Image.open(f).convert("L"), dtype=np.uint8) for f in files]
+        sizes = {im.shape for im in images}
+        if len(sizes) != 1:
+            raise ValueError(f"{', '.join(str(d) for d in dirs)}: images of several sizes {sorted(sizes)}; make the sets at one size")
+        images = np.stack(images)
         self.size = images.shape[-1]
         # Made once: the peak-normalised frame (8-bit) and its lit mask at half size (the
         # two costly steps of preparing an input; the centre-dependent rest runs per batch).
@@ -84,7 +96,7 @@ class FrameSet:
             x = torch.from_numpy(np.stack([peak_normalised(im) for im in images[b:b + 512]]))[:, None]
             self.images[b:b + 512] = (x[:, 0] * 255.0 + 0.5).to(torch.uint8).numpy()
             self.mask[b:b + 512] = lit_mask(x)[:, 0].numpy()
-        log(f"  {set_dir.name} {'/'.join(splits)}: {len(rows)} images in {time.time() - t0:.0f} s")
+        log(f"  {'+'.join(d.name for d in dirs)} {'/'.join(splits)}: {len(rows)} images in {time.time() - t0:.0f} s")
         p = np.array([[float(r[k]) for k in ("x_m", "y_m", "z_m")] for r in rows])
         self.range = np.linalg.norm(p, axis=1)
         self.direction = p / self.range[:, None]
@@ -211,7 +223,7 @@ def overlap_sector(direction: np.ndarray, margin_deg: float, rng: np.random.Gene
 
 class Arm:
     KEYS = {"label", "slug", "input", "sun", "width", "epochs", "lr", "batch_size", "centre_jitter_px", "seed", "w_dir", "w_range", "w_sector",
-            "online_noise", "heads", "sector_overlap_deg"}
+            "online_noise", "heads", "sector_overlap_deg", "init"}
 
     def __init__(self, cfg: dict, defaults: dict):
         c = {**defaults, **cfg}
@@ -238,6 +250,9 @@ class Arm:
         if self.heads not in ("shared", "sector"):
             raise ValueError(f"arm '{self.label}': heads must be 'shared' or 'sector', not '{self.heads}'")
         self.overlap = float(c.get("sector_overlap_deg", 0.0))
+        # `init = "EXPERIMENT/ARM"`: start from that finished arm's best weights and keep
+        # its range constant K (a fine-tune on other frames), relative to the root.
+        self.init = c.get("init")
         if self.overlap and self.heads != "sector":
             raise ValueError(f"arm '{self.label}': sector_overlap_deg needs heads = 'sector'")
 
@@ -338,8 +353,17 @@ def train_arm(arm: Arm, train: FrameSet, val: FrameSet, test: FrameSet, out: Pat
     if done.exists():
         return json.loads(done.read_text())
     seed_everything(arm.seed)
-    k_range = fit_k(arm, train)
     model = arm.model().to(DEVICE)
+    if arm.init:
+        src = out.parent.parent / arm.init
+        for f in ("best.pt", "result.json"):
+            if not (src / f).exists():
+                raise ValueError(f"arm '{arm.slug}': init = '{arm.init}' has no {src / f}; train that arm first")
+        model.load_state_dict(torch.load(src / "best.pt", map_location=DEVICE))
+        k_range = float(json.loads((src / "result.json").read_text())["k_range"])
+        log(f"  {arm.slug}: starts from {src} (K = {k_range:.0f} m px)")
+    else:
+        k_range = fit_k(arm, train)
     opt = torch.optim.AdamW(model.parameters(), lr=arm.lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, arm.epochs)
     rng = np.random.default_rng(arm.seed)
@@ -396,18 +420,25 @@ def table(exp: dict, results: list[dict]) -> str:
                       *arm_rows(results)]) + "\n"
 
 
+def set_dirs(exp: dict, root: Path) -> list[Path]:
+    """The experiment's data set(s): `dataset` is a name (or path) or a list of them, names
+    relative to `<root>/datasets`."""
+    names = exp["dataset"] if isinstance(exp["dataset"], list) else [exp["dataset"]]
+    dirs = [Path(n) if Path(n).is_absolute() else root / "datasets" / n for n in names]
+    for d in dirs:
+        if not (d / "manifest.json").exists():
+            raise ValueError(f"{d}: no data set; make it with the command in {exp.get('path', 'the config')}'s comment")
+    return dirs
+
+
 def run_levers(exp: dict, root: Path, log=print, only: list[str] | None = None) -> dict:
     """Every lever of an experiment config (`kind = "levers"`), or those in `only`, each
     resumed from its checkpoint; writes `<root>/<name>/results.json` ({slug: result}) and
     levers.md."""
-    set_dir = Path(exp["dataset"])
-    if not set_dir.is_absolute():
-        set_dir = root / "datasets" / set_dir
-    if not (set_dir / "manifest.json").exists():
-        raise ValueError(f"{set_dir}: no data set; make it with the command in {exp.get('path', 'the config')}'s comment")
+    set_dir = set_dirs(exp, root)
     out = root / exp["name"]
     out.mkdir(parents=True, exist_ok=True)
-    log(f"levers {exp['name']}: data {set_dir}")
+    log(f"levers {exp['name']}: data {', '.join(map(str, set_dir))}")
     train = FrameSet(set_dir, ("train",), exp.get("train_limit"), log)
     val = FrameSet(set_dir, ("val",), exp.get("val_limit", 1000), log)
     test = FrameSet(set_dir, ("test",), exp.get("test_limit"), log)

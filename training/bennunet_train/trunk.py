@@ -33,7 +33,7 @@ from torch import nn
 from . import __version__
 from .bundle import entry, write_manifest
 from .export import check_against_onnxruntime, quantize
-from .levers import SIZE, Arm, FrameSet
+from .levers import SIZE, Arm, FrameSet, set_dirs
 from .models import Dense, count_macs, fold_batchnorm
 
 THRESHOLD, MARGIN, RADIUS_REF = 0.12, 1.15, 64.0
@@ -79,10 +79,7 @@ def load_arm(config: Path, slug: str, root: Path):
     model.load_state_dict(torch.load(run / "best.pt", map_location="cpu"))
     model.eval()
     res = json.loads((run / "result.json").read_text())
-    set_dir = Path(exp["dataset"])
-    if not set_dir.is_absolute():
-        set_dir = root / "datasets" / set_dir
-    return exp, arm, model, res, set_dir
+    return exp, arm, model, res, set_dirs(exp, root)
 
 
 def onnx_export(mod, example, path: Path, ins, outs):
@@ -135,7 +132,7 @@ def export_trunk(config: Path, slug: str, root: Path, base: Path, out: Path, cal
     aux_names = (["log_radius"] if arm.input == "descale" else []) + (["sun_cam"] if arm.sun else [])
     roll = [-2.0, 2.0]
     summary = {"input_size": SIZE, "image_size": test.size, "normalisation": "peak", "arch": "compact", "width": arm.width,
-               "dataset": set_dir.name, "dataset_seed": int(json.loads((set_dir / "manifest.json").read_text()).get("seed", 0)), "seed": arm.seed,
+               "dataset": "+".join(d.name for d in set_dir), "dataset_seed": int(json.loads((set_dir[0] / "manifest.json").read_text()).get("seed", 0)), "seed": arm.seed,
                "scaling": {}}
     entries = [shift]
 
