@@ -26,6 +26,7 @@ on centred frames with bundle 7). Every arm resumes from its checkpoint; results
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import math
 import sys
@@ -68,17 +69,18 @@ def sector_of(d: np.ndarray) -> np.ndarray:
 class FrameSet:
     """A split of a data set held at its own size (uint8) with the labels the study needs."""
 
-    def __init__(self, set_dir: Path | list[Path], splits: tuple[str, ...], limit: int | None = None, log=print):
+    def __init__(self, set_dir: Path | list[Path], splits: tuple[str, ...], limit: int | None = None, log=print, flight_shift: Path | None = None):
         # Several data sets (e.g. one per shape model) are read as one: `limit` is shared
         # evenly among them, and every image must have the same size.
         dirs = set_dir if isinstance(set_dir, list) else [set_dir]
         per = None if limit is None else -(-limit // len(dirs))
-        rows, files = [], []
+        rows, files, rows_of = [], [], {}
         for d in dirs:
             read_manifest(d)
             rs = [r for r in read_labels(d) if r["split"] in splits][:per]
             if not rs:
                 raise ValueError(f"{d}: no rows in splits {splits}")
+            rows_of[d] = rs
             rows += rs
             files += [d / r["file"] for r in rs]
         t0 = time.time()
@@ -105,6 +107,27 @@ class FrameSet:
         sun_b = np.array([[float(r[k]) for k in ("sun_x", "sun_y", "sun_z")] for r in rows])
         self.sun_cam = np.stack([quat_to_matrix([float(r[k]) for k in ("qw", "qx", "qy", "qz")]).T @ s for r, s in zip(rows, sun_b)])
         self.phase = np.array([float(r["phase_deg"]) for r in rows])
+        # The flight side's shift-net centre of each frame (NaN where it gave none), from
+        # `bennunet eval` runs over the sets: <flight_shift>/<set>/<split>/eval.csv.
+        self.flight_shift = np.full((len(rows), 2), np.nan)
+        if flight_shift is not None:
+            got = {}
+            for d in dirs:
+                for sp in splits:
+                    f = flight_shift / d.name / sp / "eval.csv"
+                    if not f.exists():
+                        raise ValueError(f"{f}: missing; make it with `bennunet eval --models BUNDLE --data {d} --split {sp} --out {f.parent}`")
+                    with open(f, newline="") as fh:
+                        for e in csv.DictReader(fh):
+                            if e["dx_px"] and e["dy_px"]:
+                                got[(d.name, e["file"])] = (float(e["dx_px"]), float(e["dy_px"]))
+            k = 0
+            for d in dirs:
+                for r in rows_of[d]:
+                    if (d.name, r["file"]) in got:
+                        self.flight_shift[k] = got[(d.name, r["file"])]
+                    k += 1
+            log(f"  flight shift-net centres for {np.isfinite(self.flight_shift[:, 0]).sum()} of {len(rows)} frames")
 
     def __len__(self):
         return len(self.range)
@@ -223,7 +246,7 @@ def overlap_sector(direction: np.ndarray, margin_deg: float, rng: np.random.Gene
 
 class Arm:
     KEYS = {"label", "slug", "input", "sun", "width", "epochs", "lr", "batch_size", "centre_jitter_px", "seed", "w_dir", "w_range", "w_sector",
-            "online_noise", "heads", "sector_overlap_deg", "init"}
+            "online_noise", "heads", "sector_overlap_deg", "init", "centre"}
 
     def __init__(self, cfg: dict, defaults: dict):
         c = {**defaults, **cfg}
@@ -253,6 +276,12 @@ class Arm:
         # `init = "EXPERIMENT/ARM"`: start from that finished arm's best weights and keep
         # its range constant K (a fine-tune on other frames), relative to the root.
         self.init = c.get("init")
+        # centre = "labels": the label's centre + jitter; "flight": the flight side's
+        # shift-net centre (+ jitter), so the heads learn the shift net's errors as they
+        # fly (its pull toward the lit limb, known from the Sun input), not a zero-mean box.
+        self.centre = c.get("centre", "labels")
+        if self.centre not in ("labels", "flight"):
+            raise ValueError(f"arm '{self.label}': centre must be 'labels' or 'flight', not '{self.centre}'")
         if self.overlap and self.heads != "sector":
             raise ValueError(f"arm '{self.label}': sector_overlap_deg needs heads = 'sector'")
 
@@ -271,7 +300,11 @@ class Arm:
             x = (x + torch.randn_like(x) * sig).clamp(0, 1)
         j = rng.uniform(-self.jitter, self.jitter, size=(len(idx), 2)) if rng is not None else np.zeros((len(idx), 2))
         # The test split gets a fixed jitter of the same size (seeded), not none.
-        centre = torch.from_numpy((s / 2 + fs.shift[idx] + j).astype(np.float32)).to(DEVICE)
+        shift = fs.shift[idx]
+        if self.centre == "flight":
+            fl = fs.flight_shift[idx]
+            shift = np.where(np.isfinite(fl), fl, shift)
+        centre = torch.from_numpy((s / 2 + shift + j).astype(np.float32)).to(DEVICE)
         aux = []
         if self.input == "descale":
             r = apparent_radius(torch.from_numpy(fs.mask[idx]).to(DEVICE), centre, s)
@@ -416,7 +449,8 @@ def arm_rows(results: list[dict]) -> list[str]:
 
 def table(exp: dict, results: list[dict]) -> str:
     n = results[0]["test"]["frames"] if results else 0
-    return "\n".join([f"# {exp.get('title', exp['name'])}", "", f"Data set `{exp['dataset']}`, held-out test split ({n} frames); position error in % of range.", "",
+    sets = exp["dataset"] if isinstance(exp["dataset"], list) else [exp["dataset"]]
+    return "\n".join([f"# {exp.get('title', exp['name'])}", "", f"Data: {', '.join(f'`{d}`' for d in sets)}, held-out test split ({n} frames); position error in % of range.", "",
                       *arm_rows(results)]) + "\n"
 
 
@@ -439,9 +473,10 @@ def run_levers(exp: dict, root: Path, log=print, only: list[str] | None = None) 
     out = root / exp["name"]
     out.mkdir(parents=True, exist_ok=True)
     log(f"levers {exp['name']}: data {', '.join(map(str, set_dir))}")
-    train = FrameSet(set_dir, ("train",), exp.get("train_limit"), log)
-    val = FrameSet(set_dir, ("val",), exp.get("val_limit", 1000), log)
-    test = FrameSet(set_dir, ("test",), exp.get("test_limit"), log)
+    fl = Path(exp["flight_shift"]) if exp.get("flight_shift") else None
+    train = FrameSet(set_dir, ("train",), exp.get("train_limit"), log, fl)
+    val = FrameSet(set_dir, ("val",), exp.get("val_limit", 1000), log, fl)
+    test = FrameSet(set_dir, ("test",), exp.get("test_limit"), log, fl)
     arms = [Arm(c, exp.get("defaults", {})) for c in exp["lever"]]
     if only:
         unknown = sorted(set(only) - {a.slug for a in arms})

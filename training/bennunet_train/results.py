@@ -212,7 +212,9 @@ def section_levers(exp: dict, results: dict, img: Path, rel: str, summary: list)
     rows = [(slug, r) for slug, r in results.items()]
     from .levers import arm_rows
 
-    lines = [f"Data set `{exp['dataset']}` (made from `{exp['spec']}`), held-out test split ({rows[0][1]['test']['frames']} frames); "
+    sets = exp["dataset"] if isinstance(exp["dataset"], list) else [exp["dataset"]]
+    lines = [f"Data set{'s' if len(sets) > 1 else ''} {', '.join(f'`{d}`' for d in sets)} (made from `{exp['spec']}`), held-out test split"
+             f"{'s together' if len(sets) > 1 else ''} ({rows[0][1]['test']['frames']} frames); "
              f"{exp.get('arms_note', 'one shared compact net (width 8, 112 px) per lever, trained for the same epochs on the same frames')}.", "",
              *arm_rows([r for _, r in rows])]
     lines.append("")

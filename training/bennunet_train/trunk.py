@@ -119,8 +119,9 @@ def export_trunk(config: Path, slug: str, root: Path, base: Path, out: Path, cal
     if shift.get("float_file") and (base / shift["float_file"]).exists():
         shutil.copy2(base / shift["float_file"], out / shift["float_file"])
 
-    train = FrameSet(set_dir, ("train",), calib, log)
-    test = FrameSet(set_dir, ("test",), test_limit, log)
+    fl = Path(exp["flight_shift"]) if exp.get("flight_shift") else None
+    train = FrameSet(set_dir, ("train",), calib, log, fl)
+    test = FrameSet(set_dir, ("test",), test_limit, log, fl)
     folded = fold_batchnorm(copy.deepcopy(model)).eval()
     trunk = Trunk(folded.convs).eval()
     _, xc, auxc, _ = inputs_of(arm, train, k_range, calib, 1)

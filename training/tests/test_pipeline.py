@@ -160,3 +160,52 @@ def test_fine_tuning_starts_from_the_named_runs_weights(tmp_path):
     # a fine-tuning run resumes from its own checkpoint, even once its source is gone
     shutil.rmtree(tmp_path / "src")
     train(tuned, data, tmp_path / "tuned", log=lambda m: None)
+
+
+def test_several_sets_read_as_one_and_a_fine_tune_names_a_missing_start(tiny, tmp_path):
+    from bennunet_train.levers import Arm, FrameSet, train_arm
+
+    a, b = tiny / "data" / "sr_rr_br", tiny / "data" / "sr_rr_br_o10_se_ng"
+    both = FrameSet([a, b], ("train",), 20, log=lambda _: None)
+    alone = [FrameSet(d, ("train",), 10, log=lambda _: None) for d in (a, b)]
+    # the limit is shared evenly, and each part is what the set alone gives
+    assert len(both) == 20
+    assert np.array_equal(both.images, np.concatenate([s.images for s in alone]))
+    assert np.array_equal(both.sector, np.concatenate([s.sector for s in alone]))
+    assert np.allclose(both.sun_cam, np.concatenate([s.sun_cam for s in alone]))
+    arm = Arm({"label": "ft", "init": "e0/none", "epochs": 1, "input": "descale", "heads": "sector"}, {})
+    with pytest.raises(ValueError, match=r"e0/none.*best\.pt"):
+        train_arm(arm, both, both, both, tmp_path / "exp" / "ft", log=lambda _: None)
+
+
+def test_flight_centres_are_joined_by_file_and_used_where_given(tiny, tmp_path):
+    import csv
+
+    from bennunet_train.levers import Arm, FrameSet, read_labels
+
+    d = tiny / "data" / "sr_rr_br"
+    rows = [r for r in read_labels(d) if r["split"] == "train"][:6]
+    # an eval.csv as `bennunet eval` writes it: frames in another order, one without a shift
+    out = tmp_path / "fs" / d.name / "train"
+    out.mkdir(parents=True)
+    given = {r["file"]: (1.5 + k, -2.0 * k) for k, r in enumerate(rows) if k != 2}
+    with open(out / "eval.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["variant", "file", "dx_px", "dy_px"])
+        for f in reversed([r["file"] for r in rows]):
+            w.writerow(["int8", f, *(given[f] if f in given else ("", ""))])
+    fs = FrameSet(d, ("train",), 6, log=lambda _: None, flight_shift=tmp_path / "fs")
+    for k, r in enumerate(rows):
+        if r["file"] in given:
+            assert tuple(fs.flight_shift[k]) == given[r["file"]]
+        else:
+            assert np.isnan(fs.flight_shift[k]).all()
+    # no jitter: the crop centre is the flight centre where there is one, else the label's
+    arm = Arm({"label": "f", "centre": "flight", "centre_jitter_px": 0.0, "input": "descale"}, {})
+    lab = Arm({"label": "l", "centre_jitter_px": 0.0, "input": "descale"}, {})
+    x_f, _, _ = arm.prepare(fs, np.arange(6), 1.0, None, noise=False)
+    x_l, _, _ = lab.prepare(fs, np.arange(6), 1.0, None, noise=False)
+    assert torch.equal(x_f[2], x_l[2])
+    assert not torch.equal(x_f[1], x_l[1])
+    with pytest.raises(ValueError, match=r"val/eval\.csv: missing"):
+        FrameSet(d, ("val",), 6, log=lambda _: None, flight_shift=tmp_path / "fs")
