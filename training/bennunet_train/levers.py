@@ -74,17 +74,16 @@ class FrameSet:
         # evenly among them, and every image must have the same size.
         dirs = set_dir if isinstance(set_dir, list) else [set_dir]
         per = None if limit is None else -(-limit // len(dirs))
-        rows, files, rows_of = [], [], {}
+        rows, owners = [], []
         for d in dirs:
             read_manifest(d)
             rs = [r for r in read_labels(d) if r["split"] in splits][:per]
             if not rs:
                 raise ValueError(f"{d}: no rows in splits {splits}")
-            rows_of[d] = rs
             rows += rs
-            files += [d / r["file"] for r in rs]
+            owners += [d] * len(rs)
         t0 = time.time()
-        images = [np.asarray(Image.open(f).convert("L"), dtype=np.uint8) for f in files]
+        images = [np.asarray(Image.open(d / r["file"]).convert("L"), dtype=np.uint8) for d, r in zip(owners, rows)]
         sizes = {im.shape for im in images}
         if len(sizes) != 1:
             raise ValueError(f"{', '.join(str(d) for d in dirs)}: images of several sizes {sorted(sizes)}; make the sets at one size")
@@ -121,12 +120,9 @@ class FrameSet:
                         for e in csv.DictReader(fh):
                             if e["dx_px"] and e["dy_px"]:
                                 got[(d.name, e["file"])] = (float(e["dx_px"]), float(e["dy_px"]))
-            k = 0
-            for d in dirs:
-                for r in rows_of[d]:
-                    if (d.name, r["file"]) in got:
-                        self.flight_shift[k] = got[(d.name, r["file"])]
-                    k += 1
+            for k, (d, r) in enumerate(zip(owners, rows)):
+                if (d.name, r["file"]) in got:
+                    self.flight_shift[k] = got[(d.name, r["file"])]
             log(f"  flight shift-net centres for {np.isfinite(self.flight_shift[:, 0]).sum()} of {len(rows)} frames")
 
     def __len__(self):
@@ -449,15 +445,24 @@ def arm_rows(results: list[dict]) -> list[str]:
 
 def table(exp: dict, results: list[dict]) -> str:
     n = results[0]["test"]["frames"] if results else 0
-    sets = exp["dataset"] if isinstance(exp["dataset"], list) else [exp["dataset"]]
+    sets = dataset_names(exp)
     return "\n".join([f"# {exp.get('title', exp['name'])}", "", f"Data: {', '.join(f'`{d}`' for d in sets)}, held-out test split ({n} frames); position error in % of range.", "",
                       *arm_rows(results)]) + "\n"
 
 
+def dataset_names(exp: dict) -> list[str]:
+    """An experiment's `dataset`: one name (or path) or a list of them."""
+    return exp["dataset"] if isinstance(exp["dataset"], list) else [exp["dataset"]]
+
+
+def flight_shift_dir(exp: dict) -> Path | None:
+    """Where `bennunet eval` wrote the flight side's shift-net centres (`flight_shift`)."""
+    return Path(exp["flight_shift"]) if exp.get("flight_shift") else None
+
+
 def set_dirs(exp: dict, root: Path) -> list[Path]:
-    """The experiment's data set(s): `dataset` is a name (or path) or a list of them, names
-    relative to `<root>/datasets`."""
-    names = exp["dataset"] if isinstance(exp["dataset"], list) else [exp["dataset"]]
+    """The experiment's data set(s), names relative to `<root>/datasets`."""
+    names = dataset_names(exp)
     dirs = [Path(n) if Path(n).is_absolute() else root / "datasets" / n for n in names]
     for d in dirs:
         if not (d / "manifest.json").exists():
@@ -473,7 +478,7 @@ def run_levers(exp: dict, root: Path, log=print, only: list[str] | None = None) 
     out = root / exp["name"]
     out.mkdir(parents=True, exist_ok=True)
     log(f"levers {exp['name']}: data {', '.join(map(str, set_dir))}")
-    fl = Path(exp["flight_shift"]) if exp.get("flight_shift") else None
+    fl = flight_shift_dir(exp)
     train = FrameSet(set_dir, ("train",), exp.get("train_limit"), log, fl)
     val = FrameSet(set_dir, ("val",), exp.get("val_limit", 1000), log, fl)
     test = FrameSet(set_dir, ("test",), exp.get("test_limit"), log, fl)

@@ -210,9 +210,9 @@ def section_levers(exp: dict, results: dict, img: Path, rel: str, summary: list)
     if not results:
         return [f"Not run yet: `training/py -m bennunet_train experiment {exp['path']}`.", ""]
     rows = [(slug, r) for slug, r in results.items()]
-    from .levers import arm_rows
+    from .levers import arm_rows, dataset_names
 
-    sets = exp["dataset"] if isinstance(exp["dataset"], list) else [exp["dataset"]]
+    sets = dataset_names(exp)
     lines = [f"Data set{'s' if len(sets) > 1 else ''} {', '.join(f'`{d}`' for d in sets)} (made from `{exp['spec']}`), held-out test split"
              f"{'s together' if len(sets) > 1 else ''} ({rows[0][1]['test']['frames']} frames); "
              f"{exp.get('arms_note', 'one shared compact net (width 8, 112 px) per lever, trained for the same epochs on the same frames')}.", "",

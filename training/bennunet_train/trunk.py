@@ -33,7 +33,7 @@ from torch import nn
 from . import __version__
 from .bundle import entry, write_manifest
 from .export import check_against_onnxruntime, quantize
-from .levers import SIZE, Arm, FrameSet, set_dirs
+from .levers import SIZE, Arm, FrameSet, flight_shift_dir, set_dirs
 from .models import Dense, count_macs, fold_batchnorm
 
 THRESHOLD, MARGIN, RADIUS_REF = 0.12, 1.15, 64.0
@@ -119,7 +119,7 @@ def export_trunk(config: Path, slug: str, root: Path, base: Path, out: Path, cal
     if shift.get("float_file") and (base / shift["float_file"]).exists():
         shutil.copy2(base / shift["float_file"], out / shift["float_file"])
 
-    fl = Path(exp["flight_shift"]) if exp.get("flight_shift") else None
+    fl = flight_shift_dir(exp)
     train = FrameSet(set_dir, ("train",), calib, log, fl)
     test = FrameSet(set_dir, ("test",), test_limit, log, fl)
     folded = fold_batchnorm(copy.deepcopy(model)).eval()
