@@ -131,18 +131,21 @@ def paired_ratios(records, name, first, snames):
     by_round = {}
     for r in records:
         by_round.setdefault(r.get("round", 0), {})[r.get("variant")] = r
-    keys = [f"{p}.{k}" for p, k in RATIO_KEYS] + [f"rate.stages.{n}" for n in snames]
-    logs = {k: [] for k in keys}
+    def figures(r):
+        ph = {p: phase([r], p, p + "_stages", snames) for p in ("lockstep", "rate")}
+        out = {f"{p}.{k}": ph[p][k] for p, k in RATIO_KEYS}
+        out.update({f"rate.stages.{n}": ph["rate"]["stages_ms"].get(n) for n in snames})
+        return out
+
+    logs = {}
     for rd in sorted(by_round):
         a, b = by_round[rd].get(name), by_round[rd].get(first)
         if a is None or b is None:
             continue
-        pa = {p: phase([a], p, p + "_stages", snames) for p in ("lockstep", "rate")}
-        pb = {p: phase([b], p, p + "_stages", snames) for p in ("lockstep", "rate")}
-        for k in keys:
-            p, fig = k.split(".", 1)
-            x = ratio(pa[p]["stages_ms"].get(fig.split(".", 1)[1]), pb[p]["stages_ms"].get(fig.split(".", 1)[1])) if fig.startswith("stages.") \
-                else ratio(pa[p][fig], pb[p][fig])
+        fa, fb = figures(a), figures(b)
+        for k in fa:
+            x = ratio(fa[k], fb[k])
+            logs.setdefault(k, [])
             if x is not None and x > 0:
                 logs[k].append(math.log(x))
     return {k: (math.exp(sum(v) / len(v)) if v else None) for k, v in logs.items()}
