@@ -191,6 +191,18 @@ struct EvalArgs {
     /// navigation filter's measurement model. Measured over every --data set given.
     #[arg(long)]
     record_residuals: bool,
+    /// Trajectory sets: the filter's state seeds render-and-compare refinements of the
+    /// frames (`[refine]` of the project config: candidates, search, `period_s`, the
+    /// start's largest sigma, the answer's sigma), a converged one a measurement of the
+    /// filter (docs/refine.md "Seeded by the filter").
+    #[arg(long)]
+    refine: bool,
+    /// With --refine: the least time between two refinements, s (overrides [refine] period_s).
+    #[arg(long)]
+    refine_period_s: Option<f64>,
+    /// With --refine: the candidates' shape model (overrides [refine] shape).
+    #[arg(long)]
+    refine_shape: Option<String>,
 }
 
 #[derive(Args)]
@@ -964,6 +976,30 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     track_csv.push('\n');
     let mut report = serde_json::Map::new();
     let tracking = fcfg.as_ref().map(|cfg| ev::Tracking { cfg, residuals: bundle.residual_fractions(), faults });
+    // render-and-compare refinements seeded by the filter (--refine)
+    if !a.refine && (a.refine_period_s.is_some() || a.refine_shape.is_some()) {
+        bail!("--refine-period-s and --refine-shape go with --refine");
+    }
+    let rcfg = bennunet::refine::RefineConfig {
+        shape: a.refine_shape.clone().unwrap_or_else(|| cfg.refine.shape.clone()),
+        period_s: a.refine_period_s.unwrap_or(cfg.refine.period_s),
+        ..cfg.refine.clone()
+    };
+    let refine_assets = match a.refine {
+        true => {
+            if tracking.is_none() {
+                bail!("--refine needs the navigation filter: [filter] enabled = true in {} and no --no-filter", navd_config.display());
+            }
+            let dd = data_dir_for(cfg, dd, &rcfg.shape)?;
+            Some(load_assets(cfg, dd.as_deref(), &rcfg.shape, LengthUnit::Auto, true)?)
+        }
+        false => None,
+    };
+    let mut refiner = match &refine_assets {
+        Some(assets) => Some(bennunet::refine::Refiner::new(&rcfg, assets.scene(), &cfg.render, ecfg.fov_deg)?),
+        None => None,
+    };
+    let mut in_loop = refiner.as_mut().map(|r| ev::track::InLoopRefine::new(r, &rcfg));
     // (chosen sector, error / range) of the int8 fixes with status ok, for --record-residuals.
     let mut fixes: Vec<(u8, f64)> = Vec::new();
     if a.record_residuals && !precisions.contains(&Precision::Int8) {
@@ -980,7 +1016,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
                 "{name:>5} {{bar:40}} {{pos}}/{{len}} frames, {{per_sec}}, eta {{eta}}"
             ))?);
             // A trajectory set (its labels carry time) runs through the filter too.
-            let (rows, track) = ev::evaluate_set(est, set, split, a.limit, onboard, tracking.as_ref(), |k, n| {
+            let (rows, track) = ev::evaluate_set(est, set, split, a.limit, onboard, tracking.as_ref(), in_loop.as_mut(), |k, n| {
                 bar.set_length(n as u64);
                 bar.set_position(k as u64);
             })?;
@@ -1104,7 +1140,7 @@ fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
         let bundle = bennunet::bundle::Bundle::load(&a.models)?;
         let navd = bennunet::flight::navd::NavdConfig::load(Path::new(&cfg.navd_config))?;
         let mut est = Estimator::new(&bundle, &bennunet::estimator::EstimatorConfig { precision: Precision::Int8, ..navd.estimator })?;
-        let (erows, _) = ev::evaluate_set(&mut est, &a.data, split, Some(a.limit), onboard, None, |_, _| {})?;
+        let (erows, _) = ev::evaluate_set(&mut est, &a.data, split, Some(a.limit), onboard, None, None, |_, _| {})?;
         let s = cases
             .iter()
             .zip(&erows)

@@ -40,8 +40,14 @@ pub enum EvalError {
     Write { path: PathBuf, source: std::io::Error },
     #[error("{path}: {message}")]
     Pose { path: PathBuf, message: String },
-    #[error("{path}: --inject-* needs a trajectory set (labels with frame times) and the filter on ([filter] enabled, no --no-filter)")]
+    #[error(
+        "{path}: --inject-* and --refine need a trajectory set (labels with frame times) and the filter on ([filter] enabled, no --no-filter)"
+    )]
     Untimed { path: PathBuf },
+    #[error("{path}: a refinement needs the attitude system's roll about the boresight: drop --no-roll-prior")]
+    RefineNeedsRoll { path: PathBuf },
+    #[error("{path}: refining the frame failed")]
+    Refine { path: PathBuf, source: crate::refine::RefineError },
 }
 
 /// The truth of one frame, in label terms.
@@ -212,7 +218,10 @@ pub fn label_sun_cam(r: &LabelRow) -> Vector3<f64> {
 /// Runs the estimator over a labelled set's split (in file order; sequences in frame
 /// order with the window reset at each new sequence); with `tracking`, a trajectory set
 /// also runs through the filter as in navd (its prediction the classifier's prior), and
-/// its rows come back too. `progress` is called per image.
+/// its rows come back too, and with `refine` the filter's state seeds render-and-compare
+/// refinements of its frames (their answers measurements of the filter). `progress` is
+/// called per image.
+#[allow(clippy::too_many_arguments)]
 pub fn evaluate_set(
     est: &mut Estimator,
     set_dir: &Path,
@@ -220,6 +229,7 @@ pub fn evaluate_set(
     limit: Option<usize>,
     onboard: Onboard,
     tracking: Option<&Tracking>,
+    mut refine: Option<&mut track::InLoopRefine>,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<(Vec<Row>, Option<Vec<track::TrackRow>>), EvalError> {
     let rows = labels::read_split(set_dir, split, limit)?;
@@ -231,8 +241,15 @@ pub fn evaluate_set(
         Some(t) => Some(Navigation::new(t.cfg, t.residuals).map_err(|e| EvalError::Pose { path: set_dir.to_path_buf(), message: e.to_string() })?),
         None => None,
     };
-    if nav.is_none() && faults != track::Faults::default() {
+    if nav.is_none() && (faults != track::Faults::default() || refine.is_some()) {
         return Err(EvalError::Untimed { path: set_dir.to_path_buf() });
+    }
+    let roll_prior = onboard.roll;
+    if refine.is_some() && roll_prior.is_none() {
+        return Err(EvalError::RefineNeedsRoll { path: set_dir.to_path_buf() });
+    }
+    if let Some(rf) = refine.as_mut() {
+        rf.reset();
     }
     let mut out = Vec::with_capacity(rows.len());
     let mut tracked = nav.as_ref().map(|_| Vec::with_capacity(rows.len()));
@@ -264,12 +281,22 @@ pub fn evaluate_set(
         if injected {
             e = track::wrong_fix(e);
         }
-        let filtered = nav.as_mut().map(|n| n.after_frame(Some(&e)));
+        let mut filtered = nav.as_mut().map(|n| n.after_frame(Some(&e)));
         let camera = Camera::new(r.fov_deg, r.size, r.size).map_err(|e| EvalError::Pose { path: p.clone(), message: e.to_string() })?;
         let scale = r.size as f64 / est.source_size() as f64;
         let row = compare(&r.file, (r.sequence_id, r.frame_index), Truth::of_label(r), e, scale, &camera);
+        let mut refined = None;
+        if let (Some(rf), Some(n), Some(f), Some(prior)) = (refine.as_mut(), nav.as_mut(), filtered.as_mut(), roll_prior) {
+            // The refinement starts from what is known onboard: the filter's position, the
+            // shift net's centre, the attitude system's roll (the estimator's prior) and Sun.
+            let shift = if row.estimate.status.has_pose() { row.est_shift_px } else { [0.0; 2] };
+            let load = || GrayImage::load(&p).map_err(crate::refine::RefineError::from);
+            refined = rf
+                .step(n, f, r.time_s, load, prior.prior_deg(r.roll_deg, k as u64), shift, label_sun_cam(r))
+                .map_err(|source| EvalError::Refine { path: p.clone(), source })?;
+        }
         if let (Some(f), Some(t)) = (filtered, tracked.as_mut()) {
-            t.push(track::TrackRow::of(k, r, &row, &f, injected));
+            t.push(track::TrackRow::of(k, r, &row, &f, injected, refined));
         }
         out.push(row);
     }

@@ -6,8 +6,10 @@
 use super::{Columns, Row, median_p95};
 use crate::dataset::labels::LabelRow;
 use crate::estimator::Estimate;
-use crate::filter::{FilterOutput, FilterStatus, Gate};
+use crate::filter::{FilterEstimate, FilterOutput, FilterStatus, Gate, Navigation};
 use crate::geometry::{LatLon, SectorId};
+use crate::imaging::GrayImage;
+use crate::refine::{RefineConfig, RefineError, Refiner, Start};
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -38,6 +40,87 @@ impl Faults {
     }
 }
 
+/// Render-and-compare refinements along a tracked arc (issue "Refine"): every
+/// `period_s` (of `[refine]`), while the state is precise enough to start within the
+/// basin, the filter's position seeds a refinement of the frame, and a converged answer
+/// goes back to the filter as a position without the fixes' bias.
+pub struct InLoopRefine<'r, 'a> {
+    pub refiner: &'r mut Refiner<'a>,
+    pub cfg: &'r RefineConfig,
+    last_s: Option<f64>,
+}
+
+/// What became of a frame's refinement (`refine` column of filter.csv).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[repr(u8)]
+pub enum RefineOutcome {
+    NotRun = 0,
+    Accepted = 1,
+    /// Converged, but beyond the filter's gate.
+    Rejected = 2,
+    NotConverged = 3,
+}
+
+/// A frame's refinement: its outcome, the answer's position and the time it took.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct RefineStep {
+    outcome: RefineOutcome,
+    position_m: Vector3<f64>,
+    ms: f64,
+}
+
+impl<'r, 'a> InLoopRefine<'r, 'a> {
+    pub fn new(refiner: &'r mut Refiner<'a>, cfg: &'r RefineConfig) -> Self {
+        InLoopRefine { refiner, cfg, last_s: None }
+    }
+
+    /// A new arc (each variant's run): no refinement yet.
+    pub(super) fn reset(&mut self) {
+        self.last_s = None;
+    }
+
+    /// Whether the frame at `time_s` is refined, given the state after its fix.
+    fn due(&self, time_s: f64, e: &FilterEstimate) -> bool {
+        if e.status != FilterStatus::Tracking || self.last_s.is_some_and(|t| time_s - t < self.cfg.period_s) {
+            return false;
+        }
+        let sigma = (e.covariance_b.fixed_view::<3, 3>(0, 0).trace() / 3.0).max(0.0).sqrt();
+        sigma <= self.cfg.max_start_sigma_fraction * e.position_b.norm()
+    }
+
+    /// Refines the frame from the filter's state `f` (after the frame's fix) when due, and
+    /// hands a converged answer to the filter; `f` becomes the state after it.
+    pub(super) fn step(
+        &mut self,
+        nav: &mut Navigation,
+        f: &mut FilterOutput,
+        time_s: f64,
+        frame: impl FnOnce() -> Result<GrayImage, RefineError>,
+        roll_deg: f64,
+        shift_px: [f64; 2],
+        sun_c: Vector3<f64>,
+    ) -> Result<Option<RefineStep>, RefineError> {
+        if !self.due(time_s, &f.estimate) {
+            return Ok(None);
+        }
+        self.last_s = Some(time_s);
+        let img = frame()?;
+        let t = std::time::Instant::now();
+        let start = Start { position_m: f.estimate.position_b, roll_deg, shift_px, sun_c };
+        let ans = self.refiner.refine(&img, &start)?;
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        let position_m = Vector3::from(ans.position_m);
+        let outcome = if ans.converged {
+            let out = nav.after_refine(&position_m, self.cfg.fix_sigma_fraction * position_m.norm());
+            f.estimate = out.estimate;
+            if out.measurement.gate == Gate::Accepted { RefineOutcome::Accepted } else { RefineOutcome::Rejected }
+        } else {
+            RefineOutcome::NotConverged
+        };
+        Ok(Some(RefineStep { outcome, position_m, ms }))
+    }
+}
+
 /// One frame of a tracked arc.
 #[derive(Debug, Clone, Serialize)]
 pub struct TrackRow {
@@ -57,6 +140,11 @@ pub struct TrackRow {
     pub velocity_mps: f64,
     pub nees_pos: f64,
     pub nees: f64,
+    /// The frame's refinement: what became of it, its answer's error (m; NaN where none
+    /// ran) and its time (ms).
+    pub refine: RefineOutcome,
+    pub refined_m: f64,
+    pub refine_ms: f64,
 }
 
 fn nees_of(e: &FilterOutput, truth_r: &Vector3<f64>, truth_v: &Vector3<f64>) -> (f64, f64) {
@@ -87,7 +175,7 @@ pub(super) fn wrong_fix(mut e: Estimate) -> Estimate {
 
 impl TrackRow {
     /// Frame `index` of the arc: its label, the estimator's row and the filter's output.
-    pub(super) fn of(index: usize, r: &LabelRow, row: &Row, f: &FilterOutput, injected: bool) -> TrackRow {
+    pub(super) fn of(index: usize, r: &LabelRow, row: &Row, f: &FilterOutput, injected: bool, refined: Option<RefineStep>) -> TrackRow {
         let truth_r = Vector3::from(r.position_m);
         let truth_v = Vector3::from(r.velocity_mps);
         let tracking = f.estimate.status == FilterStatus::Tracking;
@@ -107,6 +195,9 @@ impl TrackRow {
             velocity_mps: nan_unless((f.estimate.velocity_b - truth_v).norm()),
             nees_pos,
             nees,
+            refine: refined.map_or(RefineOutcome::NotRun, |s| s.outcome),
+            refined_m: refined.map_or(f64::NAN, |s| (s.position_m - truth_r).norm()),
+            refine_ms: refined.map_or(f64::NAN, |s| s.ms),
         }
     }
 }
@@ -142,6 +233,13 @@ pub struct TrackSummary {
     pub injected: usize,
     pub injected_rejected: usize,
     pub injected_out_of_bound: usize,
+    /// Refinements run, converged and accepted by the filter's gate; the converged
+    /// answers' error (median / p95, % of range) and the mean time per refinement (ms).
+    pub refinements: usize,
+    pub refined_converged: usize,
+    pub refined_accepted: usize,
+    pub refined_pct: (f64, f64),
+    pub refine_ms_mean: f64,
 }
 
 fn pct(v: f64, range: f64) -> f64 {
@@ -162,6 +260,8 @@ pub fn summarise(track: &[TrackRow], faults: &Faults) -> TrackSummary {
     let accepted: Vec<&TrackRow> = track.iter().filter(|r| r.gate == Gate::Accepted as u8).collect();
     let window_end = faults.wrong.map_or(0, |(s, n)| s + n + 20);
     let in_window = |r: &&TrackRow| faults.wrong.is_some_and(|(s, _)| (s..window_end).contains(&r.index));
+    let refined: Vec<&TrackRow> = track.iter().filter(|r| r.refine != RefineOutcome::NotRun).collect();
+    let converged: Vec<&&TrackRow> = refined.iter().filter(|r| r.refine != RefineOutcome::NotConverged).collect();
     TrackSummary {
         frames: track.len(),
         tracking_frames: tr.len(),
@@ -182,6 +282,11 @@ pub fn summarise(track: &[TrackRow], faults: &Faults) -> TrackSummary {
         injected: track.iter().filter(|r| r.injected).count(),
         injected_rejected: track.iter().filter(|r| r.injected && r.gate == Gate::Rejected as u8).count(),
         injected_out_of_bound: track.iter().filter(in_window).filter(|r| !(r.filtered_m <= r.bound_m)).count(),
+        refinements: refined.len(),
+        refined_converged: converged.len(),
+        refined_accepted: refined.iter().filter(|r| r.refine == RefineOutcome::Accepted).count(),
+        refined_pct: median_p95(converged.iter().map(|r| pct(r.refined_m, r.range_m))),
+        refine_ms_mean: refined.iter().map(|r| r.refine_ms).sum::<f64>() / refined.len().max(1) as f64,
     }
 }
 
@@ -205,17 +310,22 @@ pub fn table(columns: &[(&str, &TrackSummary)]) -> String {
     t.line("frames to converge: in bound, below median / 3", |t| opt(t.converge_third_frames));
     t.line("  ... after the restart", |t| opt(t.reconverge_third_frames));
     t.line("injected wrong fixes: rejected / out of bound", |t| format!("{} of {} / {}", t.injected_rejected, t.injected, t.injected_out_of_bound));
+    if columns.iter().any(|(_, t)| t.refinements > 0) {
+        t.line("refinements: run / converged / accepted", |t| format!("{} / {} / {}", t.refinements, t.refined_converged, t.refined_accepted));
+        t.line("converged refinements % range (median / p95)", |t| pair(t.refined_pct, 2));
+        t.line("ms per refinement (mean)", |t| format!("{:.0}", t.refine_ms_mean));
+    }
     t.finish()
 }
 
 pub const CSV_HEADER: &str =
-    "variant,index,time_s,range_m,raw_err_m,injected,filter_status,gate,nis,filtered_err_m,bound_3sigma_m,velocity_err_mps,nees_pos,nees";
+    "variant,index,time_s,range_m,raw_err_m,injected,filter_status,gate,nis,filtered_err_m,bound_3sigma_m,velocity_err_mps,nees_pos,nees,refine,refined_err_m,refine_ms";
 
 pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
     for r in track {
         let _ = writeln!(
             out,
-            "{variant},{},{:.3},{:.2},{:.2},{},{},{},{:.4},{:.2},{:.2},{:.5},{:.4},{:.4}",
+            "{variant},{},{:.3},{:.2},{:.2},{},{},{},{:.4},{:.2},{:.2},{:.5},{:.4},{:.4},{},{:.2},{:.0}",
             r.index,
             r.time_s,
             r.range_m,
@@ -228,7 +338,10 @@ pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
             r.bound_m,
             r.velocity_mps,
             r.nees_pos,
-            r.nees
+            r.nees,
+            r.refine as u8,
+            r.refined_m,
+            r.refine_ms
         );
     }
 }

@@ -106,6 +106,8 @@ pub struct FilterEstimate {
 pub struct FilterCounts {
     pub rejected: u64,
     pub initialisations: u64,
+    /// Refined positions beyond the gate ([`NavFilter::refined_update`]).
+    pub refined_rejected: u64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -250,27 +252,63 @@ impl NavFilter {
         if self.status != FilterStatus::Tracking {
             return self.collect(fix, sigma);
         }
+        match self.update(&fix.position_b, sigma, true) {
+            Ok(m) => {
+                self.rejected_run = 0;
+                m
+            }
+            Err((nis, nu)) => self.reject(fix, sigma, nis, nu),
+        }
+    }
+
+    /// A position of the frame last passed to [`NavFilter::time_update`] that does not
+    /// share the fixes' correlated error: a render-and-compare refinement (issue
+    /// "Refine") with its per-axis sigma (m). It is gated like a fix; only while tracking
+    /// (it is no start: it comes from the state's own prediction), and a rejected one
+    /// does not count toward a re-initialisation (the refinement, seeded by the state,
+    /// is the likelier one to be wrong).
+    pub fn refined_update(&mut self, position_b: &Vector3<f64>, sigma_m: f64) -> Measurement {
+        if self.status != FilterStatus::Tracking {
+            return Measurement::uncompared(Gate::NoFix);
+        }
+        if !(position_b.iter().all(|v| v.is_finite()) && position_b.norm() > 0.0 && sigma_m.is_finite() && sigma_m > 0.0) {
+            return Measurement::uncompared(Gate::NoFix);
+        }
+        match self.update(position_b, sigma_m, false) {
+            Ok(m) => m,
+            Err((nis, nu)) => {
+                self.counts.refined_rejected += 1;
+                Measurement { gate: Gate::Rejected, nis, innovation_b: nu }
+            }
+        }
+    }
+
+    /// The EKF update with a body-frame position `z` of per-axis sigma `sigma` (m),
+    /// which carries the fixes' bias (`with_bias`) or not; `Err((nis, innovation))`
+    /// beyond the gate.
+    fn update(&mut self, z: &Vector3<f64>, sigma: f64, with_bias: bool) -> Result<Measurement, (f64, Vector3<f64>)> {
         let rot = *self.dynamics.body_from_inertial(self.secs(self.t_ns)).matrix();
         let mut h = SMatrix::<f64, 3, N>::zeros();
         h.fixed_view_mut::<3, 3>(0, 0).copy_from(&rot);
-        h.fixed_view_mut::<3, 3>(0, 6).copy_from(&Matrix3::identity());
+        if with_bias {
+            h.fixed_view_mut::<3, 3>(0, 6).copy_from(&Matrix3::identity());
+        }
         let r = Matrix3::identity() * (sigma * sigma);
-        let nu = fix.position_b - h * self.x;
+        let nu = z - h * self.x;
         let s = h * self.p * h.transpose() + r;
         let Some(s_inv) = s.try_inverse() else {
-            return self.reject(fix, sigma, f64::INFINITY, nu);
+            return Err((f64::INFINITY, nu));
         };
         let nis = (nu.transpose() * s_inv * nu)[0];
         if !(nis.is_finite() && nis <= self.cfg.gate_chi2) {
-            return self.reject(fix, sigma, nis, nu);
+            return Err((nis, nu));
         }
         let k = self.p * h.transpose() * s_inv;
         let ikh = StateMatrix::identity() - k * h;
         self.x += k * nu;
         // Joseph form: stays symmetric positive definite whatever the rounding.
         self.p = ikh * self.p * ikh.transpose() + k * r * k.transpose();
-        self.rejected_run = 0;
-        Measurement { gate: Gate::Accepted, nis, innovation_b: nu }
+        Ok(Measurement { gate: Gate::Accepted, nis, innovation_b: nu })
     }
 
     fn reject(&mut self, fix: &Fix, sigma: f64, nis: f64, nu: Vector3<f64>) -> Measurement {

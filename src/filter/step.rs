@@ -56,4 +56,11 @@ impl Navigation {
         let measurement = self.filter.measurement_update(fix.as_ref());
         FilterOutput { measurement, estimate: self.filter.estimate(), rejected_run: self.filter.rejected_run() }
     }
+
+    /// After a refinement of the same frame (render and compare): its position, per-axis
+    /// sigma `sigma_m`, as a measurement without the fixes' bias.
+    pub fn after_refine(&mut self, position_b: &Vector3<f64>, sigma_m: f64) -> FilterOutput {
+        let measurement = self.filter.refined_update(position_b, sigma_m);
+        FilterOutput { measurement, estimate: self.filter.estimate(), rejected_run: self.filter.rejected_run() }
+    }
 }

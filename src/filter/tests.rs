@@ -191,3 +191,61 @@ fn a_bias_state_keeps_the_covariance_honest_under_biased_fixes() {
     assert!(white < 60, "white-fix filter: {white} of 300 frames inside 3 sigma");
     assert!(biased > 285, "bias-state filter: {biased} of 300 frames inside 3 sigma");
 }
+
+#[test]
+fn refined_positions_remove_the_fixes_bias() {
+    // Fixes 8 % of range off along a fixed body direction plus white noise, and every
+    // tenth frame a refined position (0.5 % sigma, unbiased): the bias state learns the
+    // fixes' offset from the refined ones and the filtered error falls to the refined
+    // level, far below the bias that fixes alone leave.
+    let t = truth(400);
+    let c = FilterConfig { fix_sigma_fraction: 0.05, fix_bias_fraction: 0.08, fix_bias_time_s: 1e6, ..FilterConfig::default() };
+    let run = |refined: bool| {
+        let mut f = NavFilter::new(&c, None).unwrap();
+        let mut rng = SplitMix64::stream(14, 0);
+        let mut errs = Vec::new();
+        for (k, s) in t.iter().enumerate() {
+            f.time_update(k as u64 * CADENCE_NS);
+            let z = noisy(&mut rng, &s.r, 0.05) + Vector3::new(0.0, 0.0, 0.08 * s.r.norm());
+            f.measurement_update(Some(&fix(z)));
+            if refined && k % 10 == 0 {
+                let m = f.refined_update(&noisy(&mut rng, &s.r, 0.005), 0.005 * s.r.norm());
+                if f.status() == FilterStatus::Tracking {
+                    assert_eq!(m.gate, Gate::Accepted, "frame {k}: NIS {:.1}", m.nis);
+                } else {
+                    assert_eq!(m.gate, Gate::NoFix, "frame {k}: no state to refine yet");
+                }
+            }
+            if k >= 200 {
+                errs.push((f.estimate().position_b - s.r).norm() / s.r.norm());
+            }
+        }
+        median(errs)
+    };
+    let (fixes_only, with_refined) = (run(false), run(true));
+    assert!(fixes_only > 0.04, "fixes alone: median {:.2} % of range", 100.0 * fixes_only);
+    assert!(with_refined < 0.01, "with refined positions: median {:.2} % of range", 100.0 * with_refined);
+}
+
+#[test]
+fn a_refined_position_beyond_the_gate_is_rejected_and_counted_and_changes_nothing() {
+    let t = truth(60);
+    let mut f = NavFilter::new(&cfg(), None).unwrap();
+    let mut rng = SplitMix64::stream(15, 0);
+    for (k, s) in t.iter().enumerate() {
+        f.time_update(k as u64 * CADENCE_NS);
+        f.measurement_update(Some(&fix(noisy(&mut rng, &s.r, 0.05))));
+    }
+    let before = f.estimate();
+    // A refinement converged on the opposite side of the body.
+    let m = f.refined_update(&-t[59].r, 0.005 * t[59].r.norm());
+    assert_eq!(m.gate, Gate::Rejected);
+    assert!(m.nis > cfg().gate_chi2, "NIS {:.1}", m.nis);
+    assert_eq!(f.counts().refined_rejected, 1);
+    assert_eq!(f.rejected_run(), 0, "a refinement's rejection is no vote against the state");
+    assert_eq!(f.estimate(), before);
+    // Not finite or no sigma: ignored.
+    assert_eq!(f.refined_update(&Vector3::new(f64::NAN, 0.0, 0.0), 10.0).gate, Gate::NoFix);
+    assert_eq!(f.refined_update(&t[59].r, 0.0).gate, Gate::NoFix);
+    assert_eq!(f.estimate(), before);
+}

@@ -78,6 +78,15 @@ pub struct RefineConfig {
     pub min_ncc: f64,
     /// Below this final match of the surface detail (`detail_ncc`) too.
     pub min_detail_ncc: f64,
+    /// Along a tracked arc (`bennunet eval --refine`): the least time between two
+    /// refinements of the filter's state, s.
+    pub period_s: f64,
+    /// ... only while the state's per-axis position sigma is below this fraction of the
+    /// range (the start must lie within the basin of convergence, docs/refine.md).
+    pub max_start_sigma_fraction: f64,
+    /// A converged refinement's per-axis sigma as a fraction of the range: its
+    /// measurement noise in the filter.
+    pub fix_sigma_fraction: f64,
 }
 
 impl Default for RefineConfig {
@@ -98,13 +107,16 @@ impl Default for RefineConfig {
             max_renders: 600,
             min_ncc: 0.95,
             min_detail_ncc: 0.5,
+            period_s: 600.0,
+            max_start_sigma_fraction: 0.07,
+            fix_sigma_fraction: 0.005,
         }
     }
 }
 
 impl RefineConfig {
     pub fn validate(&self) -> Result<(), RefineError> {
-        let checks: [(&'static str, f64, bool, &'static str); 13] = [
+        let checks: [(&'static str, f64, bool, &'static str); 16] = [
             ("size", self.size as f64, (16..=1024).contains(&self.size), "use 16..=1024 px"),
             (
                 "fine_size",
@@ -133,6 +145,14 @@ impl RefineConfig {
             ),
             ("min_ncc", self.min_ncc, (-1.0..=1.0).contains(&self.min_ncc), "use [-1, 1]"),
             ("min_detail_ncc", self.min_detail_ncc, (-1.0..=1.0).contains(&self.min_detail_ncc), "use [-1, 1]"),
+            ("period_s", self.period_s, self.period_s.is_finite() && self.period_s >= 0.0, "use >= 0 s (0: every frame)"),
+            (
+                "max_start_sigma_fraction",
+                self.max_start_sigma_fraction,
+                self.max_start_sigma_fraction > 0.0 && self.max_start_sigma_fraction <= 1.0,
+                "use (0, 1]",
+            ),
+            ("fix_sigma_fraction", self.fix_sigma_fraction, self.fix_sigma_fraction > 0.0 && self.fix_sigma_fraction <= 0.5, "use (0, 0.5]"),
         ];
         for (key, value, ok, hint) in checks {
             if !ok {
