@@ -999,7 +999,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         Some(assets) => Some(bennunet::refine::Refiner::new(&rcfg, assets.scene(), &cfg.render, ecfg.fov_deg)?),
         None => None,
     };
-    let mut in_loop = refiner.as_mut().map(|r| ev::track::InLoopRefine::new(r, &rcfg));
+    let mut in_loop = refiner.as_mut().map(|r| ev::track::InLoopRefine::new(r, &rcfg, cfg.body.mean_radius_m));
     // (chosen sector, error / range) of the int8 fixes with status ok, for --record-residuals.
     let mut fixes: Vec<(u8, f64)> = Vec::new();
     if a.record_residuals && !precisions.contains(&Precision::Int8) {

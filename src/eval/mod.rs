@@ -40,9 +40,7 @@ pub enum EvalError {
     Write { path: PathBuf, source: std::io::Error },
     #[error("{path}: {message}")]
     Pose { path: PathBuf, message: String },
-    #[error(
-        "{path}: --inject-* and --refine need a trajectory set (labels with frame times) and the filter on ([filter] enabled, no --no-filter)"
-    )]
+    #[error("{path}: --inject-* and --refine need a trajectory set (labels with frame times) and the filter on ([filter] enabled, no --no-filter)")]
     Untimed { path: PathBuf },
     #[error("{path}: a refinement needs the attitude system's roll about the boresight: drop --no-roll-prior")]
     RefineNeedsRoll { path: PathBuf },
@@ -290,10 +288,10 @@ pub fn evaluate_set(
             // The refinement starts from what is known onboard: the filter's position, the
             // shift net's centre, the attitude system's roll (the estimator's prior) and Sun.
             let shift = if row.estimate.status.has_pose() { row.est_shift_px } else { [0.0; 2] };
+            let known =
+                track::Known { fov_deg: r.fov_deg, roll_deg: prior.prior_deg(r.roll_deg, k as u64), shift_px: shift, sun_c: label_sun_cam(r) };
             let load = || GrayImage::load(&p).map_err(crate::refine::RefineError::from);
-            refined = rf
-                .step(n, f, r.time_s, load, prior.prior_deg(r.roll_deg, k as u64), shift, label_sun_cam(r))
-                .map_err(|source| EvalError::Refine { path: p.clone(), source })?;
+            refined = rf.step(n, f, r.time_s, &known, load).map_err(|source| EvalError::Refine { path: p.clone(), source })?;
         }
         if let (Some(f), Some(t)) = (filtered, tracked.as_mut()) {
             t.push(track::TrackRow::of(k, r, &row, &f, injected, refined));

@@ -47,6 +47,8 @@ impl Faults {
 pub struct InLoopRefine<'r, 'a> {
     pub refiner: &'r mut Refiner<'a>,
     pub cfg: &'r RefineConfig,
+    /// The body's mean radius (m): a refinement's range error scales with its apparent size.
+    pub body_radius_m: f64,
     last_s: Option<f64>,
 }
 
@@ -61,6 +63,16 @@ pub enum RefineOutcome {
     NotConverged = 3,
 }
 
+/// What is known onboard of a frame besides the filter's state: the camera's field of
+/// view, the attitude system's roll, the shift net's centre (px of the frame) and the Sun
+/// direction in the camera frame.
+pub(super) struct Known {
+    pub fov_deg: f64,
+    pub roll_deg: f64,
+    pub shift_px: [f64; 2],
+    pub sun_c: Vector3<f64>,
+}
+
 /// A frame's refinement: its outcome, the answer's position and the time it took.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct RefineStep {
@@ -70,8 +82,19 @@ pub(super) struct RefineStep {
 }
 
 impl<'r, 'a> InLoopRefine<'r, 'a> {
-    pub fn new(refiner: &'r mut Refiner<'a>, cfg: &'r RefineConfig) -> Self {
-        InLoopRefine { refiner, cfg, last_s: None }
+    pub fn new(refiner: &'r mut Refiner<'a>, cfg: &'r RefineConfig, body_radius_m: f64) -> Self {
+        InLoopRefine { refiner, cfg, body_radius_m, last_s: None }
+    }
+
+    /// The measurement covariance (body frame, m^2) of a refined position seen through a
+    /// camera of `fov_deg` and `size_px`: per axis, `fix_sigma_px` over the body's
+    /// apparent radius in px, of the range. (Its direction, not its range, is what the
+    /// frame pins down least: how the surface detail moves against the limb.)
+    pub fn covariance(&self, position_m: &Vector3<f64>, fov_deg: f64, size_px: u32) -> Matrix3<f64> {
+        let range = position_m.norm();
+        let radius_px = (self.body_radius_m / range).atan() / (fov_deg.to_radians() / size_px as f64);
+        let sigma = range * self.cfg.fix_sigma_px / radius_px;
+        Matrix3::identity() * (sigma * sigma)
     }
 
     /// A new arc (each variant's run): no refinement yet.
@@ -95,10 +118,8 @@ impl<'r, 'a> InLoopRefine<'r, 'a> {
         nav: &mut Navigation,
         f: &mut FilterOutput,
         time_s: f64,
+        known: &Known,
         frame: impl FnOnce() -> Result<GrayImage, RefineError>,
-        roll_deg: f64,
-        shift_px: [f64; 2],
-        sun_c: Vector3<f64>,
     ) -> Result<Option<RefineStep>, RefineError> {
         if !self.due(time_s, &f.estimate) {
             return Ok(None);
@@ -106,12 +127,12 @@ impl<'r, 'a> InLoopRefine<'r, 'a> {
         self.last_s = Some(time_s);
         let img = frame()?;
         let t = std::time::Instant::now();
-        let start = Start { position_m: f.estimate.position_b, roll_deg, shift_px, sun_c };
+        let start = Start { position_m: f.estimate.position_b, roll_deg: known.roll_deg, shift_px: known.shift_px, sun_c: known.sun_c };
         let ans = self.refiner.refine(&img, &start)?;
         let ms = t.elapsed().as_secs_f64() * 1e3;
         let position_m = Vector3::from(ans.position_m);
         let outcome = if ans.converged {
-            let out = nav.after_refine(&position_m, self.cfg.fix_sigma_fraction * position_m.norm());
+            let out = nav.after_refine(&position_m, &self.covariance(&position_m, known.fov_deg, img.width));
             f.estimate = out.estimate;
             if out.measurement.gate == Gate::Accepted { RefineOutcome::Accepted } else { RefineOutcome::Rejected }
         } else {
@@ -144,6 +165,8 @@ pub struct TrackRow {
     /// ran) and its time (ms).
     pub refine: RefineOutcome,
     pub refined_m: f64,
+    /// ... and its range error (m, signed: refined range minus true).
+    pub refined_range_m: f64,
     pub refine_ms: f64,
 }
 
@@ -197,6 +220,7 @@ impl TrackRow {
             nees,
             refine: refined.map_or(RefineOutcome::NotRun, |s| s.outcome),
             refined_m: refined.map_or(f64::NAN, |s| (s.position_m - truth_r).norm()),
+            refined_range_m: refined.map_or(f64::NAN, |s| s.position_m.norm() - truth_r.norm()),
             refine_ms: refined.map_or(f64::NAN, |s| s.ms),
         }
     }
@@ -318,14 +342,13 @@ pub fn table(columns: &[(&str, &TrackSummary)]) -> String {
     t.finish()
 }
 
-pub const CSV_HEADER: &str =
-    "variant,index,time_s,range_m,raw_err_m,injected,filter_status,gate,nis,filtered_err_m,bound_3sigma_m,velocity_err_mps,nees_pos,nees,refine,refined_err_m,refine_ms";
+pub const CSV_HEADER: &str = "variant,index,time_s,range_m,raw_err_m,injected,filter_status,gate,nis,filtered_err_m,bound_3sigma_m,velocity_err_mps,nees_pos,nees,refine,refined_err_m,refined_range_err_m,refine_ms";
 
 pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
     for r in track {
         let _ = writeln!(
             out,
-            "{variant},{},{:.3},{:.2},{:.2},{},{},{},{:.4},{:.2},{:.2},{:.5},{:.4},{:.4},{},{:.2},{:.0}",
+            "{variant},{},{:.3},{:.2},{:.2},{},{},{},{:.4},{:.2},{:.2},{:.5},{:.4},{:.4},{},{:.2},{:.2},{:.0}",
             r.index,
             r.time_s,
             r.range_m,
@@ -341,6 +364,7 @@ pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
             r.nees,
             r.refine as u8,
             r.refined_m,
+            r.refined_range_m,
             r.refine_ms
         );
     }

@@ -252,7 +252,7 @@ impl NavFilter {
         if self.status != FilterStatus::Tracking {
             return self.collect(fix, sigma);
         }
-        match self.update(&fix.position_b, sigma, true) {
+        match self.update(&fix.position_b, &(Matrix3::identity() * (sigma * sigma)), true) {
             Ok(m) => {
                 self.rejected_run = 0;
                 m
@@ -263,18 +263,21 @@ impl NavFilter {
 
     /// A position of the frame last passed to [`NavFilter::time_update`] that does not
     /// share the fixes' correlated error: a render-and-compare refinement (issue
-    /// "Refine") with its per-axis sigma (m). It is gated like a fix; only while tracking
-    /// (it is no start: it comes from the state's own prediction), and a rejected one
-    /// does not count toward a re-initialisation (the refinement, seeded by the state,
-    /// is the likelier one to be wrong).
-    pub fn refined_update(&mut self, position_b: &Vector3<f64>, sigma_m: f64) -> Measurement {
+    /// "Refine") with its covariance (body frame, m^2; a refinement knows its direction
+    /// far better than its range). It is gated like a fix; only while tracking (it is no
+    /// start: it comes from the state's own prediction), and a rejected one does not
+    /// count toward a re-initialisation (the refinement, seeded by the state, is the
+    /// likelier one to be wrong).
+    pub fn refined_update(&mut self, position_b: &Vector3<f64>, covariance_b: &Matrix3<f64>) -> Measurement {
         if self.status != FilterStatus::Tracking {
             return Measurement::uncompared(Gate::NoFix);
         }
-        if !(position_b.iter().all(|v| v.is_finite()) && position_b.norm() > 0.0 && sigma_m.is_finite() && sigma_m > 0.0) {
+        let usable =
+            position_b.iter().chain(covariance_b.iter()).all(|v| v.is_finite()) && position_b.norm() > 0.0 && covariance_b.cholesky().is_some();
+        if !usable {
             return Measurement::uncompared(Gate::NoFix);
         }
-        match self.update(position_b, sigma_m, false) {
+        match self.update(position_b, covariance_b, false) {
             Ok(m) => m,
             Err((nis, nu)) => {
                 self.counts.refined_rejected += 1;
@@ -283,17 +286,16 @@ impl NavFilter {
         }
     }
 
-    /// The EKF update with a body-frame position `z` of per-axis sigma `sigma` (m),
-    /// which carries the fixes' bias (`with_bias`) or not; `Err((nis, innovation))`
-    /// beyond the gate.
-    fn update(&mut self, z: &Vector3<f64>, sigma: f64, with_bias: bool) -> Result<Measurement, (f64, Vector3<f64>)> {
+    /// The EKF update with a body-frame position `z` of covariance `r` (m^2), which
+    /// carries the fixes' bias (`with_bias`) or not; `Err((nis, innovation))` beyond the
+    /// gate.
+    fn update(&mut self, z: &Vector3<f64>, r: &Matrix3<f64>, with_bias: bool) -> Result<Measurement, (f64, Vector3<f64>)> {
         let rot = *self.dynamics.body_from_inertial(self.secs(self.t_ns)).matrix();
         let mut h = SMatrix::<f64, 3, N>::zeros();
         h.fixed_view_mut::<3, 3>(0, 0).copy_from(&rot);
         if with_bias {
             h.fixed_view_mut::<3, 3>(0, 6).copy_from(&Matrix3::identity());
         }
-        let r = Matrix3::identity() * (sigma * sigma);
         let nu = z - h * self.x;
         let s = h * self.p * h.transpose() + r;
         let Some(s_inv) = s.try_inverse() else {

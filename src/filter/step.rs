@@ -5,7 +5,7 @@
 use super::{FilterConfig, FilterError, FilterEstimate, Fix, Measurement, NavFilter};
 use crate::estimator::{Estimate, Estimator, Status};
 use crate::geometry::SECTOR_COUNT;
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, Vector3};
 
 /// What the filter made of one frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -57,10 +57,10 @@ impl Navigation {
         FilterOutput { measurement, estimate: self.filter.estimate(), rejected_run: self.filter.rejected_run() }
     }
 
-    /// After a refinement of the same frame (render and compare): its position, per-axis
-    /// sigma `sigma_m`, as a measurement without the fixes' bias.
-    pub fn after_refine(&mut self, position_b: &Vector3<f64>, sigma_m: f64) -> FilterOutput {
-        let measurement = self.filter.refined_update(position_b, sigma_m);
+    /// After a refinement of the same frame (render and compare): its position and
+    /// covariance (m^2), a measurement without the fixes' bias.
+    pub fn after_refine(&mut self, position_b: &Vector3<f64>, covariance_b: &Matrix3<f64>) -> FilterOutput {
+        let measurement = self.filter.refined_update(position_b, covariance_b);
         FilterOutput { measurement, estimate: self.filter.estimate(), rejected_run: self.filter.rejected_run() }
     }
 }

@@ -209,7 +209,7 @@ fn refined_positions_remove_the_fixes_bias() {
             let z = noisy(&mut rng, &s.r, 0.05) + Vector3::new(0.0, 0.0, 0.08 * s.r.norm());
             f.measurement_update(Some(&fix(z)));
             if refined && k % 10 == 0 {
-                let m = f.refined_update(&noisy(&mut rng, &s.r, 0.005), 0.005 * s.r.norm());
+                let m = f.refined_update(&noisy(&mut rng, &s.r, 0.005), &(Matrix3::identity() * (0.005 * s.r.norm()).powi(2)));
                 if f.status() == FilterStatus::Tracking {
                     assert_eq!(m.gate, Gate::Accepted, "frame {k}: NIS {:.1}", m.nis);
                 } else {
@@ -238,14 +238,14 @@ fn a_refined_position_beyond_the_gate_is_rejected_and_counted_and_changes_nothin
     }
     let before = f.estimate();
     // A refinement converged on the opposite side of the body.
-    let m = f.refined_update(&-t[59].r, 0.005 * t[59].r.norm());
+    let m = f.refined_update(&-t[59].r, &(Matrix3::identity() * (0.005 * t[59].r.norm()).powi(2)));
     assert_eq!(m.gate, Gate::Rejected);
     assert!(m.nis > cfg().gate_chi2, "NIS {:.1}", m.nis);
     assert_eq!(f.counts().refined_rejected, 1);
     assert_eq!(f.rejected_run(), 0, "a refinement's rejection is no vote against the state");
     assert_eq!(f.estimate(), before);
     // Not finite or no sigma: ignored.
-    assert_eq!(f.refined_update(&Vector3::new(f64::NAN, 0.0, 0.0), 10.0).gate, Gate::NoFix);
-    assert_eq!(f.refined_update(&t[59].r, 0.0).gate, Gate::NoFix);
+    assert_eq!(f.refined_update(&Vector3::new(f64::NAN, 0.0, 0.0), &(Matrix3::identity() * 100.0)).gate, Gate::NoFix);
+    assert_eq!(f.refined_update(&t[59].r, &Matrix3::zeros()).gate, Gate::NoFix);
     assert_eq!(f.estimate(), before);
 }

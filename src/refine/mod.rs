@@ -84,9 +84,11 @@ pub struct RefineConfig {
     /// ... only while the state's per-axis position sigma is below this fraction of the
     /// range (the start must lie within the basin of convergence, docs/refine.md).
     pub max_start_sigma_fraction: f64,
-    /// A converged refinement's per-axis sigma as a fraction of the range: its
-    /// measurement noise in the filter.
-    pub fix_sigma_fraction: f64,
+    /// A converged refinement's measurement noise in the filter, per axis, as px of the
+    /// body's apparent radius: its error as a fraction of the range is this over the
+    /// radius in px, so it grows with the range (the answer comes from how the surface
+    /// detail moves against the limb, a fixed fraction of a pixel: docs/refine.md).
+    pub fix_sigma_px: f64,
 }
 
 impl Default for RefineConfig {
@@ -109,7 +111,7 @@ impl Default for RefineConfig {
             min_detail_ncc: 0.5,
             period_s: 600.0,
             max_start_sigma_fraction: 0.07,
-            fix_sigma_fraction: 0.005,
+            fix_sigma_px: 0.6,
         }
     }
 }
@@ -152,7 +154,7 @@ impl RefineConfig {
                 self.max_start_sigma_fraction > 0.0 && self.max_start_sigma_fraction <= 1.0,
                 "use (0, 1]",
             ),
-            ("fix_sigma_fraction", self.fix_sigma_fraction, self.fix_sigma_fraction > 0.0 && self.fix_sigma_fraction <= 0.5, "use (0, 0.5]"),
+            ("fix_sigma_px", self.fix_sigma_px, self.fix_sigma_px > 0.0 && self.fix_sigma_px <= 100.0, "use (0, 100] px"),
         ];
         for (key, value, ok, hint) in checks {
             if !ok {

@@ -55,6 +55,15 @@ def main(argv=None):
         ax[0].plot(t[gate == 2], raw[gate == 2], "x", ms=4, color="tab:red", label="gated (rejected)")
         if inj.any():
             ax[0].plot(t[inj], raw[inj], "v", ms=5, color="tab:purple", label="injected wrong fix")
+        # Render-and-compare refinements seeded by the filter (`bennunet eval --refine`):
+        # 1 accepted, 2 beyond the gate, 3 not converged.
+        if "refine" in v[0]:
+            ref = np.array([int(r["refine"]) for r in v])
+            refd = 100 * np.array([_num(r["refined_err_m"]) for r in v]) / rng
+            for code, mk, col, name in [(1, "o", "tab:orange", "refined (accepted)"), (2, "s", "tab:red", "refined (gated)"),
+                                        (3, "^", "0.3", "refinement not converged")]:
+                if (ref == code).any():
+                    ax[0].plot(t[ref == code], refd[ref == code], mk, ms=3, mfc="none", color=col, label=name)
         ax[0].plot(t, filt, "-", lw=1.2, color="tab:blue", label="filtered")
         ax[0].plot(t, bound, "--", lw=1, color="tab:green", label="3-sigma bound")
         ax[0].set_yscale("log")

@@ -43,3 +43,32 @@ def test_a_trajectory_runs_through_the_filter_with_faults_and_plots(tmp_path):
     plot_track([str(out / "filter.csv"), "--labels", str(labels), "--out", str(tmp_path / "plots")])
     assert (tmp_path / "plots" / "track_int8.png").stat().st_size > 10_000
     assert (tmp_path / "plots" / "trajectory_3d.png").stat().st_size > 10_000
+
+
+def test_refinements_seeded_by_the_filter_run_at_their_period_and_never_pass_a_bad_answer(tmp_path):
+    # The committed bundle knows Bennu, not the embedded asteroid: its fixes (and so the
+    # filter's state) are far off here, and a refinement from them must end "not
+    # converged" or gated, never as an accepted answer more than 5 % of range off.
+    if not BIN.exists():
+        pytest.fail(f"{BIN} not found: run `cargo build --release` first (or set BENNUNET_BIN)")
+    spec = ROOT / "config" / "trajectories" / "mapcam_arc_24h.toml"
+    subprocess.run([str(BIN), "dataset", str(spec), "--count", "1", "--test-count", "30", "--shape", "procedural", "--size", "64",
+                    "--out", str(tmp_path / "data")], check=True, cwd=ROOT, capture_output=True)
+    out = tmp_path / "eval"
+    r = subprocess.run([str(BIN), "eval", "--data", str(tmp_path / "data" / "mapcam_arc_24h"), "--precision", "int8", "--refine",
+                        "--refine-shape", "procedural", "--refine-period-s", "600", "--out", str(out)],
+                       check=True, cwd=ROOT, capture_output=True, text=True)
+    assert "refinements: run / converged / accepted" in r.stdout, r.stdout
+    rows = list(csv.DictReader(open(out / "filter.csv")))
+    ran = [x for x in rows if x["refine"] != "0"]
+    assert ran, "no refinement ran: the filter never tracked precisely enough ([refine] max_start_sigma_fraction)"
+    times = [float(x["time_s"]) for x in ran]
+    assert all(b - a >= 600.0 for a, b in zip(times, times[1:])), times
+    for x in ran:
+        assert x["filter_status"] == "2", x
+        err_pct = 100 * float(x["refined_err_m"]) / float(x["range_m"])
+        assert x["refine"] != "1" or err_pct <= 5.0, x
+    # --refine needs the filter: refused with the reason.
+    bad = subprocess.run([str(BIN), "eval", "--data", str(tmp_path / "data" / "mapcam_arc_24h"), "--precision", "int8", "--refine",
+                          "--no-filter", "--out", str(tmp_path / "bad")], cwd=ROOT, capture_output=True, text=True)
+    assert bad.returncode != 0 and "navigation filter" in bad.stderr, bad.stderr
