@@ -111,7 +111,7 @@ impl Default for RefineConfig {
             min_detail_ncc: 0.5,
             period_s: 600.0,
             max_start_sigma_fraction: 0.07,
-            fix_sigma_px: 0.6,
+            fix_sigma_px: 1.2,
         }
     }
 }
