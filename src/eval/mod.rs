@@ -291,7 +291,7 @@ pub fn evaluate_set(
             let known =
                 track::Known { fov_deg: r.fov_deg, roll_deg: prior.prior_deg(r.roll_deg, k as u64), shift_px: shift, sun_c: label_sun_cam(r) };
             let load = || GrayImage::load(&p).map_err(crate::refine::RefineError::from);
-            refined = rf.step(n, f, r.time_s, &known, load).map_err(|source| EvalError::Refine { path: p.clone(), source })?;
+            refined = rf.step(n.filter_mut(), f, r.time_s, &known, load).map_err(|source| EvalError::Refine { path: p.clone(), source })?;
         }
         if let (Some(f), Some(t)) = (filtered, tracked.as_mut()) {
             t.push(track::TrackRow::of(k, r, &row, &f, injected, refined));

@@ -6,7 +6,7 @@
 use super::{Columns, Row, median_p95};
 use crate::dataset::labels::LabelRow;
 use crate::estimator::Estimate;
-use crate::filter::{FilterEstimate, FilterOutput, FilterStatus, Gate, Navigation};
+use crate::filter::{FilterEstimate, FilterOutput, FilterStatus, Gate, NavFilter};
 use crate::geometry::{LatLon, SectorId};
 use crate::imaging::GrayImage;
 use crate::refine::{RefineConfig, RefineError, Refiner, Start};
@@ -115,7 +115,7 @@ impl<'r, 'a> InLoopRefine<'r, 'a> {
     /// hands a converged answer to the filter; `f` becomes the state after it.
     pub(super) fn step(
         &mut self,
-        nav: &mut Navigation,
+        filter: &mut NavFilter,
         f: &mut FilterOutput,
         time_s: f64,
         known: &Known,
@@ -132,9 +132,9 @@ impl<'r, 'a> InLoopRefine<'r, 'a> {
         let ms = t.elapsed().as_secs_f64() * 1e3;
         let position_m = Vector3::from(ans.position_m);
         let outcome = if ans.converged {
-            let out = nav.after_refine(&position_m, &self.covariance(&position_m, known.fov_deg, img.width));
-            f.estimate = out.estimate;
-            if out.measurement.gate == Gate::Accepted { RefineOutcome::Accepted } else { RefineOutcome::Rejected }
+            let m = filter.refined_update(&position_m, &self.covariance(&position_m, known.fov_deg, img.width));
+            f.estimate = filter.estimate();
+            if m.gate == Gate::Accepted { RefineOutcome::Accepted } else { RefineOutcome::Rejected }
         } else {
             RefineOutcome::NotConverged
         };
@@ -367,5 +367,67 @@ pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
             r.refined_range_m,
             r.refine_ms
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::albedo::{Albedo, AlbedoMap};
+    use crate::attitude::{Pointing, attitude};
+    use crate::camera::{Camera, CameraPreset};
+    use crate::filter::{FilterConfig, Fix};
+    use crate::render::{RenderSettings, Renderer, View};
+    use crate::scene::SceneAssets;
+    use crate::shape::procedural;
+
+    /// The embedded asteroid (with its albedo map) and a 224 px MapCam frame of it at a
+    /// known pose, with what is known onboard of it.
+    fn scene_and_frame() -> (SceneAssets, GrayImage, Vector3<f64>, Known) {
+        let cfg = crate::config::ProjectConfig::default();
+        let spec = procedural::ProceduralSpec { subdivisions: 5, ..cfg.procedural.clone() };
+        let mesh = procedural::generate(&spec).unwrap();
+        let albedo = Albedo::Map(AlbedoMap::procedural(spec.seed, 512, cfg.body.mean_radius_m));
+        let assets = SceneAssets::from_mesh(mesh, albedo, cfg.photometry.clone());
+        let cam = Camera::from_preset(CameraPreset::MapCam, 224).unwrap();
+        let r = LatLon { lat_deg: -20.0, lon_deg: 40.0 }.at_range(8000.0);
+        let p = Pointing { roll_deg: -15.0, shift_px: [-5.0, 3.0] };
+        let att = attitude(&r, &p, &cam).unwrap();
+        let sun_b = LatLon { lat_deg: -5.0, lon_deg: 70.0 }.unit_vector();
+        let v = View { camera: cam, position_b: r, attitude_bc: att, sun_b, brightness: 1.0 };
+        let img = Renderer::new().render(&assets.scene(), &v, &RenderSettings::default()).unwrap().image;
+        let known = Known { fov_deg: CameraPreset::MapCam.fov_deg(), roll_deg: p.roll_deg, shift_px: p.shift_px, sun_c: att.inverse() * sun_b };
+        (assets, img, r, known)
+    }
+
+    #[test]
+    fn a_refinement_seeded_by_the_state_is_accepted_and_pulls_the_state_to_the_frame() {
+        let (assets, img, truth, known) = scene_and_frame();
+        // A state 3 % of range off (five fixes that share that error), per-axis sigma 4 %.
+        let fcfg = FilterConfig { fix_sigma_fraction: 0.03, fix_bias_fraction: 0.03, ..FilterConfig::default() };
+        let mut filter = NavFilter::new(&fcfg, None).unwrap();
+        let off = truth.normalize().cross(&Vector3::z()).normalize() * 0.03 * truth.norm();
+        for k in 0..fcfg.init_fixes as u64 {
+            filter.time_update(k);
+            filter.measurement_update(Some(&Fix { position_b: truth + off, sector: 0, confidence: 1.0 }));
+        }
+        assert_eq!(filter.status(), FilterStatus::Tracking);
+        let measurement = crate::filter::Measurement { gate: Gate::Accepted, nis: 0.0, innovation_b: Vector3::zeros() };
+        let mut f = FilterOutput { measurement, estimate: filter.estimate(), rejected_run: 0 };
+        let before = (f.estimate.position_b - truth).norm() / truth.norm();
+        let rcfg = RefineConfig::default();
+        let mut refiner = Refiner::new(&rcfg, assets.scene(), &RenderSettings::default(), known.fov_deg).unwrap();
+        let mut rf = InLoopRefine::new(&mut refiner, &rcfg, crate::geometry::BENNU_MEAN_RADIUS_M);
+        let step = rf.step(&mut filter, &mut f, 0.0, &known, || Ok(img.clone())).unwrap().expect("due: the state is within the basin");
+        assert_eq!(step.outcome, RefineOutcome::Accepted, "{step:?}");
+        let after = (f.estimate.position_b - truth).norm() / truth.norm();
+        assert!(
+            before > 0.025 && after < 0.01 && after < before / 3.0,
+            "state {:.2} % of range off before, {:.2} % after",
+            100.0 * before,
+            100.0 * after
+        );
+        // The next frame within period_s is not refined.
+        assert!(rf.step(&mut filter, &mut f, rcfg.period_s / 2.0, &known, || Ok(img.clone())).unwrap().is_none());
     }
 }

@@ -5,7 +5,7 @@
 use super::{FilterConfig, FilterError, FilterEstimate, Fix, Measurement, NavFilter};
 use crate::estimator::{Estimate, Estimator, Status};
 use crate::geometry::SECTOR_COUNT;
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Vector3;
 
 /// What the filter made of one frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -32,6 +32,12 @@ impl Navigation {
         &self.filter
     }
 
+    /// The filter, for a second measurement of the frame (a refinement:
+    /// [`NavFilter::refined_update`]).
+    pub fn filter_mut(&mut self) -> &mut NavFilter {
+        &mut self.filter
+    }
+
     /// A camera restart: the state is rebuilt from the next fixes.
     pub fn restart(&mut self) {
         self.filter.restart();
@@ -54,13 +60,6 @@ impl Navigation {
             confidence: e.confidence,
         });
         let measurement = self.filter.measurement_update(fix.as_ref());
-        FilterOutput { measurement, estimate: self.filter.estimate(), rejected_run: self.filter.rejected_run() }
-    }
-
-    /// After a refinement of the same frame (render and compare): its position and
-    /// covariance (m^2), a measurement without the fixes' bias.
-    pub fn after_refine(&mut self, position_b: &Vector3<f64>, covariance_b: &Matrix3<f64>) -> FilterOutput {
-        let measurement = self.filter.refined_update(position_b, covariance_b);
         FilterOutput { measurement, estimate: self.filter.estimate(), rejected_run: self.filter.rejected_run() }
     }
 }
