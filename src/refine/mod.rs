@@ -97,7 +97,7 @@ impl Default for RefineConfig {
             shape: "spo-v054-49k".into(),
             size: 112,
             fine_size: 224,
-            supersample: 1,
+            supersample: 2,
             step_deg: 2.0,
             min_step_deg: 0.03,
             range_step: 0.02,

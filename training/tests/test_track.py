@@ -17,13 +17,18 @@ ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(os.environ.get("BENNUNET_BIN", ROOT / "target" / "release" / "bennunet"))
 
 
-def test_a_trajectory_runs_through_the_filter_with_faults_and_plots(tmp_path):
+def _tiny_arc(tmp_path, frames):
+    """The 24 h arc's spec on the embedded asteroid at 64 px: its test arc's labels.csv."""
     if not BIN.exists():
         pytest.fail(f"{BIN} not found: run `cargo build --release` first (or set BENNUNET_BIN)")
     spec = ROOT / "config" / "trajectories" / "mapcam_arc_24h.toml"
-    subprocess.run([str(BIN), "dataset", str(spec), "--count", "1", "--test-count", "40", "--shape", "procedural", "--size", "64",
+    subprocess.run([str(BIN), "dataset", str(spec), "--count", "1", "--test-count", str(frames), "--shape", "procedural", "--size", "64",
                     "--out", str(tmp_path / "data")], check=True, cwd=ROOT, capture_output=True)
-    labels = tmp_path / "data" / "mapcam_arc_24h" / "labels.csv"
+    return tmp_path / "data" / "mapcam_arc_24h" / "labels.csv"
+
+
+def test_a_trajectory_runs_through_the_filter_with_faults_and_plots(tmp_path):
+    labels = _tiny_arc(tmp_path, 40)
     test = [r for r in csv.DictReader(open(labels)) if r["split"] == "test"]
     assert [float(r["time_s"]) for r in test] == [60.0 * k for k in range(40)]
     out = tmp_path / "eval"
@@ -49,13 +54,9 @@ def test_refinements_seeded_by_the_filter_run_at_their_period_and_never_pass_a_b
     # The committed bundle knows Bennu, not the embedded asteroid: its fixes (and so the
     # filter's state) are far off here, and a refinement from them must end "not
     # converged" or gated, never as an accepted answer more than 5 % of range off.
-    if not BIN.exists():
-        pytest.fail(f"{BIN} not found: run `cargo build --release` first (or set BENNUNET_BIN)")
-    spec = ROOT / "config" / "trajectories" / "mapcam_arc_24h.toml"
-    subprocess.run([str(BIN), "dataset", str(spec), "--count", "1", "--test-count", "30", "--shape", "procedural", "--size", "64",
-                    "--out", str(tmp_path / "data")], check=True, cwd=ROOT, capture_output=True)
+    arc = _tiny_arc(tmp_path, 30).parent
     out = tmp_path / "eval"
-    r = subprocess.run([str(BIN), "eval", "--data", str(tmp_path / "data" / "mapcam_arc_24h"), "--precision", "int8", "--refine",
+    r = subprocess.run([str(BIN), "eval", "--data", str(arc), "--precision", "int8", "--refine",
                         "--refine-shape", "procedural", "--refine-period-s", "600", "--out", str(out)],
                        check=True, cwd=ROOT, capture_output=True, text=True)
     assert "refinements: run / converged / accepted" in r.stdout, r.stdout
@@ -69,6 +70,6 @@ def test_refinements_seeded_by_the_filter_run_at_their_period_and_never_pass_a_b
         err_pct = 100 * float(x["refined_err_m"]) / float(x["range_m"])
         assert x["refine"] != "1" or err_pct <= 5.0, x
     # --refine needs the filter: refused with the reason.
-    bad = subprocess.run([str(BIN), "eval", "--data", str(tmp_path / "data" / "mapcam_arc_24h"), "--precision", "int8", "--refine",
+    bad = subprocess.run([str(BIN), "eval", "--data", str(arc), "--precision", "int8", "--refine",
                           "--no-filter", "--out", str(tmp_path / "bad")], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode != 0 and "navigation filter" in bad.stderr, bad.stderr
