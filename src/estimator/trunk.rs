@@ -20,20 +20,22 @@ enum Aux {
 }
 
 impl Aux {
-    fn of(name: &str) -> Option<Aux> {
-        match name {
-            "log_radius" => Some(Aux::LogRadius),
-            "sun_cam" => Some(Aux::SunCam),
-            _ => None,
+    const ALL: [Aux; 2] = [Aux::LogRadius, Aux::SunCam];
+
+    /// The head input's name in the bundle contract (`bundle::HEAD_AUX`).
+    fn name(self) -> &'static str {
+        match self {
+            Aux::LogRadius => "log_radius",
+            Aux::SunCam => "sun_cam",
         }
     }
 
+    fn of(name: &str) -> Option<Aux> {
+        Aux::ALL.into_iter().find(|a| a.name() == name)
+    }
+
     fn len(self) -> usize {
-        let name = match self {
-            Aux::LogRadius => "log_radius",
-            Aux::SunCam => "sun_cam",
-        };
-        HEAD_AUX.iter().find(|(n, _)| *n == name).map_or(0, |(_, l)| *l)
+        HEAD_AUX.iter().find(|(n, _)| *n == self.name()).map_or(0, |(_, l)| *l)
     }
 }
 
