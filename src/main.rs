@@ -983,6 +983,8 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     let rcfg = bennunet::refine::RefineConfig {
         shape: a.refine_shape.clone().unwrap_or_else(|| cfg.refine.shape.clone()),
         period_s: a.refine_period_s.unwrap_or(cfg.refine.period_s),
+        // in the loop the filter's gate tests each answer again
+        min_detail_ncc: cfg.refine.loop_min_detail_ncc,
         ..cfg.refine.clone()
     };
     let refine_assets = match a.refine {

@@ -78,6 +78,10 @@ pub struct RefineConfig {
     pub min_ncc: f64,
     /// Below this final match of the surface detail (`detail_ncc`) too.
     pub min_detail_ncc: f64,
+    /// Along a tracked arc, `min_detail_ncc` is this instead: there the filter's gate
+    /// tests each answer again, and against a shape model other than the frames' a good
+    /// answer's detail match is 0.1-0.5 (calibrated on a third model, docs/refine.md).
+    pub loop_min_detail_ncc: f64,
     /// Along a tracked arc (`bennunet eval --refine`): the least time between two
     /// refinements of the filter's state, s.
     pub period_s: f64,
@@ -109,6 +113,7 @@ impl Default for RefineConfig {
             max_renders: 600,
             min_ncc: 0.95,
             min_detail_ncc: 0.5,
+            loop_min_detail_ncc: 0.26,
             period_s: 600.0,
             max_start_sigma_fraction: 0.07,
             fix_sigma_px: 1.2,
@@ -118,7 +123,7 @@ impl Default for RefineConfig {
 
 impl RefineConfig {
     pub fn validate(&self) -> Result<(), RefineError> {
-        let checks: [(&'static str, f64, bool, &'static str); 16] = [
+        let checks: [(&'static str, f64, bool, &'static str); 17] = [
             ("size", self.size as f64, (16..=1024).contains(&self.size), "use 16..=1024 px"),
             (
                 "fine_size",
@@ -147,6 +152,7 @@ impl RefineConfig {
             ),
             ("min_ncc", self.min_ncc, (-1.0..=1.0).contains(&self.min_ncc), "use [-1, 1]"),
             ("min_detail_ncc", self.min_detail_ncc, (-1.0..=1.0).contains(&self.min_detail_ncc), "use [-1, 1]"),
+            ("loop_min_detail_ncc", self.loop_min_detail_ncc, (-1.0..=1.0).contains(&self.loop_min_detail_ncc), "use [-1, 1]"),
             ("period_s", self.period_s, self.period_s.is_finite() && self.period_s >= 0.0, "use >= 0 s (0: every frame)"),
             (
                 "max_start_sigma_fraction",
