@@ -983,24 +983,19 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     let rcfg = bennunet::refine::RefineConfig {
         shape: a.refine_shape.clone().unwrap_or_else(|| cfg.refine.shape.clone()),
         period_s: a.refine_period_s.unwrap_or(cfg.refine.period_s),
-        // in the loop the filter's gate tests each answer again
-        min_detail_ncc: cfg.refine.loop_min_detail_ncc,
-        ..cfg.refine.clone()
+        ..cfg.refine.in_loop()
     };
-    let refine_assets = match a.refine {
-        true => {
-            if tracking.is_none() {
-                bail!("--refine needs the navigation filter: [filter] enabled = true in {} and no --no-filter", navd_config.display());
-            }
-            let dd = data_dir_for(cfg, dd, &rcfg.shape)?;
-            Some(load_assets(cfg, dd.as_deref(), &rcfg.shape, LengthUnit::Auto, true)?)
+    let refine_assets = if a.refine {
+        if tracking.is_none() {
+            bail!("--refine needs the navigation filter: [filter] enabled = true in {} and no --no-filter", navd_config.display());
         }
-        false => None,
+        let dd = data_dir_for(cfg, dd, &rcfg.shape)?;
+        Some(load_assets(cfg, dd.as_deref(), &rcfg.shape, LengthUnit::Auto, true)?)
+    } else {
+        None
     };
-    let mut refiner = match &refine_assets {
-        Some(assets) => Some(bennunet::refine::Refiner::new(&rcfg, assets.scene(), &cfg.render, ecfg.fov_deg)?),
-        None => None,
-    };
+    let mut refiner =
+        refine_assets.as_ref().map(|assets| bennunet::refine::Refiner::new(&rcfg, assets.scene(), &cfg.render, ecfg.fov_deg)).transpose()?;
     let mut in_loop = refiner.as_mut().map(|r| ev::track::InLoopRefine::new(r, &rcfg, cfg.body.mean_radius_m));
     // (chosen sector, error / range) of the int8 fixes with status ok, for --record-residuals.
     let mut fixes: Vec<(u8, f64)> = Vec::new();

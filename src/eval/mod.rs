@@ -44,6 +44,8 @@ pub enum EvalError {
     Untimed { path: PathBuf },
     #[error("{path}: a refinement needs the attitude system's roll about the boresight: drop --no-roll-prior")]
     RefineNeedsRoll { path: PathBuf },
+    #[error("{path}: a {got} deg field of view, the refinement's candidates {want} deg: refine one camera at a time ([estimator] fov_deg)")]
+    RefineCamera { path: PathBuf, got: f64, want: f64 },
     #[error("{path}: refining the frame failed")]
     Refine { path: PathBuf, source: crate::refine::RefineError },
 }
@@ -200,9 +202,15 @@ pub struct Onboard {
 }
 
 impl Onboard {
+    /// The attitude system's roll for a frame of true roll `roll_deg` (`index` seeds its
+    /// error), if it gives one.
+    pub fn roll_prior_deg(&self, roll_deg: f64, index: u64) -> Option<f64> {
+        self.roll.map(|p| p.prior_deg(roll_deg, index))
+    }
+
     /// The frame with what the attitude system gives: `index` seeds the roll error.
     pub fn apply<'a>(&self, frame: Frame<'a>, roll_deg: f64, sun_cam: Vector3<f64>, index: u64) -> Frame<'a> {
-        let roll = self.roll.map(|p| p.prior_deg(roll_deg, index) as f32);
+        let roll = self.roll_prior_deg(roll_deg, index).map(|r| r as f32);
         let sun = self.sun.then(|| [sun_cam.x as f32, sun_cam.y as f32, sun_cam.z as f32]);
         frame.with_roll_prior(roll).with_sun(sun)
     }
@@ -242,11 +250,13 @@ pub fn evaluate_set(
     if nav.is_none() && (faults != track::Faults::default() || refine.is_some()) {
         return Err(EvalError::Untimed { path: set_dir.to_path_buf() });
     }
-    let roll_prior = onboard.roll;
-    if refine.is_some() && roll_prior.is_none() {
-        return Err(EvalError::RefineNeedsRoll { path: set_dir.to_path_buf() });
-    }
     if let Some(rf) = refine.as_mut() {
+        if onboard.roll.is_none() {
+            return Err(EvalError::RefineNeedsRoll { path: set_dir.to_path_buf() });
+        }
+        if let Some(r) = rows.iter().find(|r| r.fov_deg != rf.fov_deg()) {
+            return Err(EvalError::RefineCamera { path: set_dir.join(&r.file), got: r.fov_deg, want: rf.fov_deg() });
+        }
         rf.reset();
     }
     let mut out = Vec::with_capacity(rows.len());
@@ -273,7 +283,8 @@ pub fn evaluate_set(
             }
             n.before_frame(t_ns, est);
         }
-        let frame = onboard.apply(Frame::u16_bits(img.width, img.height, &img.pixels, img.bits), r.roll_deg, label_sun_cam(r), k as u64);
+        let sun_c = label_sun_cam(r);
+        let frame = onboard.apply(Frame::u16_bits(img.width, img.height, &img.pixels, img.bits), r.roll_deg, sun_c, k as u64);
         let mut e = est.estimate(&frame);
         let injected = faults.wrong_at(k) && e.status.has_pose();
         if injected {
@@ -284,14 +295,15 @@ pub fn evaluate_set(
         let scale = r.size as f64 / est.source_size() as f64;
         let row = compare(&r.file, (r.sequence_id, r.frame_index), Truth::of_label(r), e, scale, &camera);
         let mut refined = None;
-        if let (Some(rf), Some(n), Some(f), Some(prior)) = (refine.as_mut(), nav.as_mut(), filtered.as_mut(), roll_prior) {
+        if let (Some(rf), Some(n), Some(f), Some(roll_deg)) =
+            (refine.as_mut(), nav.as_mut(), filtered.as_mut(), onboard.roll_prior_deg(r.roll_deg, k as u64))
+        {
             // The refinement starts from what is known onboard: the filter's position, the
             // shift net's centre, the attitude system's roll (the estimator's prior) and Sun.
-            let shift = if row.estimate.status.has_pose() { row.est_shift_px } else { [0.0; 2] };
-            let known =
-                track::Known { fov_deg: r.fov_deg, roll_deg: prior.prior_deg(r.roll_deg, k as u64), shift_px: shift, sun_c: label_sun_cam(r) };
+            let shift_px = if row.estimate.status.has_pose() { row.est_shift_px } else { [0.0; 2] };
+            let start = crate::refine::Start { position_m: f.estimate.position_b, roll_deg, shift_px, sun_c };
             let load = || GrayImage::load(&p).map_err(crate::refine::RefineError::from);
-            refined = rf.step(n.filter_mut(), f, r.time_s, &known, load).map_err(|source| EvalError::Refine { path: p.clone(), source })?;
+            refined = rf.step(n.filter_mut(), f, r.time_s, &start, load).map_err(|source| EvalError::Refine { path: p.clone(), source })?;
         }
         if let (Some(f), Some(t)) = (filtered, tracked.as_mut()) {
             t.push(track::TrackRow::of(k, r, &row, &f, injected, refined));

@@ -45,10 +45,10 @@ impl Faults {
 /// basin, the filter's position seeds a refinement of the frame, and a converged answer
 /// goes back to the filter as a position without the fixes' bias.
 pub struct InLoopRefine<'r, 'a> {
-    pub refiner: &'r mut Refiner<'a>,
-    pub cfg: &'r RefineConfig,
-    /// The body's mean radius (m): a refinement's range error scales with its apparent size.
-    pub body_radius_m: f64,
+    refiner: &'r mut Refiner<'a>,
+    cfg: &'r RefineConfig,
+    /// The body's mean radius (m): a refinement's error scales with its apparent size.
+    body_radius_m: f64,
     last_s: Option<f64>,
 }
 
@@ -63,16 +63,6 @@ pub enum RefineOutcome {
     NotConverged = 3,
 }
 
-/// What is known onboard of a frame besides the filter's state: the camera's field of
-/// view, the attitude system's roll, the shift net's centre (px of the frame) and the Sun
-/// direction in the camera frame.
-pub(super) struct Known {
-    pub fov_deg: f64,
-    pub roll_deg: f64,
-    pub shift_px: [f64; 2],
-    pub sun_c: Vector3<f64>,
-}
-
 /// A frame's refinement: its outcome, the answer's position and the time it took.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct RefineStep {
@@ -82,17 +72,23 @@ pub(super) struct RefineStep {
 }
 
 impl<'r, 'a> InLoopRefine<'r, 'a> {
+    /// `cfg`: the settings the refiner was built with (`RefineConfig::in_loop`).
     pub fn new(refiner: &'r mut Refiner<'a>, cfg: &'r RefineConfig, body_radius_m: f64) -> Self {
         InLoopRefine { refiner, cfg, body_radius_m, last_s: None }
     }
 
-    /// The measurement covariance (body frame, m^2) of a refined position seen through a
-    /// camera of `fov_deg` and `size_px`: per axis, `fix_sigma_px` over the body's
-    /// apparent radius in px, of the range. (Its direction, not its range, is what the
-    /// frame pins down least: how the surface detail moves against the limb.)
-    pub fn covariance(&self, position_m: &Vector3<f64>, fov_deg: f64, size_px: u32) -> Matrix3<f64> {
+    /// The candidates' field of view, deg.
+    pub fn fov_deg(&self) -> f64 {
+        self.refiner.fov_deg()
+    }
+
+    /// The measurement covariance (body frame, m^2) of a refined position in a frame of
+    /// `size_px`: per axis, `fix_sigma_px` over the body's apparent radius in px, of the
+    /// range. (Its direction, not its range, is what the frame pins down least: how the
+    /// surface detail moves against the limb.)
+    pub fn covariance(&self, position_m: &Vector3<f64>, size_px: u32) -> Matrix3<f64> {
         let range = position_m.norm();
-        let radius_px = (self.body_radius_m / range).atan() / (fov_deg.to_radians() / size_px as f64);
+        let radius_px = (self.body_radius_m / range).atan() / (self.fov_deg().to_radians() / size_px as f64);
         let sigma = range * self.cfg.fix_sigma_px / radius_px;
         Matrix3::identity() * (sigma * sigma)
     }
@@ -111,14 +107,15 @@ impl<'r, 'a> InLoopRefine<'r, 'a> {
         sigma <= self.cfg.max_start_sigma_fraction * e.position_b.norm()
     }
 
-    /// Refines the frame from the filter's state `f` (after the frame's fix) when due, and
-    /// hands a converged answer to the filter; `f` becomes the state after it.
+    /// Refines the frame from `start` (the position of the filter's state `f` after the
+    /// frame's fix) when due, and hands a converged answer to the filter; `f` becomes the
+    /// state after it.
     pub(super) fn step(
         &mut self,
         filter: &mut NavFilter,
         f: &mut FilterOutput,
         time_s: f64,
-        known: &Known,
+        start: &Start,
         frame: impl FnOnce() -> Result<GrayImage, RefineError>,
     ) -> Result<Option<RefineStep>, RefineError> {
         if !self.due(time_s, &f.estimate) {
@@ -127,12 +124,11 @@ impl<'r, 'a> InLoopRefine<'r, 'a> {
         self.last_s = Some(time_s);
         let img = frame()?;
         let t = std::time::Instant::now();
-        let start = Start { position_m: f.estimate.position_b, roll_deg: known.roll_deg, shift_px: known.shift_px, sun_c: known.sun_c };
-        let ans = self.refiner.refine(&img, &start)?;
+        let ans = self.refiner.refine(&img, start)?;
         let ms = t.elapsed().as_secs_f64() * 1e3;
         let position_m = Vector3::from(ans.position_m);
         let outcome = if ans.converged {
-            let m = filter.refined_update(&position_m, &self.covariance(&position_m, known.fov_deg, img.width));
+            let m = filter.refined_update(&position_m, &self.covariance(&position_m, img.width));
             f.estimate = filter.estimate();
             if m.gate == Gate::Accepted { RefineOutcome::Accepted } else { RefineOutcome::Rejected }
         } else {
@@ -383,7 +379,7 @@ mod tests {
 
     /// The embedded asteroid (with its albedo map) and a 224 px MapCam frame of it at a
     /// known pose, with what is known onboard of it.
-    fn scene_and_frame() -> (SceneAssets, GrayImage, Vector3<f64>, Known) {
+    fn scene_and_frame() -> (SceneAssets, GrayImage, Vector3<f64>, Start) {
         let cfg = crate::config::ProjectConfig::default();
         let spec = procedural::ProceduralSpec { subdivisions: 5, ..cfg.procedural.clone() };
         let mesh = procedural::generate(&spec).unwrap();
@@ -396,7 +392,8 @@ mod tests {
         let sun_b = LatLon { lat_deg: -5.0, lon_deg: 70.0 }.unit_vector();
         let v = View { camera: cam, position_b: r, attitude_bc: att, sun_b, brightness: 1.0 };
         let img = Renderer::new().render(&assets.scene(), &v, &RenderSettings::default()).unwrap().image;
-        let known = Known { fov_deg: CameraPreset::MapCam.fov_deg(), roll_deg: p.roll_deg, shift_px: p.shift_px, sun_c: att.inverse() * sun_b };
+        // the start's position is the filter's, set by the test
+        let known = Start { position_m: Vector3::zeros(), roll_deg: p.roll_deg, shift_px: p.shift_px, sun_c: att.inverse() * sun_b };
         (assets, img, r, known)
     }
 
@@ -416,9 +413,10 @@ mod tests {
         let mut f = FilterOutput { measurement, estimate: filter.estimate(), rejected_run: 0 };
         let before = (f.estimate.position_b - truth).norm() / truth.norm();
         let rcfg = RefineConfig::default();
-        let mut refiner = Refiner::new(&rcfg, assets.scene(), &RenderSettings::default(), known.fov_deg).unwrap();
+        let mut refiner = Refiner::new(&rcfg, assets.scene(), &RenderSettings::default(), CameraPreset::MapCam.fov_deg()).unwrap();
         let mut rf = InLoopRefine::new(&mut refiner, &rcfg, crate::geometry::BENNU_MEAN_RADIUS_M);
-        let step = rf.step(&mut filter, &mut f, 0.0, &known, || Ok(img.clone())).unwrap().expect("due: the state is within the basin");
+        let start = Start { position_m: f.estimate.position_b, ..known };
+        let step = rf.step(&mut filter, &mut f, 0.0, &start, || Ok(img.clone())).unwrap().expect("due: the state is within the basin");
         assert_eq!(step.outcome, RefineOutcome::Accepted, "{step:?}");
         let after = (f.estimate.position_b - truth).norm() / truth.norm();
         assert!(
@@ -428,6 +426,6 @@ mod tests {
             100.0 * after
         );
         // The next frame within period_s is not refined.
-        assert!(rf.step(&mut filter, &mut f, rcfg.period_s / 2.0, &known, || Ok(img.clone())).unwrap().is_none());
+        assert!(rf.step(&mut filter, &mut f, rcfg.period_s / 2.0, &start, || Ok(img.clone())).unwrap().is_none());
     }
 }

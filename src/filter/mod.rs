@@ -263,8 +263,7 @@ impl NavFilter {
 
     /// A position of the frame last passed to [`NavFilter::time_update`] that does not
     /// share the fixes' correlated error: a render-and-compare refinement (issue
-    /// "Refine") with its covariance (body frame, m^2; a refinement knows its direction
-    /// far better than its range). It is gated like a fix; only while tracking (it is no
+    /// "Refine") with its covariance (body frame, m^2). It is gated like a fix; only while tracking (it is no
     /// start: it comes from the state's own prediction), and a rejected one does not
     /// count toward a re-initialisation (the refinement, seeded by the state, is the
     /// likelier one to be wrong).

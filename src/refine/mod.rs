@@ -122,6 +122,12 @@ impl Default for RefineConfig {
 }
 
 impl RefineConfig {
+    /// The settings along a tracked arc: `loop_min_detail_ncc` as the detail threshold
+    /// (there the filter's gate tests each answer again).
+    pub fn in_loop(&self) -> RefineConfig {
+        RefineConfig { min_detail_ncc: self.loop_min_detail_ncc, ..self.clone() }
+    }
+
     pub fn validate(&self) -> Result<(), RefineError> {
         let checks: [(&'static str, f64, bool, &'static str); 17] = [
             ("size", self.size as f64, (16..=1024).contains(&self.size), "use 16..=1024 px"),
@@ -240,6 +246,11 @@ impl<'a> Refiner<'a> {
         let settings = RenderSettings { supersample: cfg.supersample, ..settings.clone() };
         settings.validate()?;
         Ok(Refiner { cfg: cfg.clone(), scene, settings, renderer: Renderer::new(), fov_deg })
+    }
+
+    /// The field of view the candidates are rendered with, deg (the frames' must match).
+    pub fn fov_deg(&self) -> f64 {
+        self.fov_deg
     }
 
     /// The rendering at a candidate pose (shift in px of `camera`), clamped to full scale.
