@@ -4,16 +4,17 @@
 //! - [`geometry`], [`camera`], [`attitude`]: the conventions (docs/conventions.md);
 //! - [`shape`], [`albedo`], [`photometry`], [`render`]: the synthetic image renderer;
 //! - [`imaging`]: images, PNG input/output and similarity metrics;
-//! - [`refine`]: render-and-compare pose refinement (ground reference);
+//! - [`refine`]: render-and-compare pose refinement (the ground reference, and the
+//!   onboard lane beside navd's loop);
 //! - [`sumfile`]: SPC SUMFILE geometry of real frames;
 //! - [`config`]: configuration files and the data directory.
 //!
 //! The flight build (`--no-default-features`: navd) compiles only what flies: the
 //! conventions, shape and SUMFILE readers, images without PNG I/O, the bundle, tract nets,
-//! the estimator and the flight services. The renderer, data sets, evaluation, replay
-//! and PNG I/O (the `image` crate) are the `ground` feature's.
+//! the estimator, the flight services, and the renderer, albedo map and refinement for
+//! the onboard refinement lane. Data sets, evaluation, replay, the refine tool and PNG
+//! I/O of frames are the `ground` feature's.
 
-#[cfg(feature = "ground")]
 pub mod albedo;
 pub mod attitude;
 #[cfg(feature = "ground")]
@@ -34,9 +35,7 @@ pub mod imaging;
 pub mod nn;
 pub mod orbit;
 pub mod photometry;
-#[cfg(feature = "ground")]
 pub mod refine;
-#[cfg(feature = "ground")]
 pub mod render;
 #[cfg(feature = "ground")]
 pub mod replay;

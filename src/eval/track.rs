@@ -83,13 +83,13 @@ impl<'r, 'a> InLoopRefine<'r, 'a> {
     }
 
     /// The measurement covariance (body frame, m^2) of a refined position in a frame of
-    /// `size_px`: per axis, `fix_sigma_px` over the body's apparent radius in px, of the
-    /// range. (Its direction, not its range, is what the frame pins down least: how the
-    /// surface detail moves against the limb.)
+    /// `size_px`: isotropic, per axis `RefineConfig::fix_sigma_fraction` of the range at
+    /// the body's apparent radius in px. (Its direction, not its range, is what the frame
+    /// pins down least: how the surface detail moves against the limb.)
     pub fn covariance(&self, position_m: &Vector3<f64>, size_px: u32) -> Matrix3<f64> {
         let range = position_m.norm();
         let radius_px = (self.body_radius_m / range).atan() / (self.fov_deg().to_radians() / size_px as f64);
-        let sigma = range * self.cfg.fix_sigma_px / radius_px;
+        let sigma = range * self.cfg.fix_sigma_fraction(radius_px);
         Matrix3::identity() * (sigma * sigma)
     }
 

@@ -21,6 +21,7 @@
 //! surface detail at least `min_detail_ncc`: a frame the search could not explain is
 //! reported as such, never as a silent bad fix.
 
+#[cfg(feature = "ground")]
 pub mod tool;
 
 use crate::attitude::{Pointing, attitude};
@@ -44,6 +45,8 @@ pub enum RefineError {
     Render(#[from] RenderError),
     #[error("refine: comparing a candidate with the frame failed")]
     Imaging(#[from] ImagingError),
+    #[error("refine: abandoned (the loop no longer waits for it)")]
+    Abandoned,
 }
 
 /// Refinement settings (config key `[refine]` of config/bennunet.toml).
@@ -88,11 +91,15 @@ pub struct RefineConfig {
     /// ... only while the state's per-axis position sigma is below this fraction of the
     /// range (the start must lie within the basin of convergence, docs/refine.md).
     pub max_start_sigma_fraction: f64,
-    /// A converged refinement's measurement noise in the filter, per axis, as px of the
-    /// body's apparent radius: its error as a fraction of the range is this over the
-    /// radius in px, so it grows with the range (the answer comes from how the surface
-    /// detail moves against the limb, a fixed fraction of a pixel: docs/refine.md).
+    /// A converged refinement's measurement noise in the filter, per axis, in px of the
+    /// body's apparent radius, at an apparent radius of `fix_sigma_radius_px`; at another
+    /// radius r it is this times (`fix_sigma_radius_px` / r)^`fix_sigma_exponent`, and
+    /// as a fraction of the range that over r. The answer comes from the surface detail
+    /// in view, so a smaller body in the frame gives a worse one (measured on the train
+    /// arc: per-axis rms 0.56 px at r 50, 0.30 at 70, 0.14 at 90; docs/refine.md).
     pub fix_sigma_px: f64,
+    pub fix_sigma_radius_px: f64,
+    pub fix_sigma_exponent: f64,
 }
 
 impl Default for RefineConfig {
@@ -116,7 +123,9 @@ impl Default for RefineConfig {
             loop_min_detail_ncc: 0.26,
             period_s: 600.0,
             max_start_sigma_fraction: 0.07,
-            fix_sigma_px: 1.2,
+            fix_sigma_px: 0.3,
+            fix_sigma_radius_px: 70.0,
+            fix_sigma_exponent: 2.0,
         }
     }
 }
@@ -128,8 +137,15 @@ impl RefineConfig {
         RefineConfig { min_detail_ncc: self.loop_min_detail_ncc, ..self.clone() }
     }
 
+    /// A converged refinement's per-axis 1-sigma as a fraction of the range, where the
+    /// body's apparent radius is `radius_px` (px of the refined frame).
+    pub fn fix_sigma_fraction(&self, radius_px: f64) -> f64 {
+        let r = radius_px.max(1.0);
+        self.fix_sigma_px * (self.fix_sigma_radius_px / r).powf(self.fix_sigma_exponent) / r
+    }
+
     pub fn validate(&self) -> Result<(), RefineError> {
-        let checks: [(&'static str, f64, bool, &'static str); 17] = [
+        let checks: [(&'static str, f64, bool, &'static str); 19] = [
             ("size", self.size as f64, (16..=1024).contains(&self.size), "use 16..=1024 px"),
             (
                 "fine_size",
@@ -167,6 +183,13 @@ impl RefineConfig {
                 "use (0, 1]",
             ),
             ("fix_sigma_px", self.fix_sigma_px, self.fix_sigma_px > 0.0 && self.fix_sigma_px <= 100.0, "use (0, 100] px"),
+            (
+                "fix_sigma_radius_px",
+                self.fix_sigma_radius_px,
+                self.fix_sigma_radius_px > 0.0 && self.fix_sigma_radius_px <= 4096.0,
+                "use (0, 4096] px",
+            ),
+            ("fix_sigma_exponent", self.fix_sigma_exponent, (0.0..=4.0).contains(&self.fix_sigma_exponent), "use [0, 4]"),
         ];
         for (key, value, ok, hint) in checks {
             if !ok {
@@ -219,13 +242,25 @@ pub struct Refined {
     pub converged: bool,
 }
 
-/// The refiner: the render model, a renderer with its buffers, the compared sizes.
+/// The refiner: the render model, a renderer with its buffers, the compared sizes and
+/// every buffer a refinement needs (sized at construction: a refinement allocates
+/// nothing once the renderer's buffers have grown to the largest view, which the first
+/// refinement, or `Refiner::warm_up`, does).
 pub struct Refiner<'a> {
     cfg: RefineConfig,
     scene: Scene<'a>,
     settings: RenderSettings,
     renderer: Renderer,
     fov_deg: f64,
+    /// The frame at `size` and at `fine_size` (when set).
+    coarse: Target,
+    fine: Option<Target>,
+    /// A candidate's rendering, its detail and the pixels its detail match counts.
+    candidate: GrayImage,
+    detail: GrayImage,
+    lit: Vec<bool>,
+    /// Set from another thread: the refinement in progress stops at its next render.
+    abandon: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
 }
 
 /// The unknowns: east and north angle about the start's direction (rad), log range,
@@ -245,7 +280,52 @@ impl<'a> Refiner<'a> {
         }
         let settings = RenderSettings { supersample: cfg.supersample, ..settings.clone() };
         settings.validate()?;
-        Ok(Refiner { cfg: cfg.clone(), scene, settings, renderer: Renderer::new(), fov_deg })
+        let camera = |size: u32| {
+            Camera::new(fov_deg, size, size).map_err(|_| RefineError::Config {
+                key: "fov_deg",
+                value: fov_deg,
+                hint: "use the frame's field of view, (0, 180) deg",
+            })
+        };
+        let coarse = Target::new(camera(cfg.size)?);
+        let fine = if cfg.fine_size > 0 { Some(Target::new(camera(cfg.fine_size)?)) } else { None };
+        let largest = cfg.size.max(cfg.fine_size);
+        let n = (largest * largest) as usize;
+        Ok(Refiner {
+            cfg: cfg.clone(),
+            scene,
+            settings,
+            renderer: Renderer::new(),
+            fov_deg,
+            coarse,
+            fine,
+            candidate: GrayImage::new(largest, largest),
+            detail: GrayImage::new(largest, largest),
+            lit: vec![false; n],
+            abandon: None,
+        })
+    }
+
+    /// A flag another thread sets to abandon the refinement in progress (it then
+    /// returns `RefineError::Abandoned` at its next render).
+    pub fn with_abandon(mut self, flag: std::sync::Arc<std::sync::atomic::AtomicBool>) -> Self {
+        self.abandon = Some(flag);
+        self
+    }
+
+    /// One render at each compared size from `position_m` (range nearest of the work):
+    /// the renderer's buffers grow to their largest here, at start-up, not in flight.
+    pub fn warm_up(&mut self, position_m: &Vector3<f64>) -> Result<(), RefineError> {
+        let sun_c = Vector3::new(0.3, 0.0, -1.0);
+        for fine in [false, true] {
+            let camera = match (fine, &self.fine) {
+                (false, _) => self.coarse.camera,
+                (true, Some(t)) => t.camera,
+                (true, None) => continue,
+            };
+            self.render(&camera, position_m, 0.0, [0.0, 0.0], &sun_c)?;
+        }
+        Ok(())
     }
 
     /// The field of view the candidates are rendered with, deg (the frames' must match).
@@ -253,7 +333,8 @@ impl<'a> Refiner<'a> {
         self.fov_deg
     }
 
-    /// The rendering at a candidate pose (shift in px of `camera`), clamped to full scale.
+    /// The rendering at a candidate pose (shift in px of `camera`) into `self.candidate`,
+    /// clamped to full scale.
     fn render(
         &mut self,
         camera: &Camera,
@@ -261,41 +342,42 @@ impl<'a> Refiner<'a> {
         roll_deg: f64,
         shift_px: [f64; 2],
         sun_c: &Vector3<f64>,
-    ) -> Result<GrayImage, RefineError> {
+    ) -> Result<(), RefineError> {
+        if self.abandon.as_ref().is_some_and(|f| f.load(std::sync::atomic::Ordering::Relaxed)) {
+            return Err(RefineError::Abandoned);
+        }
         let r_bc: Rotation3<f64> = attitude(position_m, &Pointing { roll_deg, shift_px }, camera)?;
         let view = View { camera: *camera, position_b: *position_m, attitude_bc: r_bc, sun_b: r_bc * sun_c, brightness: 1.0 };
-        let mut img = self.renderer.render(&self.scene, &view, &self.settings)?.image;
-        for v in img.data.iter_mut() {
+        self.renderer.render_into(&self.scene, &view, &self.settings, &mut self.candidate)?;
+        for v in self.candidate.data.iter_mut() {
             *v = v.clamp(0.0, 1.0);
         }
-        Ok(img)
+        Ok(())
     }
 
-    /// The frame compared at `size` px.
-    fn stage(&self, frame: &GrayImage, size: u32) -> Result<Stage, RefineError> {
-        let img = if size == frame.width { frame.clone() } else { frame.resize(size, size) };
-        let camera = Camera::new(self.fov_deg, size, size).map_err(|_| RefineError::Config {
-            key: "fov_deg",
-            value: self.fov_deg,
-            hint: "use the frame's field of view, (0, 180) deg",
-        })?;
-        Ok(Stage { target: Target::of(img), camera, k: size as f64 / frame.width as f64 })
-    }
-
-    /// The (whole-image, detail) match of the candidate `p` at `position` with a stage's
-    /// frame.
-    fn score(&mut self, st: &Stage, start: &Start, position: &Vector3<f64>, p: &Params, renders: &mut u32) -> Result<Match, RefineError> {
+    /// The (whole-image, detail) match of the candidate `p` at `position` with the
+    /// frame at the coarse or the fine size.
+    fn score(&mut self, fine: bool, start: &Start, position: &Vector3<f64>, p: &Params, renders: &mut u32) -> Result<Match, RefineError> {
         *renders += 1;
-        let shift = [(start.shift_px[0] + p[3]) * st.k, (start.shift_px[1] + p[4]) * st.k];
-        let img = self.render(&st.camera, position, start.roll_deg + p[5], shift, &start.sun_c)?;
-        st.target.score(&img)
+        let t = match (fine, &self.fine) {
+            (true, Some(t)) => t,
+            _ => &self.coarse,
+        };
+        let (camera, k) = (t.camera, t.k);
+        let shift = [(start.shift_px[0] + p[3]) * k, (start.shift_px[1] + p[4]) * k];
+        self.render(&camera, position, start.roll_deg + p[5], shift, &start.sun_c)?;
+        let t = match (fine, &self.fine) {
+            (true, Some(t)) => t,
+            _ => &self.coarse,
+        };
+        t.score(&self.candidate, &mut self.detail, &mut self.lit)
     }
 
     /// Refines `start` against `frame` (square, linear values; the start's shift is in
     /// its pixels): a search at `size`, then, with `fine_size`, one at that size from
     /// steps of four times the floors down to half of them.
     pub fn refine(&mut self, frame: &GrayImage, start: &Start) -> Result<Refined, RefineError> {
-        let c = self.cfg.clone();
+        let c = Steps::of(&self.cfg);
         if frame.width != frame.height || frame.width < 16 {
             return Err(RefineError::FrameSize { width: frame.width, height: frame.height });
         }
@@ -321,21 +403,23 @@ impl<'a> Refiner<'a> {
         let first: Params =
             [c.step_deg.to_radians(), c.step_deg.to_radians(), c.range_step, c.shift_step_px / px, c.shift_step_px / px, c.roll_step_deg];
         let (mut p, mut renders) = ([0.0f64; 6], 0u32);
-        let coarse = self.stage(frame, c.size)?;
-        let (at_start, mut best, mut at_floor) = self.search(&coarse, start, &position, &mut p, first, floor, &mut renders)?;
-        if at_floor && c.fine_size > 0 {
-            let fine = self.stage(frame, c.fine_size)?;
-            (_, best, at_floor) = self.search(&fine, start, &position, &mut p, floor.map(|f| 4.0 * f), floor.map(|f| 0.5 * f), &mut renders)?;
+        self.coarse.fill(frame);
+        if let Some(t) = self.fine.as_mut() {
+            t.fill(frame);
+        }
+        let (at_start, mut best, mut at_floor) = self.search(false, start, &position, &mut p, first, floor, &mut renders)?;
+        if at_floor && self.fine.is_some() {
+            (_, best, at_floor) = self.search(true, start, &position, &mut p, floor.map(|f| 4.0 * f), floor.map(|f| 0.5 * f), &mut renders)?;
         }
         // how much the detail match falls a little away from the answer (four candidates
         // PEAK_OFFSET_DEG east, west, north and south at the coarse size): a place the frame
         // shows has a detail peak, a wrong place a flat one, whatever the model's mismatch
-        let here = self.score(&coarse, start, &position(&p), &p, &mut renders)?.1;
+        let here = self.score(false, start, &position(&p), &p, &mut renders)?.1;
         let mut around = f64::NEG_INFINITY;
         for (i, sign) in [(0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0)] {
             let mut q = p;
             q[i] += sign * PEAK_OFFSET_DEG.to_radians();
-            around = around.max(self.score(&coarse, start, &position(&q), &q, &mut renders)?.1);
+            around = around.max(self.score(false, start, &position(&q), &q, &mut renders)?.1);
         }
         let r = position(&p);
         let (ncc, detail) = best;
@@ -360,7 +444,7 @@ impl<'a> Refiner<'a> {
     #[allow(clippy::too_many_arguments)]
     fn search(
         &mut self,
-        st: &Stage,
+        fine: bool,
         start: &Start,
         position: &dyn Fn(&Params) -> Vector3<f64>,
         p: &mut Params,
@@ -370,7 +454,7 @@ impl<'a> Refiner<'a> {
     ) -> Result<(Match, Match, bool), RefineError> {
         // the last renders are the detail peak's
         let budget = self.cfg.max_renders - PEAK_RENDERS;
-        let entry = self.score(st, start, &position(p), p, renders)?;
+        let entry = self.score(fine, start, &position(p), p, renders)?;
         let mut best = entry;
         loop {
             let mut improved = false;
@@ -382,7 +466,7 @@ impl<'a> Refiner<'a> {
                     }
                     let mut q = *p;
                     q[i] += sign * step[i];
-                    let v = self.score(st, start, &position(&q), &q, renders)?;
+                    let v = self.score(fine, start, &position(&q), &q, renders)?;
                     if v.0 > best.0 {
                         (best, *p, improved) = (v, q, true);
                         break;
@@ -397,7 +481,7 @@ impl<'a> Refiner<'a> {
                 // follows a valley coupling the unknowns (roll and direction) faster
                 // than moves along one axis at a time
                 let q: Params = std::array::from_fn(|i| 2.0 * p[i] - base[i]);
-                let v = self.score(st, start, &position(&q), &q, renders)?;
+                let v = self.score(fine, start, &position(&q), &q, renders)?;
                 if v.0 > best.0 {
                     (best, *p) = (v, q);
                 }
@@ -413,20 +497,49 @@ impl<'a> Refiner<'a> {
     }
 }
 
-/// One compared size: the frame's target there, the camera of that size, and the scale
-/// from the frame's pixels to it.
-struct Stage {
-    target: Target,
-    camera: Camera,
-    k: f64,
+/// The search's steps, copied out of the config (no borrow of the refiner held).
+#[derive(Clone, Copy)]
+struct Steps {
+    size: u32,
+    step_deg: f64,
+    min_step_deg: f64,
+    range_step: f64,
+    min_range_step: f64,
+    shift_step_px: f64,
+    min_shift_step_px: f64,
+    roll_step_deg: f64,
+    min_roll_step_deg: f64,
+    min_ncc: f64,
+    min_detail_ncc: f64,
 }
 
-/// The image minus its 5 x 5 local mean (zero outside the frame's edge rows): the surface
-/// detail (albedo, boulders, shading) without the disk and terminator that dominate a
-/// whole-image correlation.
-fn high_pass(img: &GrayImage) -> GrayImage {
+impl Steps {
+    fn of(c: &RefineConfig) -> Steps {
+        Steps {
+            size: c.size,
+            step_deg: c.step_deg,
+            min_step_deg: c.min_step_deg,
+            range_step: c.range_step,
+            min_range_step: c.min_range_step,
+            shift_step_px: c.shift_step_px,
+            min_shift_step_px: c.min_shift_step_px,
+            roll_step_deg: c.roll_step_deg,
+            min_roll_step_deg: c.min_roll_step_deg,
+            min_ncc: c.min_ncc,
+            min_detail_ncc: c.min_detail_ncc,
+        }
+    }
+}
+
+/// The image minus its 5 x 5 local mean (zero outside the frame's edge rows), into
+/// `out`: the surface detail (albedo, boulders, shading) without the disk and
+/// terminator that dominate a whole-image correlation.
+fn high_pass(img: &GrayImage, out: &mut GrayImage) {
     let (w, h) = (img.width as usize, img.height as usize);
-    let mut out = GrayImage::new(img.width, img.height);
+    out.width = img.width;
+    out.height = img.height;
+    out.data.clear();
+    out.data.resize(w * h, 0.0);
     for y in 2..h.saturating_sub(2) {
         for x in 2..w.saturating_sub(2) {
             let mut sum = 0.0f32;
@@ -437,7 +550,6 @@ fn high_pass(img: &GrayImage) -> GrayImage {
             out.data[y * w + x] = img.data[y * w + x] - sum / 25.0;
         }
     }
-    out
 }
 
 /// How far from the answer the detail peak is measured, deg of direction.
@@ -451,38 +563,55 @@ const SATURATED: f32 = 0.98;
 /// A pixel lit in either image above this takes part in the detail match.
 const LIT: f32 = 0.02;
 
-/// The frame as the matches need it: its detail and the pixels that count.
+/// The frame as the matches need it at one compared size: the camera of that size, the
+/// scale from the frame's pixels to it, the frame there, its detail and the pixels that
+/// count (buffers of that size, refilled per refinement).
 struct Target {
+    camera: Camera,
+    k: f64,
     frame: GrayImage,
     detail: GrayImage,
     unsaturated: Vec<bool>,
 }
 
 impl Target {
-    fn of(frame: GrayImage) -> Target {
+    fn new(camera: Camera) -> Target {
+        let (w, h) = (camera.width, camera.height);
+        Target { camera, k: 1.0, frame: GrayImage::new(w, h), detail: GrayImage::new(w, h), unsaturated: vec![true; (w * h) as usize] }
+    }
+
+    /// The frame (square, any size) at this size.
+    fn fill(&mut self, frame: &GrayImage) {
+        let (w, h) = (self.camera.width as usize, self.camera.height as usize);
+        self.k = w as f64 / frame.width as f64;
+        if frame.width as usize == w && frame.height as usize == h {
+            self.frame.data.copy_from_slice(&frame.data);
+        } else {
+            crate::imaging::resample_into(frame.width, frame.height, |x, y| frame.get(x, y), w as u32, h as u32, &mut self.frame.data);
+        }
         // a saturated pixel's 5 x 5 neighbourhood has a clipped local mean too
-        let (w, h) = (frame.width as usize, frame.height as usize);
-        let mut unsaturated = vec![true; w * h];
-        for (i, &v) in frame.data.iter().enumerate() {
+        self.unsaturated.fill(true);
+        for (i, &v) in self.frame.data.iter().enumerate() {
             if v >= SATURATED {
                 let (x, y) = (i % w, i / w);
                 for yy in y.saturating_sub(2)..(y + 3).min(h) {
                     for xx in x.saturating_sub(2)..(x + 3).min(w) {
-                        unsaturated[yy * w + xx] = false;
+                        self.unsaturated[yy * w + xx] = false;
                     }
                 }
             }
         }
-        let detail = high_pass(&frame);
-        Target { frame, detail, unsaturated }
+        high_pass(&self.frame, &mut self.detail);
     }
 
     /// (whole-image NCC, detail NCC) of a rendering, over the unsaturated pixels (the
-    /// detail's over those lit in either image).
-    fn score(&self, img: &GrayImage) -> Result<Match, RefineError> {
+    /// detail's over those lit in either image); `detail` and `lit` are scratch.
+    fn score(&self, img: &GrayImage, detail: &mut GrayImage, lit: &mut Vec<bool>) -> Result<Match, RefineError> {
         let whole = metrics::ncc(img, &self.frame, Some(&self.unsaturated))?;
-        let lit: Vec<bool> = img.data.iter().zip(&self.frame.data).zip(&self.unsaturated).map(|((a, b), &u)| u && a.max(*b) > LIT).collect();
-        let detail = metrics::ncc(&high_pass(img), &self.detail, Some(&lit))?;
+        lit.clear();
+        lit.extend(img.data.iter().zip(&self.frame.data).zip(&self.unsaturated).map(|((a, b), &u)| u && a.max(*b) > LIT));
+        high_pass(img, detail);
+        let detail = metrics::ncc(detail, &self.detail, Some(lit))?;
         Ok((whole, detail))
     }
 }

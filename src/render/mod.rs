@@ -297,6 +297,19 @@ pub struct Rendering {
     pub meta: RenderMeta,
 }
 
+/// What a render covered (`Renderer::render_into`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Coverage {
+    /// The unit Sun direction in B.
+    pub sun_b: Vector3<f64>,
+    /// Sun-body-camera angle at the body origin, deg.
+    pub phase_deg: f64,
+    /// Fraction of pixels that show the body, and with a non-zero signal.
+    pub body_fraction: f64,
+    pub lit_fraction: f64,
+    pub shadow_map_texels: u32,
+}
+
 /// A renderer with reusable buffers; one per thread.
 #[derive(Debug, Default)]
 pub struct Renderer {
@@ -315,6 +328,16 @@ impl Renderer {
     }
 
     pub fn render(&mut self, scene: &Scene, view: &View, settings: &RenderSettings) -> Result<Rendering, RenderError> {
+        let mut img = GrayImage::new(view.camera.width, view.camera.height);
+        let c = self.render_into(scene, view, settings, &mut img)?;
+        let meta = self.meta(scene, view, &c.sun_b, c.phase_deg, c.body_fraction, c.lit_fraction, c.shadow_map_texels);
+        Ok(Rendering { image: img, meta })
+    }
+
+    /// Renders into `img` (resized to the camera's size: no allocation once its buffer
+    /// is that large, nor in the renderer's own buffers once they have grown to the
+    /// largest view): what the onboard refinement needs, without the metadata.
+    pub fn render_into(&mut self, scene: &Scene, view: &View, settings: &RenderSettings, img: &mut GrayImage) -> Result<Coverage, RenderError> {
         settings.validate()?;
         let r = view.position_b;
         if !(r.iter().all(|c| c.is_finite()) && r.norm() > 0.0) {
@@ -392,7 +415,10 @@ impl Renderer {
         let exposure = if settings.phase_compensated_exposure { 1.0 / scene.photometry.phase_function(phase_deg.min(170.0)) } else { 1.0 };
         let gain = settings.reference_level * (view.brightness * exposure) as f32;
         let (pw, ph) = (view.camera.width as usize, view.camera.height as usize);
-        let mut img = GrayImage::new(pw as u32, ph as u32);
+        img.width = pw as u32;
+        img.height = ph as u32;
+        img.data.clear();
+        img.data.resize(pw * ph, 0.0);
         let (mut body_px, mut lit_px) = (0usize, 0usize);
         let s2 = ss as usize;
         let inv_samples = 1.0 / (s2 * s2) as f32;
@@ -447,8 +473,13 @@ impl Renderer {
             }
         }
         let npx = (pw * ph) as f64;
-        let meta = self.meta(scene, view, &sun, phase_deg, body_px as f64 / npx, lit_px as f64 / npx, if settings.shadows { texels } else { 0 });
-        Ok(Rendering { image: img, meta })
+        Ok(Coverage {
+            sun_b: sun,
+            phase_deg,
+            body_fraction: body_px as f64 / npx,
+            lit_fraction: lit_px as f64 / npx,
+            shadow_map_texels: if settings.shadows { texels } else { 0 },
+        })
     }
 
     #[inline(never)]
