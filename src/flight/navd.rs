@@ -10,6 +10,7 @@ use super::telemetry::{self, Record, TelemetryError};
 use crate::estimator::frame::{Frame, FrameFault};
 use crate::estimator::{Estimator, EstimatorConfig, EstimatorError, Status};
 use crate::filter::Navigation;
+use crate::refine::lane::{Known, LaneAssets, LaneConfig, LaneCounts, RefineLane};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -27,6 +28,12 @@ pub enum NavdError {
     Estimator(#[from] EstimatorError),
     #[error("navd config: {0}")]
     Filter(#[from] crate::filter::FilterError),
+    #[error("navd config {path}: the refinement lane")]
+    Refine {
+        path: PathBuf,
+        #[source]
+        source: crate::refine::lane::LaneError,
+    },
     #[error(transparent)]
     Service(#[from] ServiceError),
     #[error(transparent)]
@@ -96,6 +103,8 @@ pub struct NavdConfig {
     pub services: ServiceConfig,
     pub estimator: EstimatorConfig,
     pub filter: crate::filter::FilterConfig,
+    /// The onboard refinement lane (off unless `enabled`; needs the filter).
+    pub refine: LaneConfig,
 }
 
 impl Default for NavdConfig {
@@ -111,6 +120,7 @@ impl Default for NavdConfig {
             services: ServiceConfig::default(),
             estimator: EstimatorConfig::default(),
             filter: crate::filter::FilterConfig::default(),
+            refine: LaneConfig::default(),
         }
     }
 }
@@ -151,7 +161,11 @@ impl NavdConfig {
             return bad("services.max_nodes", "must be in 2..=64");
         }
         self.estimator.validate().map_err(|e| NavdError::Config { path: path.to_path_buf(), message: format!("[estimator] {e}") })?;
-        self.filter.validate().map_err(|e| NavdError::Config { path: path.to_path_buf(), message: e.to_string() })
+        self.filter.validate().map_err(|e| NavdError::Config { path: path.to_path_buf(), message: e.to_string() })?;
+        if self.refine.enabled && !self.filter.enabled {
+            return bad("refine.enabled", "the refinement lane is seeded by the filter: set [filter] enabled = true, or [refine] enabled = false");
+        }
+        self.refine.validate().map_err(|source| NavdError::Refine { path: path.to_path_buf(), source })
     }
 }
 
@@ -168,20 +182,43 @@ pub struct Processor {
     deadline_us: u32,
     /// The estimator's frame-size limit (`[estimator] max_frame_side`).
     max_frame_side: u32,
+    /// The refinement lane (`[refine] enabled`, with the filter), or none.
+    lane: Option<RefineLane>,
 }
 
 impl Processor {
     pub fn new(estimator: Estimator, navigation: Option<Navigation>, deadline_ms: f64, max_frame_side: u32) -> Processor {
-        Processor { estimator, navigation, deadline_us: (deadline_ms * 1000.0) as u32, max_frame_side }
+        Processor { estimator, navigation, deadline_us: (deadline_ms * 1000.0) as u32, max_frame_side, lane: None }
     }
 
-    /// The processor of a navd config: its estimator settings, deadline and `[filter]`
-    /// (with the bundle's per-sector residuals).
-    pub fn of_config(cfg: &NavdConfig, models: &Path) -> Result<Processor, NavdError> {
+    /// With a refinement lane beside the filter (none without a filter).
+    pub fn with_lane(mut self, lane: RefineLane) -> Processor {
+        if self.navigation.is_some() {
+            self.lane = Some(lane);
+        }
+        self
+    }
+
+    /// The refinement lane's counts (zero without one).
+    pub fn refine_counts(&self) -> LaneCounts {
+        self.lane.as_ref().map(|l| l.counts()).unwrap_or_default()
+    }
+
+    /// The processor of a navd config: its estimator settings, deadline, `[filter]` (with
+    /// the bundle's per-sector residuals) and `[refine]` (its paths relative to
+    /// `config_dir`).
+    pub fn of_config(cfg: &NavdConfig, models: &Path, config_dir: &Path) -> Result<Processor, NavdError> {
         let bundle = crate::bundle::Bundle::load(models).map_err(EstimatorError::from)?;
         let estimator = Estimator::new(&bundle, &cfg.estimator)?;
         let navigation = if cfg.filter.enabled { Some(Navigation::new(&cfg.filter, bundle.residual_fractions())?) } else { None };
-        Ok(Processor::new(estimator, navigation, cfg.deadline_ms, cfg.estimator.max_frame_side))
+        let p = Processor::new(estimator, navigation, cfg.deadline_ms, cfg.estimator.max_frame_side);
+        if !(cfg.refine.enabled && cfg.filter.enabled) {
+            return Ok(p);
+        }
+        let err = |source| NavdError::Refine { path: config_dir.to_path_buf(), source };
+        let assets = LaneAssets::load(&cfg.refine, config_dir).map_err(err)?;
+        let lane = RefineLane::spawn(&cfg.refine, assets, cfg.estimator.max_frame_side).map_err(err)?;
+        Ok(p.with_lane(lane))
     }
 
     pub fn estimator(&mut self) -> &mut Estimator {
@@ -193,6 +230,9 @@ impl Processor {
         self.estimator.reset();
         if let Some(n) = self.navigation.as_mut() {
             n.restart();
+        }
+        if let Some(l) = self.lane.as_mut() {
+            l.restart();
         }
     }
 
@@ -251,7 +291,30 @@ impl Processor {
             }
         };
         if let Some(n) = self.navigation.as_mut() {
-            m = m.with_filter(&n.after_frame(estimate.as_ref()));
+            let mut f = n.after_frame(estimate.as_ref());
+            if let Some(lane) = self.lane.as_mut() {
+                // a refinable frame: posed, square, with the roll and the Sun
+                let scale = h.width as f64 / self.estimator.source_size().max(1) as f64;
+                let known = match (&estimate, h.roll_prior_deg(), h.sun_cam()) {
+                    (Some(e), Some(roll), Some(sun)) if e.status.has_pose() && h.width == h.height => Some(Known {
+                        time_s: t as f64 * 1e-9,
+                        roll_deg: roll as f64,
+                        shift_px: [e.shift_px[0] as f64 * scale, e.shift_px[1] as f64 * scale],
+                        sun_c: nalgebra::Vector3::new(sun[0] as f64, sun[1] as f64, sun[2] as f64),
+                    }),
+                    _ => None,
+                };
+                let full = ((1u32 << h.bit_depth.clamp(8, 16)) - 1) as f32;
+                let step = lane.step(n.filter_mut(), known.as_ref(), h.width, |buf| {
+                    for (d, &v) in buf.iter_mut().zip(px) {
+                        *d = v as f32 / full;
+                    }
+                });
+                if step.outcome.is_some() {
+                    f.estimate = n.filter().estimate();
+                }
+            }
+            m = m.with_filter(&f);
         }
         m.dropped = dropped;
         if dropped > 0 {
@@ -328,7 +391,7 @@ impl Navd {
     /// Builds the estimator and opens the services (start-up; allocation allowed).
     pub fn new(cfg: NavdConfig, config_dir: &Path) -> Result<Navd, NavdError> {
         let models = config_dir.join(&cfg.models);
-        let mut processor = Processor::of_config(&cfg, &models)?;
+        let mut processor = Processor::of_config(&cfg, &models, config_dir)?;
         let t = Instant::now();
         let warm = processor.estimator().warm_up();
         tracing::info!(
@@ -505,6 +568,19 @@ impl Navd {
             t.flush()?;
         }
         let c = self.counters;
+        let r = self.processor.refine_counts();
+        if r.started > 0 {
+            tracing::info!(
+                started = r.started,
+                accepted = r.accepted,
+                rejected = r.rejected,
+                not_converged = r.not_converged,
+                late = r.late,
+                failed = r.failed,
+                stale = r.stale,
+                "refinement lane"
+            );
+        }
         tracing::info!(
             received = c.received,
             processed = c.processed,

@@ -21,6 +21,7 @@
 //! surface detail at least `min_detail_ncc`: a frame the search could not explain is
 //! reported as such, never as a silent bad fix.
 
+pub mod lane;
 #[cfg(feature = "ground")]
 pub mod tool;
 

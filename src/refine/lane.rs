@@ -1,0 +1,458 @@
+//! The onboard refinement lane (issue "Refine"): render-and-compare refinements of
+//! navd's frames on a second thread, seeded by the navigation filter, their answers
+//! measurements of the filter.
+//!
+//! Every `period_s` while the filter tracks with a per-axis sigma below
+//! `max_start_sigma_fraction` of the range, the loop copies the frame into the lane's one
+//! job buffer and hands it over with the filter's position, the roll prior, the shift
+//! net's centre and the Sun direction. The loop never waits for the worker except where
+//! configured (`wait`): `lag_frames` frames later it takes the answer if there is one,
+//! else abandons the refinement (the worker stops at its next render) and counts it
+//! late. So the answer enters the filter at a fixed frame of the sequence, whatever the
+//! worker's speed, and the poses are the same for the same frames as long as no
+//! refinement is late (with `wait`, always).
+//!
+//! The answer is a position at the refined frame's time; the filter has moved on by
+//! `lag_frames` frames, so the measurement is the filter's current position plus the
+//! refinement's correction of the position it started from (the error that leaves is
+//! the filter's own propagation over the lag, far below the refinement's sigma).
+//!
+//! One job buffer, one bounded channel each way: nothing is allocated per refinement
+//! after start-up (the worker's renderer grows its buffers in a warm-up refinement).
+
+use super::{RefineConfig, RefineError, Refiner, Start};
+use crate::albedo::{Albedo, AlbedoError, AlbedoMap};
+use crate::filter::{FilterEstimate, FilterStatus, Gate, NavFilter};
+use crate::imaging::GrayImage;
+use crate::photometry::{PhaseTable, Photometry};
+use crate::render::{RenderModel, RenderSettings, Scene};
+use crate::shape::{LengthUnit, Mesh, ShapeError};
+use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
+use thiserror::Error;
+
+/// Errors of the refinement lane (start-up only: in flight a failed refinement is an
+/// outcome, not an error).
+#[derive(Debug, Error)]
+pub enum LaneError {
+    #[error("[refine] {key}: {message}")]
+    Config { key: &'static str, message: String },
+    #[error("[refine] shape {path}: cannot load it (give an OBJ or PLY shape model, or \"procedural\")")]
+    Shape {
+        path: PathBuf,
+        #[source]
+        source: ShapeError,
+    },
+    #[error("[refine] albedo {path}: cannot load it (give an equirectangular grey map, or \"\" for a uniform albedo)")]
+    Albedo {
+        path: PathBuf,
+        #[source]
+        source: AlbedoError,
+    },
+    #[error("[refine] the refiner")]
+    Refine(#[from] RefineError),
+    #[error("[refine] cannot start the refinement thread")]
+    Thread(#[source] std::io::Error),
+    #[error("[refine] the refinement thread ended at start-up: {0}")]
+    Startup(String),
+}
+
+/// navd's `[refine]` (config/navd.toml): the lane, its assets and the search
+/// (`[refine.search]`, the keys of the project config's `[refine]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LaneConfig {
+    /// Run refinements beside the loop (needs the filter on).
+    pub enabled: bool,
+    /// Shape model of the candidates, relative to navd's config directory (OBJ or PLY),
+    /// or "procedural" (the embedded asteroid).
+    pub shape: String,
+    /// Equirectangular albedo map, relative to the config directory ("": uniform).
+    pub albedo: String,
+    pub albedo_lon_offset_deg: f64,
+    /// The body's mean radius, m (the albedo map's texel size; a refinement's sigma
+    /// follows the body's apparent radius).
+    pub body_radius_m: f64,
+    /// The frames' field of view, deg (square frames; MapCam 3.97).
+    pub fov_deg: f64,
+    /// Frames after a refinement's frame at which its answer enters the filter (or it is
+    /// abandoned as late).
+    pub lag_frames: u32,
+    /// Wait for the answer at `lag_frames` instead of abandoning it: replays and tests,
+    /// where every refinement must count; never in flight.
+    pub wait: bool,
+    /// A start-up refinement from this range (m), the nearest of the mission phase: the
+    /// renderer's buffers grow to their largest there, not in flight.
+    pub warm_up_range_m: f64,
+    pub search: RefineConfig,
+}
+
+impl Default for LaneConfig {
+    fn default() -> Self {
+        LaneConfig {
+            enabled: false,
+            shape: String::new(),
+            albedo: String::new(),
+            albedo_lon_offset_deg: 0.0,
+            body_radius_m: crate::geometry::BENNU_MEAN_RADIUS_M,
+            fov_deg: 3.97,
+            lag_frames: 24,
+            wait: false,
+            warm_up_range_m: 6000.0,
+            search: RefineConfig { min_detail_ncc: RefineConfig::default().loop_min_detail_ncc, ..RefineConfig::default() },
+        }
+    }
+}
+
+impl LaneConfig {
+    pub fn validate(&self) -> Result<(), LaneError> {
+        let bad = |key: &'static str, message: &str| Err(LaneError::Config { key, message: message.into() });
+        if self.enabled && self.shape.is_empty() {
+            return bad("shape", "give the candidates' shape model (a path relative to the config, or \"procedural\")");
+        }
+        if !(self.fov_deg > 0.0 && self.fov_deg < 180.0) {
+            return bad("fov_deg", "use the frames' field of view, (0, 180) deg");
+        }
+        if !(self.body_radius_m > 0.0 && self.body_radius_m.is_finite()) {
+            return bad("body_radius_m", "use the body's mean radius, > 0 m");
+        }
+        if !(1..=10_000).contains(&self.lag_frames) {
+            return bad("lag_frames", "use 1..=10000 frames");
+        }
+        if !(self.warm_up_range_m > self.body_radius_m && self.warm_up_range_m.is_finite()) {
+            return bad("warm_up_range_m", "use a range beyond the body's radius, m");
+        }
+        self.search.validate().map_err(|e| LaneError::Config { key: "search", message: e.to_string() })
+    }
+}
+
+/// What the lane needs to render: the model, albedo and photometry (owned: they move to
+/// the worker thread).
+pub struct LaneAssets {
+    model: RenderModel,
+    albedo: Albedo,
+    photometry: Photometry,
+    table: PhaseTable,
+}
+
+impl LaneAssets {
+    pub fn new(mesh: &Mesh, albedo: Albedo, photometry: Photometry) -> LaneAssets {
+        let table = photometry.table();
+        LaneAssets { model: RenderModel::new(mesh), albedo, photometry, table }
+    }
+
+    /// The config's shape and albedo, paths relative to `dir`.
+    pub fn load(cfg: &LaneConfig, dir: &Path) -> Result<LaneAssets, LaneError> {
+        let mesh = if cfg.shape == "procedural" {
+            crate::shape::procedural::generate(&crate::shape::procedural::ProceduralSpec::default())
+                .map_err(|source| LaneError::Shape { path: PathBuf::from("procedural"), source })?
+        } else {
+            let path = dir.join(&cfg.shape);
+            crate::shape::load(&path, LengthUnit::Auto).map_err(|source| LaneError::Shape { path, source })?
+        };
+        let albedo = if cfg.albedo.is_empty() {
+            Albedo::Uniform
+        } else {
+            let path = dir.join(&cfg.albedo);
+            Albedo::Map(AlbedoMap::load(&path, cfg.albedo_lon_offset_deg, cfg.body_radius_m).map_err(|source| LaneError::Albedo { path, source })?)
+        };
+        Ok(LaneAssets::new(&mesh, albedo, Photometry::default()))
+    }
+}
+
+/// What became of a refinement.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[repr(u8)]
+pub enum LaneOutcome {
+    /// Converged, inside the filter's gate: a measurement.
+    Accepted = 1,
+    /// Converged, beyond the filter's gate.
+    Rejected = 2,
+    NotConverged = 3,
+    /// Not done at `lag_frames`: abandoned.
+    Late = 4,
+    /// The refiner failed (a degenerate start): counted, nothing applied.
+    Failed = 5,
+    /// The filter was re-initialised since the refinement started: dropped.
+    Stale = 6,
+}
+
+/// The lane's counts.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct LaneCounts {
+    pub started: u64,
+    pub accepted: u64,
+    pub rejected: u64,
+    pub not_converged: u64,
+    pub late: u64,
+    pub failed: u64,
+    pub stale: u64,
+}
+
+/// One frame's part in the lane.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LaneStep {
+    /// A refinement started on this frame.
+    pub started: bool,
+    /// The refinement whose answer was due at this frame, and its answer's position (B,
+    /// m, at its own frame's time) where it converged.
+    pub outcome: Option<LaneOutcome>,
+    pub refined_m: Option<[f64; 3]>,
+    /// Its time on the worker, us.
+    pub worker_us: u64,
+}
+
+/// What the loop knows of a frame beside its pixels (for the refinement's start).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Known {
+    /// The frame's time, s (any origin).
+    pub time_s: f64,
+    pub roll_deg: f64,
+    /// The shift net's target centre, px of the frame.
+    pub shift_px: [f64; 2],
+    pub sun_c: Vector3<f64>,
+}
+
+/// The one job, handed to the worker and back.
+struct Job {
+    frame: GrayImage,
+    start: Start,
+    answer: Result<super::Refined, RefineError>,
+    worker_us: u64,
+}
+
+/// A job with the worker.
+struct InFlight {
+    frames: u32,
+    start_position: Vector3<f64>,
+    initialisations: u64,
+    abandoned: bool,
+}
+
+/// The lane: the loop's side.
+pub struct RefineLane {
+    cfg: LaneConfig,
+    to_worker: SyncSender<Box<Job>>,
+    from_worker: Receiver<Box<Job>>,
+    /// The job buffer while no refinement runs.
+    idle: Option<Box<Job>>,
+    in_flight: Option<InFlight>,
+    abandon: Arc<AtomicBool>,
+    last_start_s: Option<f64>,
+    counts: LaneCounts,
+    /// The largest frame side the job buffer holds.
+    max_side: u32,
+    _worker: std::thread::JoinHandle<()>,
+}
+
+impl RefineLane {
+    /// Starts the worker (start-up: allocation allowed), with a warm-up refinement; its
+    /// frames are at most `max_side` px square.
+    pub fn spawn(cfg: &LaneConfig, assets: LaneAssets, max_side: u32) -> Result<RefineLane, LaneError> {
+        cfg.validate()?;
+        let (to_worker, jobs) = sync_channel::<Box<Job>>(1);
+        let (answers, from_worker) = sync_channel::<Box<Job>>(1);
+        let abandon = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = sync_channel::<Result<(), String>>(1);
+        let (search, fov, flag, warm) = (cfg.search.clone(), cfg.fov_deg, abandon.clone(), cfg.warm_up_range_m);
+        let worker = std::thread::Builder::new()
+            .name("refine".into())
+            .spawn(move || {
+                let scene = Scene { model: &assets.model, albedo: &assets.albedo, photometry: &assets.photometry, phase_table: &assets.table };
+                let built = Refiner::new(&search, scene, &RenderSettings::default(), fov).map(|r| r.with_abandon(flag));
+                let mut refiner = match built {
+                    Ok(mut r) => match r.warm_up(&Vector3::new(warm, 0.0, 0.0)) {
+                        Ok(()) => r,
+                        Err(e) => {
+                            let _ = ready_tx.send(Err(e.to_string()));
+                            return;
+                        }
+                    },
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(e.to_string()));
+                        return;
+                    }
+                };
+                let _ = ready_tx.send(Ok(()));
+                while let Ok(mut job) = jobs.recv() {
+                    let t = std::time::Instant::now();
+                    job.answer = refiner.refine(&job.frame, &job.start);
+                    job.worker_us = t.elapsed().as_micros() as u64;
+                    if answers.send(job).is_err() {
+                        return;
+                    }
+                }
+            })
+            .map_err(LaneError::Thread)?;
+        match ready_rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return Err(LaneError::Startup(e)),
+            Err(_) => return Err(LaneError::Startup("it stopped before saying why".into())),
+        }
+        let side = max_side.max(16);
+        let job = Box::new(Job {
+            frame: GrayImage::new(side, side),
+            start: Start { position_m: Vector3::zeros(), roll_deg: 0.0, shift_px: [0.0; 2], sun_c: Vector3::z() },
+            answer: Err(RefineError::Abandoned),
+            worker_us: 0,
+        });
+        Ok(RefineLane {
+            cfg: cfg.clone(),
+            to_worker,
+            from_worker,
+            idle: Some(job),
+            in_flight: None,
+            abandon,
+            last_start_s: None,
+            counts: LaneCounts::default(),
+            max_side: side,
+            _worker: worker,
+        })
+    }
+
+    pub fn counts(&self) -> LaneCounts {
+        self.counts
+    }
+
+    /// A new camera run: the next tracked frame may start a refinement at once (one in
+    /// flight finishes as before; its answer is dropped if the filter re-initialised).
+    pub fn restart(&mut self) {
+        self.last_start_s = None;
+    }
+
+    /// Whether a frame at `time_s` with the filter's state `e` starts a refinement.
+    fn due(&self, time_s: f64, e: &FilterEstimate) -> bool {
+        if self.in_flight.is_some() || self.idle.is_none() || e.status != FilterStatus::Tracking {
+            return false;
+        }
+        if self.last_start_s.is_some_and(|t| time_s - t < self.cfg.search.period_s && time_s >= t) {
+            return false;
+        }
+        let sigma = (e.covariance_b.fixed_view::<3, 3>(0, 0).trace() / 3.0).max(0.0).sqrt();
+        sigma <= self.cfg.search.max_start_sigma_fraction * e.position_b.norm()
+    }
+
+    /// The measurement covariance (B, m^2) of a refined position at `position_m` in a
+    /// frame of `size_px`: isotropic, `RefineConfig::fix_sigma_fraction` of the range.
+    pub fn covariance(search: &RefineConfig, body_radius_m: f64, fov_deg: f64, position_m: &Vector3<f64>, size_px: u32) -> Matrix3<f64> {
+        let range = position_m.norm();
+        let radius_px = (body_radius_m / range).atan() / (fov_deg.to_radians() / size_px as f64);
+        let sigma = range * search.fix_sigma_fraction(radius_px);
+        Matrix3::identity() * (sigma * sigma)
+    }
+
+    /// One frame, after the filter's update with its fix: the answer due at this frame
+    /// enters the filter (or is abandoned), then a refinement of this frame starts when
+    /// due. `pixels` fills a frame buffer of the given side (linear, 1 = full scale);
+    /// None: this frame cannot be refined (refused, not square, no Sun or roll).
+    pub fn step(&mut self, filter: &mut NavFilter, known: Option<&Known>, side: u32, pixels: impl FnOnce(&mut [f32])) -> LaneStep {
+        let mut out = LaneStep::default();
+        if let Some(f) = self.in_flight.as_mut() {
+            f.frames += 1;
+            if f.frames >= self.cfg.lag_frames || f.abandoned {
+                self.collect(filter, &mut out);
+            }
+        }
+        let e = filter.estimate();
+        let Some(k) = known else { return out };
+        if side < 16 || side > self.max_side || !self.due(k.time_s, &e) {
+            return out;
+        }
+        let Some(mut job) = self.idle.take() else { return out };
+        job.frame.width = side;
+        job.frame.height = side;
+        let n = (side * side) as usize;
+        // within the capacity of max_side^2: no allocation
+        job.frame.data.resize(n, 0.0);
+        pixels(&mut job.frame.data);
+        job.start = Start { position_m: e.position_b, roll_deg: k.roll_deg, shift_px: k.shift_px, sun_c: k.sun_c };
+        self.abandon.store(false, Ordering::Relaxed);
+        match self.to_worker.try_send(job) {
+            Ok(()) => {
+                self.in_flight = Some(InFlight { frames: 0, start_position: e.position_b, initialisations: filter.counts().initialisations, abandoned: false });
+                self.last_start_s = Some(k.time_s);
+                self.counts.started += 1;
+                out.started = true;
+            }
+            // the worker is gone (it cannot be busy: the one job was here)
+            Err(std::sync::mpsc::TrySendError::Full(job)) | Err(std::sync::mpsc::TrySendError::Disconnected(job)) => {
+                self.idle = Some(job);
+                self.counts.failed += 1;
+            }
+        }
+        out
+    }
+
+    /// The answer due now: applied, or the refinement abandoned (its job comes back
+    /// later and is dropped).
+    fn collect(&mut self, filter: &mut NavFilter, out: &mut LaneStep) {
+        let Some(f) = self.in_flight.as_mut() else { return };
+        let got = if self.cfg.wait && !f.abandoned {
+            self.from_worker.recv().map_err(|_| TryRecvError::Disconnected)
+        } else {
+            self.from_worker.try_recv()
+        };
+        match got {
+            Ok(mut job) => {
+                let f = self.in_flight.take();
+                let answer = std::mem::replace(&mut job.answer, Err(RefineError::Abandoned));
+                out.worker_us = job.worker_us;
+                let side = job.frame.width;
+                self.idle = Some(job);
+                let Some(f) = f else { return };
+                if f.abandoned {
+                    // a late answer: already counted
+                    return;
+                }
+                let outcome = match answer {
+                    _ if filter.counts().initialisations != f.initialisations || filter.status() != FilterStatus::Tracking => LaneOutcome::Stale,
+                    Ok(a) if a.converged => {
+                        let refined = Vector3::from(a.position_m);
+                        out.refined_m = Some(a.position_m);
+                        // the correction of the start, applied to where the filter is now
+                        let z = filter.estimate().position_b + (refined - f.start_position);
+                        let r = RefineLane::covariance(&self.cfg.search, self.cfg.body_radius_m, self.cfg.fov_deg, &z, side);
+                        if filter.refined_update(&z, &r).gate == Gate::Accepted { LaneOutcome::Accepted } else { LaneOutcome::Rejected }
+                    }
+                    Ok(_) => LaneOutcome::NotConverged,
+                    Err(_) => LaneOutcome::Failed,
+                };
+                self.count(outcome);
+                out.outcome = Some(outcome);
+            }
+            Err(TryRecvError::Empty) => {
+                if !f.abandoned {
+                    f.abandoned = true;
+                    self.abandon.store(true, Ordering::Relaxed);
+                    self.count(LaneOutcome::Late);
+                    out.outcome = Some(LaneOutcome::Late);
+                }
+            }
+            Err(TryRecvError::Disconnected) => {
+                // the worker ended (it cannot panic on data: a refinement error is an
+                // answer); no more refinements
+                if !f.abandoned {
+                    self.count(LaneOutcome::Failed);
+                    out.outcome = Some(LaneOutcome::Failed);
+                }
+                self.in_flight = None;
+            }
+        }
+    }
+
+    fn count(&mut self, o: LaneOutcome) {
+        let c = &mut self.counts;
+        match o {
+            LaneOutcome::Accepted => c.accepted += 1,
+            LaneOutcome::Rejected => c.rejected += 1,
+            LaneOutcome::NotConverged => c.not_converged += 1,
+            LaneOutcome::Late => c.late += 1,
+            LaneOutcome::Failed => c.failed += 1,
+            LaneOutcome::Stale => c.stale += 1,
+        }
+    }
+}
