@@ -693,5 +693,13 @@ mod tests {
         assert!(NavdConfig::load(&bad).unwrap_err().to_string().contains("deadline_ms"));
         std::fs::write(&bad, "[services]\nframs = \"x\"\n").unwrap();
         assert!(NavdConfig::load(&bad).unwrap_err().to_string().contains("frams"));
+        // the refinement lane is seeded by the filter, and needs a shape model
+        std::fs::write(&bad, "[filter]\nenabled = false\n[refine]\nenabled = true\nshape = \"procedural\"\n").unwrap();
+        assert!(NavdConfig::load(&bad).unwrap_err().to_string().contains("refine.enabled"));
+        std::fs::write(&bad, "[refine]\nenabled = true\n").unwrap();
+        let e = NavdConfig::load(&bad).unwrap_err();
+        assert!(services::chain(&e).contains("shape"), "{}", services::chain(&e));
+        std::fs::write(&bad, "[refine.search]\nsize = 4\n").unwrap();
+        assert!(services::chain(&NavdConfig::load(&bad).unwrap_err()).contains("size"));
     }
 }

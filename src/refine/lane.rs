@@ -373,7 +373,8 @@ impl RefineLane {
         self.abandon.store(false, Ordering::Relaxed);
         match self.to_worker.try_send(job) {
             Ok(()) => {
-                self.in_flight = Some(InFlight { frames: 0, start_position: e.position_b, initialisations: filter.counts().initialisations, abandoned: false });
+                self.in_flight =
+                    Some(InFlight { frames: 0, start_position: e.position_b, initialisations: filter.counts().initialisations, abandoned: false });
                 self.last_start_s = Some(k.time_s);
                 self.counts.started += 1;
                 out.started = true;
@@ -391,11 +392,8 @@ impl RefineLane {
     /// later and is dropped).
     fn collect(&mut self, filter: &mut NavFilter, out: &mut LaneStep) {
         let Some(f) = self.in_flight.as_mut() else { return };
-        let got = if self.cfg.wait && !f.abandoned {
-            self.from_worker.recv().map_err(|_| TryRecvError::Disconnected)
-        } else {
-            self.from_worker.try_recv()
-        };
+        let got =
+            if self.cfg.wait && !f.abandoned { self.from_worker.recv().map_err(|_| TryRecvError::Disconnected) } else { self.from_worker.try_recv() };
         match got {
             Ok(mut job) => {
                 let f = self.in_flight.take();
@@ -454,5 +452,153 @@ impl RefineLane {
             LaneOutcome::Failed => c.failed += 1,
             LaneOutcome::Stale => c.stale += 1,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::attitude::{Pointing, attitude};
+    use crate::camera::{Camera, CameraPreset};
+    use crate::filter::{FilterConfig, Fix};
+    use crate::geometry::LatLon;
+    use crate::render::{Renderer, View};
+    use crate::shape::procedural::{ProceduralSpec, generate};
+
+    /// The embedded asteroid (with its albedo map), a 224 px MapCam frame of it at a
+    /// known pose, the truth and what is known onboard of it.
+    fn scene_and_frame() -> (LaneAssets, GrayImage, Vector3<f64>, Known) {
+        let spec = ProceduralSpec { subdivisions: 5, ..ProceduralSpec::default() };
+        let mesh = generate(&spec).unwrap();
+        let albedo = Albedo::Map(AlbedoMap::procedural(spec.seed, 512, crate::geometry::BENNU_MEAN_RADIUS_M));
+        let assets = LaneAssets::new(&mesh, albedo, Photometry::default());
+        let cam = Camera::from_preset(CameraPreset::MapCam, 224).unwrap();
+        let r = LatLon { lat_deg: -20.0, lon_deg: 40.0 }.at_range(8000.0);
+        let p = Pointing { roll_deg: -15.0, shift_px: [-5.0, 3.0] };
+        let att = attitude(&r, &p, &cam).unwrap();
+        let sun_b = LatLon { lat_deg: -5.0, lon_deg: 70.0 }.unit_vector();
+        let v = View { camera: cam, position_b: r, attitude_bc: att, sun_b, brightness: 1.0 };
+        let scene = Scene { model: &assets.model, albedo: &assets.albedo, photometry: &assets.photometry, phase_table: &assets.table };
+        let img = Renderer::new().render(&scene, &v, &RenderSettings::default()).unwrap().image;
+        let known = Known { time_s: 0.0, roll_deg: p.roll_deg, shift_px: p.shift_px, sun_c: att.inverse() * sun_b };
+        (assets, img, r, known)
+    }
+
+    /// A filter tracking 3 % of range off the truth (five fixes sharing that error).
+    fn filter_off(truth: &Vector3<f64>) -> NavFilter {
+        let fcfg = FilterConfig { fix_sigma_fraction: 0.03, fix_bias_fraction: 0.03, ..FilterConfig::default() };
+        let mut filter = NavFilter::new(&fcfg, None).unwrap();
+        let off = truth.normalize().cross(&Vector3::z()).normalize() * 0.03 * truth.norm();
+        for k in 0..fcfg.init_fixes as u64 {
+            filter.time_update(k);
+            filter.measurement_update(Some(&Fix { position_b: truth + off, sector: 0, confidence: 1.0 }));
+        }
+        assert_eq!(filter.status(), FilterStatus::Tracking);
+        filter
+    }
+
+    fn lane_config(lag_frames: u32, wait: bool) -> LaneConfig {
+        LaneConfig { enabled: true, shape: "procedural".into(), fov_deg: CameraPreset::MapCam.fov_deg(), lag_frames, wait, ..LaneConfig::default() }
+    }
+
+    /// Frames after the refined one: propagated a millisecond each, no fix.
+    fn run(lane: &mut RefineLane, filter: &mut NavFilter, img: &GrayImage, known: &Known, frames: u64) -> Vec<LaneStep> {
+        (0..frames)
+            .map(|k| {
+                filter.time_update(10 + k * 1_000_000);
+                filter.measurement_update(None);
+                let kn = Known { time_s: known.time_s + k as f64 * 1e-3, ..*known };
+                lane.step(filter, Some(&kn), img.width, |buf| buf.copy_from_slice(&img.data))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_answer_enters_the_filter_at_its_lag_and_pulls_the_state_to_the_frame() {
+        let (assets, img, truth, known) = scene_and_frame();
+        let mut filter = filter_off(&truth);
+        let before = (filter.estimate().position_b - truth).norm() / truth.norm();
+        let mut lane = RefineLane::spawn(&lane_config(3, true), assets, 256).unwrap();
+        let steps = run(&mut lane, &mut filter, &img, &known, 5);
+        assert!(steps[0].started && steps[0].outcome.is_none(), "{:?}", steps[0]);
+        assert!(steps[1..3].iter().all(|s| s.outcome.is_none() && !s.started), "nothing due before the lag: {steps:?}");
+        assert_eq!(steps[3].outcome, Some(LaneOutcome::Accepted), "{:?}", steps[3]);
+        // the next frames are within period_s: no second refinement
+        assert!(!steps[4].started);
+        let after = (filter.estimate().position_b - truth).norm() / truth.norm();
+        assert!(before > 0.025 && after < 0.01, "state {:.2} % of range off before, {:.2} % after", 100.0 * before, 100.0 * after);
+        assert_eq!(lane.counts(), LaneCounts { started: 1, accepted: 1, ..LaneCounts::default() });
+    }
+
+    #[test]
+    fn the_same_frames_give_the_same_bits() {
+        let (assets, img, truth, known) = scene_and_frame();
+        let mut lane = RefineLane::spawn(&lane_config(2, true), assets, 224).unwrap();
+        let mut states = Vec::new();
+        for _ in 0..2 {
+            let mut filter = filter_off(&truth);
+            lane.restart();
+            run(&mut lane, &mut filter, &img, &known, 3);
+            let e = filter.estimate();
+            states.push((e.position_b, e.velocity_b, e.covariance_b));
+        }
+        assert_eq!(lane.counts().accepted, 2);
+        assert_eq!(states[0], states[1], "bit-identical states from the same frames");
+    }
+
+    #[test]
+    fn a_late_answer_is_abandoned_and_the_lane_recovers() {
+        let (assets, img, truth, known) = scene_and_frame();
+        let mut filter = filter_off(&truth);
+        let mut lane = RefineLane::spawn(&lane_config(1, false), assets, 224).unwrap();
+        let mut alone = filter.clone();
+        // the next frame comes at once: a refinement (hundreds of renders) is not done
+        let steps = run(&mut lane, &mut filter, &img, &known, 2);
+        assert!(steps[0].started);
+        assert_eq!(steps[1].outcome, Some(LaneOutcome::Late));
+        for k in 0..2u64 {
+            alone.time_update(10 + k * 1_000_000);
+            alone.measurement_update(None);
+        }
+        assert_eq!(filter.estimate(), alone.estimate(), "an abandoned refinement changes nothing");
+        // the worker stops at its next render and hands the job back; a frame after
+        // period_s then starts a new refinement
+        let later = Known { time_s: known.time_s + 2.0 * lane.cfg.search.period_s, ..known };
+        let mut started = false;
+        for _ in 0..200 {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+            if lane.step(&mut filter, Some(&later), img.width, |buf| buf.copy_from_slice(&img.data)).started {
+                started = true;
+                break;
+            }
+        }
+        assert!(started, "the lane started again: {:?}", lane.counts());
+        assert_eq!(lane.counts().late, 1);
+    }
+
+    #[test]
+    fn a_frame_that_cannot_be_refined_starts_nothing() {
+        let (assets, img, truth, known) = scene_and_frame();
+        let mut filter = filter_off(&truth);
+        let mut lane = RefineLane::spawn(&lane_config(1, true), assets, 224).unwrap();
+        // no Sun or roll (None), a frame larger than the buffer, a frame too small
+        assert!(!lane.step(&mut filter, None, img.width, |_| {}).started);
+        assert!(!lane.step(&mut filter, Some(&known), 512, |_| {}).started);
+        assert!(!lane.step(&mut filter, Some(&known), 8, |_| {}).started);
+        // a state not tracking
+        let mut cold = NavFilter::new(&FilterConfig::default(), None).unwrap();
+        assert!(!lane.step(&mut cold, Some(&known), img.width, |_| {}).started);
+        assert_eq!(lane.counts(), LaneCounts::default());
+    }
+
+    #[test]
+    fn configs_that_cannot_run_are_refused_with_the_key() {
+        let no_shape = LaneConfig { enabled: true, ..LaneConfig::default() };
+        assert!(matches!(no_shape.validate(), Err(LaneError::Config { key: "shape", .. })));
+        let lag = LaneConfig { lag_frames: 0, ..LaneConfig::default() };
+        assert!(matches!(lag.validate(), Err(LaneError::Config { key: "lag_frames", .. })));
+        let missing = LaneConfig { enabled: true, shape: "no/such/model.obj".into(), ..LaneConfig::default() };
+        let e = LaneAssets::load(&missing, Path::new("/nonexistent")).err().expect("a missing shape model is an error");
+        assert!(e.to_string().contains("no/such/model.obj"), "{e}");
     }
 }
