@@ -994,9 +994,21 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     } else {
         None
     };
-    let mut refiner =
-        refine_assets.as_ref().map(|assets| bennunet::refine::Refiner::new(&rcfg, assets.scene(), &cfg.render, ecfg.fov_deg)).transpose()?;
-    let mut in_loop = refiner.as_mut().map(|r| ev::track::InLoopRefine::new(r, &rcfg, cfg.body.mean_radius_m));
+    // navd's refinement lane, its answer at its own frame; the candidates as the project
+    // config renders them
+    let mut in_loop = refine_assets
+        .map(|assets| {
+            let lane = bennunet::refine::lane::LaneConfig {
+                fov_deg: ecfg.fov_deg,
+                body_radius_m: cfg.body.mean_radius_m,
+                search: rcfg.clone(),
+                render: cfg.render.clone(),
+                ..Default::default()
+            };
+            let assets = bennunet::refine::lane::LaneAssets::new(&assets.mesh, assets.albedo, cfg.photometry.clone());
+            ev::track::InLoopRefine::new(&lane, assets, ecfg.max_frame_side)
+        })
+        .transpose()?;
     // (chosen sector, error / range) of the int8 fixes with status ok, for --record-residuals.
     let mut fixes: Vec<(u8, f64)> = Vec::new();
     if a.record_residuals && !precisions.contains(&Precision::Int8) {

@@ -46,8 +46,8 @@ pub enum EvalError {
     RefineNeedsRoll { path: PathBuf },
     #[error("{path}: a {got} deg field of view, the refinement's candidates {want} deg: refine one camera at a time ([estimator] fov_deg)")]
     RefineCamera { path: PathBuf, got: f64, want: f64 },
-    #[error("{path}: refining the frame failed")]
-    Refine { path: PathBuf, source: crate::refine::RefineError },
+    #[error("{path}: cannot read the frame to refine it")]
+    Refine { path: PathBuf, source: crate::imaging::ImagingError },
 }
 
 /// The truth of one frame, in label terms.
@@ -295,15 +295,16 @@ pub fn evaluate_set(
         let scale = r.size as f64 / est.source_size() as f64;
         let row = compare(&r.file, (r.sequence_id, r.frame_index), Truth::of_label(r), e, scale, &camera);
         let mut refined = None;
-        if let (Some(rf), Some(n), Some(f), Some(roll_deg)) =
-            (refine.as_mut(), nav.as_mut(), filtered.as_mut(), onboard.roll_prior_deg(r.roll_deg, k as u64))
-        {
-            // The refinement starts from what is known onboard: the filter's position, the
-            // shift net's centre, the attitude system's roll (the estimator's prior) and Sun.
-            let shift_px = if row.estimate.status.has_pose() { row.est_shift_px } else { [0.0; 2] };
-            let start = crate::refine::Start { position_m: f.estimate.position_b, roll_deg, shift_px, sun_c };
-            let load = || GrayImage::load(&p).map_err(crate::refine::RefineError::from);
-            refined = rf.step(n.filter_mut(), f, r.time_s, &start, load).map_err(|source| EvalError::Refine { path: p.clone(), source })?;
+        if let (Some(rf), Some(n), Some(f)) = (refine.as_mut(), nav.as_mut(), filtered.as_mut()) {
+            // The refinement starts from what is known onboard, as in navd: the filter's
+            // position, the shift net's centre, the attitude system's roll (the
+            // estimator's prior) and the Sun; a frame without a pose is not refined.
+            let known = onboard
+                .roll_prior_deg(r.roll_deg, k as u64)
+                .filter(|_| row.estimate.status.has_pose())
+                .map(|roll_deg| crate::refine::lane::Known { time_s: r.time_s, roll_deg, shift_px: row.est_shift_px, sun_c });
+            let load = || GrayImage::load(&p);
+            refined = rf.step(n.filter_mut(), f, known.as_ref(), load).map_err(|source| EvalError::Refine { path: p.clone(), source })?;
         }
         if let (Some(f), Some(t)) = (filtered, tracked.as_mut()) {
             t.push(track::TrackRow::of(k, r, &row, &f, injected, refined));

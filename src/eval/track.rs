@@ -6,10 +6,10 @@
 use super::{Columns, Row, median_p95};
 use crate::dataset::labels::LabelRow;
 use crate::estimator::Estimate;
-use crate::filter::{FilterEstimate, FilterOutput, FilterStatus, Gate, NavFilter};
+use crate::filter::{FilterOutput, FilterStatus, Gate, NavFilter};
 use crate::geometry::{LatLon, SectorId};
 use crate::imaging::GrayImage;
-use crate::refine::{RefineConfig, RefineError, Refiner, Start};
+use crate::refine::lane::{Known, LaneAssets, LaneConfig, LaneError, LaneOutcome, RefineLane};
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -40,16 +40,13 @@ impl Faults {
     }
 }
 
-/// Render-and-compare refinements along a tracked arc (issue "Refine"): every
-/// `period_s` (of `[refine]`), while the state is precise enough to start within the
-/// basin, the filter's position seeds a refinement of the frame, and a converged answer
-/// goes back to the filter as a position without the fixes' bias.
-pub struct InLoopRefine<'r, 'a> {
-    refiner: &'r mut Refiner<'a>,
-    cfg: &'r RefineConfig,
-    /// The body's mean radius (m): a refinement's error scales with its apparent size.
-    body_radius_m: f64,
-    last_s: Option<f64>,
+/// Render-and-compare refinements along a tracked arc (issue "Refine"): navd's
+/// refinement lane (`refine::lane`), its answer taken at its own frame (`lag_frames` 0,
+/// `wait`): every `period_s` (of `[refine]`), while the state is precise enough to start
+/// within the basin, the filter's position seeds a refinement of the frame, and a
+/// converged answer goes back to the filter as a position without the fixes' bias.
+pub struct InLoopRefine {
+    lane: RefineLane,
 }
 
 /// What became of a frame's refinement (`refine` column of filter.csv).
@@ -61,6 +58,8 @@ pub enum RefineOutcome {
     /// Converged, but beyond the filter's gate.
     Rejected = 2,
     NotConverged = 3,
+    /// The refiner could not start from the state (a degenerate position).
+    Failed = 4,
 }
 
 /// A frame's refinement: its outcome, the answer's position and the time it took.
@@ -71,70 +70,54 @@ pub(super) struct RefineStep {
     ms: f64,
 }
 
-impl<'r, 'a> InLoopRefine<'r, 'a> {
-    /// `cfg`: the settings the refiner was built with (`RefineConfig::in_loop`).
-    pub fn new(refiner: &'r mut Refiner<'a>, cfg: &'r RefineConfig, body_radius_m: f64) -> Self {
-        InLoopRefine { refiner, cfg, body_radius_m, last_s: None }
+impl InLoopRefine {
+    /// The lane of `cfg` (its lag and wait set here: the answer at its own frame) over
+    /// `assets`, for frames of at most `max_side` px.
+    pub fn new(cfg: &LaneConfig, assets: LaneAssets, max_side: u32) -> Result<InLoopRefine, LaneError> {
+        let cfg = LaneConfig { enabled: true, lag_frames: 0, wait: true, ..cfg.clone() };
+        Ok(InLoopRefine { lane: RefineLane::spawn(&cfg, assets, max_side)? })
     }
 
     /// The candidates' field of view, deg.
     pub fn fov_deg(&self) -> f64 {
-        self.refiner.fov_deg()
-    }
-
-    /// The measurement covariance (body frame, m^2) of a refined position in a frame of
-    /// `size_px`: isotropic, per axis `RefineConfig::fix_sigma_fraction` of the range at
-    /// the body's apparent radius in px. (Its direction, not its range, is what the frame
-    /// pins down least: how the surface detail moves against the limb.)
-    pub fn covariance(&self, position_m: &Vector3<f64>, size_px: u32) -> Matrix3<f64> {
-        let range = position_m.norm();
-        let radius_px = (self.body_radius_m / range).atan() / (self.fov_deg().to_radians() / size_px as f64);
-        let sigma = range * self.cfg.fix_sigma_fraction(radius_px);
-        Matrix3::identity() * (sigma * sigma)
+        self.lane.fov_deg()
     }
 
     /// A new arc (each variant's run): no refinement yet.
     pub(super) fn reset(&mut self) {
-        self.last_s = None;
+        self.lane.restart();
     }
 
-    /// Whether the frame at `time_s` is refined, given the state after its fix.
-    fn due(&self, time_s: f64, e: &FilterEstimate) -> bool {
-        if e.status != FilterStatus::Tracking || self.last_s.is_some_and(|t| time_s - t < self.cfg.period_s) {
-            return false;
-        }
-        let sigma = (e.covariance_b.fixed_view::<3, 3>(0, 0).trace() / 3.0).max(0.0).sqrt();
-        sigma <= self.cfg.max_start_sigma_fraction * e.position_b.norm()
-    }
-
-    /// Refines the frame from `start` (the position of the filter's state `f` after the
-    /// frame's fix) when due, and hands a converged answer to the filter; `f` becomes the
-    /// state after it.
+    /// Refines the frame (`known`: what is known onboard of it; None where it cannot be
+    /// refined) when due from the filter's state after the frame's fix, and hands a
+    /// converged answer to the filter; `f` becomes the state after it.
     pub(super) fn step(
         &mut self,
         filter: &mut NavFilter,
         f: &mut FilterOutput,
-        time_s: f64,
-        start: &Start,
-        frame: impl FnOnce() -> Result<GrayImage, RefineError>,
-    ) -> Result<Option<RefineStep>, RefineError> {
-        if !self.due(time_s, &f.estimate) {
+        known: Option<&Known>,
+        frame: impl FnOnce() -> Result<GrayImage, crate::imaging::ImagingError>,
+    ) -> Result<Option<RefineStep>, crate::imaging::ImagingError> {
+        let Some(k) = known else { return Ok(None) };
+        if !self.lane.due(k.time_s, &f.estimate) {
             return Ok(None);
         }
-        self.last_s = Some(time_s);
         let img = frame()?;
-        let t = std::time::Instant::now();
-        let ans = self.refiner.refine(&img, start)?;
-        let ms = t.elapsed().as_secs_f64() * 1e3;
-        let position_m = Vector3::from(ans.position_m);
-        let outcome = if ans.converged {
-            let m = filter.refined_update(&position_m, &self.covariance(&position_m, img.width));
-            f.estimate = filter.estimate();
-            if m.gate == Gate::Accepted { RefineOutcome::Accepted } else { RefineOutcome::Rejected }
-        } else {
-            RefineOutcome::NotConverged
+        let step = self.lane.step(filter, Some(k), img.width, |buf| buf.copy_from_slice(&img.data));
+        f.estimate = filter.estimate();
+        let outcome = match step.outcome {
+            None => return Ok(None),
+            Some(LaneOutcome::Accepted) => RefineOutcome::Accepted,
+            Some(LaneOutcome::Rejected) => RefineOutcome::Rejected,
+            Some(LaneOutcome::NotConverged) => RefineOutcome::NotConverged,
+            Some(_) => RefineOutcome::Failed,
         };
-        Ok(Some(RefineStep { outcome, position_m, ms }))
+        let position_m = step.refined_m.map_or(Vector3::repeat(f64::NAN), Vector3::from);
+        Ok(Some(RefineStep { outcome, position_m, ms: step.worker_us as f64 / 1e3 }))
+    }
+
+    pub fn counts(&self) -> crate::refine::lane::LaneCounts {
+        self.lane.counts()
     }
 }
 
@@ -379,7 +362,7 @@ mod tests {
 
     /// The embedded asteroid (with its albedo map) and a 224 px MapCam frame of it at a
     /// known pose, with what is known onboard of it.
-    fn scene_and_frame() -> (SceneAssets, GrayImage, Vector3<f64>, Start) {
+    fn scene_and_frame() -> (SceneAssets, GrayImage, Vector3<f64>, Known) {
         let cfg = crate::config::ProjectConfig::default();
         let spec = procedural::ProceduralSpec { subdivisions: 5, ..cfg.procedural.clone() };
         let mesh = procedural::generate(&spec).unwrap();
@@ -392,8 +375,7 @@ mod tests {
         let sun_b = LatLon { lat_deg: -5.0, lon_deg: 70.0 }.unit_vector();
         let v = View { camera: cam, position_b: r, attitude_bc: att, sun_b, brightness: 1.0 };
         let img = Renderer::new().render(&assets.scene(), &v, &RenderSettings::default()).unwrap().image;
-        // the start's position is the filter's, set by the test
-        let known = Start { position_m: Vector3::zeros(), roll_deg: p.roll_deg, shift_px: p.shift_px, sun_c: att.inverse() * sun_b };
+        let known = Known { time_s: 0.0, roll_deg: p.roll_deg, shift_px: p.shift_px, sun_c: att.inverse() * sun_b };
         (assets, img, r, known)
     }
 
@@ -412,11 +394,11 @@ mod tests {
         let measurement = crate::filter::Measurement { gate: Gate::Accepted, nis: 0.0, innovation_b: Vector3::zeros() };
         let mut f = FilterOutput { measurement, estimate: filter.estimate(), rejected_run: 0 };
         let before = (f.estimate.position_b - truth).norm() / truth.norm();
-        let rcfg = RefineConfig::default();
-        let mut refiner = Refiner::new(&rcfg, assets.scene(), &RenderSettings::default(), CameraPreset::MapCam.fov_deg()).unwrap();
-        let mut rf = InLoopRefine::new(&mut refiner, &rcfg, crate::geometry::BENNU_MEAN_RADIUS_M);
-        let start = Start { position_m: f.estimate.position_b, ..known };
-        let step = rf.step(&mut filter, &mut f, 0.0, &start, || Ok(img.clone())).unwrap().expect("due: the state is within the basin");
+        let lane = LaneConfig { fov_deg: CameraPreset::MapCam.fov_deg(), ..LaneConfig::default() };
+        let rcfg = lane.search.clone();
+        let lane_assets = LaneAssets::new(&assets.mesh, assets.albedo.clone(), assets.photometry.clone());
+        let mut rf = InLoopRefine::new(&lane, lane_assets, 224).unwrap();
+        let step = rf.step(&mut filter, &mut f, Some(&known), || Ok(img.clone())).unwrap().expect("due: the state is within the basin");
         assert_eq!(step.outcome, RefineOutcome::Accepted, "{step:?}");
         let after = (f.estimate.position_b - truth).norm() / truth.norm();
         assert!(
@@ -426,6 +408,7 @@ mod tests {
             100.0 * after
         );
         // The next frame within period_s is not refined.
-        assert!(rf.step(&mut filter, &mut f, rcfg.period_s / 2.0, &start, || Ok(img.clone())).unwrap().is_none());
+        let next = Known { time_s: rcfg.period_s / 2.0, ..known };
+        assert!(rf.step(&mut filter, &mut f, Some(&next), || Ok(img.clone())).unwrap().is_none());
     }
 }

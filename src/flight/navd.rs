@@ -162,6 +162,9 @@ impl NavdConfig {
         }
         self.estimator.validate().map_err(|e| NavdError::Config { path: path.to_path_buf(), message: format!("[estimator] {e}") })?;
         self.filter.validate().map_err(|e| NavdError::Config { path: path.to_path_buf(), message: e.to_string() })?;
+        if self.refine.enabled && self.refine.shape.is_empty() {
+            return bad("refine.shape", crate::refine::lane::NO_SHAPE);
+        }
         if self.refine.enabled && !self.filter.enabled {
             return bad("refine.enabled", "the refinement lane is seeded by the filter: set [filter] enabled = true, or [refine] enabled = false");
         }

@@ -80,7 +80,7 @@ pub struct LaneConfig {
     /// The frames' field of view, deg (square frames; MapCam 3.97).
     pub fov_deg: f64,
     /// Frames after a refinement's frame at which its answer enters the filter (or it is
-    /// abandoned as late).
+    /// abandoned as late); 0 (with `wait`): at its own frame (`bennunet eval --refine`).
     pub lag_frames: u32,
     /// Wait for the answer at `lag_frames` instead of abandoning it: replays and tests,
     /// where every refinement must count; never in flight.
@@ -89,6 +89,8 @@ pub struct LaneConfig {
     /// renderer's buffers grow to their largest there, not in flight.
     pub warm_up_range_m: f64,
     pub search: RefineConfig,
+    /// The candidates' renderer (the data sets' `[render]` of config/bennunet.toml).
+    pub render: RenderSettings,
 }
 
 impl Default for LaneConfig {
@@ -104,6 +106,7 @@ impl Default for LaneConfig {
             wait: false,
             warm_up_range_m: 6000.0,
             search: RefineConfig { min_detail_ncc: RefineConfig::default().loop_min_detail_ncc, ..RefineConfig::default() },
+            render: RenderSettings::default(),
         }
     }
 }
@@ -111,17 +114,14 @@ impl Default for LaneConfig {
 impl LaneConfig {
     pub fn validate(&self) -> Result<(), LaneError> {
         let bad = |key: &'static str, message: &str| Err(LaneError::Config { key, message: message.into() });
-        if self.enabled && self.shape.is_empty() {
-            return bad("shape", "give the candidates' shape model (a path relative to the config, or \"procedural\")");
-        }
         if !(self.fov_deg > 0.0 && self.fov_deg < 180.0) {
             return bad("fov_deg", "use the frames' field of view, (0, 180) deg");
         }
         if !(self.body_radius_m > 0.0 && self.body_radius_m.is_finite()) {
             return bad("body_radius_m", "use the body's mean radius, > 0 m");
         }
-        if !(1..=10_000).contains(&self.lag_frames) {
-            return bad("lag_frames", "use 1..=10000 frames");
+        if self.lag_frames > 10_000 || (self.lag_frames == 0 && !self.wait) {
+            return bad("lag_frames", "use 1..=10000 frames (0 only with wait = true: the answer at its own frame)");
         }
         if !(self.warm_up_range_m > self.body_radius_m && self.warm_up_range_m.is_finite()) {
             return bad("warm_up_range_m", "use a range beyond the body's radius, m");
@@ -129,6 +129,9 @@ impl LaneConfig {
         self.search.validate().map_err(|e| LaneError::Config { key: "search", message: e.to_string() })
     }
 }
+
+/// What `[refine] shape = ""` is told.
+pub const NO_SHAPE: &str = "give the candidates' shape model (a path relative to the config, or \"procedural\")";
 
 /// What the lane needs to render: the model, albedo and photometry (owned: they move to
 /// the worker thread).
@@ -147,6 +150,9 @@ impl LaneAssets {
 
     /// The config's shape and albedo, paths relative to `dir`.
     pub fn load(cfg: &LaneConfig, dir: &Path) -> Result<LaneAssets, LaneError> {
+        if cfg.shape.is_empty() {
+            return Err(LaneError::Config { key: "shape", message: NO_SHAPE.into() });
+        }
         let mesh = if cfg.shape == "procedural" {
             crate::shape::procedural::generate(&crate::shape::procedural::ProceduralSpec::default())
                 .map_err(|source| LaneError::Shape { path: PathBuf::from("procedural"), source })?
@@ -199,7 +205,7 @@ pub struct LaneStep {
     /// A refinement started on this frame.
     pub started: bool,
     /// The refinement whose answer was due at this frame, and its answer's position (B,
-    /// m, at its own frame's time) where it converged.
+    /// m, at its own frame's time) where the refiner answered (converged or not).
     pub outcome: Option<LaneOutcome>,
     pub refined_m: Option<[f64; 3]>,
     /// Its time on the worker, us.
@@ -258,12 +264,12 @@ impl RefineLane {
         let (answers, from_worker) = sync_channel::<Box<Job>>(1);
         let abandon = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = sync_channel::<Result<(), String>>(1);
-        let (search, fov, flag, warm) = (cfg.search.clone(), cfg.fov_deg, abandon.clone(), cfg.warm_up_range_m);
+        let (search, render, fov, flag, warm) = (cfg.search.clone(), cfg.render.clone(), cfg.fov_deg, abandon.clone(), cfg.warm_up_range_m);
         let worker = std::thread::Builder::new()
             .name("refine".into())
             .spawn(move || {
                 let scene = Scene { model: &assets.model, albedo: &assets.albedo, photometry: &assets.photometry, phase_table: &assets.table };
-                let built = Refiner::new(&search, scene, &RenderSettings::default(), fov).map(|r| r.with_abandon(flag));
+                let built = Refiner::new(&search, scene, &render, fov).map(|r| r.with_abandon(flag));
                 let mut refiner = match built {
                     Ok(mut r) => match r.warm_up(&Vector3::new(warm, 0.0, 0.0)) {
                         Ok(()) => r,
@@ -324,8 +330,13 @@ impl RefineLane {
         self.last_start_s = None;
     }
 
+    /// The candidates' field of view, deg.
+    pub fn fov_deg(&self) -> f64 {
+        self.cfg.fov_deg
+    }
+
     /// Whether a frame at `time_s` with the filter's state `e` starts a refinement.
-    fn due(&self, time_s: f64, e: &FilterEstimate) -> bool {
+    pub fn due(&self, time_s: f64, e: &FilterEstimate) -> bool {
         if self.in_flight.is_some() || self.idle.is_none() || e.status != FilterStatus::Tracking {
             return false;
         }
@@ -378,6 +389,9 @@ impl RefineLane {
                 self.last_start_s = Some(k.time_s);
                 self.counts.started += 1;
                 out.started = true;
+                if self.cfg.lag_frames == 0 {
+                    self.collect(filter, &mut out);
+                }
             }
             // the worker is gone (it cannot be busy: the one job was here)
             Err(std::sync::mpsc::TrySendError::Full(job)) | Err(std::sync::mpsc::TrySendError::Disconnected(job)) => {
@@ -406,11 +420,13 @@ impl RefineLane {
                     // a late answer: already counted
                     return;
                 }
+                if let Ok(a) = &answer {
+                    out.refined_m = Some(a.position_m);
+                }
                 let outcome = match answer {
                     _ if filter.counts().initialisations != f.initialisations || filter.status() != FilterStatus::Tracking => LaneOutcome::Stale,
                     Ok(a) if a.converged => {
                         let refined = Vector3::from(a.position_m);
-                        out.refined_m = Some(a.position_m);
                         // the correction of the start, applied to where the filter is now
                         let z = filter.estimate().position_b + (refined - f.start_position);
                         let r = RefineLane::covariance(&self.cfg.search, self.cfg.body_radius_m, self.cfg.fov_deg, &z, side);
@@ -594,7 +610,7 @@ mod tests {
     #[test]
     fn configs_that_cannot_run_are_refused_with_the_key() {
         let no_shape = LaneConfig { enabled: true, ..LaneConfig::default() };
-        assert!(matches!(no_shape.validate(), Err(LaneError::Config { key: "shape", .. })));
+        assert!(matches!(LaneAssets::load(&no_shape, Path::new(".")), Err(LaneError::Config { key: "shape", .. })));
         let lag = LaneConfig { lag_frames: 0, ..LaneConfig::default() };
         assert!(matches!(lag.validate(), Err(LaneError::Config { key: "lag_frames", .. })));
         let missing = LaneConfig { enabled: true, shape: "no/such/model.obj".into(), ..LaneConfig::default() };

@@ -124,7 +124,7 @@ impl Default for RefineConfig {
             loop_min_detail_ncc: 0.26,
             period_s: 600.0,
             max_start_sigma_fraction: 0.07,
-            fix_sigma_px: 0.3,
+            fix_sigma_px: 0.5,
             fix_sigma_radius_px: 70.0,
             fix_sigma_exponent: 2.0,
         }
