@@ -11,7 +11,8 @@ target=aarch64-unknown-linux-gnu
 root="$out/opt/bennunet"
 rm -rf "$root"
 mkdir -p "$root/bin" "$root/config" "$root/frames"
-# navd flies without the ground feature (no renderer, data sets or PNG I/O in it); it is
+# navd flies without the ground feature (no data sets, eval or PNG I/O of frames in it;
+# the renderer and refiner of the refinement lane are); it is
 # copied before the ground tool's build relinks the library with that feature.
 cargo build --locked --profile "$profile" --target $target --no-default-features --bin navd
 cp target/$target/$profile/navd "$root/bin/"

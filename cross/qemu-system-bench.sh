@@ -17,13 +17,20 @@
 #
 # Usage: cross/qemu-system-bench.sh [VARIANT...] [--rounds N] [--rate HZ] [--repeat N]
 #                                   [--lockstep-repeat N] [--icount [--icount-shift N]] [--extras]
-#   VARIANT: --bundle DIR | --bundle ref:REV   [--navd-config FILE] [--name NAME]
+#                                   [--frames DIR]
+#   VARIANT: --bundle DIR | --bundle ref:REV   [--navd-config FILE] [--name NAME] [--files "F..."]
 #     --bundle DIR      a models directory (manifest.toml and *.onnx), e.g. models
 #     --bundle ref:REV  the models/ folder of git revision REV (git archive, into
 #                       target/qemu-system/refs/REV), e.g. ref:c290fa7 (bundle 7)
 #     --navd-config F   the navd config of the preceding --bundle (default config/navd.toml;
 #                       its `models` key is overridden with the variant's bundle)
 #     --name NAME       the preceding variant's name (default: from bundle and config)
+#     --files "F..."    files copied beside the preceding variant's navd.toml (its paths
+#                       are relative to it): e.g. the refinement lane's shape model and
+#                       albedo map
+#   --frames DIR      the sample: a labelled set (labels.csv, images/) instead of
+#                     cross/frames, e.g. consecutive frames of a trajectory set (the
+#                     filter and the refinement lane need a trajectory)
 #   No --bundle: one variant, the working tree's models/ with config/navd.toml.
 #   --extras          adds the committed bundle with roll_source = "nets" and with
 #                     lanes = 1 (the configurations of the runs before issue 19)
@@ -41,10 +48,14 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RATE=12; REPEAT=17; ROUNDS=2; ICOUNT=0; SHIFT=0; EXTRAS=0; LREPEAT=
-bundles=(); configs=(); names=()
+bundles=(); configs=(); names=(); files=(); FRAMES=
 while [[ $# -gt 0 ]]; do
     case $1 in
-        --bundle) bundles+=("${2:?--bundle needs DIR or ref:REV}"); configs+=(config/navd.toml); names+=(""); shift 2 ;;
+        --bundle) bundles+=("${2:?--bundle needs DIR or ref:REV}"); configs+=(config/navd.toml); names+=(""); files+=(""); shift 2 ;;
+        --files)
+            [[ ${#bundles[@]} -gt 0 ]] || { echo "--files applies to the preceding --bundle: give a --bundle first"; exit 2; }
+            files[-1]=${2:?--files needs a list of files}; shift 2 ;;
+        --frames) FRAMES=${2:?--frames needs a directory}; [[ -f $FRAMES/labels.csv ]] || { echo "--frames $FRAMES: no labels.csv there"; exit 2; }; shift 2 ;;
         --navd-config)
             [[ ${#bundles[@]} -gt 0 ]] || { echo "--navd-config applies to the preceding --bundle: give a --bundle first"; exit 2; }
             configs[-1]=${2:?--navd-config needs a file}; shift 2 ;;
@@ -64,14 +75,14 @@ while [[ $# -gt 0 ]]; do
 done
 [[ -n $LREPEAT ]] || LREPEAT=5
 [[ $ROUNDS =~ ^[1-9][0-9]*$ && $REPEAT =~ ^[1-9][0-9]*$ && $LREPEAT =~ ^[1-9][0-9]*$ && $SHIFT =~ ^[0-9]+$ ]] || { echo "--rounds, --repeat, --lockstep-repeat and --icount-shift take whole numbers"; exit 2; }
-if [[ ${#bundles[@]} -eq 0 ]]; then bundles=(models); configs=(config/navd.toml); names=(""); fi
+if [[ ${#bundles[@]} -eq 0 ]]; then bundles=(models); configs=(config/navd.toml); names=(""); files=(""); fi
 work=target/qemu-system
 mkdir -p "$work/debs" "$work/refs" "$work/configs"
 if ((EXTRAS)); then
     sed 's/^roll_source = .*/roll_source = "nets"/' config/navd.toml > "$work/configs/navd_nets.toml"
     sed 's/^lanes = 2/lanes = 1/' config/navd.toml > "$work/configs/navd_lanes1.toml"
     grep -q '^lanes = 1' "$work/configs/navd_lanes1.toml" || echo "   (config/navd.toml has no 'lanes = 2' line: the lanes1 variant is not one-lane)"
-    bundles+=(models models); configs+=("$work/configs/navd_nets.toml" "$work/configs/navd_lanes1.toml"); names+=(roll-nets lanes1)
+    bundles+=(models models); configs+=("$work/configs/navd_nets.toml" "$work/configs/navd_lanes1.toml"); names+=(roll-nets lanes1); files+=("" "")
 fi
 # Each variant's bundle directory on this machine (ref:REV extracted) and its name.
 dirs=()
@@ -93,6 +104,7 @@ for i in "${!bundles[@]}"; do
         auto=$(basename "$b")
     fi
     [[ -f $d/manifest.toml ]] || { echo "--bundle $b: no manifest.toml in $d"; exit 2; }
+    for f in ${files[$i]}; do [[ -f $f ]] || { echo "--files: $f (variant $((i + 1))) does not exist"; exit 2; }; done
     [[ $c == config/navd.toml ]] || auto="$auto+$(basename "$c" .toml)"
     n=${names[$i]:-$auto}
     [[ $n =~ ^[A-Za-z0-9._+-]+$ ]] || { echo "variant name '$n': letters, digits and . _ + - only"; exit 2; }
@@ -126,8 +138,14 @@ for i in "${!names[@]}"; do
     mkdir -p "$v/models"
     cp "${dirs[$i]}"/manifest.toml "${dirs[$i]}"/*.onnx "$v/models/"
     cp "${configs[$i]}" "$v/navd.toml"
+    for f in ${files[$i]}; do cp "$f" "$v/"; done
     list="$list ${names[$i]}"
 done
+if [[ -n $FRAMES ]]; then
+    rm -rf "$rd/opt/bennunet/frames" && mkdir -p "$rd/opt/bennunet/frames/images"
+    cp "$FRAMES/labels.csv" "$rd/opt/bennunet/frames/"
+    awk -F, 'NR > 1 && $2 == "test" { print $1 }' "$FRAMES/labels.csv" | while read -r f; do cp "$FRAMES/$f" "$rd/opt/bennunet/frames/images/"; done
+fi
 # The same names reversed (the even rounds' order).
 rlist=""
 for n in $list; do rlist=" $n$rlist"; done
@@ -185,7 +203,7 @@ variant() {
     replay /tmp/lockstep --frames frames --repeat \$lrep --navd-config \$v/navd.toml --models \$v/models
     c1=\$(cpu); u1=\$(up)
     if [ \$rn != 0 ]; then
-        echo "== ${RATE} frames/s, \$((60 * ${REPEAT})) frames"
+        echo "== ${RATE} frames/s, \$(grep -c ',test,' frames/labels.csv) frames x ${REPEAT}"
         replay /tmp/rate --frames frames --rate ${RATE} --repeat ${REPEAT} --navd-config \$v/navd.toml --models \$v/models
     fi
     c2=\$(cpu); u2=\$(up)

@@ -200,6 +200,10 @@ struct EvalArgs {
     /// With --refine: the least time between two refinements, s (overrides [refine] period_s).
     #[arg(long)]
     refine_period_s: Option<f64>,
+    /// With --refine: the frames after a refinement's own at which its answer enters the
+    /// filter, as navd's `[refine] lag_frames` (default 0: at its own frame).
+    #[arg(long)]
+    refine_lag_frames: Option<u32>,
     /// With --refine: the candidates' shape model (overrides [refine] shape).
     #[arg(long)]
     refine_shape: Option<String>,
@@ -977,8 +981,8 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     let mut report = serde_json::Map::new();
     let tracking = fcfg.as_ref().map(|cfg| ev::Tracking { cfg, residuals: bundle.residual_fractions(), faults });
     // render-and-compare refinements seeded by the filter (--refine)
-    if !a.refine && (a.refine_period_s.is_some() || a.refine_shape.is_some()) {
-        bail!("--refine-period-s and --refine-shape go with --refine");
+    if !a.refine && (a.refine_period_s.is_some() || a.refine_shape.is_some() || a.refine_lag_frames.is_some()) {
+        bail!("--refine-period-s, --refine-shape and --refine-lag-frames go with --refine");
     }
     let rcfg = bennunet::refine::RefineConfig {
         shape: a.refine_shape.clone().unwrap_or_else(|| cfg.refine.shape.clone()),
@@ -1003,6 +1007,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
                 body_radius_m: cfg.body.mean_radius_m,
                 search: rcfg.clone(),
                 render: cfg.render.clone(),
+                lag_frames: a.refine_lag_frames.unwrap_or(0),
                 ..Default::default()
             };
             let assets = bennunet::refine::lane::LaneAssets::new(&assets.mesh, assets.albedo, cfg.photometry.clone());

@@ -71,10 +71,11 @@ pub(super) struct RefineStep {
 }
 
 impl InLoopRefine {
-    /// The lane of `cfg` (its lag and wait set here: the answer at its own frame) over
-    /// `assets`, for frames of at most `max_side` px.
+    /// The lane of `cfg` (`wait` set here: every refinement counts; `lag_frames` 0 takes
+    /// the answer at its own frame, as navd cannot) over `assets`, for frames of at most
+    /// `max_side` px.
     pub fn new(cfg: &LaneConfig, assets: LaneAssets, max_side: u32) -> Result<InLoopRefine, LaneError> {
-        let cfg = LaneConfig { enabled: true, lag_frames: 0, wait: true, ..cfg.clone() };
+        let cfg = LaneConfig { enabled: true, wait: true, ..cfg.clone() };
         Ok(InLoopRefine { lane: RefineLane::spawn(&cfg, assets, max_side)? })
     }
 
@@ -88,9 +89,10 @@ impl InLoopRefine {
         self.lane.restart();
     }
 
-    /// Refines the frame (`known`: what is known onboard of it; None where it cannot be
-    /// refined) when due from the filter's state after the frame's fix, and hands a
-    /// converged answer to the filter; `f` becomes the state after it.
+    /// One frame of the lane (`known`: what is known onboard of the frame; None where it
+    /// cannot be refined): the answer due at this frame goes to the filter, and the frame
+    /// is refined from the filter's state after its fix when due; `f` becomes the state
+    /// after it. The step is the answer's (at its own frame with `lag_frames` 0).
     pub(super) fn step(
         &mut self,
         filter: &mut NavFilter,
@@ -98,12 +100,14 @@ impl InLoopRefine {
         known: Option<&Known>,
         frame: impl FnOnce() -> Result<GrayImage, crate::imaging::ImagingError>,
     ) -> Result<Option<RefineStep>, crate::imaging::ImagingError> {
-        let Some(k) = known else { return Ok(None) };
-        if !self.lane.due(k.time_s, &f.estimate) {
-            return Ok(None);
-        }
-        let img = frame()?;
-        let step = self.lane.step(filter, Some(k), img.width, |buf| buf.copy_from_slice(&img.data));
+        let known = known.filter(|k| self.lane.due(k.time_s, &f.estimate));
+        let img = if known.is_some() { Some(frame()?) } else { None };
+        let side = img.as_ref().map_or(0, |i| i.width);
+        let step = self.lane.step(filter, known, side, |buf| {
+            if let Some(i) = &img {
+                buf.copy_from_slice(&i.data)
+            }
+        });
         f.estimate = filter.estimate();
         let outcome = match step.outcome {
             None => return Ok(None),

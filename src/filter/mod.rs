@@ -268,15 +268,30 @@ impl NavFilter {
     /// count toward a re-initialisation (the refinement, seeded by the state, is the
     /// likelier one to be wrong).
     pub fn refined_update(&mut self, position_b: &Vector3<f64>, covariance_b: &Matrix3<f64>) -> Measurement {
+        self.refined_update_at(position_b, covariance_b, self.t_ns)
+    }
+
+    /// [`NavFilter::refined_update`] of a position at an earlier time `at_ns` (a
+    /// refinement that took frames to compute: navd's refinement lane), within
+    /// `max_gap_s` of the state's time. The state is moved back to `at_ns` inside the
+    /// measurement (inertial r - v dt + a dt^2 / 2, the body's rotation at `at_ns`): no
+    /// update of another frame in between counts twice, which a correction added to the
+    /// current state would (the fixes of the frames between move the state too). What the
+    /// linearisation leaves, the gravity gradient over the lag, is below a millimetre for
+    /// a minute at these ranges.
+    pub fn refined_update_at(&mut self, position_b: &Vector3<f64>, covariance_b: &Matrix3<f64>, at_ns: u64) -> Measurement {
         if self.status != FilterStatus::Tracking {
             return Measurement::uncompared(Gate::NoFix);
         }
-        let usable =
-            position_b.iter().chain(covariance_b.iter()).all(|v| v.is_finite()) && position_b.norm() > 0.0 && covariance_b.cholesky().is_some();
+        let lag_s = (self.t_ns as f64 - at_ns as f64) / 1e9;
+        let usable = position_b.iter().chain(covariance_b.iter()).all(|v| v.is_finite())
+            && position_b.norm() > 0.0
+            && covariance_b.cholesky().is_some()
+            && (0.0..=self.cfg.max_gap_s).contains(&lag_s);
         if !usable {
             return Measurement::uncompared(Gate::NoFix);
         }
-        match self.update(position_b, covariance_b, false) {
+        match self.update_at(position_b, covariance_b, false, at_ns) {
             Ok(m) => m,
             Err((nis, nu)) => {
                 self.counts.refined_rejected += 1;
@@ -289,13 +304,23 @@ impl NavFilter {
     /// carries the fixes' bias (`with_bias`) or not; `Err((nis, innovation))` beyond the
     /// gate.
     fn update(&mut self, z: &Vector3<f64>, r: &Matrix3<f64>, with_bias: bool) -> Result<Measurement, (f64, Vector3<f64>)> {
-        let rot = *self.dynamics.body_from_inertial(self.secs(self.t_ns)).matrix();
+        self.update_at(z, r, with_bias, self.t_ns)
+    }
+
+    /// ... of a position at `at_ns` (<= the state's time): the state moved back by the
+    /// lag dt, inertial r - v dt + a(r) dt^2 / 2, d/dx = [I, -dt I] (the gradient of the
+    /// last term left out).
+    fn update_at(&mut self, z: &Vector3<f64>, r: &Matrix3<f64>, with_bias: bool, at_ns: u64) -> Result<Measurement, (f64, Vector3<f64>)> {
+        let dt = (self.t_ns as f64 - at_ns as f64) / 1e9;
+        let rot = *self.dynamics.body_from_inertial(self.secs(at_ns)).matrix();
         let mut h = SMatrix::<f64, 3, N>::zeros();
         h.fixed_view_mut::<3, 3>(0, 0).copy_from(&rot);
+        h.fixed_view_mut::<3, 3>(0, 3).copy_from(&(rot * -dt));
         if with_bias {
             h.fixed_view_mut::<3, 3>(0, 6).copy_from(&Matrix3::identity());
         }
-        let nu = z - h * self.x;
+        let ri = Vector3::new(self.x[0], self.x[1], self.x[2]);
+        let nu = z - h * self.x - rot * (self.dynamics.accel(&ri) * (0.5 * dt * dt));
         let s = h * self.p * h.transpose() + r;
         let Some(s_inv) = s.try_inverse() else {
             return Err((f64::INFINITY, nu));
@@ -404,6 +429,11 @@ impl NavFilter {
         self.collected.clear();
         self.counts.initialisations += 1;
         true
+    }
+
+    /// The time of the last time update, ns.
+    pub fn time_ns(&self) -> u64 {
+        self.t_ns
     }
 
     /// The state at the last time update, in the body frame.

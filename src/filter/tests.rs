@@ -249,3 +249,39 @@ fn a_refined_position_beyond_the_gate_is_rejected_and_counted_and_changes_nothin
     assert_eq!(f.refined_update(&t[59].r, &Matrix3::zeros()).gate, Gate::NoFix);
     assert_eq!(f.estimate(), before);
 }
+
+#[test]
+fn a_refined_position_of_an_earlier_frame_is_a_measurement_of_the_state_then() {
+    // The same refined position of frame 50, taken at frame 50 or two frames later (the
+    // fixes of frames 51 and 52 in between): the states after frame 52 agree to well
+    // under the refinement's sigma, and are within 3 sigma of the truth.
+    let t = truth(53);
+    let c = FilterConfig { fix_sigma_fraction: 0.05, fix_bias_fraction: 0.05, ..FilterConfig::default() };
+    let sigma = 0.002 * t[50].r.norm();
+    let r = Matrix3::identity() * sigma * sigma;
+    let run = |lag: usize| {
+        let mut f = NavFilter::new(&c, None).unwrap();
+        let mut rng = SplitMix64::stream(16, 0);
+        let mut start = None;
+        for (k, s) in t.iter().enumerate() {
+            f.time_update(k as u64 * CADENCE_NS);
+            f.measurement_update(Some(&fix(noisy(&mut rng, &s.r, 0.05))));
+            if k == 50 {
+                start = Some(f.time_ns());
+            }
+            if k == 50 + lag {
+                let at = start.unwrap();
+                assert_eq!(f.refined_update_at(&t[50].r, &r, at).gate, Gate::Accepted);
+            }
+        }
+        (f.estimate().position_b, f)
+    };
+    let (at_once, _) = run(0);
+    let (later, mut f) = run(2);
+    let truth52 = t[52].r;
+    assert!((at_once - later).norm() < 0.25 * sigma, "lag 0 vs 2: {:.1} m apart (sigma {sigma:.1} m)", (at_once - later).norm());
+    assert!((later - truth52).norm() < 3.0 * sigma, "{:.1} m off (sigma {sigma:.1} m)", (later - truth52).norm());
+    // a time beyond max_gap_s or in the future is no measurement
+    let now = f.time_ns();
+    assert_eq!(f.refined_update_at(&truth52, &r, now + 1).gate, Gate::NoFix);
+}

@@ -13,9 +13,10 @@
 //! refinement is late (with `wait`, always).
 //!
 //! The answer is a position at the refined frame's time; the filter has moved on by
-//! `lag_frames` frames, so the measurement is the filter's current position plus the
-//! refinement's correction of the position it started from (the error that leaves is
-//! the filter's own propagation over the lag, far below the refinement's sigma).
+//! `lag_frames` frames (and taken their fixes), so it is a measurement of the state moved
+//! back to that time (`NavFilter::refined_update_at`). Adding the answer's correction of
+//! its start to the current state instead counted the fixes between twice: through
+//! navd at a one-frame lag on the 24 h arc that left the state 9 % of range off.
 //!
 //! One job buffer, one bounded channel each way: nothing is allocated per refinement
 //! after start-up (the worker's renderer grows its buffers in a warm-up refinement).
@@ -68,10 +69,11 @@ pub enum LaneError {
 pub struct LaneConfig {
     /// Run refinements beside the loop (needs the filter on).
     pub enabled: bool,
-    /// Shape model of the candidates, relative to navd's config directory (OBJ or PLY),
-    /// or "procedural" (the embedded asteroid).
+    /// Shape model of the candidates (OBJ or PLY), relative to the directory navd
+    /// resolves its paths against (its working directory), or "procedural" (the
+    /// embedded asteroid).
     pub shape: String,
-    /// Equirectangular albedo map, relative to the config directory ("": uniform).
+    /// Equirectangular albedo map, relative as `shape` ("": uniform).
     pub albedo: String,
     pub albedo_lon_offset_deg: f64,
     /// The body's mean radius, m (the albedo map's texel size; a refinement's sigma
@@ -234,7 +236,8 @@ struct Job {
 /// A job with the worker.
 struct InFlight {
     frames: u32,
-    start_position: Vector3<f64>,
+    /// The refined frame's time (the filter's state time then).
+    t_ns: u64,
     initialisations: u64,
     abandoned: bool,
 }
@@ -385,7 +388,7 @@ impl RefineLane {
         match self.to_worker.try_send(job) {
             Ok(()) => {
                 self.in_flight =
-                    Some(InFlight { frames: 0, start_position: e.position_b, initialisations: filter.counts().initialisations, abandoned: false });
+                    Some(InFlight { frames: 0, t_ns: filter.time_ns(), initialisations: filter.counts().initialisations, abandoned: false });
                 self.last_start_s = Some(k.time_s);
                 self.counts.started += 1;
                 out.started = true;
@@ -426,11 +429,10 @@ impl RefineLane {
                 let outcome = match answer {
                     _ if filter.counts().initialisations != f.initialisations || filter.status() != FilterStatus::Tracking => LaneOutcome::Stale,
                     Ok(a) if a.converged => {
-                        let refined = Vector3::from(a.position_m);
-                        // the correction of the start, applied to where the filter is now
-                        let z = filter.estimate().position_b + (refined - f.start_position);
+                        let z = Vector3::from(a.position_m);
                         let r = RefineLane::covariance(&self.cfg.search, self.cfg.body_radius_m, self.cfg.fov_deg, &z, side);
-                        if filter.refined_update(&z, &r).gate == Gate::Accepted { LaneOutcome::Accepted } else { LaneOutcome::Rejected }
+                        // a position at its own frame's time, the filter's state moved back to it
+                        if filter.refined_update_at(&z, &r, f.t_ns).gate == Gate::Accepted { LaneOutcome::Accepted } else { LaneOutcome::Rejected }
                     }
                     Ok(_) => LaneOutcome::NotConverged,
                     Err(_) => LaneOutcome::Failed,
