@@ -398,7 +398,7 @@ mod tests {
         let measurement = crate::filter::Measurement { gate: Gate::Accepted, nis: 0.0, innovation_b: Vector3::zeros() };
         let mut f = FilterOutput { measurement, estimate: filter.estimate(), rejected_run: 0 };
         let before = (f.estimate.position_b - truth).norm() / truth.norm();
-        let lane = LaneConfig { fov_deg: CameraPreset::MapCam.fov_deg(), ..LaneConfig::default() };
+        let lane = LaneConfig { fov_deg: CameraPreset::MapCam.fov_deg(), lag_frames: 0, ..LaneConfig::default() };
         let rcfg = lane.search.clone();
         let lane_assets = LaneAssets::new(&assets.mesh, assets.albedo.clone(), assets.photometry.clone());
         let mut rf = InLoopRefine::new(&lane, lane_assets, 224).unwrap();

@@ -32,7 +32,7 @@ pub enum NavdError {
     Refine {
         path: PathBuf,
         #[source]
-        source: crate::refine::lane::LaneError,
+        source: Box<crate::refine::lane::LaneError>,
     },
     #[error(transparent)]
     Service(#[from] ServiceError),
@@ -168,7 +168,7 @@ impl NavdConfig {
         if self.refine.enabled && !self.filter.enabled {
             return bad("refine.enabled", "the refinement lane is seeded by the filter: set [filter] enabled = true, or [refine] enabled = false");
         }
-        self.refine.validate().map_err(|source| NavdError::Refine { path: path.to_path_buf(), source })
+        self.refine.validate().map_err(|source| NavdError::Refine { path: path.to_path_buf(), source: Box::new(source) })
     }
 }
 
@@ -218,7 +218,7 @@ impl Processor {
         if !(cfg.refine.enabled && cfg.filter.enabled) {
             return Ok(p);
         }
-        let err = |source| NavdError::Refine { path: config_dir.to_path_buf(), source };
+        let err = |source| NavdError::Refine { path: config_dir.to_path_buf(), source: Box::new(source) };
         let assets = LaneAssets::load(&cfg.refine, config_dir).map_err(err)?;
         let lane = RefineLane::spawn(&cfg.refine, assets, cfg.estimator.max_frame_side).map_err(err)?;
         Ok(p.with_lane(lane))
