@@ -49,23 +49,10 @@ pub struct InLoopRefine {
     lane: RefineLane,
 }
 
-/// What became of a frame's refinement (`refine` column of filter.csv).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[repr(u8)]
-pub enum RefineOutcome {
-    NotRun = 0,
-    Accepted = 1,
-    /// Converged, but beyond the filter's gate.
-    Rejected = 2,
-    NotConverged = 3,
-    /// The refiner could not start from the state (a degenerate position).
-    Failed = 4,
-}
-
 /// A frame's refinement: its outcome, the answer's position and the time it took.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct RefineStep {
-    outcome: RefineOutcome,
+    outcome: LaneOutcome,
     position_m: Vector3<f64>,
     ms: f64,
 }
@@ -109,13 +96,7 @@ impl InLoopRefine {
             }
         });
         f.estimate = filter.estimate();
-        let outcome = match step.outcome {
-            None => return Ok(None),
-            Some(LaneOutcome::Accepted) => RefineOutcome::Accepted,
-            Some(LaneOutcome::Rejected) => RefineOutcome::Rejected,
-            Some(LaneOutcome::NotConverged) => RefineOutcome::NotConverged,
-            Some(_) => RefineOutcome::Failed,
-        };
+        let Some(outcome) = step.outcome else { return Ok(None) };
         let position_m = step.refined_m.map_or(Vector3::repeat(f64::NAN), Vector3::from);
         Ok(Some(RefineStep { outcome, position_m, ms: step.worker_us as f64 / 1e3 }))
     }
@@ -146,7 +127,8 @@ pub struct TrackRow {
     pub nees: f64,
     /// The frame's refinement: what became of it, its answer's error (m; NaN where none
     /// ran) and its time (ms).
-    pub refine: RefineOutcome,
+    /// (`refine` column of filter.csv: its `LaneOutcome` code, 0 where none was due.)
+    pub refine: Option<LaneOutcome>,
     pub refined_m: f64,
     /// ... and its range error (m, signed: refined range minus true).
     pub refined_range_m: f64,
@@ -201,7 +183,7 @@ impl TrackRow {
             velocity_mps: nan_unless((f.estimate.velocity_b - truth_v).norm()),
             nees_pos,
             nees,
-            refine: refined.map_or(RefineOutcome::NotRun, |s| s.outcome),
+            refine: refined.map(|s| s.outcome),
             refined_m: refined.map_or(f64::NAN, |s| (s.position_m - truth_r).norm()),
             refined_range_m: refined.map_or(f64::NAN, |s| s.position_m.norm() - truth_r.norm()),
             refine_ms: refined.map_or(f64::NAN, |s| s.ms),
@@ -267,8 +249,9 @@ pub fn summarise(track: &[TrackRow], faults: &Faults) -> TrackSummary {
     let accepted: Vec<&TrackRow> = track.iter().filter(|r| r.gate == Gate::Accepted as u8).collect();
     let window_end = faults.wrong.map_or(0, |(s, n)| s + n + 20);
     let in_window = |r: &&TrackRow| faults.wrong.is_some_and(|(s, _)| (s..window_end).contains(&r.index));
-    let refined: Vec<&TrackRow> = track.iter().filter(|r| r.refine != RefineOutcome::NotRun).collect();
-    let converged: Vec<&&TrackRow> = refined.iter().filter(|r| r.refine != RefineOutcome::NotConverged).collect();
+    let refined: Vec<&TrackRow> = track.iter().filter(|r| r.refine.is_some()).collect();
+    let converged: Vec<&&TrackRow> =
+        refined.iter().filter(|r| matches!(r.refine, Some(LaneOutcome::Accepted | LaneOutcome::Rejected))).collect();
     TrackSummary {
         frames: track.len(),
         tracking_frames: tr.len(),
@@ -291,7 +274,7 @@ pub fn summarise(track: &[TrackRow], faults: &Faults) -> TrackSummary {
         injected_out_of_bound: track.iter().filter(in_window).filter(|r| !(r.filtered_m <= r.bound_m)).count(),
         refinements: refined.len(),
         refined_converged: converged.len(),
-        refined_accepted: refined.iter().filter(|r| r.refine == RefineOutcome::Accepted).count(),
+        refined_accepted: refined.iter().filter(|r| r.refine == Some(LaneOutcome::Accepted)).count(),
         refined_pct: median_p95(converged.iter().map(|r| pct(r.refined_m, r.range_m))),
         refine_ms_mean: refined.iter().map(|r| r.refine_ms).sum::<f64>() / refined.len().max(1) as f64,
     }
@@ -345,7 +328,7 @@ pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
             r.velocity_mps,
             r.nees_pos,
             r.nees,
-            r.refine as u8,
+            r.refine.map_or(0, |o| o as u8),
             r.refined_m,
             r.refined_range_m,
             r.refine_ms
@@ -403,7 +386,7 @@ mod tests {
         let lane_assets = LaneAssets::new(&assets.mesh, assets.albedo.clone(), assets.photometry.clone());
         let mut rf = InLoopRefine::new(&lane, lane_assets, 224).unwrap();
         let step = rf.step(&mut filter, &mut f, Some(&known), || Ok(img.clone())).unwrap().expect("due: the state is within the basin");
-        assert_eq!(step.outcome, RefineOutcome::Accepted, "{step:?}");
+        assert_eq!(step.outcome, LaneOutcome::Accepted, "{step:?}");
         let after = (f.estimate.position_b - truth).norm() / truth.norm();
         assert!(
             before > 0.025 && after < 0.01 && after < before / 3.0,
