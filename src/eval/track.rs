@@ -250,8 +250,7 @@ pub fn summarise(track: &[TrackRow], faults: &Faults) -> TrackSummary {
     let window_end = faults.wrong.map_or(0, |(s, n)| s + n + 20);
     let in_window = |r: &&TrackRow| faults.wrong.is_some_and(|(s, _)| (s..window_end).contains(&r.index));
     let refined: Vec<&TrackRow> = track.iter().filter(|r| r.refine.is_some()).collect();
-    let converged: Vec<&&TrackRow> =
-        refined.iter().filter(|r| matches!(r.refine, Some(LaneOutcome::Accepted | LaneOutcome::Rejected))).collect();
+    let converged: Vec<&&TrackRow> = refined.iter().filter(|r| matches!(r.refine, Some(LaneOutcome::Accepted | LaneOutcome::Rejected))).collect();
     TrackSummary {
         frames: track.len(),
         tracking_frames: tr.len(),
