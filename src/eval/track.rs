@@ -338,52 +338,20 @@ pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::albedo::{Albedo, AlbedoMap};
-    use crate::attitude::{Pointing, attitude};
-    use crate::camera::{Camera, CameraPreset};
-    use crate::filter::{FilterConfig, Fix};
-    use crate::render::{RenderSettings, Renderer, View};
-    use crate::scene::SceneAssets;
-    use crate::shape::procedural;
-
-    /// The embedded asteroid (with its albedo map) and a 224 px MapCam frame of it at a
-    /// known pose, with what is known onboard of it.
-    fn scene_and_frame() -> (SceneAssets, GrayImage, Vector3<f64>, Known) {
-        let cfg = crate::config::ProjectConfig::default();
-        let spec = procedural::ProceduralSpec { subdivisions: 5, ..cfg.procedural.clone() };
-        let mesh = procedural::generate(&spec).unwrap();
-        let albedo = Albedo::Map(AlbedoMap::procedural(spec.seed, 512, cfg.body.mean_radius_m));
-        let assets = SceneAssets::from_mesh(mesh, albedo, cfg.photometry.clone());
-        let cam = Camera::from_preset(CameraPreset::MapCam, 224).unwrap();
-        let r = LatLon { lat_deg: -20.0, lon_deg: 40.0 }.at_range(8000.0);
-        let p = Pointing { roll_deg: -15.0, shift_px: [-5.0, 3.0] };
-        let att = attitude(&r, &p, &cam).unwrap();
-        let sun_b = LatLon { lat_deg: -5.0, lon_deg: 70.0 }.unit_vector();
-        let v = View { camera: cam, position_b: r, attitude_bc: att, sun_b, brightness: 1.0 };
-        let img = Renderer::new().render(&assets.scene(), &v, &RenderSettings::default()).unwrap().image;
-        let known = Known { time_s: 0.0, roll_deg: p.roll_deg, shift_px: p.shift_px, sun_c: att.inverse() * sun_b };
-        (assets, img, r, known)
-    }
+    use crate::camera::CameraPreset;
+    use crate::refine::lane::fixtures::{filter_off, scene_and_frame};
 
     #[test]
     fn a_refinement_seeded_by_the_state_is_accepted_and_pulls_the_state_to_the_frame() {
         let (assets, img, truth, known) = scene_and_frame();
         // A state 3 % of range off (five fixes that share that error), per-axis sigma 4 %.
-        let fcfg = FilterConfig { fix_sigma_fraction: 0.03, fix_bias_fraction: 0.03, ..FilterConfig::default() };
-        let mut filter = NavFilter::new(&fcfg, None).unwrap();
-        let off = truth.normalize().cross(&Vector3::z()).normalize() * 0.03 * truth.norm();
-        for k in 0..fcfg.init_fixes as u64 {
-            filter.time_update(k);
-            filter.measurement_update(Some(&Fix { position_b: truth + off, sector: 0, confidence: 1.0 }));
-        }
-        assert_eq!(filter.status(), FilterStatus::Tracking);
+        let mut filter = filter_off(&truth);
         let measurement = crate::filter::Measurement { gate: Gate::Accepted, nis: 0.0, innovation_b: Vector3::zeros() };
         let mut f = FilterOutput { measurement, estimate: filter.estimate(), rejected_run: 0 };
         let before = (f.estimate.position_b - truth).norm() / truth.norm();
         let lane = LaneConfig { fov_deg: CameraPreset::MapCam.fov_deg(), lag_frames: 0, ..LaneConfig::default() };
         let rcfg = lane.search.clone();
-        let lane_assets = LaneAssets::new(&assets.mesh, assets.albedo.clone(), assets.photometry.clone());
-        let mut rf = InLoopRefine::new(&lane, lane_assets, 224).unwrap();
+        let mut rf = InLoopRefine::new(&lane, assets, 224).unwrap();
         let step = rf.step(&mut filter, &mut f, Some(&known), || Ok(img.clone())).unwrap().expect("due: the state is within the basin");
         assert_eq!(step.outcome, LaneOutcome::Accepted, "{step:?}");
         let after = (f.estimate.position_b - truth).norm() / truth.norm();

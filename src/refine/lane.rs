@@ -473,8 +473,9 @@ impl RefineLane {
     }
 }
 
+/// The lane's test scene, shared with the eval's tests of it.
 #[cfg(test)]
-mod tests {
+pub(crate) mod fixtures {
     use super::*;
     use crate::attitude::{Pointing, attitude};
     use crate::camera::{Camera, CameraPreset};
@@ -485,7 +486,7 @@ mod tests {
 
     /// The embedded asteroid (with its albedo map), a 224 px MapCam frame of it at a
     /// known pose, the truth and what is known onboard of it.
-    fn scene_and_frame() -> (LaneAssets, GrayImage, Vector3<f64>, Known) {
+    pub(crate) fn scene_and_frame() -> (LaneAssets, GrayImage, Vector3<f64>, Known) {
         let spec = ProceduralSpec { subdivisions: 5, ..ProceduralSpec::default() };
         let mesh = generate(&spec).unwrap();
         let albedo = Albedo::Map(AlbedoMap::procedural(spec.seed, 512, crate::geometry::BENNU_MEAN_RADIUS_M));
@@ -503,7 +504,7 @@ mod tests {
     }
 
     /// A filter tracking 3 % of range off the truth (five fixes sharing that error).
-    fn filter_off(truth: &Vector3<f64>) -> NavFilter {
+    pub(crate) fn filter_off(truth: &Vector3<f64>) -> NavFilter {
         let fcfg = FilterConfig { fix_sigma_fraction: 0.03, fix_bias_fraction: 0.03, ..FilterConfig::default() };
         let mut filter = NavFilter::new(&fcfg, None).unwrap();
         let off = truth.normalize().cross(&Vector3::z()).normalize() * 0.03 * truth.norm();
@@ -514,6 +515,14 @@ mod tests {
         assert_eq!(filter.status(), FilterStatus::Tracking);
         filter
     }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::fixtures::{filter_off, scene_and_frame};
+    use super::*;
+    use crate::camera::CameraPreset;
+    use crate::filter::FilterConfig;
 
     fn lane_config(lag_frames: u32, wait: bool) -> LaneConfig {
         LaneConfig { enabled: true, shape: "procedural".into(), fov_deg: CameraPreset::MapCam.fov_deg(), lag_frames, wait, ..LaneConfig::default() }
