@@ -130,7 +130,7 @@ fn replay_through_navd_matches_the_estimator_in_process_bit_for_bit() {
     let got = poses_of(&out.join("poses.bin"));
     assert_eq!(got.iter().map(|p| p.frame_sequence).collect::<Vec<_>>(), (0..6).collect::<Vec<u64>>(), "every frame answered, in order");
     // The same frames through the same code in this process.
-    let mut proc = Processor::of_config(&cfg, &root().join("models")).unwrap();
+    let mut proc = Processor::of_config(&cfg, &root().join("models"), &root()).unwrap();
     for (k, (f, p)) in replay::load_frames(&fdir, Split::Test, None).unwrap().iter().zip(&got).enumerate() {
         // The roll prior the replay sent (its default simulation of the attitude system).
         let prior = f.truth.as_ref().map(|t| RollPriorSim::default().prior_deg(t.roll_deg, k as u64));
