@@ -46,8 +46,6 @@ pub enum EvalError {
     RefineNeedsRoll { path: PathBuf },
     #[error("{path}: a {got} deg field of view, the refinement's candidates {want} deg: refine one camera at a time ([estimator] fov_deg)")]
     RefineCamera { path: PathBuf, got: f64, want: f64 },
-    #[error("{path}: cannot read the frame to refine it")]
-    Refine { path: PathBuf, source: crate::imaging::ImagingError },
 }
 
 /// The truth of one frame, in label terms.
@@ -303,8 +301,7 @@ pub fn evaluate_set(
                 .roll_prior_deg(r.roll_deg, k as u64)
                 .filter(|_| row.estimate.status.has_pose())
                 .map(|roll_deg| crate::refine::lane::Known { time_s: r.time_s, roll_deg, shift_px: row.est_shift_px, sun_c });
-            let load = || GrayImage::load(&p);
-            refined = rf.step(n.filter_mut(), f, known.as_ref(), load).map_err(|source| EvalError::Refine { path: p.clone(), source })?;
+            refined = rf.step(n.filter_mut(), f, known.as_ref(), &frame);
         }
         if let (Some(f), Some(t)) = (filtered, tracked.as_mut()) {
             t.push(track::TrackRow::of(k, r, &row, &f, injected, refined));

@@ -6,9 +6,9 @@
 use super::{Columns, Row, median_p95};
 use crate::dataset::labels::LabelRow;
 use crate::estimator::Estimate;
+use crate::estimator::frame::Frame;
 use crate::filter::{FilterOutput, FilterStatus, Gate, NavFilter};
 use crate::geometry::{LatLon, SectorId};
-use crate::imaging::GrayImage;
 use crate::refine::lane::{Known, LaneAssets, LaneConfig, LaneError, LaneOutcome, RefineLane};
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 use serde::Serialize;
@@ -62,7 +62,7 @@ impl InLoopRefine {
     /// the answer at its own frame, as navd cannot) over `assets`, for frames of at most
     /// `max_side` px.
     pub fn new(cfg: &LaneConfig, assets: LaneAssets, max_side: u32) -> Result<InLoopRefine, LaneError> {
-        let cfg = LaneConfig { enabled: true, wait: true, ..cfg.clone() };
+        let cfg = LaneConfig { wait: true, ..cfg.clone() };
         Ok(InLoopRefine { lane: RefineLane::spawn(&cfg, assets, max_side)? })
     }
 
@@ -77,32 +77,16 @@ impl InLoopRefine {
     }
 
     /// One frame of the lane (`known`: what is known onboard of the frame; None where it
-    /// cannot be refined): the answer due at this frame goes to the filter, and the frame
-    /// is refined from the filter's state after its fix when due; `f` becomes the state
-    /// after it. The step is the answer's (at its own frame with `lag_frames` 0).
-    pub(super) fn step(
-        &mut self,
-        filter: &mut NavFilter,
-        f: &mut FilterOutput,
-        known: Option<&Known>,
-        frame: impl FnOnce() -> Result<GrayImage, crate::imaging::ImagingError>,
-    ) -> Result<Option<RefineStep>, crate::imaging::ImagingError> {
-        let known = known.filter(|k| self.lane.due(k.time_s, &f.estimate));
-        let img = if known.is_some() { Some(frame()?) } else { None };
-        let side = img.as_ref().map_or(0, |i| i.width);
-        let step = self.lane.step(filter, known, side, |buf| {
-            if let Some(i) = &img {
-                buf.copy_from_slice(&i.data)
-            }
-        });
+    /// cannot be refined; `frame`: the estimator's): the answer due at this frame goes to
+    /// the filter, and the frame is refined from the filter's state after its fix when
+    /// due; `f` becomes the state after it. The step is the answer's (at its own frame
+    /// with `lag_frames` 0).
+    pub(super) fn step(&mut self, filter: &mut NavFilter, f: &mut FilterOutput, known: Option<&Known>, frame: &Frame) -> Option<RefineStep> {
+        let step = self.lane.step(filter, known, frame);
         f.estimate = filter.estimate();
-        let Some(outcome) = step.outcome else { return Ok(None) };
+        let outcome = step.outcome?;
         let position_m = step.refined_m.map_or(Vector3::repeat(f64::NAN), Vector3::from);
-        Ok(Some(RefineStep { outcome, position_m, ms: step.worker_us as f64 / 1e3 }))
-    }
-
-    pub fn counts(&self) -> crate::refine::lane::LaneCounts {
-        self.lane.counts()
+        Some(RefineStep { outcome, position_m, ms: step.worker_us as f64 / 1e3 })
     }
 }
 
@@ -352,7 +336,8 @@ mod tests {
         let lane = LaneConfig { fov_deg: CameraPreset::MapCam.fov_deg(), lag_frames: 0, ..LaneConfig::default() };
         let rcfg = lane.search.clone();
         let mut rf = InLoopRefine::new(&lane, assets, 224).unwrap();
-        let step = rf.step(&mut filter, &mut f, Some(&known), || Ok(img.clone())).unwrap().expect("due: the state is within the basin");
+        let frame = Frame::u16(224, 224, &img);
+        let step = rf.step(&mut filter, &mut f, Some(&known), &frame).expect("due: the state is within the basin");
         assert_eq!(step.outcome, LaneOutcome::Accepted, "{step:?}");
         let after = (f.estimate.position_b - truth).norm() / truth.norm();
         assert!(
@@ -363,6 +348,6 @@ mod tests {
         );
         // The next frame within period_s is not refined.
         let next = Known { time_s: rcfg.period_s / 2.0, ..known };
-        assert!(rf.step(&mut filter, &mut f, Some(&next), || Ok(img.clone())).unwrap().is_none());
+        assert!(rf.step(&mut filter, &mut f, Some(&next), &frame).is_none());
     }
 }

@@ -162,9 +162,6 @@ impl NavdConfig {
         }
         self.estimator.validate().map_err(|e| NavdError::Config { path: path.to_path_buf(), message: format!("[estimator] {e}") })?;
         self.filter.validate().map_err(|e| NavdError::Config { path: path.to_path_buf(), message: e.to_string() })?;
-        if self.refine.enabled && self.refine.shape.is_empty() {
-            return bad("refine.shape", crate::refine::lane::NO_SHAPE);
-        }
         if self.refine.enabled && !self.filter.enabled {
             return bad("refine.enabled", "the refinement lane is seeded by the filter: set [filter] enabled = true, or [refine] enabled = false");
         }
@@ -284,22 +281,21 @@ impl Processor {
         if let Some(n) = self.navigation.as_mut() {
             n.before_frame(t, &mut self.estimator);
         }
+        let frame = Frame::u16_bits(h.width, h.height, px, h.bit_depth).with_roll_prior(h.roll_prior_deg()).with_sun(h.sun_cam());
         let (mut m, estimate) = match Processor::check(h, px, self.max_frame_side) {
             Some(f) => (PoseMessage::refused(h, f), None),
             None => {
-                let e = self
-                    .estimator
-                    .estimate(&Frame::u16_bits(h.width, h.height, px, h.bit_depth).with_roll_prior(h.roll_prior_deg()).with_sun(h.sun_cam()));
+                let e = self.estimator.estimate(&frame);
                 (PoseMessage::answer(h, &e), Some(e))
             }
         };
         if let Some(n) = self.navigation.as_mut() {
             let mut f = n.after_frame(estimate.as_ref());
             if let Some(lane) = self.lane.as_mut() {
-                // a refinable frame: posed, square, with the roll and the Sun
+                // a refinable frame: checked and posed, with the roll and the Sun
                 let scale = h.width as f64 / self.estimator.source_size().max(1) as f64;
                 let known = match (&estimate, h.roll_prior_deg(), h.sun_cam()) {
-                    (Some(e), Some(roll), Some(sun)) if e.status.has_pose() && h.width == h.height => Some(Known {
+                    (Some(e), Some(roll), Some(sun)) if e.status.has_pose() => Some(Known {
                         time_s: t as f64 * 1e-9,
                         roll_deg: roll as f64,
                         shift_px: [e.shift_px[0] as f64 * scale, e.shift_px[1] as f64 * scale],
@@ -307,12 +303,7 @@ impl Processor {
                     }),
                     _ => None,
                 };
-                let full = ((1u32 << h.bit_depth.clamp(8, 16)) - 1) as f32;
-                let step = lane.step(n.filter_mut(), known.as_ref(), h.width, |buf| {
-                    for (d, &v) in buf.iter_mut().zip(px) {
-                        *d = v as f32 / full;
-                    }
-                });
+                let step = lane.step(n.filter_mut(), known.as_ref(), &frame);
                 if step.outcome.is_some() {
                     f.estimate = n.filter().estimate();
                 }

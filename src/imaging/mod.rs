@@ -95,8 +95,13 @@ impl GrayImage {
     /// Area-averaging resize to an integer fraction, or bilinear otherwise ([`resample_into`]).
     pub fn resize(&self, width: u32, height: u32) -> GrayImage {
         let mut out = GrayImage::new(width, height);
-        resample_into(self.width, self.height, |x, y| self.get(x, y), width, height, &mut out.data);
+        self.resize_into(width, height, &mut out.data);
         out
+    }
+
+    /// [`GrayImage::resize`] into `out` (`width` x `height` values, row-major).
+    pub fn resize_into(&self, width: u32, height: u32, out: &mut [f32]) {
+        resample_into(self.width, self.height, |x, y| self.get(x, y), width, height, out);
     }
 
     /// Mirror top-bottom.

@@ -23,6 +23,7 @@
 
 use super::{RefineConfig, RefineError, Refiner, Start};
 use crate::albedo::{Albedo, AlbedoError, AlbedoMap};
+use crate::estimator::frame::Frame;
 use crate::filter::{FilterEstimate, FilterStatus, Gate, NavFilter};
 use crate::imaging::GrayImage;
 use crate::photometry::{PhaseTable, Photometry};
@@ -116,6 +117,9 @@ impl Default for LaneConfig {
 impl LaneConfig {
     pub fn validate(&self) -> Result<(), LaneError> {
         let bad = |key: &'static str, message: &str| Err(LaneError::Config { key, message: message.into() });
+        if self.enabled && self.shape.is_empty() {
+            return bad("shape", NO_SHAPE);
+        }
         if !(self.fov_deg > 0.0 && self.fov_deg < 180.0) {
             return bad("fov_deg", "use the frames' field of view, (0, 180) deg");
         }
@@ -130,10 +134,20 @@ impl LaneConfig {
         }
         self.search.validate().map_err(|e| LaneError::Config { key: "search", message: e.to_string() })
     }
+
+    /// The measurement covariance (B, m^2) of a refined position at `position_m` in a
+    /// frame of `size_px`: isotropic, `RefineConfig::fix_sigma_fraction` of the range at
+    /// the body's apparent radius.
+    pub fn covariance(&self, position_m: &Vector3<f64>, size_px: u32) -> Matrix3<f64> {
+        let range = position_m.norm();
+        let radius_px = (self.body_radius_m / range).atan() / (self.fov_deg.to_radians() / size_px as f64);
+        let sigma = range * self.search.fix_sigma_fraction(radius_px);
+        Matrix3::identity() * (sigma * sigma)
+    }
 }
 
 /// What `[refine] shape = ""` is told.
-pub const NO_SHAPE: &str = "give the candidates' shape model (a path relative to the config, or \"procedural\")";
+const NO_SHAPE: &str = "give the candidates' shape model (a path relative to navd's working directory, or \"procedural\")";
 
 /// What the lane needs to render: the model, albedo and photometry (owned: they move to
 /// the worker thread).
@@ -339,7 +353,7 @@ impl RefineLane {
     }
 
     /// Whether a frame at `time_s` with the filter's state `e` starts a refinement.
-    pub fn due(&self, time_s: f64, e: &FilterEstimate) -> bool {
+    fn due(&self, time_s: f64, e: &FilterEstimate) -> bool {
         if self.in_flight.is_some() || self.idle.is_none() || e.status != FilterStatus::Tracking {
             return false;
         }
@@ -350,20 +364,12 @@ impl RefineLane {
         sigma <= self.cfg.search.max_start_sigma_fraction * e.position_b.norm()
     }
 
-    /// The measurement covariance (B, m^2) of a refined position at `position_m` in a
-    /// frame of `size_px`: isotropic, `RefineConfig::fix_sigma_fraction` of the range.
-    pub fn covariance(search: &RefineConfig, body_radius_m: f64, fov_deg: f64, position_m: &Vector3<f64>, size_px: u32) -> Matrix3<f64> {
-        let range = position_m.norm();
-        let radius_px = (body_radius_m / range).atan() / (fov_deg.to_radians() / size_px as f64);
-        let sigma = range * search.fix_sigma_fraction(radius_px);
-        Matrix3::identity() * (sigma * sigma)
-    }
-
     /// One frame, after the filter's update with its fix: the answer due at this frame
-    /// enters the filter (or is abandoned), then a refinement of this frame starts when
-    /// due. `pixels` fills a frame buffer of the given side (linear, 1 = full scale);
-    /// None: this frame cannot be refined (refused, not square, no Sun or roll).
-    pub fn step(&mut self, filter: &mut NavFilter, known: Option<&Known>, side: u32, pixels: impl FnOnce(&mut [f32])) -> LaneStep {
+    /// enters the filter (or is abandoned), then a refinement of `frame` (the estimator's,
+    /// checked) starts when due; `known` None: this frame cannot be refined (refused, no
+    /// pose, no Sun or roll). The frame's pixels are copied (`Frame::value`, the
+    /// estimator's rule) only when a refinement starts.
+    pub fn step(&mut self, filter: &mut NavFilter, known: Option<&Known>, frame: &Frame) -> LaneStep {
         let mut out = LaneStep::default();
         if let Some(f) = self.in_flight.as_mut() {
             f.frames += 1;
@@ -371,18 +377,20 @@ impl RefineLane {
                 self.collect(filter, &mut out);
             }
         }
+        let side = frame.width;
+        let Some(k) = known.filter(|_| frame.height == side && (16..=self.max_side).contains(&side)) else { return out };
         let e = filter.estimate();
-        let Some(k) = known else { return out };
-        if side < 16 || side > self.max_side || !self.due(k.time_s, &e) {
+        if !self.due(k.time_s, &e) {
             return out;
         }
         let Some(mut job) = self.idle.take() else { return out };
         job.frame.width = side;
         job.frame.height = side;
-        let n = (side * side) as usize;
         // within the capacity of max_side^2: no allocation
-        job.frame.data.resize(n, 0.0);
-        pixels(&mut job.frame.data);
+        job.frame.data.resize((side * side) as usize, 0.0);
+        for (i, d) in job.frame.data.iter_mut().enumerate() {
+            *d = frame.value(i as u32 % side, i as u32 / side);
+        }
         job.start = Start { position_m: e.position_b, roll_deg: k.roll_deg, shift_px: k.shift_px, sun_c: k.sun_c };
         self.abandon.store(false, Ordering::Relaxed);
         match self.to_worker.try_send(job) {
@@ -430,7 +438,7 @@ impl RefineLane {
                     _ if filter.counts().initialisations != f.initialisations || filter.status() != FilterStatus::Tracking => LaneOutcome::Stale,
                     Ok(a) if a.converged => {
                         let z = Vector3::from(a.position_m);
-                        let r = RefineLane::covariance(&self.cfg.search, self.cfg.body_radius_m, self.cfg.fov_deg, &z, side);
+                        let r = self.cfg.covariance(&z, side);
                         // a position at its own frame's time, the filter's state moved back to it
                         if filter.refined_update_at(&z, &r, f.t_ns).gate == Gate::Accepted { LaneOutcome::Accepted } else { LaneOutcome::Rejected }
                     }
@@ -485,8 +493,9 @@ pub(crate) mod fixtures {
     use crate::shape::procedural::{ProceduralSpec, generate};
 
     /// The embedded asteroid (with its albedo map), a 224 px MapCam frame of it at a
-    /// known pose, the truth and what is known onboard of it.
-    pub(crate) fn scene_and_frame() -> (LaneAssets, GrayImage, Vector3<f64>, Known) {
+    /// known pose (16-bit words, as a camera gives them), the truth and what is known
+    /// onboard of it.
+    pub(crate) fn scene_and_frame() -> (LaneAssets, Vec<u16>, Vector3<f64>, Known) {
         let spec = ProceduralSpec { subdivisions: 5, ..ProceduralSpec::default() };
         let mesh = generate(&spec).unwrap();
         let albedo = Albedo::Map(AlbedoMap::procedural(spec.seed, 512, crate::geometry::BENNU_MEAN_RADIUS_M));
@@ -498,7 +507,7 @@ pub(crate) mod fixtures {
         let sun_b = LatLon { lat_deg: -5.0, lon_deg: 70.0 }.unit_vector();
         let v = View { camera: cam, position_b: r, attitude_bc: att, sun_b, brightness: 1.0 };
         let scene = Scene { model: &assets.model, albedo: &assets.albedo, photometry: &assets.photometry, phase_table: &assets.table };
-        let img = Renderer::new().render(&scene, &v, &RenderSettings::default()).unwrap().image;
+        let img = Renderer::new().render(&scene, &v, &RenderSettings::default()).unwrap().image.to_u16();
         let known = Known { time_s: 0.0, roll_deg: p.roll_deg, shift_px: p.shift_px, sun_c: att.inverse() * sun_b };
         (assets, img, r, known)
     }
@@ -529,13 +538,13 @@ mod tests {
     }
 
     /// Frames after the refined one: propagated a millisecond each, no fix.
-    fn run(lane: &mut RefineLane, filter: &mut NavFilter, img: &GrayImage, known: &Known, frames: u64) -> Vec<LaneStep> {
+    fn run(lane: &mut RefineLane, filter: &mut NavFilter, img: &[u16], known: &Known, frames: u64) -> Vec<LaneStep> {
         (0..frames)
             .map(|k| {
                 filter.time_update(10 + k * 1_000_000);
                 filter.measurement_update(None);
                 let kn = Known { time_s: known.time_s + k as f64 * 1e-3, ..*known };
-                lane.step(filter, Some(&kn), img.width, |buf| buf.copy_from_slice(&img.data))
+                lane.step(filter, Some(&kn), &Frame::u16(224, 224, img))
             })
             .collect()
     }
@@ -594,7 +603,7 @@ mod tests {
         let mut started = false;
         for _ in 0..200 {
             std::thread::sleep(std::time::Duration::from_millis(20));
-            if lane.step(&mut filter, Some(&later), img.width, |buf| buf.copy_from_slice(&img.data)).started {
+            if lane.step(&mut filter, Some(&later), &Frame::u16(224, 224, &img)).started {
                 started = true;
                 break;
             }
@@ -609,12 +618,12 @@ mod tests {
         let mut filter = filter_off(&truth);
         let mut lane = RefineLane::spawn(&lane_config(1, true), assets, 224).unwrap();
         // no Sun or roll (None), a frame larger than the buffer, a frame too small
-        assert!(!lane.step(&mut filter, None, img.width, |_| {}).started);
-        assert!(!lane.step(&mut filter, Some(&known), 512, |_| {}).started);
-        assert!(!lane.step(&mut filter, Some(&known), 8, |_| {}).started);
+        assert!(!lane.step(&mut filter, None, &Frame::u16(224, 224, &img)).started);
+        assert!(!lane.step(&mut filter, Some(&known), &Frame::u16(512, 512, &img)).started);
+        assert!(!lane.step(&mut filter, Some(&known), &Frame::u16(8, 8, &img)).started);
         // a state not tracking
         let mut cold = NavFilter::new(&FilterConfig::default(), None).unwrap();
-        assert!(!lane.step(&mut cold, Some(&known), img.width, |_| {}).started);
+        assert!(!lane.step(&mut cold, Some(&known), &Frame::u16(224, 224, &img)).started);
         assert_eq!(lane.counts(), LaneCounts::default());
     }
 

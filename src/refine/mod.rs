@@ -378,7 +378,6 @@ impl<'a> Refiner<'a> {
     /// its pixels): a search at `size`, then, with `fine_size`, one at that size from
     /// steps of four times the floors down to half of them.
     pub fn refine(&mut self, frame: &GrayImage, start: &Start) -> Result<Refined, RefineError> {
-        let c = Steps::of(&self.cfg);
         if frame.width != frame.height || frame.width < 16 {
             return Err(RefineError::FrameSize { width: frame.width, height: frame.height });
         }
@@ -392,6 +391,7 @@ impl<'a> Refiner<'a> {
         let east = Vector3::z().cross(&u0).try_normalize(1e-9).unwrap_or_else(|| Vector3::x().cross(&u0).normalize());
         let north = u0.cross(&east);
         let position = |p: &Params| (u0 + east * p[0] + north * p[1]).normalize() * range0 * p[2].exp();
+        let c = &self.cfg;
         let px = c.size as f64 / frame.width as f64;
         let floor: Params = [
             c.min_step_deg.to_radians(),
@@ -403,6 +403,7 @@ impl<'a> Refiner<'a> {
         ];
         let first: Params =
             [c.step_deg.to_radians(), c.step_deg.to_radians(), c.range_step, c.shift_step_px / px, c.shift_step_px / px, c.roll_step_deg];
+        let (min_ncc, min_detail_ncc) = (c.min_ncc, c.min_detail_ncc);
         let (mut p, mut renders) = ([0.0f64; 6], 0u32);
         self.coarse.fill(frame);
         if let Some(t) = self.fine.as_mut() {
@@ -433,7 +434,7 @@ impl<'a> Refiner<'a> {
             detail_ncc: detail,
             detail_peak: here - around,
             renders,
-            converged: at_floor && ncc >= c.min_ncc && detail >= c.min_detail_ncc,
+            converged: at_floor && ncc >= min_ncc && detail >= min_detail_ncc,
         })
     }
 
@@ -498,40 +499,6 @@ impl<'a> Refiner<'a> {
     }
 }
 
-/// The search's steps, copied out of the config (no borrow of the refiner held).
-#[derive(Clone, Copy)]
-struct Steps {
-    size: u32,
-    step_deg: f64,
-    min_step_deg: f64,
-    range_step: f64,
-    min_range_step: f64,
-    shift_step_px: f64,
-    min_shift_step_px: f64,
-    roll_step_deg: f64,
-    min_roll_step_deg: f64,
-    min_ncc: f64,
-    min_detail_ncc: f64,
-}
-
-impl Steps {
-    fn of(c: &RefineConfig) -> Steps {
-        Steps {
-            size: c.size,
-            step_deg: c.step_deg,
-            min_step_deg: c.min_step_deg,
-            range_step: c.range_step,
-            min_range_step: c.min_range_step,
-            shift_step_px: c.shift_step_px,
-            min_shift_step_px: c.min_shift_step_px,
-            roll_step_deg: c.roll_step_deg,
-            min_roll_step_deg: c.min_roll_step_deg,
-            min_ncc: c.min_ncc,
-            min_detail_ncc: c.min_detail_ncc,
-        }
-    }
-}
-
 /// The image minus its 5 x 5 local mean (zero outside the frame's edge rows), into
 /// `out`: the surface detail (albedo, boulders, shading) without the disk and
 /// terminator that dominate a whole-image correlation.
@@ -588,7 +555,7 @@ impl Target {
         if frame.width as usize == w && frame.height as usize == h {
             self.frame.data.copy_from_slice(&frame.data);
         } else {
-            crate::imaging::resample_into(frame.width, frame.height, |x, y| frame.get(x, y), w as u32, h as u32, &mut self.frame.data);
+            frame.resize_into(w as u32, h as u32, &mut self.frame.data);
         }
         // a saturated pixel's 5 x 5 neighbourhood has a clipped local mean too
         self.unsaturated.fill(true);

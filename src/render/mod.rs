@@ -330,7 +330,7 @@ impl Renderer {
     pub fn render(&mut self, scene: &Scene, view: &View, settings: &RenderSettings) -> Result<Rendering, RenderError> {
         let mut img = GrayImage::new(view.camera.width, view.camera.height);
         let c = self.render_into(scene, view, settings, &mut img)?;
-        let meta = self.meta(scene, view, &c.sun_b, c.phase_deg, c.body_fraction, c.lit_fraction, c.shadow_map_texels);
+        let meta = self.meta(scene, view, &c);
         Ok(Rendering { image: img, meta })
     }
 
@@ -493,8 +493,7 @@ impl Renderer {
         }
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn meta(&self, scene: &Scene, view: &View, sun: &Vector3<f64>, phase_deg: f64, body_fraction: f64, lit_fraction: f64, texels: u32) -> RenderMeta {
+    fn meta(&self, scene: &Scene, view: &View, c: &Coverage) -> RenderMeta {
         let r = view.position_b;
         let ll = crate::geometry::LatLon::of(&r).unwrap_or(crate::geometry::LatLon { lat_deg: 0.0, lon_deg: 0.0 });
         let q = attitude::quaternion(&view.attitude_bc);
@@ -511,12 +510,12 @@ impl Renderer {
             range_m: r.norm(),
             altitude_m: crate::geometry::altitude_m(&r),
             q_bc_wxyz: [q.w, q.i, q.j, q.k],
-            sun_dir: [sun.x, sun.y, sun.z],
-            phase_deg,
+            sun_dir: [c.sun_b.x, c.sun_b.y, c.sun_b.z],
+            phase_deg: c.phase_deg,
             origin_px,
-            body_fraction,
-            lit_fraction,
-            shadow_map_texels: texels,
+            body_fraction: c.body_fraction,
+            lit_fraction: c.lit_fraction,
+            shadow_map_texels: c.shadow_map_texels,
             shape: scene.model.name.clone(),
         }
     }
