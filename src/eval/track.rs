@@ -54,6 +54,8 @@ pub struct InLoopRefine {
 pub(super) struct RefineStep {
     outcome: LaneOutcome,
     position_m: Vector3<f64>,
+    /// The answer's whole-image and detail match, and the detail's peak (NaN: none).
+    matches: [f64; 3],
     ms: f64,
 }
 
@@ -85,8 +87,9 @@ impl InLoopRefine {
         let step = self.lane.step(filter, known, frame);
         f.estimate = filter.estimate();
         let outcome = step.outcome?;
-        let position_m = step.refined_m.map_or(Vector3::repeat(f64::NAN), Vector3::from);
-        Some(RefineStep { outcome, position_m, ms: step.worker_us as f64 / 1e3 })
+        let position_m = step.refined.map_or(Vector3::repeat(f64::NAN), |a| Vector3::from(a.position_m));
+        let matches = step.refined.map_or([f64::NAN; 3], |a| [a.ncc, a.detail_ncc, a.detail_peak]);
+        Some(RefineStep { outcome, position_m, matches, ms: step.worker_us as f64 / 1e3 })
     }
 }
 
@@ -116,6 +119,8 @@ pub struct TrackRow {
     pub refined_m: f64,
     /// ... and its range error (m, signed: refined range minus true).
     pub refined_range_m: f64,
+    /// ... its whole-image and surface-detail match and the detail's peak (`Refined`).
+    pub refine_matches: [f64; 3],
     pub refine_ms: f64,
 }
 
@@ -170,6 +175,7 @@ impl TrackRow {
             refine: refined.map(|s| s.outcome),
             refined_m: refined.map_or(f64::NAN, |s| (s.position_m - truth_r).norm()),
             refined_range_m: refined.map_or(f64::NAN, |s| s.position_m.norm() - truth_r.norm()),
+            refine_matches: refined.map_or([f64::NAN; 3], |s| s.matches),
             refine_ms: refined.map_or(f64::NAN, |s| s.ms),
         }
     }
@@ -291,13 +297,13 @@ pub fn table(columns: &[(&str, &TrackSummary)]) -> String {
     t.finish()
 }
 
-pub const CSV_HEADER: &str = "variant,index,time_s,range_m,raw_err_m,injected,filter_status,gate,nis,filtered_err_m,bound_3sigma_m,velocity_err_mps,nees_pos,nees,refine,refined_err_m,refined_range_err_m,refine_ms";
+pub const CSV_HEADER: &str = "variant,index,time_s,range_m,raw_err_m,injected,filter_status,gate,nis,filtered_err_m,bound_3sigma_m,velocity_err_mps,nees_pos,nees,refine,refined_err_m,refined_range_err_m,refine_ncc,refine_detail_ncc,refine_detail_peak,refine_ms";
 
 pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
     for r in track {
         let _ = writeln!(
             out,
-            "{variant},{},{:.3},{:.2},{:.2},{},{},{},{:.4},{:.2},{:.2},{:.5},{:.4},{:.4},{},{:.2},{:.2},{:.0}",
+            "{variant},{},{:.3},{:.2},{:.2},{},{},{},{:.4},{:.2},{:.2},{:.5},{:.4},{:.4},{},{:.2},{:.2},{:.4},{:.4},{:.4},{:.0}",
             r.index,
             r.time_s,
             r.range_m,
@@ -314,6 +320,9 @@ pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
             r.refine.map_or(0, |o| o as u8),
             r.refined_m,
             r.refined_range_m,
+            r.refine_matches[0],
+            r.refine_matches[1],
+            r.refine_matches[2],
             r.refine_ms
         );
     }

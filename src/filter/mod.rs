@@ -26,10 +26,20 @@ use crate::geometry::{LatLon, SECTOR_COUNT, extended_sector_mask};
 use crate::orbit::{Dynamics, State};
 use nalgebra::{Matrix3, Matrix6, SMatrix, SVector, Vector3};
 
-/// State size: inertial position and velocity, and the fixes' body-frame bias.
-const N: usize = 9;
+/// State size: inertial position and velocity, the fixes' body-frame bias and the
+/// refined positions' body-frame bias.
+const N: usize = 12;
 type StateVector = SVector<f64, N>;
 type StateMatrix = SMatrix<f64, N, N>;
+
+/// Where a position measurement comes from: which bias state it carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Source {
+    /// The estimator's fix (`fix_bias_*`).
+    Fix,
+    /// A render-and-compare refinement (`refined_bias_*`).
+    Refined,
+}
 
 /// Most fixes a (re)initialisation collects (`init_fixes`).
 pub const MAX_INIT_FIXES: usize = 16;
@@ -130,9 +140,10 @@ pub struct NavFilter {
     /// Time of the last time update: of `x` and `p` while tracking, of the frame whose
     /// fix the next measurement update takes in any case.
     t_ns: u64,
-    /// (r_I, v_I, b_B): the fixes' error is correlated from frame to frame (the same
-    /// terrain in view, a range bias of the nets), so it is a state of its own, a
-    /// first-order Gauss-Markov process (`fix_bias_*`), not white noise.
+    /// (r_I, v_I, b_B, c_B): the fixes' error is correlated from frame to frame (the
+    /// same terrain in view, a range bias of the nets), so it is a state of its own, a
+    /// first-order Gauss-Markov process (`fix_bias_*`), not white noise; so is the
+    /// refined positions' (`refined_bias_*`, c_B), on a scale a hundred times smaller.
     x: StateVector,
     p: StateMatrix,
     collected: heapless::Vec<Collected, MAX_INIT_FIXES>,
@@ -206,17 +217,22 @@ impl NavFilter {
             let i = Matrix3::<f64>::identity();
             let decay = (-dt / self.cfg.fix_bias_time_s).exp();
             let sb = self.bias_sigma(orbit.r.norm());
+            let decay_c = (-dt / self.cfg.refined_bias_time_s).exp();
+            let sc = self.refined_bias_sigma(orbit.r.norm());
             let mut phi = StateMatrix::zeros();
             phi.fixed_view_mut::<6, 6>(0, 0).copy_from(&phi6);
             phi.fixed_view_mut::<3, 3>(6, 6).copy_from(&(i * decay));
+            phi.fixed_view_mut::<3, 3>(9, 9).copy_from(&(i * decay_c));
             let mut qm = StateMatrix::zeros();
             qm.fixed_view_mut::<3, 3>(0, 0).copy_from(&(i * (q * dt.powi(3) / 3.0)));
             qm.fixed_view_mut::<3, 3>(0, 3).copy_from(&(i * (q * dt * dt / 2.0)));
             qm.fixed_view_mut::<3, 3>(3, 0).copy_from(&(i * (q * dt * dt / 2.0)));
             qm.fixed_view_mut::<3, 3>(3, 3).copy_from(&(i * (q * dt)));
             qm.fixed_view_mut::<3, 3>(6, 6).copy_from(&(i * (sb * sb * (1.0 - decay * decay))));
+            qm.fixed_view_mut::<3, 3>(9, 9).copy_from(&(i * (sc * sc * (1.0 - decay_c * decay_c))));
             let b = self.bias() * decay;
-            self.x = StateVector::from_iterator(orbit.as_vector().iter().copied().chain(b.iter().copied()));
+            let c = Vector3::new(self.x[9], self.x[10], self.x[11]) * decay_c;
+            self.x = StateVector::from_iterator(orbit.as_vector().iter().copied().chain(b.iter().copied()).chain(c.iter().copied()));
             self.p = phi * self.p * phi.transpose() + qm;
             self.p = (self.p + self.p.transpose()) * 0.5;
         }
@@ -236,6 +252,11 @@ impl NavFilter {
         self.cfg.fix_bias_fraction * range
     }
 
+    /// Steady-state sigma of the refined positions' bias per axis at `range` (m).
+    fn refined_bias_sigma(&self, range: f64) -> f64 {
+        self.cfg.refined_bias_fraction * range * (range / self.cfg.refined_bias_range_m)
+    }
+
     /// The fix's per-axis sigma (m).
     fn sigma_of(&self, fix: &Fix) -> f64 {
         let frac = self.sigma_fraction.get(fix.sector as usize).copied().unwrap_or(self.cfg.fix_sigma_fraction);
@@ -252,7 +273,7 @@ impl NavFilter {
         if self.status != FilterStatus::Tracking {
             return self.collect(fix, sigma);
         }
-        match self.update(&fix.position_b, &(Matrix3::identity() * (sigma * sigma)), true) {
+        match self.update(&fix.position_b, &(Matrix3::identity() * (sigma * sigma)), Source::Fix) {
             Ok(m) => {
                 self.rejected_run = 0;
                 m
@@ -262,8 +283,9 @@ impl NavFilter {
     }
 
     /// A position of the frame last passed to [`NavFilter::time_update`] that does not
-    /// share the fixes' correlated error: a render-and-compare refinement (issue
-    /// "Refine") with its covariance (body frame, m^2). It is gated like a fix; only while tracking (it is no
+    /// share the fixes' correlated error (it has its own, `refined_bias_*`): a
+    /// render-and-compare refinement (issue "Refine") with its covariance (body frame,
+    /// m^2). It is gated like a fix; only while tracking (it is no
     /// start: it comes from the state's own prediction), and a rejected one does not
     /// count toward a re-initialisation (the refinement, seeded by the state, is the
     /// likelier one to be wrong).
@@ -291,7 +313,7 @@ impl NavFilter {
         if !usable {
             return Measurement::uncompared(Gate::NoFix);
         }
-        match self.update_at(position_b, covariance_b, false, at_ns) {
+        match self.update_at(position_b, covariance_b, Source::Refined, at_ns) {
             Ok(m) => m,
             Err((nis, nu)) => {
                 self.counts.refined_rejected += 1;
@@ -300,25 +322,26 @@ impl NavFilter {
         }
     }
 
-    /// The EKF update with a body-frame position `z` of covariance `r` (m^2), which
-    /// carries the fixes' bias (`with_bias`) or not; `Err((nis, innovation))` beyond the
-    /// gate.
-    fn update(&mut self, z: &Vector3<f64>, r: &Matrix3<f64>, with_bias: bool) -> Result<Measurement, (f64, Vector3<f64>)> {
-        self.update_at(z, r, with_bias, self.t_ns)
+    /// The EKF update with a body-frame position `z` of covariance `r` (m^2) from
+    /// `source` (whose bias it carries); `Err((nis, innovation))` beyond the gate.
+    fn update(&mut self, z: &Vector3<f64>, r: &Matrix3<f64>, source: Source) -> Result<Measurement, (f64, Vector3<f64>)> {
+        self.update_at(z, r, source, self.t_ns)
     }
 
     /// ... of a position at `at_ns` (<= the state's time): the state moved back by the
     /// lag dt, inertial r - v dt + a(r) dt^2 / 2, d/dx = [I, -dt I] (the gradient of the
     /// last term left out).
-    fn update_at(&mut self, z: &Vector3<f64>, r: &Matrix3<f64>, with_bias: bool, at_ns: u64) -> Result<Measurement, (f64, Vector3<f64>)> {
+    fn update_at(&mut self, z: &Vector3<f64>, r: &Matrix3<f64>, source: Source, at_ns: u64) -> Result<Measurement, (f64, Vector3<f64>)> {
         let dt = (self.t_ns as f64 - at_ns as f64) / 1e9;
         let rot = *self.dynamics.body_from_inertial(self.secs(at_ns)).matrix();
         let mut h = SMatrix::<f64, 3, N>::zeros();
         h.fixed_view_mut::<3, 3>(0, 0).copy_from(&rot);
         h.fixed_view_mut::<3, 3>(0, 3).copy_from(&(rot * -dt));
-        if with_bias {
-            h.fixed_view_mut::<3, 3>(0, 6).copy_from(&Matrix3::identity());
-        }
+        let bias_at = match source {
+            Source::Fix => 6,
+            Source::Refined => 9,
+        };
+        h.fixed_view_mut::<3, 3>(0, bias_at).copy_from(&Matrix3::identity());
         let ri = Vector3::new(self.x[0], self.x[1], self.x[2]);
         let nu = z - h * self.x - rot * (self.dynamics.accel(&ri) * (0.5 * dt * dt));
         let s = h * self.p * h.transpose() + r;
@@ -418,6 +441,7 @@ impl NavFilter {
         d.fixed_rows_mut::<3>(0).fill(var_r + sb * sb);
         d.fixed_rows_mut::<3>(3).fill(sv * sv);
         d.fixed_rows_mut::<3>(6).fill(sb * sb);
+        d.fixed_rows_mut::<3>(9).fill(self.refined_bias_sigma(r.norm()).powi(2));
         self.p = StateMatrix::from_diagonal(&d);
         // The position and the bias are then equally uncertain and anti-correlated: a
         // fix constrains only their sum.

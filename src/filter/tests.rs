@@ -285,3 +285,37 @@ fn a_refined_position_of_an_earlier_frame_is_a_measurement_of_the_state_then() {
     let now = f.time_ns();
     assert_eq!(f.refined_update_at(&truth52, &r, now + 1).gate, Gate::NoFix);
 }
+
+#[test]
+fn refinements_that_share_an_error_are_not_averaged_into_false_confidence() {
+    // Refined positions every tenth frame with a white 0.05 % sigma and a common offset
+    // of 0.2 % of range along a fixed body direction (the same terrain leading every
+    // refinement astray alike): treated as white, forty of them promise a position
+    // sigma the offset exceeds many times (NEES far above its 95 % band); with the
+    // refined-bias state the covariance keeps the offset inside it.
+    let t = truth(400);
+    let run = |refined_bias_fraction: f64| {
+        let c = FilterConfig { refined_bias_fraction, refined_bias_time_s: 1e6, ..cfg() };
+        let mut f = NavFilter::new(&c, None).unwrap();
+        let mut rng = SplitMix64::stream(17, 0);
+        let mut nees = Vec::new();
+        for (k, s) in t.iter().enumerate() {
+            f.time_update(k as u64 * CADENCE_NS);
+            f.measurement_update(Some(&fix(noisy(&mut rng, &s.r, 0.05))));
+            if k % 10 == 0 && f.status() == FilterStatus::Tracking {
+                let z = noisy(&mut rng, &s.r, 0.0005) + Vector3::new(0.0, 0.0, 0.002 * s.r.norm());
+                f.refined_update(&z, &(Matrix3::identity() * (0.0005 * s.r.norm()).powi(2)));
+            }
+            if k >= 200 {
+                let e = f.estimate();
+                let err = e.position_b - s.r;
+                let p = e.covariance_b.fixed_view::<3, 3>(0, 0).into_owned();
+                nees.push((err.transpose() * p.try_inverse().unwrap() * err)[0]);
+            }
+        }
+        median(nees)
+    };
+    let (white, with_state) = (run(0.0), run(0.003));
+    assert!(white > 9.35, "white refinements: median position NEES {white:.1}, expected far above the band");
+    assert!((0.22..9.35).contains(&with_state), "with the refined-bias state: median position NEES {with_state:.2}, expected in [0.22, 9.35]");
+}

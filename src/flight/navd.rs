@@ -199,6 +199,11 @@ impl Processor {
         self
     }
 
+    /// The refinement worker's scheduling class (none without a lane).
+    pub fn lane_priority(&self) -> Option<&crate::refine::lane::Priority> {
+        self.lane.as_ref().map(|l| l.priority())
+    }
+
     /// The refinement lane's counts (zero without one).
     pub fn refine_counts(&self) -> LaneCounts {
         self.lane.as_ref().map(|l| l.counts()).unwrap_or_default()
@@ -503,6 +508,14 @@ impl Navd {
             if self.processor.estimator.roll_from_prior() { "the frames' prior" } else { "the roll nets" },
             self.cfg.estimator.lanes
         );
+        if let Some(p) = self.processor.lane_priority() {
+            match p {
+                crate::refine::lane::Priority::Refused(why) => {
+                    tracing::warn!("refinement lane: the idle scheduling class was refused ({why}); the worker runs at the loop's priority")
+                }
+                p => tracing::info!(priority = ?p, max_duty = self.cfg.refine.max_duty, "refinement lane ready"),
+            }
+        }
         while self.node.wait(Duration::ZERO).is_ok() && !stop() {
             let until_beat = next_beat.saturating_duration_since(Instant::now());
             // At least the shortest real wait (the loop must not spin), at most STOP_CHECK

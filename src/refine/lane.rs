@@ -91,6 +91,13 @@ pub struct LaneConfig {
     /// A start-up refinement from this range (m), the nearest of the mission phase: the
     /// renderer's buffers grow to their largest there, not in flight.
     pub warm_up_range_m: f64,
+    /// Run the worker in the scheduler's idle class (Linux `SCHED_IDLE`): it gets a core
+    /// only when the loop's threads leave it, so it cannot delay a frame there.
+    pub idle_priority: bool,
+    /// At most this fraction of the worker's time rendering (a pause after each
+    /// render), for where the scheduler cannot keep it off the loop: an emulator's
+    /// vCPUs sharing host cores, a shared memory bus; 1: no pause.
+    pub max_duty: f64,
     pub search: RefineConfig,
     /// The candidates' renderer (the data sets' `[render]` of config/bennunet.toml).
     pub render: RenderSettings,
@@ -108,6 +115,8 @@ impl Default for LaneConfig {
             lag_frames: 24,
             wait: false,
             warm_up_range_m: 6000.0,
+            idle_priority: true,
+            max_duty: 1.0,
             search: RefineConfig { min_detail_ncc: RefineConfig::default().loop_min_detail_ncc, ..RefineConfig::default() },
             render: RenderSettings::default(),
         }
@@ -132,16 +141,19 @@ impl LaneConfig {
         if !(self.warm_up_range_m > self.body_radius_m && self.warm_up_range_m.is_finite()) {
             return bad("warm_up_range_m", "use a range beyond the body's radius, m");
         }
+        if !(self.max_duty > 0.0 && self.max_duty <= 1.0) {
+            return bad("max_duty", "use (0, 1] (1: no pause between renders)");
+        }
         self.search.validate().map_err(|e| LaneError::Config { key: "search", message: e.to_string() })
     }
 
     /// The measurement covariance (B, m^2) of a refined position at `position_m` in a
     /// frame of `size_px`: isotropic, `RefineConfig::fix_sigma_fraction` of the range at
     /// the body's apparent radius.
-    pub fn covariance(&self, position_m: &Vector3<f64>, size_px: u32) -> Matrix3<f64> {
+    pub fn covariance(&self, position_m: &Vector3<f64>, size_px: u32, ncc: f64) -> Matrix3<f64> {
         let range = position_m.norm();
         let radius_px = (self.body_radius_m / range).atan() / (self.fov_deg.to_radians() / size_px as f64);
-        let sigma = range * self.search.fix_sigma_fraction(radius_px);
+        let sigma = range * self.search.fix_sigma_fraction(radius_px, ncc);
         Matrix3::identity() * (sigma * sigma)
     }
 }
@@ -220,10 +232,10 @@ pub struct LaneCounts {
 pub struct LaneStep {
     /// A refinement started on this frame.
     pub started: bool,
-    /// The refinement whose answer was due at this frame, and its answer's position (B,
-    /// m, at its own frame's time) where the refiner answered (converged or not).
+    /// The refinement whose answer was due at this frame, and its answer (position in B,
+    /// m, at its own frame's time; matches) where the refiner answered (converged or not).
     pub outcome: Option<LaneOutcome>,
-    pub refined_m: Option<[f64; 3]>,
+    pub refined: Option<super::Refined>,
     /// Its time on the worker, us.
     pub worker_us: u64,
 }
@@ -269,7 +281,38 @@ pub struct RefineLane {
     counts: LaneCounts,
     /// The largest frame side the job buffer holds.
     max_side: u32,
+    priority: Priority,
+    #[cfg(all(test, target_os = "linux"))]
+    worker_tid: i32,
     _worker: std::thread::JoinHandle<()>,
+}
+
+/// The worker's scheduling class.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Priority {
+    /// As the loop's threads (`idle_priority = false`).
+    Normal,
+    /// The idle class: a core only when nothing else wants it.
+    Idle,
+    /// Asked for the idle class, refused (the worker runs as `Normal`): why.
+    Refused(String),
+}
+
+impl Priority {
+    /// The calling thread into the idle class.
+    #[cfg(target_os = "linux")]
+    fn lower_this_thread() -> Priority {
+        let param = libc::sched_param { sched_priority: 0 };
+        // SAFETY: on Linux pid 0 names the calling thread only; `param` lives across
+        // the call, and SCHED_IDLE takes priority 0.
+        let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) };
+        if rc == 0 { Priority::Idle } else { Priority::Refused(std::io::Error::last_os_error().to_string()) }
+    }
+
+    #[cfg(not(target_os = "linux"))]
+    fn lower_this_thread() -> Priority {
+        Priority::Refused("the idle class is Linux's (SCHED_IDLE)".into())
+    }
 }
 
 impl RefineLane {
@@ -280,13 +323,20 @@ impl RefineLane {
         let (to_worker, jobs) = sync_channel::<Box<Job>>(1);
         let (answers, from_worker) = sync_channel::<Box<Job>>(1);
         let abandon = Arc::new(AtomicBool::new(false));
-        let (ready_tx, ready_rx) = sync_channel::<Result<(), String>>(1);
+        let (ready_tx, ready_rx) = sync_channel::<Result<Priority, String>>(1);
         let (search, render, fov, flag, warm) = (cfg.search.clone(), cfg.render.clone(), cfg.fov_deg, abandon.clone(), cfg.warm_up_range_m);
+        let (idle, duty) = (cfg.idle_priority, cfg.max_duty);
+        #[cfg(all(test, target_os = "linux"))]
+        let (tid_tx, tid_rx) = sync_channel::<i32>(1);
         let worker = std::thread::Builder::new()
             .name("refine".into())
             .spawn(move || {
+                let priority = if idle { Priority::lower_this_thread() } else { Priority::Normal };
+                #[cfg(all(test, target_os = "linux"))]
+                // SAFETY: gettid has no preconditions.
+                let _ = tid_tx.send(unsafe { libc::gettid() });
                 let scene = Scene { model: &assets.model, albedo: &assets.albedo, photometry: &assets.photometry, phase_table: &assets.table };
-                let built = Refiner::new(&search, scene, &render, fov).map(|r| r.with_abandon(flag));
+                let built = Refiner::new(&search, scene, &render, fov).and_then(|r| r.with_abandon(flag).with_duty(duty));
                 let mut refiner = match built {
                     Ok(mut r) => match r.warm_up(&Vector3::new(warm, 0.0, 0.0)) {
                         Ok(()) => r,
@@ -300,7 +350,7 @@ impl RefineLane {
                         return;
                     }
                 };
-                let _ = ready_tx.send(Ok(()));
+                let _ = ready_tx.send(Ok(priority));
                 while let Ok(mut job) = jobs.recv() {
                     let t = std::time::Instant::now();
                     job.answer = refiner.refine(&job.frame, &job.start);
@@ -311,11 +361,11 @@ impl RefineLane {
                 }
             })
             .map_err(LaneError::Thread)?;
-        match ready_rx.recv() {
-            Ok(Ok(())) => {}
+        let priority = match ready_rx.recv() {
+            Ok(Ok(p)) => p,
             Ok(Err(e)) => return Err(LaneError::Startup(e)),
             Err(_) => return Err(LaneError::Startup("it stopped before saying why".into())),
-        }
+        };
         let side = max_side.max(16);
         let job = Box::new(Job {
             frame: GrayImage::new(side, side),
@@ -323,7 +373,11 @@ impl RefineLane {
             answer: Err(RefineError::Abandoned),
             worker_us: 0,
         });
+        #[cfg(all(test, target_os = "linux"))]
+        let worker_tid = tid_rx.recv().unwrap_or(-1);
         Ok(RefineLane {
+            #[cfg(all(test, target_os = "linux"))]
+            worker_tid,
             cfg: cfg.clone(),
             to_worker,
             from_worker,
@@ -333,8 +387,14 @@ impl RefineLane {
             last_start_s: None,
             counts: LaneCounts::default(),
             max_side: side,
+            priority,
             _worker: worker,
         })
+    }
+
+    /// The scheduling class the worker runs in (`idle_priority`).
+    pub fn priority(&self) -> &Priority {
+        &self.priority
     }
 
     pub fn counts(&self) -> LaneCounts {
@@ -432,13 +492,13 @@ impl RefineLane {
                     return;
                 }
                 if let Ok(a) = &answer {
-                    out.refined_m = Some(a.position_m);
+                    out.refined = Some(*a);
                 }
                 let outcome = match answer {
                     _ if filter.counts().initialisations != f.initialisations || filter.status() != FilterStatus::Tracking => LaneOutcome::Stale,
                     Ok(a) if a.converged => {
                         let z = Vector3::from(a.position_m);
-                        let r = self.cfg.covariance(&z, side);
+                        let r = self.cfg.covariance(&z, side, a.ncc);
                         // a position at its own frame's time, the filter's state moved back to it
                         if filter.refined_update_at(&z, &r, f.t_ns).gate == Gate::Accepted { LaneOutcome::Accepted } else { LaneOutcome::Rejected }
                     }
@@ -627,8 +687,68 @@ mod tests {
         assert_eq!(lane.counts(), LaneCounts::default());
     }
 
+    /// The scheduling policy of thread `tid` of this process, as the kernel reports it
+    /// (field 41 of /proc/self/task/TID/stat; SCHED_IDLE is 5).
+    #[cfg(target_os = "linux")]
+    fn policy_of(tid: i32) -> i64 {
+        let stat = std::fs::read_to_string(format!("/proc/self/task/{tid}/stat")).unwrap();
+        // the name in parentheses may hold spaces: count the fields after it
+        let after = &stat[stat.rfind(')').unwrap() + 2..];
+        after.split(' ').nth(41 - 3).unwrap().parse().unwrap()
+    }
+
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn the_worker_runs_in_the_idle_class_and_a_paused_one_gives_the_same_answer() {
+        let (assets, img, truth, known) = scene_and_frame();
+        let mut lane = RefineLane::spawn(&LaneConfig { max_duty: 0.5, ..lane_config(2, true) }, assets, 224).unwrap();
+        assert_eq!(lane.priority(), &Priority::Idle);
+        assert_eq!(policy_of(lane.worker_tid), libc::SCHED_IDLE as i64, "the kernel has the worker in the idle class");
+        let mut paused = filter_off(&truth);
+        run(&mut lane, &mut paused, &img, &known, 3);
+        let (assets, ..) = scene_and_frame();
+        let mut normal = RefineLane::spawn(&LaneConfig { idle_priority: false, ..lane_config(2, true) }, assets, 224).unwrap();
+        assert_eq!(normal.priority(), &Priority::Normal);
+        assert_eq!(policy_of(normal.worker_tid), libc::SCHED_OTHER as i64);
+        let mut full = filter_off(&truth);
+        run(&mut normal, &mut full, &img, &known, 3);
+        assert_eq!((lane.counts().accepted, normal.counts().accepted), (1, 1));
+        assert_eq!(paused.estimate(), full.estimate(), "the pause changes when the answer comes, not what it is");
+    }
+
+    #[test]
+    fn the_covariance_follows_the_apparent_size_and_the_match_down_to_its_floor() {
+        let search = RefineConfig {
+            fix_sigma_px: 0.5,
+            fix_sigma_radius_px: 70.0,
+            fix_sigma_exponent: 2.0,
+            fix_sigma_residual: 0.002,
+            fix_sigma_residual_exponent: 1.5,
+            fix_sigma_min_px: 0.1,
+            ..RefineConfig::default()
+        };
+        let cfg = LaneConfig { search, ..LaneConfig::default() };
+        // the range at which the body's apparent radius is r px of a 224 px frame
+        let at = |r: f64| cfg.body_radius_m / (r * cfg.fov_deg.to_radians() / 224.0).tan();
+        // (r px, ncc, the per-axis sigma in px of r, by hand)
+        for (r, ncc, px) in [
+            (70.0, 0.998, 0.5),
+            (50.0, 0.998, 0.5 * 1.4 * 1.4),
+            (70.0, 0.992, 0.5 * 8.0), // 4x the mismatch: 4^1.5
+            (120.0, 0.9995, 0.1),     // 0.5 (7/12)^2 (1/4)^1.5 = 0.02: the floor
+        ] {
+            let range = at(r);
+            let c = cfg.covariance(&Vector3::new(0.0, range, 0.0), 224, ncc);
+            let sigma = c[(0, 0)].sqrt();
+            assert!((sigma - px / r * range).abs() < 1e-6 * range, "r {r}, ncc {ncc}: sigma {sigma} m, want {px} px of r");
+            assert_eq!(c, Matrix3::identity() * c[(0, 0)], "isotropic");
+        }
+    }
+
     #[test]
     fn configs_that_cannot_run_are_refused_with_the_key() {
+        let duty = LaneConfig { max_duty: 0.0, ..LaneConfig::default() };
+        assert!(matches!(duty.validate(), Err(LaneError::Config { key: "max_duty", .. })));
         let no_shape = LaneConfig { enabled: true, ..LaneConfig::default() };
         assert!(matches!(LaneAssets::load(&no_shape, Path::new(".")), Err(LaneError::Config { key: "shape", .. })));
         let lag = LaneConfig { lag_frames: 0, ..LaneConfig::default() };

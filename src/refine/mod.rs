@@ -93,14 +93,20 @@ pub struct RefineConfig {
     /// range (the start must lie within the basin of convergence, docs/refine.md).
     pub max_start_sigma_fraction: f64,
     /// A converged refinement's measurement noise in the filter, per axis, in px of the
-    /// body's apparent radius, at an apparent radius of `fix_sigma_radius_px`; at another
-    /// radius r it is this times (`fix_sigma_radius_px` / r)^`fix_sigma_exponent`, and
-    /// as a fraction of the range that over r. The answer comes from the surface detail
-    /// in view, so a smaller body in the frame gives a worse one (measured on the train
-    /// arc: per-axis rms 0.56 px at r 50, 0.30 at 70, 0.14 at 90; docs/refine.md).
+    /// body's apparent radius r: `fix_sigma_px` where r is `fix_sigma_radius_px` and the
+    /// answer's whole-image mismatch (1 - ncc) is `fix_sigma_residual`; times
+    /// (`fix_sigma_radius_px` / r)^`fix_sigma_exponent` and (mismatch /
+    /// `fix_sigma_residual`)^`fix_sigma_residual_exponent` elsewhere; as a fraction of the
+    /// range that over r. The answer comes from the surface detail in view (a smaller body,
+    /// a worse one) and is as good as the frame and its render agree: on two train arcs
+    /// the mismatch alone orders the answers' errors 10x (docs/refine.md "Onboard").
     pub fix_sigma_px: f64,
     pub fix_sigma_radius_px: f64,
     pub fix_sigma_exponent: f64,
+    pub fix_sigma_residual: f64,
+    pub fix_sigma_residual_exponent: f64,
+    /// ... but never below this, px (the law is fitted to answers of 0.05-2 px).
+    pub fix_sigma_min_px: f64,
 }
 
 impl Default for RefineConfig {
@@ -124,9 +130,12 @@ impl Default for RefineConfig {
             loop_min_detail_ncc: 0.26,
             period_s: 600.0,
             max_start_sigma_fraction: 0.07,
-            fix_sigma_px: 0.5,
+            fix_sigma_px: 0.23,
             fix_sigma_radius_px: 70.0,
-            fix_sigma_exponent: 2.0,
+            fix_sigma_exponent: 1.0,
+            fix_sigma_residual: 0.002,
+            fix_sigma_residual_exponent: 1.75,
+            fix_sigma_min_px: 0.05,
         }
     }
 }
@@ -139,14 +148,18 @@ impl RefineConfig {
     }
 
     /// A converged refinement's per-axis 1-sigma as a fraction of the range, where the
-    /// body's apparent radius is `radius_px` (px of the refined frame).
-    pub fn fix_sigma_fraction(&self, radius_px: f64) -> f64 {
+    /// body's apparent radius is `radius_px` (px of the refined frame) and the answer's
+    /// whole-image match is `ncc`.
+    pub fn fix_sigma_fraction(&self, radius_px: f64, ncc: f64) -> f64 {
         let r = radius_px.max(1.0);
-        self.fix_sigma_px * (self.fix_sigma_radius_px / r).powf(self.fix_sigma_exponent) / r
+        // a perfect match (1 - ncc = 0) would promise an exact answer: the floor decides
+        let mismatch = (1.0 - ncc).max(1e-9) / self.fix_sigma_residual;
+        let px = self.fix_sigma_px * (self.fix_sigma_radius_px / r).powf(self.fix_sigma_exponent) * mismatch.powf(self.fix_sigma_residual_exponent);
+        px.max(self.fix_sigma_min_px) / r
     }
 
     pub fn validate(&self) -> Result<(), RefineError> {
-        let checks: [(&'static str, f64, bool, &'static str); 19] = [
+        let checks: [(&'static str, f64, bool, &'static str); 22] = [
             ("size", self.size as f64, (16..=1024).contains(&self.size), "use 16..=1024 px"),
             (
                 "fine_size",
@@ -191,6 +204,14 @@ impl RefineConfig {
                 "use (0, 4096] px",
             ),
             ("fix_sigma_exponent", self.fix_sigma_exponent, (0.0..=4.0).contains(&self.fix_sigma_exponent), "use [0, 4]"),
+            ("fix_sigma_residual", self.fix_sigma_residual, self.fix_sigma_residual > 0.0 && self.fix_sigma_residual <= 2.0, "use (0, 2] (1 - ncc)"),
+            (
+                "fix_sigma_residual_exponent",
+                self.fix_sigma_residual_exponent,
+                (0.0..=4.0).contains(&self.fix_sigma_residual_exponent),
+                "use [0, 4] (0: the match does not matter)",
+            ),
+            ("fix_sigma_min_px", self.fix_sigma_min_px, (0.0..=100.0).contains(&self.fix_sigma_min_px), "use [0, 100] px"),
         ];
         for (key, value, ok, hint) in checks {
             if !ok {
@@ -262,6 +283,9 @@ pub struct Refiner<'a> {
     lit: Vec<bool>,
     /// Set from another thread: the refinement in progress stops at its next render.
     abandon: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
+    /// Busy fraction of the refining thread: after each render it sleeps so that it
+    /// renders at most this fraction of the time (1: no pause).
+    duty: f64,
 }
 
 /// The unknowns: east and north angle about the start's direction (rad), log range,
@@ -304,6 +328,7 @@ impl<'a> Refiner<'a> {
             detail: GrayImage::new(largest, largest),
             lit: vec![false; n],
             abandon: None,
+            duty: 1.0,
         })
     }
 
@@ -312,6 +337,16 @@ impl<'a> Refiner<'a> {
     pub fn with_abandon(mut self, flag: std::sync::Arc<std::sync::atomic::AtomicBool>) -> Self {
         self.abandon = Some(flag);
         self
+    }
+
+    /// At most `duty` (0, 1] of the thread's time rendering: a pause after each render
+    /// leaves the rest to the other work of a core it shares (the same answer, later).
+    pub fn with_duty(mut self, duty: f64) -> Result<Self, RefineError> {
+        if !(duty > 0.0 && duty <= 1.0) {
+            return Err(RefineError::Config { key: "max_duty", value: duty, hint: "use (0, 1] (1: no pause)" });
+        }
+        self.duty = duty;
+        Ok(self)
     }
 
     /// One render at each compared size from `position_m` (range nearest of the work):
@@ -349,7 +384,11 @@ impl<'a> Refiner<'a> {
         }
         let r_bc: Rotation3<f64> = attitude(position_m, &Pointing { roll_deg, shift_px }, camera)?;
         let view = View { camera: *camera, position_b: *position_m, attitude_bc: r_bc, sun_b: r_bc * sun_c, brightness: 1.0 };
+        let t = std::time::Instant::now();
         self.renderer.render_into(&self.scene, &view, &self.settings, &mut self.candidate)?;
+        if self.duty < 1.0 {
+            std::thread::sleep(t.elapsed().mul_f64((1.0 - self.duty) / self.duty));
+        }
         for v in self.candidate.data.iter_mut() {
             *v = v.clamp(0.0, 1.0);
         }
