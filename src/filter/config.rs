@@ -37,13 +37,10 @@ pub struct FilterConfig {
     pub fix_bias_fraction: f64,
     pub fix_bias_time_s: f64,
     /// The refined positions' correlated error (a state of its own: the same terrain
-    /// under a slow orbit leads successive refinements astray alike): its steady-state
-    /// sigma per axis as a fraction of the range at `refined_bias_range_m`, growing in
-    /// proportion to the range (a registration error of a fixed fraction of a pixel is
-    /// metres that grow as the range squared), and its correlation time (s). 0: white
-    /// refinements, whose mean then promises more than it holds.
+    /// under a slow orbit leads successive refinements astray alike), as the fixes':
+    /// steady-state sigma per axis as a fraction of the range, correlation time (s).
+    /// 0: white refinements, whose mean then promises more than it holds.
     pub refined_bias_fraction: f64,
-    pub refined_bias_range_m: f64,
     pub refined_bias_time_s: f64,
     /// Fixes below this confidence have their sigma divided by it (at most 4x).
     pub full_confidence: f32,
@@ -84,7 +81,6 @@ impl Default for FilterConfig {
             fix_bias_fraction: 0.06,
             fix_bias_time_s: 3600.0,
             refined_bias_fraction: 0.001,
-            refined_bias_range_m: 10_000.0,
             refined_bias_time_s: 3600.0,
             full_confidence: 0.5,
             gate_chi2: 16.27,
@@ -115,7 +111,6 @@ impl FilterConfig {
             ("fix_bias_fraction", self.fix_bias_fraction, 0.0, 10.0),
             ("fix_bias_time_s", self.fix_bias_time_s, 1e-3, 1e9),
             ("refined_bias_fraction", self.refined_bias_fraction, 0.0, 10.0),
-            ("refined_bias_range_m", self.refined_bias_range_m, 1.0, 1e12),
             ("refined_bias_time_s", self.refined_bias_time_s, 1e-3, 1e9),
             ("full_confidence", self.full_confidence as f64, 0.0, 1.0),
             ("gate_chi2", self.gate_chi2, 0.1, 1e6),

@@ -254,7 +254,7 @@ impl NavFilter {
 
     /// Steady-state sigma of the refined positions' bias per axis at `range` (m).
     fn refined_bias_sigma(&self, range: f64) -> f64 {
-        self.cfg.refined_bias_fraction * range * (range / self.cfg.refined_bias_range_m)
+        self.cfg.refined_bias_fraction * range
     }
 
     /// The fix's per-axis sigma (m).

@@ -593,8 +593,18 @@ mod tests {
     use crate::camera::CameraPreset;
     use crate::filter::FilterConfig;
 
+    /// At the loop's priority: beside the other tests an idle-class worker waits for them
+    /// (the idle class has a test of its own).
     fn lane_config(lag_frames: u32, wait: bool) -> LaneConfig {
-        LaneConfig { enabled: true, shape: "procedural".into(), fov_deg: CameraPreset::MapCam.fov_deg(), lag_frames, wait, ..LaneConfig::default() }
+        LaneConfig {
+            enabled: true,
+            shape: "procedural".into(),
+            fov_deg: CameraPreset::MapCam.fov_deg(),
+            lag_frames,
+            wait,
+            idle_priority: false,
+            ..LaneConfig::default()
+        }
     }
 
     /// Frames after the refined one: propagated a millisecond each, no fix.
@@ -701,13 +711,13 @@ mod tests {
     #[test]
     fn the_worker_runs_in_the_idle_class_and_a_paused_one_gives_the_same_answer() {
         let (assets, img, truth, known) = scene_and_frame();
-        let mut lane = RefineLane::spawn(&LaneConfig { max_duty: 0.5, ..lane_config(2, true) }, assets, 224).unwrap();
+        let mut lane = RefineLane::spawn(&LaneConfig { max_duty: 0.5, idle_priority: true, ..lane_config(2, true) }, assets, 224).unwrap();
         assert_eq!(lane.priority(), &Priority::Idle);
         assert_eq!(policy_of(lane.worker_tid), libc::SCHED_IDLE as i64, "the kernel has the worker in the idle class");
         let mut paused = filter_off(&truth);
         run(&mut lane, &mut paused, &img, &known, 3);
         let (assets, ..) = scene_and_frame();
-        let mut normal = RefineLane::spawn(&LaneConfig { idle_priority: false, ..lane_config(2, true) }, assets, 224).unwrap();
+        let mut normal = RefineLane::spawn(&lane_config(2, true), assets, 224).unwrap();
         assert_eq!(normal.priority(), &Priority::Normal);
         assert_eq!(policy_of(normal.worker_tid), libc::SCHED_OTHER as i64);
         let mut full = filter_off(&truth);
