@@ -143,7 +143,7 @@ pub struct NavFilter {
     /// (r_I, v_I, b_B, c_B): the fixes' error is correlated from frame to frame (the
     /// same terrain in view, a range bias of the nets), so it is a state of its own, a
     /// first-order Gauss-Markov process (`fix_bias_*`), not white noise; so is the
-    /// refined positions' (`refined_bias_*`, c_B), on a scale a hundred times smaller.
+    /// refined positions' (`refined_bias_*`, c_B), on a scale some sixty times smaller.
     x: StateVector,
     p: StateMatrix,
     collected: heapless::Vec<Collected, MAX_INIT_FIXES>,
