@@ -87,8 +87,9 @@ impl InLoopRefine {
     /// with `lag_frames` 0).
     pub(super) fn step(&mut self, filter: &mut NavFilter, f: &mut FilterOutput, known: Option<&Known>, frame: &Frame) -> Option<RefineStep> {
         let step = self.lane.step(filter, known, frame);
-        f.estimate = filter.estimate();
+        // only an answer moves the filter (starting a refinement does not)
         let outcome = step.outcome?;
+        f.estimate = filter.estimate();
         let position_m = step.refined.map_or(Vector3::repeat(f64::NAN), |a| Vector3::from(a.position_m));
         let matches = step.refined.map_or([f64::NAN; 3], |a| [a.ncc, a.detail_ncc, a.detail_peak]);
         Some(RefineStep { outcome, position_m, matches, ms: step.worker_us as f64 / 1e3 })

@@ -41,6 +41,16 @@ enum Source {
     Refined,
 }
 
+impl Source {
+    /// The first index of its bias in the state.
+    fn bias_at(self) -> usize {
+        match self {
+            Source::Fix => 6,
+            Source::Refined => 9,
+        }
+    }
+}
+
 /// Most fixes a (re)initialisation collects (`init_fixes`).
 pub const MAX_INIT_FIXES: usize = 16;
 
@@ -215,24 +225,25 @@ impl NavFilter {
             let (orbit, phi6) = self.dynamics.propagate(&self.orbit_state(), dt, self.cfg.max_step_s);
             let q = self.cfg.accel_psd_m2_s3;
             let i = Matrix3::<f64>::identity();
-            let decay = (-dt / self.cfg.fix_bias_time_s).exp();
-            let sb = self.bias_sigma(orbit.r.norm());
-            let decay_c = (-dt / self.cfg.refined_bias_time_s).exp();
-            let sc = self.refined_bias_sigma(orbit.r.norm());
             let mut phi = StateMatrix::zeros();
             phi.fixed_view_mut::<6, 6>(0, 0).copy_from(&phi6);
-            phi.fixed_view_mut::<3, 3>(6, 6).copy_from(&(i * decay));
-            phi.fixed_view_mut::<3, 3>(9, 9).copy_from(&(i * decay_c));
             let mut qm = StateMatrix::zeros();
             qm.fixed_view_mut::<3, 3>(0, 0).copy_from(&(i * (q * dt.powi(3) / 3.0)));
             qm.fixed_view_mut::<3, 3>(0, 3).copy_from(&(i * (q * dt * dt / 2.0)));
             qm.fixed_view_mut::<3, 3>(3, 0).copy_from(&(i * (q * dt * dt / 2.0)));
             qm.fixed_view_mut::<3, 3>(3, 3).copy_from(&(i * (q * dt)));
-            qm.fixed_view_mut::<3, 3>(6, 6).copy_from(&(i * (sb * sb * (1.0 - decay * decay))));
-            qm.fixed_view_mut::<3, 3>(9, 9).copy_from(&(i * (sc * sc * (1.0 - decay_c * decay_c))));
-            let b = self.bias() * decay;
-            let c = Vector3::new(self.x[9], self.x[10], self.x[11]) * decay_c;
-            self.x = StateVector::from_iterator(orbit.as_vector().iter().copied().chain(b.iter().copied()).chain(c.iter().copied()));
+            let mut x = StateVector::zeros();
+            x.fixed_rows_mut::<6>(0).copy_from(&orbit.as_vector());
+            // each bias decays toward zero as its Gauss-Markov process
+            for source in [Source::Fix, Source::Refined] {
+                let k = source.bias_at();
+                let decay = (-dt / self.bias_time_s(source)).exp();
+                let sb = self.bias_sigma(source, orbit.r.norm());
+                phi.fixed_view_mut::<3, 3>(k, k).copy_from(&(i * decay));
+                qm.fixed_view_mut::<3, 3>(k, k).copy_from(&(i * (sb * sb * (1.0 - decay * decay))));
+                x.fixed_rows_mut::<3>(k).copy_from(&(self.bias(source) * decay));
+            }
+            self.x = x;
             self.p = phi * self.p * phi.transpose() + qm;
             self.p = (self.p + self.p.transpose()) * 0.5;
         }
@@ -243,18 +254,26 @@ impl NavFilter {
         State { r: Vector3::new(self.x[0], self.x[1], self.x[2]), v: Vector3::new(self.x[3], self.x[4], self.x[5]) }
     }
 
-    fn bias(&self) -> Vector3<f64> {
-        Vector3::new(self.x[6], self.x[7], self.x[8])
+    /// The body-frame bias of `source`'s positions.
+    fn bias(&self, source: Source) -> Vector3<f64> {
+        self.x.fixed_rows::<3>(source.bias_at()).into_owned()
     }
 
-    /// Steady-state sigma of the fixes' bias per axis at `range` (m).
-    fn bias_sigma(&self, range: f64) -> f64 {
-        self.cfg.fix_bias_fraction * range
+    /// Steady-state sigma per axis of `source`'s bias at `range` (m).
+    fn bias_sigma(&self, source: Source, range: f64) -> f64 {
+        range
+            * match source {
+                Source::Fix => self.cfg.fix_bias_fraction,
+                Source::Refined => self.cfg.refined_bias_fraction,
+            }
     }
 
-    /// Steady-state sigma of the refined positions' bias per axis at `range` (m).
-    fn refined_bias_sigma(&self, range: f64) -> f64 {
-        self.cfg.refined_bias_fraction * range
+    /// Correlation time of `source`'s bias (s).
+    fn bias_time_s(&self, source: Source) -> f64 {
+        match source {
+            Source::Fix => self.cfg.fix_bias_time_s,
+            Source::Refined => self.cfg.refined_bias_time_s,
+        }
     }
 
     /// The fix's per-axis sigma (m).
@@ -337,11 +356,7 @@ impl NavFilter {
         let mut h = SMatrix::<f64, 3, N>::zeros();
         h.fixed_view_mut::<3, 3>(0, 0).copy_from(&rot);
         h.fixed_view_mut::<3, 3>(0, 3).copy_from(&(rot * -dt));
-        let bias_at = match source {
-            Source::Fix => 6,
-            Source::Refined => 9,
-        };
-        h.fixed_view_mut::<3, 3>(0, bias_at).copy_from(&Matrix3::identity());
+        h.fixed_view_mut::<3, 3>(0, source.bias_at()).copy_from(&Matrix3::identity());
         let ri = Vector3::new(self.x[0], self.x[1], self.x[2]);
         let nu = z - h * self.x - rot * (self.dynamics.accel(&ri) * (0.5 * dt * dt));
         let s = h * self.p * h.transpose() + r;
@@ -434,19 +449,20 @@ impl NavFilter {
         // Velocity unknown: zero with sigma sv (inertial; a spacecraft hovering in the body
         // frame moves at w x r inertially, within sv at these ranges). The mean of the
         // fixes carries their bias too.
-        let sb = self.bias_sigma(r.norm());
+        let sb = self.bias_sigma(Source::Fix, r.norm());
         self.x = StateVector::zeros();
         self.x.fixed_rows_mut::<3>(0).copy_from(&r);
         let mut d = StateVector::zeros();
         d.fixed_rows_mut::<3>(0).fill(var_r + sb * sb);
         d.fixed_rows_mut::<3>(3).fill(sv * sv);
-        d.fixed_rows_mut::<3>(6).fill(sb * sb);
-        d.fixed_rows_mut::<3>(9).fill(self.refined_bias_sigma(r.norm()).powi(2));
+        d.fixed_rows_mut::<3>(Source::Fix.bias_at()).fill(sb * sb);
+        d.fixed_rows_mut::<3>(Source::Refined.bias_at()).fill(self.bias_sigma(Source::Refined, r.norm()).powi(2));
         self.p = StateMatrix::from_diagonal(&d);
         // The position and the bias are then equally uncertain and anti-correlated: a
         // fix constrains only their sum.
-        self.p.fixed_view_mut::<3, 3>(0, 6).copy_from(&(Matrix3::identity() * -(sb * sb)));
-        self.p.fixed_view_mut::<3, 3>(6, 0).copy_from(&(Matrix3::identity() * -(sb * sb)));
+        let k = Source::Fix.bias_at();
+        self.p.fixed_view_mut::<3, 3>(0, k).copy_from(&(Matrix3::identity() * -(sb * sb)));
+        self.p.fixed_view_mut::<3, 3>(k, 0).copy_from(&(Matrix3::identity() * -(sb * sb)));
         self.t_ns = last;
         self.status = FilterStatus::Tracking;
         self.rejected_run = 0;

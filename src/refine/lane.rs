@@ -336,7 +336,7 @@ impl RefineLane {
                 // SAFETY: gettid has no preconditions.
                 let _ = tid_tx.send(unsafe { libc::gettid() });
                 let scene = Scene { model: &assets.model, albedo: &assets.albedo, photometry: &assets.photometry, phase_table: &assets.table };
-                let built = Refiner::new(&search, scene, &render, fov).and_then(|r| r.with_abandon(flag).with_duty(duty));
+                let built = Refiner::new(&search, scene, &render, fov).map(|r| r.with_abandon(flag).with_duty(duty));
                 let mut refiner = match built {
                     Ok(mut r) => match r.warm_up(&Vector3::new(warm, 0.0, 0.0)) {
                         Ok(()) => r,
@@ -437,8 +437,9 @@ impl RefineLane {
                 self.collect(filter, &mut out);
             }
         }
+        // the one frame-size check (square, within the job buffer), and the refiner's least side
         let side = frame.width;
-        let Some(k) = known.filter(|_| frame.height == side && (16..=self.max_side).contains(&side)) else { return out };
+        let Some(k) = known.filter(|_| frame.check(self.max_side).is_ok() && side >= 16) else { return out };
         let e = filter.estimate();
         if !self.due(k.time_s, &e) {
             return out;

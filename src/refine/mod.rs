@@ -339,14 +339,12 @@ impl<'a> Refiner<'a> {
         self
     }
 
-    /// At most `duty` (0, 1] of the thread's time rendering: a pause after each render
-    /// leaves the rest to the other work of a core it shares (the same answer, later).
-    pub fn with_duty(mut self, duty: f64) -> Result<Self, RefineError> {
-        if !(duty > 0.0 && duty <= 1.0) {
-            return Err(RefineError::Config { key: "max_duty", value: duty, hint: "use (0, 1] (1: no pause)" });
-        }
-        self.duty = duty;
-        Ok(self)
+    /// At most `duty` of the thread's time rendering: a pause after each render leaves
+    /// the rest to the other work of a core it shares (the same answer, later). Outside
+    /// (0, 1): no pause (`[refine] max_duty` is checked by `LaneConfig::validate`).
+    pub fn with_duty(mut self, duty: f64) -> Self {
+        self.duty = if duty > 0.0 && duty < 1.0 { duty } else { 1.0 };
+        self
     }
 
     /// One render at each compared size from `position_m` (range nearest of the work):
@@ -384,9 +382,9 @@ impl<'a> Refiner<'a> {
         }
         let r_bc: Rotation3<f64> = attitude(position_m, &Pointing { roll_deg, shift_px }, camera)?;
         let view = View { camera: *camera, position_b: *position_m, attitude_bc: r_bc, sun_b: r_bc * sun_c, brightness: 1.0 };
-        let t = std::time::Instant::now();
+        let t = (self.duty < 1.0).then(std::time::Instant::now);
         self.renderer.render_into(&self.scene, &view, &self.settings, &mut self.candidate)?;
-        if self.duty < 1.0 {
+        if let Some(t) = t {
             std::thread::sleep(t.elapsed().mul_f64((1.0 - self.duty) / self.duty));
         }
         for v in self.candidate.data.iter_mut() {
