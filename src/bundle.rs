@@ -167,7 +167,9 @@ pub struct NetEntry {
 /// `threshold` and stays lit after a 3x3 erosion; the apparent radius r is the distance
 /// from the target's centre to the farthest lit pixel; the crop's half-side is
 /// `margin * r`, resampled to the trunk's input size; the range is
-/// `exp(ln(range_k_m_px / r) + residual)`.
+/// `exp(ln(range_k_m_px / r) + residual)`, `range_k_m_px` rescaled by the ratio of the
+/// focal lengths when the frames' camera is not the training one's (`fov_deg`): the crop
+/// makes the nets blind to the scale, so one bundle may serve several cameras.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Descale {
@@ -175,8 +177,26 @@ pub struct Descale {
     pub margin: f32,
     /// r of the aux input `log_radius` = ln(r / radius_ref_px) (px at the source size).
     pub radius_ref_px: f32,
-    /// range (m) times apparent radius (px at the source size): the range base.
+    /// range (m) times apparent radius (px at the source size): the range base, for
+    /// frames of the training camera.
     pub range_k_m_px: f64,
+    /// The training frames' field of view across the source image (deg). Absent in
+    /// the bundles exported before 2026-12-18, all trained on MapCam frames.
+    #[serde(default = "mapcam_fov_deg")]
+    pub fov_deg: f64,
+}
+
+fn mapcam_fov_deg() -> f64 {
+    crate::camera::CameraPreset::MapCam.fov_deg()
+}
+
+impl Descale {
+    /// The range base for frames of a camera with focal length `f_px` at the source
+    /// size: K scales with the focal length (r = f R / range).
+    pub fn range_k_for(&self, f_px: f64, source_size: u32) -> f64 {
+        let f_train = (source_size as f64 / 2.0) / (self.fov_deg.to_radians() / 2.0).tan();
+        self.range_k_m_px * f_px / f_train
+    }
 }
 
 /// The aux inputs a trunk bundle's heads may take after the trunk's features, in this
@@ -263,9 +283,13 @@ impl Bundle {
                     && d.margin > 0.0
                     && d.radius_ref_px > 0.0
                     && d.range_k_m_px > 0.0
-                    && d.range_k_m_px.is_finite())
+                    && d.range_k_m_px.is_finite()
+                    && d.fov_deg > 0.0
+                    && d.fov_deg < 170.0)
             {
-                return Err(bad(format!("descale {d:?}: threshold must be in (0, 1) and margin, radius_ref_px, range_k_m_px positive")));
+                return Err(bad(format!(
+                    "descale {d:?}: threshold must be in (0, 1), margin, radius_ref_px, range_k_m_px positive and fov_deg in (0, 170)"
+                )));
             }
             if let Some(bad_in) = n.role.of_trunk().then(|| n.inputs.iter().skip(1).find(|i| !HEAD_AUX.iter().any(|(a, _)| a == i))).flatten() {
                 return Err(bad(format!("unknown input '{bad_in}': a head takes 'features' then any of {:?}", HEAD_AUX.map(|a| a.0))));

@@ -160,6 +160,10 @@ struct EvalArgs {
     /// Border margin (overrides [estimator] border_margin; 0 = never run a second sector).
     #[arg(long)]
     border_margin: Option<f32>,
+    /// The frames' field of view in degrees (overrides [estimator] fov_deg: 20.44 for
+    /// SamCam sets, 40.88 for 2xSamCam); every set must match it.
+    #[arg(long)]
+    fov_deg: Option<f64>,
     /// Where the roll comes from (overrides [estimator] roll_source).
     #[arg(long, value_enum)]
     roll_source: Option<bennunet::estimator::RollSource>,
@@ -938,6 +942,9 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     }
     if let Some(r) = a.roll_source {
         ecfg.roll_source = r;
+    }
+    if let Some(f) = a.fov_deg {
+        ecfg.fov_deg = f;
     }
     if a.data.is_empty() && !a.real {
         bail!("nothing to evaluate: give --data <set> and/or --real");

@@ -76,15 +76,14 @@ fn assets() -> &'static SceneAssets {
     A.get_or_init(|| SceneAssets::load(&ProjectConfig::default(), None, PROCEDURAL, LengthUnit::Auto, true).unwrap())
 }
 
-/// The range follows from the apparent radius (plus the heads' residual): on re-renders
-/// of the procedural asteroid (Bennu's size, 262 m equatorial radius; not a shape the
-/// nets were trained on), centred, north-up, at a low phase, from 7 to 19 km.
-#[test]
-fn the_range_follows_the_apparent_size() {
-    let mut est = Estimator::load(&trunk(), &EstimatorConfig::default()).unwrap();
-    let camera = Camera::new(3.97, 224, 224).unwrap();
+/// Range errors (% of range) of the trunk bundle on centred north-up re-renders of the
+/// procedural asteroid at low phase through a camera of `fov_deg`, the estimator told
+/// that camera.
+fn range_errors_pct(fov_deg: f64, ranges: &[f64]) -> Vec<f64> {
+    let mut est = Estimator::load(&trunk(), &EstimatorConfig { fov_deg, ..EstimatorConfig::default() }).unwrap();
+    let camera = Camera::new(fov_deg, 224, 224).unwrap();
     let mut errs: Vec<f64> = Vec::new();
-    for (k, range) in [7000.0, 9000.0, 11000.0, 13000.0, 15000.0, 17000.0, 19000.0].into_iter().enumerate() {
+    for (k, &range) in ranges.iter().enumerate() {
         let r = LatLon { lat_deg: -30.0 + 12.0 * k as f64, lon_deg: 50.0 * k as f64 }.at_range(range);
         let att = attitude::attitude(&r, &Pointing { roll_deg: 0.0, shift_px: [0.0, 0.0] }, &camera).unwrap();
         let sun_b = r + Vector3::new(0.0, 0.0, range * 0.3);
@@ -92,11 +91,30 @@ fn the_range_follows_the_apparent_size() {
         let px = Renderer::new().render(&assets().scene(), &view, &RenderSettings::default()).unwrap().image.to_u8();
         let s = att.inverse() * sun_b.normalize();
         let e = est.estimate(&Frame::u8(224, 224, &px).with_roll_prior(Some(0.0)).with_sun(Some([s.x as f32, s.y as f32, s.z as f32])));
-        assert!(e.status.has_pose(), "range {range}: {e:?}");
+        assert!(e.status.has_pose(), "fov {fov_deg} range {range}: {e:?}");
         let got = e.position_m.iter().map(|v| v * v).sum::<f64>().sqrt();
         errs.push((got / range - 1.0).abs() * 100.0);
     }
     errs.sort_by(f64::total_cmp);
+    errs
+}
+
+/// The range follows from the apparent radius (plus the heads' residual): on re-renders
+/// of the procedural asteroid (Bennu's size, 262 m equatorial radius; not a shape the
+/// nets were trained on), centred, north-up, at a low phase, from 7 to 19 km.
+#[test]
+fn the_range_follows_the_apparent_size() {
+    let errs = range_errors_pct(3.97, &[7000.0, 9000.0, 11000.0, 13000.0, 15000.0, 17000.0, 19000.0]);
+    assert!(errs[errs.len() / 2] < 8.0 && errs[errs.len() - 1] < 20.0, "range errors % {errs:?}");
+}
+
+/// The MapCam-trained bundle through SamCam (5.2x the field of view) at 1.3-3.2 km, where
+/// the body is as large in the frame as MapCam's at 6.5-17 km: the range base K scales
+/// with the focal length (`Descale::range_k_for`); without it every range would be 5.2x
+/// too long.
+#[test]
+fn the_range_base_follows_the_camera() {
+    let errs = range_errors_pct(20.44, &[1300.0, 1600.0, 1900.0, 2200.0, 2500.0, 2800.0, 3200.0]);
     assert!(errs[errs.len() / 2] < 8.0 && errs[errs.len() - 1] < 20.0, "range errors % {errs:?}");
 }
 

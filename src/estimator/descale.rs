@@ -145,7 +145,7 @@ mod tests {
     use nalgebra::Vector3;
 
     fn spec() -> Descale {
-        Descale { threshold: 0.12, margin: 1.15, radius_ref_px: 64.0, range_k_m_px: 1.0 }
+        Descale { threshold: 0.12, margin: 1.15, radius_ref_px: 64.0, range_k_m_px: 1.0, fov_deg: 3.97 }
     }
 
     /// A lit disc of radius `r` around (cx, cy) (pixel-centre coordinates, pixel k's

@@ -120,7 +120,7 @@ impl Estimator {
                     message: "a trunk bundle has no roll nets: set \"auto\" or \"prior\"".into(),
                 });
             }
-            Nets::Trunk(TrunkStage::new(bundle, cfg.precision, source_size)?)
+            Nets::Trunk(TrunkStage::new(bundle, cfg.precision, source_size, &camera)?)
         } else {
             Nets::Frame {
                 classify: ClassifyStage::new(bundle, cfg.classifier, cfg.precision)?,

@@ -8,6 +8,7 @@ use super::config::{EstimatorError, Precision};
 use super::descale::Descaler;
 use super::slot::{Slot, net_error, net_file};
 use crate::bundle::{Bundle, BundleError, HEAD_AUX, NetEntry, Role};
+use crate::camera::Camera;
 use crate::geometry::SECTOR_COUNT;
 use crate::nn::{Net, NnError, Session};
 use nalgebra::Vector3;
@@ -55,6 +56,8 @@ pub(super) struct TrunkStage {
     input: Vec<f32>,
     /// The target's apparent radius in the last frame (px at the source size).
     radius_px: f32,
+    /// The range base for the estimator's camera (`Descale::range_k_for`).
+    range_k_m_px: f64,
     probs: [f32; SECTOR_COUNT],
 }
 
@@ -98,7 +101,9 @@ fn head(bundle: &Bundle, n: &NetEntry, len: usize, precision: Precision) -> Resu
 }
 
 impl TrunkStage {
-    pub(super) fn new(bundle: &Bundle, precision: Precision, source_size: usize) -> Result<TrunkStage, EstimatorError> {
+    /// `camera`: the frames' camera at the source size (its focal length sets the range
+    /// base).
+    pub(super) fn new(bundle: &Bundle, precision: Precision, source_size: usize, camera: &Camera) -> Result<TrunkStage, EstimatorError> {
         let incomplete = |message: String| EstimatorError::Bundle(BundleError::Incomplete { path: bundle.dir.join("manifest.toml"), message });
         let t = bundle.net(Role::Trunk, None).ok_or_else(|| incomplete("no trunk net".into()))?;
         let spec = t.descale.ok_or_else(|| net_error(bundle, t, "the trunk needs a [descale] table".into()))?;
@@ -129,6 +134,7 @@ impl TrunkStage {
             aux,
             input: vec![0.0; len],
             radius_px: 0.0,
+            range_k_m_px: spec.range_k_for(camera.f_px, source_size as u32),
             probs: [0.0; SECTOR_COUNT],
         })
     }
@@ -190,7 +196,7 @@ impl TrunkStage {
         h.run()?;
         let o = h.output(0);
         let d = Vector3::new(o[0] as f64, o[1] as f64, o[2] as f64);
-        let range = (self.descale.spec().range_k_m_px / self.radius_px as f64).ln() + o[3] as f64;
+        let range = (self.range_k_m_px / self.radius_px as f64).ln() + o[3] as f64;
         Ok(d.normalize() * range.exp())
     }
 

@@ -46,6 +46,10 @@ pub enum EvalError {
     RefineNeedsRoll { path: PathBuf },
     #[error("{path}: a {got} deg field of view, the refinement's candidates {want} deg: refine one camera at a time ([estimator] fov_deg)")]
     RefineCamera { path: PathBuf, got: f64, want: f64 },
+    #[error(
+        "{path}: a {got} deg field of view, the estimator's camera {want} deg: evaluate it with `bennunet eval --fov-deg {got}` (or [estimator] fov_deg of the navd config)"
+    )]
+    Camera { path: PathBuf, got: f64, want: f64 },
 }
 
 /// The truth of one frame, in label terms.
@@ -239,6 +243,12 @@ pub fn evaluate_set(
     let rows = labels::read_split(set_dir, split, limit)?;
     if rows.is_empty() {
         return Err(EvalError::Empty { path: set_dir.join("labels.csv"), split: split.as_str() });
+    }
+    // the frames' camera is the estimator's: a trunk bundle's range base and every
+    // attitude follow from its focal length
+    let fov = est.camera().fov_deg();
+    if let Some(r) = rows.iter().find(|r| (r.fov_deg - fov).abs() > 1e-3) {
+        return Err(EvalError::Camera { path: set_dir.join(&r.file), got: r.fov_deg, want: fov });
     }
     let faults = tracking.map(|t| t.faults).unwrap_or_default();
     let mut nav = match tracking.filter(|_| labels::timed(&rows)) {

@@ -83,18 +83,23 @@ class FrameSet:
             rows += rs
             owners += [d] * len(rs)
         t0 = time.time()
-        images = [np.asarray(Image.open(d / r["file"]).convert("L"), dtype=np.uint8) for d, r in zip(owners, rows)]
-        sizes = {im.shape for im in images}
-        if len(sizes) != 1:
-            raise ValueError(f"{', '.join(str(d) for d in dirs)}: images of several sizes {sorted(sizes)}; make the sets at one size")
-        images = np.stack(images)
-        self.size = images.shape[-1]
-        # Made once: the peak-normalised frame (8-bit) and its lit mask at half size (the
-        # two costly steps of preparing an input; the centre-dependent rest runs per batch).
-        self.images = np.empty_like(images)
-        self.mask = np.empty((len(images), self.size // 2, self.size // 2), dtype=bool)
-        for b in range(0, len(images), 512):
-            x = torch.from_numpy(np.stack([peak_normalised(im) for im in images[b:b + 512]]))[:, None]
+        # One array, filled and normalised in place: a list of frames, its stack and a
+        # normalised copy would hold three times the set (19 GB for 128,000 frames at 224).
+        first = np.asarray(Image.open(owners[0] / rows[0]["file"]).convert("L"), dtype=np.uint8)
+        self.size = first.shape[-1]
+        self.images = np.empty((len(rows),) + first.shape, dtype=np.uint8)
+        self.mask = np.empty((len(rows), self.size // 2, self.size // 2), dtype=bool)
+        for b in range(0, len(rows), 512):
+            batch = []
+            for d, r in zip(owners[b:b + 512], rows[b:b + 512]):
+                im = np.asarray(Image.open(d / r["file"]).convert("L"), dtype=np.uint8)
+                if im.shape != first.shape:
+                    raise ValueError(f"{d / r['file']}: {im.shape[1]} x {im.shape[0]} px, the set's first image "
+                                     f"{first.shape[1]} x {first.shape[0]}; make the sets at one size")
+                batch.append(peak_normalised(im))
+            # Made once: the peak-normalised frame (8-bit) and its lit mask at half size (the
+            # two costly steps of preparing an input; the centre-dependent rest runs per batch).
+            x = torch.from_numpy(np.stack(batch))[:, None]
             self.images[b:b + 512] = (x[:, 0] * 255.0 + 0.5).to(torch.uint8).numpy()
             self.mask[b:b + 512] = lit_mask(x)[:, 0].numpy()
         log(f"  {'+'.join(d.name for d in dirs)} {'/'.join(splits)}: {len(rows)} images in {time.time() - t0:.0f} s")
@@ -106,6 +111,7 @@ class FrameSet:
         sun_b = np.array([[float(r[k]) for k in ("sun_x", "sun_y", "sun_z")] for r in rows])
         self.sun_cam = np.stack([quat_to_matrix([float(r[k]) for k in ("qw", "qx", "qy", "qz")]).T @ s for r, s in zip(rows, sun_b)])
         self.phase = np.array([float(r["phase_deg"]) for r in rows])
+        self.fov_deg = np.array([float(r["fov_deg"]) for r in rows])
         # The flight side's shift-net centre of each frame (NaN where it gave none), from
         # `bennunet eval` runs over the sets: <flight_shift>/<set>/<split>/eval.csv.
         self.flight_shift = np.full((len(rows), 2), np.nan)

@@ -122,6 +122,11 @@ def export_trunk(config: Path, slug: str, root: Path, base: Path, out: Path, cal
     fl = flight_shift_dir(exp)
     train = FrameSet(set_dir, ("train",), calib, log, fl)
     test = FrameSet(set_dir, ("test",), test_limit, log, fl)
+    # the range constant K belongs to the training camera (K = f R): the manifest names it
+    # so the flight side rescales K for another camera's focal length
+    fovs = np.unique(np.concatenate([train.fov_deg, test.fov_deg]))
+    if len(fovs) != 1:
+        raise ValueError(f"{', '.join(str(d) for d in set_dir)}: frames of several fields of view {list(fovs)}; one K fits one camera")
     folded = fold_batchnorm(copy.deepcopy(model)).eval()
     trunk = Trunk(folded.convs).eval()
     _, xc, auxc, _ = inputs_of(arm, train, k_range, calib, 1)
@@ -154,7 +159,8 @@ def export_trunk(config: Path, slug: str, root: Path, base: Path, out: Path, cal
         return a, b
 
     emit("trunk", "trunk", trunk, torch.zeros(1, 1, SIZE, SIZE), ["descaled_crop"], ["features"], xc, xt,
-         extra={"descale": {"threshold": THRESHOLD, "margin": MARGIN, "radius_ref_px": RADIUS_REF, "range_k_m_px": k_range}})
+         extra={"descale": {"threshold": THRESHOLD, "margin": MARGIN, "radius_ref_px": RADIUS_REF, "range_k_m_px": k_range,
+                             "fov_deg": float(fovs[0])}})
     sector_head = nn.Sequential(folded.fc1, nn.ReLU(), folded.head).eval()
     la, lb = emit("sector_head", "sector_head", sector_head, torch.zeros(1, fc.shape[1]), ["features", *aux_names], ["logits"], fc, ft)
     truth = test.sector[idx]
