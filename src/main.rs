@@ -160,8 +160,8 @@ struct EvalArgs {
     /// Border margin (overrides [estimator] border_margin; 0 = never run a second sector).
     #[arg(long)]
     border_margin: Option<f32>,
-    /// The frames' field of view in degrees (overrides [estimator] fov_deg: 20.44 for
-    /// SamCam sets, 40.88 for 2xSamCam); every set must match it.
+    /// The frames' field of view in degrees for every set (default: each set's own, from
+    /// its labels; the real frames: [estimator] fov_deg); a set that differs is refused.
     #[arg(long)]
     fov_deg: Option<f64>,
     /// Where the roll comes from (overrides [estimator] roll_source).
@@ -951,21 +951,30 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     }
     let bundle = bennunet::bundle::Bundle::load(&a.models)?;
     let window = bundle.net(bennunet::bundle::Role::SectorTdCnn, None).map(|n| n.frames);
-    let mut estimators = Vec::new();
-    for p in &precisions {
-        let mut c = ecfg.clone();
-        c.precision = *p;
-        let t = std::time::Instant::now();
-        match Estimator::new(&bundle, &c) {
-            Ok(e) => {
-                let roll = if e.roll_from_prior() { "the roll prior alone" } else { "the roll nets" };
-                eprintln!("estimator {p:?}: {} nets built in {:.1} s; roll from {roll}", bundle.nets.len(), t.elapsed().as_secs_f64());
-                estimators.push((format!("{p:?}").to_lowercase(), e));
+    // the estimators for one camera; each set's own (its labels' field of view) unless
+    // --fov-deg fixes one for all
+    let build = |fov_deg: f64| -> Result<Vec<(String, Estimator)>> {
+        let mut estimators = Vec::new();
+        for p in &precisions {
+            let c = bennunet::estimator::EstimatorConfig { precision: *p, fov_deg, ..ecfg.clone() };
+            let t = std::time::Instant::now();
+            match Estimator::new(&bundle, &c) {
+                Ok(e) => {
+                    let roll = if e.roll_from_prior() { "the roll prior alone" } else { "the roll nets" };
+                    eprintln!(
+                        "estimator {p:?}: {} nets built in {:.1} s for a {fov_deg} deg field of view; roll from {roll}",
+                        bundle.nets.len(),
+                        t.elapsed().as_secs_f64()
+                    );
+                    estimators.push((format!("{p:?}").to_lowercase(), e));
+                }
+                Err(e) if a.precision == EvalPrecision::Both && *p == Precision::Float => eprintln!("float variant skipped: {e}"),
+                Err(e) => return Err(e.into()),
             }
-            Err(e) if a.precision == EvalPrecision::Both && *p == Precision::Float => eprintln!("float variant skipped: {e}"),
-            Err(e) => return Err(e.into()),
         }
-    }
+        Ok(estimators)
+    };
+    let mut estimators = build(ecfg.fov_deg)?;
     let onboard = a.onboard.get()?;
     if bundle.north_up() {
         match onboard.roll {
@@ -1029,6 +1038,12 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     // where the error lives (by phase, range, sector-border distance), breakdown.txt
     let mut breakdown = String::new();
     for set in &a.data {
+        if a.fov_deg.is_none()
+            && let Some(r) = bennunet::dataset::labels::read_split(set, split, Some(1))?.first()
+            && estimators.first().is_some_and(|(_, e)| (e.camera().fov_deg() - r.fov_deg).abs() > 1e-3)
+        {
+            estimators = build(r.fov_deg)?;
+        }
         let mut sums = Vec::new();
         let mut tracks = Vec::new();
         for (name, est) in estimators.iter_mut() {
@@ -1082,6 +1097,10 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         println!("wrote {}; plots: training/py -m bennunet_train plot-track {}", p.display(), p.display());
     }
     if a.real {
+        // the real frames are MapCam's, [estimator] fov_deg (or --fov-deg)
+        if estimators.first().is_some_and(|(_, e)| (e.camera().fov_deg() - ecfg.fov_deg).abs() > 1e-3) {
+            estimators = build(ecfg.fov_deg)?;
+        }
         let data_dir = cfg.data_dir(dd)?;
         let (cases, skipped) = ev::real_cases(&data_dir);
         println!("\nreal frames ({}):", data_dir.display());

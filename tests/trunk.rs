@@ -155,3 +155,19 @@ fn trunk_manifest_errors_name_the_net() {
     let e = Bundle::load(&d).unwrap_err().to_string();
     assert!(e.contains("position_head_s07") && e.contains("mixes"), "{e}");
 }
+
+/// A set whose frames come from another camera than the estimator's is refused, naming
+/// the frame and both fields of view, not evaluated with a range off by their ratio.
+#[test]
+fn a_set_of_another_camera_is_refused_by_name() {
+    let mut est = Estimator::load(&trunk(), &EstimatorConfig { fov_deg: 20.44, ..EstimatorConfig::default() }).unwrap();
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("cross/frames");
+    let onboard = bennunet::eval::Onboard { roll: Some(bennunet::attitude::RollPriorSim::default()), sun: true };
+    let e = bennunet::eval::evaluate_set(&mut est, &dir, labels::Split::Test, Some(2), onboard, None, None, |_, _| {}).unwrap_err();
+    let m = e.to_string();
+    assert!(matches!(e, bennunet::eval::EvalError::Camera { .. }) && m.contains("images/") && m.contains("3.97") && m.contains("20.44"), "{m}");
+    // the same set through its own camera runs
+    let mut est = Estimator::load(&trunk(), &EstimatorConfig::default()).unwrap();
+    let (rows, _) = bennunet::eval::evaluate_set(&mut est, &dir, labels::Split::Test, Some(2), onboard, None, None, |_, _| {}).unwrap();
+    assert_eq!(rows.len(), 2);
+}

@@ -47,7 +47,7 @@ pub enum EvalError {
     #[error("{path}: a {got} deg field of view, the refinement's candidates {want} deg: refine one camera at a time ([estimator] fov_deg)")]
     RefineCamera { path: PathBuf, got: f64, want: f64 },
     #[error(
-        "{path}: a {got} deg field of view, the estimator's camera {want} deg: evaluate it with `bennunet eval --fov-deg {got}` (or [estimator] fov_deg of the navd config)"
+        "{path}: a {got} deg field of view, the estimator's camera {want} deg: leave out `bennunet eval --fov-deg` (each set then gets its own camera) or give {got}"
     )]
     Camera { path: PathBuf, got: f64, want: f64 },
 }
