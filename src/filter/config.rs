@@ -42,6 +42,12 @@ pub struct FilterConfig {
     /// 0: white refinements, whose mean then promises more than it holds.
     pub refined_bias_fraction: f64,
     pub refined_bias_time_s: f64,
+    /// The share rho of a refined answer's own per-axis sigma (its covariance, from its
+    /// match) that successive answers share: the refined bias's steady sigma is at least
+    /// rho times the last answer's sigma (the answers' correlated error follows their
+    /// size, 0.1 % of range close in, 2 % far out), and the answer enters the filter
+    /// with the rest, (1 - rho^2) of its covariance. 0: `refined_bias_fraction` alone.
+    pub refined_bias_share: f64,
     /// Fixes below this confidence have their sigma divided by it (at most 4x).
     pub full_confidence: f32,
     /// Chi-square gate on a fix's normalised innovation squared (3 degrees of
@@ -82,6 +88,7 @@ impl Default for FilterConfig {
             fix_bias_time_s: 3600.0,
             refined_bias_fraction: 0.001,
             refined_bias_time_s: 3600.0,
+            refined_bias_share: 0.0,
             full_confidence: 0.5,
             gate_chi2: 16.27,
             reinit_after_rejections: 15,
@@ -112,6 +119,7 @@ impl FilterConfig {
             ("fix_bias_time_s", self.fix_bias_time_s, 1e-3, 1e9),
             ("refined_bias_fraction", self.refined_bias_fraction, 0.0, 10.0),
             ("refined_bias_time_s", self.refined_bias_time_s, 1e-3, 1e9),
+            ("refined_bias_share", self.refined_bias_share, 0.0, 0.99),
             ("full_confidence", self.full_confidence as f64, 0.0, 1.0),
             ("gate_chi2", self.gate_chi2, 0.1, 1e6),
             ("init_agree_fraction", self.init_agree_fraction, 1e-4, 10.0),

@@ -159,6 +159,9 @@ pub struct NavFilter {
     collected: heapless::Vec<Collected, MAX_INIT_FIXES>,
     rejected_run: u32,
     counts: FilterCounts,
+    /// Per-axis sigma (m) of the last refined answer (0 before the first): sets the
+    /// refined bias's scale with `refined_bias_share`.
+    refined_sigma_m: f64,
 }
 
 impl NavFilter {
@@ -186,6 +189,7 @@ impl NavFilter {
             collected: heapless::Vec::new(),
             rejected_run: 0,
             counts: FilterCounts::default(),
+            refined_sigma_m: 0.0,
         })
     }
 
@@ -261,11 +265,10 @@ impl NavFilter {
 
     /// Steady-state sigma per axis of `source`'s bias at `range` (m).
     fn bias_sigma(&self, source: Source, range: f64) -> f64 {
-        range
-            * match source {
-                Source::Fix => self.cfg.fix_bias_fraction,
-                Source::Refined => self.cfg.refined_bias_fraction,
-            }
+        match source {
+            Source::Fix => range * self.cfg.fix_bias_fraction,
+            Source::Refined => (range * self.cfg.refined_bias_fraction).max(self.cfg.refined_bias_share * self.refined_sigma_m),
+        }
     }
 
     /// Correlation time of `source`'s bias (s).
@@ -332,7 +335,18 @@ impl NavFilter {
         if !usable {
             return Measurement::uncompared(Gate::NoFix);
         }
-        match self.update_at(position_b, covariance_b, Source::Refined, at_ns) {
+        // the share of the answer's error the next answers repeat goes to the bias state
+        // (from the next time update on), the rest is this answer's own
+        let rho2 = self.cfg.refined_bias_share.powi(2);
+        self.refined_sigma_m = (covariance_b.trace() / 3.0).sqrt();
+        // the bias process is at least that large now, not only after its correlation
+        // time (a positive addition to the diagonal: P stays positive definite)
+        let floor = rho2 * self.refined_sigma_m.powi(2);
+        let k = Source::Refined.bias_at();
+        for i in k..k + 3 {
+            self.p[(i, i)] = self.p[(i, i)].max(floor);
+        }
+        match self.update_at(position_b, &(covariance_b * (1.0 - rho2)), Source::Refined, at_ns) {
             Ok(m) => m,
             Err((nis, nu)) => {
                 self.counts.refined_rejected += 1;

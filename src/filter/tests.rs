@@ -319,3 +319,40 @@ fn refinements_that_share_an_error_are_not_averaged_into_false_confidence() {
     assert!(white > 9.35, "white refinements: median position NEES {white:.1}, expected far above the band");
     assert!((0.22..9.35).contains(&with_state), "with the refined-bias state: median position NEES {with_state:.2}, expected in [0.22, 9.35]");
 }
+
+#[test]
+fn a_shared_error_that_grows_with_the_answers_is_carried_by_their_share() {
+    // Refined answers every fifth frame whose sigma grows twentyfold along the run
+    // (0.05 % to 1 % of range: the body shrinking in the frame) and whose error is
+    // largely shared, a common offset of 0.6 sigma per axis along a fixed body direction, plus
+    // white noise of the rest: a bias of a fixed fraction of the range (0.05 %) fits the
+    // first answers and not the last (median NEES over the second half far above the
+    // band); a share of each answer's own sigma (`refined_bias_share`) keeps it inside.
+    let t = truth(400);
+    let run = |refined_bias_fraction: f64, refined_bias_share: f64| {
+        let c = FilterConfig { refined_bias_fraction, refined_bias_share, refined_bias_time_s: 1e6, ..cfg() };
+        let mut f = NavFilter::new(&c, None).unwrap();
+        let mut rng = SplitMix64::stream(18, 0);
+        let mut nees = Vec::new();
+        for (k, s) in t.iter().enumerate() {
+            f.time_update(k as u64 * CADENCE_NS);
+            f.measurement_update(Some(&fix(noisy(&mut rng, &s.r, 0.05))));
+            let frac = 0.0005 * (1.0 + 19.0 * k as f64 / 399.0);
+            if k % 5 == 0 && f.status() == FilterStatus::Tracking {
+                let shared = Vector3::new(1.0, -1.0, 1.0) * (0.6 * frac * s.r.norm());
+                let z = noisy(&mut rng, &s.r, frac * 0.8) + shared;
+                f.refined_update(&z, &(Matrix3::identity() * (frac * s.r.norm()).powi(2)));
+            }
+            if k >= 200 {
+                let e = f.estimate();
+                let err = e.position_b - s.r;
+                let p = e.covariance_b.fixed_view::<3, 3>(0, 0).into_owned();
+                nees.push((err.transpose() * p.try_inverse().unwrap() * err)[0]);
+            }
+        }
+        median(nees)
+    };
+    let (fixed, shared) = (run(0.0005, 0.0), run(0.0, 0.6));
+    assert!(fixed > 9.35, "bias a fixed fraction of range: median position NEES {fixed:.1}, expected above the band");
+    assert!((0.22..9.35).contains(&shared), "bias a share of the answers' sigma: median position NEES {shared:.2}, expected in [0.22, 9.35]");
+}
