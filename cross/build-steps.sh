@@ -20,9 +20,11 @@ cargo build --locked --profile "$profile" --target $target --bin bennunet
 cp target/$target/$profile/bennunet "$root/bin/"
 aarch64-linux-gnu-strip "$root/bin/navd" "$root/bin/bennunet"
 cp config/navd.toml config/navd.service config/bennunet.toml "$root/config/"
-# the flown bundle: manifest and int8 files (float twins stay on the ground)
-mkdir -p "$root/models"
+# the flown bundles, manifests and int8 files (float twins stay on the ground): the trunk
+# bundle config/navd.toml flies (models/trunk) and bundle 7 (models)
+mkdir -p "$root/models/trunk"
 cp models/manifest.toml models/*.onnx "$root/models/"
+cp models/trunk/manifest.toml models/trunk/*.onnx "$root/models/trunk/"
 cp -r cross/frames/. "$root/frames/"
 # the shift net's float twin, when the bundle has it here, for the int8-vs-float timing of
 # cross/qemu-system-bench.sh (not flown)

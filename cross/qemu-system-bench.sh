@@ -31,8 +31,8 @@
 #   --frames DIR      the sample: a labelled set (labels.csv, images/) instead of
 #                     cross/frames, e.g. consecutive frames of a trajectory set (the
 #                     filter and the refinement lane need a trajectory)
-#   No --bundle: one variant, the working tree's models/ with config/navd.toml.
-#   --extras          adds the committed bundle with roll_source = "nets" and with
+#   No --bundle: one variant, the working tree's models/trunk (what config/navd.toml flies) with it.
+#   --extras          adds bundle 7 (models/) with roll_source = "nets" and with
 #                     lanes = 1 (the configurations of the runs before issue 19)
 #   --rounds N        rounds (default 2); --repeat N: the 60-frame sample N times at the
 #                     rate (default 17: 1,020 frames); --rate HZ (default 12)
@@ -75,7 +75,7 @@ while [[ $# -gt 0 ]]; do
 done
 [[ -n $LREPEAT ]] || LREPEAT=5
 [[ $ROUNDS =~ ^[1-9][0-9]*$ && $REPEAT =~ ^[1-9][0-9]*$ && $LREPEAT =~ ^[1-9][0-9]*$ && $SHIFT =~ ^[0-9]+$ ]] || { echo "--rounds, --repeat, --lockstep-repeat and --icount-shift take whole numbers"; exit 2; }
-if [[ ${#bundles[@]} -eq 0 ]]; then bundles=(models); configs=(config/navd.toml); names=(""); files=(""); fi
+if [[ ${#bundles[@]} -eq 0 ]]; then bundles=(models/trunk); configs=(config/navd.toml); names=(""); files=(""); fi
 work=target/qemu-system
 mkdir -p "$work/debs" "$work/refs" "$work/configs"
 if ((EXTRAS)); then

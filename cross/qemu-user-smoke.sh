@@ -20,7 +20,7 @@ Q=(qemu-aarch64 -cpu cortex-a72 -L /usr/aarch64-linux-gnu)
 tmp=$(mktemp -d)
 tag="ci-$$"
 cat > "$tmp/navd.toml" <<TOML
-models = "$PWD/models"
+models = "$PWD/models/trunk"
 telemetry = "$tmp/telemetry.bin"
 heartbeat_ms = 200
 log_level = "warn"
@@ -35,7 +35,7 @@ TOML
 "${Q[@]}" $A/flight/navd --config "$tmp/navd.toml" &
 navd=$!
 trap 'kill $navd 2>/dev/null || true' EXIT
-"${Q[@]}" $A/bennunet replay --frames cross/frames --limit 24 --navd-config "$tmp/navd.toml" --models models --timeout-ms 120000 --out "$tmp/replay" 2>/dev/null
+"${Q[@]}" $A/bennunet replay --frames cross/frames --limit 24 --navd-config "$tmp/navd.toml" --models models/trunk --timeout-ms 120000 --out "$tmp/replay" 2>/dev/null
 kill -TERM $navd
 wait $navd
 answered=$(python3 -c "import json,sys; print(json.load(open('$tmp/replay/summary.json'))['answered'])")

@@ -77,7 +77,7 @@ struct ReplayArgs {
     #[arg(long, default_value = "config/navd.toml")]
     navd_config: PathBuf,
     /// The bundle navd runs (for its source size, to compare shifts).
-    #[arg(long, default_value = "models")]
+    #[arg(long, default_value = "models/trunk")]
     models: PathBuf,
     /// The roll prior (deg from north-up) sent with every frame that has no labels, e.g. a
     /// directory of real frames whose roll is known (a north-up bundle needs one).
@@ -136,7 +136,7 @@ struct TelemetryArgs {
 #[derive(Args)]
 struct EvalArgs {
     /// Model bundle directory (manifest.toml).
-    #[arg(long, default_value = "models")]
+    #[arg(long, default_value = "models/trunk")]
     models: PathBuf,
     /// Labelled data set directory(ies) written by `bennunet dataset`.
     #[arg(long)]
@@ -226,7 +226,7 @@ struct RefineArgs {
     #[arg(long, default_value_t = 30)]
     limit: usize,
     /// Model bundle of the estimator whose fixes are the first start.
-    #[arg(long, default_value = "models")]
+    #[arg(long, default_value = "models/trunk")]
     models: PathBuf,
     /// Also start from the truth moved by each of these errors, % of range in a random
     /// direction (comma-separated): the basin of convergence.

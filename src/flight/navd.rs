@@ -110,7 +110,7 @@ pub struct NavdConfig {
 impl Default for NavdConfig {
     fn default() -> Self {
         NavdConfig {
-            models: "models".into(),
+            models: "models/trunk".into(),
             deadline_ms: 83.0,
             heartbeat_ms: 500,
             telemetry: "out/navd/telemetry.bin".into(),
