@@ -58,6 +58,16 @@ impl CameraPreset {
         }
     }
 
+    /// The camera id a frame header carries for frames of this camera (the replay's,
+    /// from the labels; navd's `[[cameras]]` name the ids it serves).
+    pub fn id(self) -> u32 {
+        match self {
+            CameraPreset::MapCam => 1,
+            CameraPreset::SamCam => 2,
+            CameraPreset::DoubleSamCam => 3,
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             CameraPreset::MapCam => "mapcam",

@@ -95,6 +95,9 @@ pub struct ReplayFrame {
     /// The roll prior (deg) sent with an unlabelled frame (`attach_roll_priors`, or one
     /// value for all); a labelled frame's comes from its label and the simulated error.
     pub roll_prior_deg: Option<f64>,
+    /// The camera id sent with a labelled frame (its label's camera, `CameraPreset::id`);
+    /// `None`: `ReplayOptions::camera_id`.
+    pub camera_id: Option<u32>,
     /// The labels' time (s since the arc's start) of a trajectory set's frame, sent as
     /// the frame's mission time; `None`: the mission time is the capture time.
     pub time_s: Option<f64>,
@@ -160,6 +163,7 @@ pub fn load_frames(dir: &Path, split: Split, limit: Option<usize>) -> Result<Vec
                 truth: Some(Truth::of_label(&r)),
                 sun_cam: Some(crate::eval::label_sun_cam(&r).into()),
                 roll_prior_deg: None,
+                camera_id: r.camera.parse::<crate::camera::CameraPreset>().ok().map(|c| c.id()),
                 time_s: timed.then_some(r.time_s),
             });
         }
@@ -182,6 +186,7 @@ pub fn load_frames(dir: &Path, split: Split, limit: Option<usize>) -> Result<Vec
                 truth: None,
                 sun_cam: None,
                 roll_prior_deg: None,
+                camera_id: None,
                 time_s: None,
             });
         }
@@ -200,6 +205,7 @@ pub struct ReplayOptions {
     /// Longest wait for a pose (lockstep) or for the last poses (rate mode).
     pub timeout: Duration,
     pub start_sequence: u64,
+    /// The camera id of frames whose labels name no camera (unlabelled frames).
     pub camera_id: u32,
     pub exposure_us: u32,
     /// The attitude system's roll sent with each labelled frame (its true roll plus the
@@ -279,7 +285,7 @@ pub fn run(
                 Some(t) => ((t + (k / frames.sample_len()) as f64 * frames.arc_s()) * 1e9).round() as u64,
                 None => capture,
             },
-            camera_id: opt.camera_id,
+            camera_id: f.camera_id.unwrap_or(opt.camera_id),
             width: f.width,
             height: f.width,
             bit_depth: f.bit_depth,

@@ -171,3 +171,44 @@ fn a_set_of_another_camera_is_refused_by_name() {
     let (rows, _) = bennunet::eval::evaluate_set(&mut est, &dir, labels::Split::Test, Some(2), onboard, None, None, |_, _| {}).unwrap();
     assert_eq!(rows.len(), 2);
 }
+
+/// navd's `[[cameras]]`: each frame through the estimator of its header's camera id, one
+/// trunk bundle for MapCam and SamCam; an id navd does not serve is refused by name.
+#[test]
+fn navd_serves_each_camera_through_its_own_field_of_view() {
+    use bennunet::flight::messages::{FrameHeader, scan_pixels};
+    use bennunet::flight::navd::{CameraEntry, NavdConfig, Processor};
+    let cfg = NavdConfig {
+        cameras: vec![CameraEntry { id: 1, name: "mapcam".into(), fov_deg: 3.97 }, CameraEntry { id: 2, name: "samcam".into(), fov_deg: 20.44 }],
+        filter: bennunet::filter::FilterConfig { enabled: false, ..Default::default() },
+        ..NavdConfig::default()
+    };
+    cfg.validate(Path::new("navd.toml")).unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut p = Processor::of_config(&cfg, &trunk(), root).unwrap();
+    // a SamCam frame at 2.2 km, centred, north-up
+    let camera = Camera::new(20.44, 224, 224).unwrap();
+    let range = 2200.0;
+    let r = LatLon { lat_deg: 20.0, lon_deg: 100.0 }.at_range(range);
+    let att = attitude::attitude(&r, &Pointing { roll_deg: 0.0, shift_px: [0.0, 0.0] }, &camera).unwrap();
+    let sun_b = r + Vector3::new(0.0, 0.0, range * 0.3);
+    let view = View { camera, position_b: r, attitude_bc: att, sun_b, brightness: 1.0 };
+    let px: Vec<u16> =
+        Renderer::new().render(&assets().scene(), &view, &RenderSettings::default()).unwrap().image.to_u8().into_iter().map(u16::from).collect();
+    let s = att.inverse() * sun_b.normalize();
+    let header = |id: u32| {
+        FrameHeader { camera_id: id, width: 224, height: 224, bit_depth: 8, exposure_us: 500, crc32: scan_pixels(&px).0, ..FrameHeader::default() }
+            .with_roll_prior(Some(0.0))
+            .with_sun(Some([s.x, s.y, s.z]))
+    };
+    let range_of = |m: &bennunet::flight::messages::PoseMessage| m.position_m.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let now = std::time::Instant::now();
+    let as_samcam = p.process(&header(2), &px, 0, now);
+    assert_eq!(as_samcam.status, Status::Ok as u8, "{as_samcam:?}");
+    assert!((range_of(&as_samcam) / range - 1.0).abs() < 0.2, "SamCam frame as SamCam: range {:.0} m, true {range}", range_of(&as_samcam));
+    // the same pixels said to be MapCam's: the MapCam range base, 5.2x farther
+    let as_mapcam = p.process(&header(1), &px, 0, now);
+    assert!(range_of(&as_mapcam) / range > 3.0, "SamCam frame as MapCam: range {:.0} m", range_of(&as_mapcam));
+    let unknown = p.process(&header(9), &px, 0, now);
+    assert_eq!((unknown.status, unknown.fault), (Status::InvalidFrame as u8, FrameFault::code(Some(FrameFault::UnknownCamera))));
+}

@@ -69,10 +69,12 @@ pub enum FrameFault {
     /// The Sun direction is malformed (valid flag not 0/1, not a direction), or missing
     /// while the bundle's heads take it (`sun_cam`).
     NoSunDirection = 15,
+    /// The header's camera id is none of navd's `[[cameras]]`.
+    UnknownCamera = 16,
 }
 
 impl FrameFault {
-    pub const ALL: [FrameFault; 14] = [
+    pub const ALL: [FrameFault; 15] = [
         FrameFault::PixelCount,
         FrameFault::Crc,
         FrameFault::Exposure,
@@ -87,6 +89,7 @@ impl FrameFault {
         FrameFault::Inference,
         FrameFault::Format,
         FrameFault::NoSunDirection,
+        FrameFault::UnknownCamera,
     ];
 
     /// The wire code (`PoseMessage::fault`) of an optional fault: 0 for none.
@@ -116,6 +119,7 @@ impl FrameFault {
             FrameFault::Inference => "inference",
             FrameFault::Format => "format",
             FrameFault::NoSunDirection => "no_sun_direction",
+            FrameFault::UnknownCamera => "unknown_camera",
         }
     }
 }

@@ -84,6 +84,22 @@ pub enum LogFormat {
     Json,
 }
 
+/// Most cameras one navd serves (an estimator each).
+pub const MAX_CAMERAS: usize = 4;
+
+/// One `[[cameras]]` entry of config/navd.toml.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraEntry {
+    /// The frame header's `camera_id` (the replay's: `CameraPreset::id`, MapCam 1,
+    /// SamCam 2, 2xSamCam 3).
+    pub id: u32,
+    /// For logs.
+    pub name: String,
+    /// Field of view across the frame width (deg).
+    pub fov_deg: f64,
+}
+
 /// config/navd.toml.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -102,6 +118,11 @@ pub struct NavdConfig {
     pub node_name: String,
     pub services: ServiceConfig,
     pub estimator: EstimatorConfig,
+    /// The cameras navd serves, by the frame header's camera id, each through an
+    /// estimator of its field of view (one bundle for all: a trunk bundle's de-scale
+    /// makes its nets blind to the scale, docs/models.md "One bundle, three cameras").
+    /// Empty: one camera, `[estimator] fov_deg`, whatever id a frame carries.
+    pub cameras: Vec<CameraEntry>,
     pub filter: crate::filter::FilterConfig,
     /// The onboard refinement lane (off unless `enabled`; needs the filter).
     pub refine: LaneConfig,
@@ -119,6 +140,7 @@ impl Default for NavdConfig {
             node_name: "navd".into(),
             services: ServiceConfig::default(),
             estimator: EstimatorConfig::default(),
+            cameras: Vec::new(),
             filter: crate::filter::FilterConfig::default(),
             refine: LaneConfig::default(),
         }
@@ -161,6 +183,17 @@ impl NavdConfig {
             return bad("services.max_nodes", "must be in 2..=64");
         }
         self.estimator.validate().map_err(|e| NavdError::Config { path: path.to_path_buf(), message: format!("[estimator] {e}") })?;
+        if self.cameras.len() > MAX_CAMERAS {
+            return bad("cameras", &format!("{} cameras, at most {MAX_CAMERAS} (an estimator each)", self.cameras.len()));
+        }
+        for (k, c) in self.cameras.iter().enumerate() {
+            if self.cameras[..k].iter().any(|o| o.id == c.id) {
+                return bad("cameras.id", &format!("camera id {} twice: each id names one camera", c.id));
+            }
+            if !(c.fov_deg > 0.0 && c.fov_deg < 170.0) {
+                return bad("cameras.fov_deg", &format!("camera {} ('{}'): {} deg, must be in (0, 170)", c.id, c.name, c.fov_deg));
+            }
+        }
         self.filter.validate().map_err(|e| NavdError::Config { path: path.to_path_buf(), message: e.to_string() })?;
         if self.refine.enabled && !self.filter.enabled {
             return bad("refine.enabled", "the refinement lane is seeded by the filter: set [filter] enabled = true, or [refine] enabled = false");
@@ -176,7 +209,11 @@ fn now_ns() -> u64 {
 /// Frame checks, the estimator and the navigation filter: one frame in, one pose
 /// message out.
 pub struct Processor {
+    /// The first estimator, of the only camera or of `[[cameras]]`' first.
     estimator: Estimator,
+    /// `[[cameras]]`: (id, that camera's estimator) of each, the first's in `estimator`;
+    /// empty: every frame goes to `estimator`.
+    cameras: Vec<(u32, Option<Estimator>)>,
     /// The filter (`[filter] enabled`), or none.
     navigation: Option<Navigation>,
     deadline_us: u32,
@@ -188,7 +225,14 @@ pub struct Processor {
 
 impl Processor {
     pub fn new(estimator: Estimator, navigation: Option<Navigation>, deadline_ms: f64, max_frame_side: u32) -> Processor {
-        Processor { estimator, navigation, deadline_us: (deadline_ms * 1000.0) as u32, max_frame_side, lane: None }
+        Processor { estimator, cameras: Vec::new(), navigation, deadline_us: (deadline_ms * 1000.0) as u32, max_frame_side, lane: None }
+    }
+
+    /// Serving `cameras` (id, estimator), the first's being the processor's estimator
+    /// (`None` in its slot); frames of another id are refused (`UnknownCamera`).
+    fn with_cameras(mut self, cameras: Vec<(u32, Option<Estimator>)>) -> Processor {
+        self.cameras = cameras;
+        self
     }
 
     /// With a refinement lane beside the filter (none without a filter).
@@ -214,9 +258,17 @@ impl Processor {
     /// `config_dir`).
     pub fn of_config(cfg: &NavdConfig, models: &Path, config_dir: &Path) -> Result<Processor, NavdError> {
         let bundle = crate::bundle::Bundle::load(models).map_err(EstimatorError::from)?;
-        let estimator = Estimator::new(&bundle, &cfg.estimator)?;
+        let for_fov = |fov_deg: f64| Estimator::new(&bundle, &EstimatorConfig { fov_deg, ..cfg.estimator.clone() });
+        let estimator = match cfg.cameras.first() {
+            Some(c) => for_fov(c.fov_deg)?,
+            None => Estimator::new(&bundle, &cfg.estimator)?,
+        };
+        let mut cameras = Vec::with_capacity(cfg.cameras.len());
+        for (k, c) in cfg.cameras.iter().enumerate() {
+            cameras.push((c.id, if k == 0 { None } else { Some(for_fov(c.fov_deg)?) }));
+        }
         let navigation = if cfg.filter.enabled { Some(Navigation::new(&cfg.filter, bundle.residual_fractions())?) } else { None };
-        let p = Processor::new(estimator, navigation, cfg.deadline_ms, cfg.estimator.max_frame_side);
+        let p = Processor::new(estimator, navigation, cfg.deadline_ms, cfg.estimator.max_frame_side).with_cameras(cameras);
         if !(cfg.refine.enabled && cfg.filter.enabled) {
             return Ok(p);
         }
@@ -233,6 +285,9 @@ impl Processor {
     /// A new camera run: the sequence window and the filter's state start again.
     pub fn camera_restart(&mut self) {
         self.estimator.reset();
+        for e in self.cameras.iter_mut().filter_map(|(_, e)| e.as_mut()) {
+            e.reset();
+        }
         if let Some(n) = self.navigation.as_mut() {
             n.restart();
         }
@@ -283,24 +338,33 @@ impl Processor {
     /// frames were skipped before it.
     pub fn process(&mut self, h: &FrameHeader, px: &[u16], dropped: u32, received: Instant) -> PoseMessage {
         let t = h.mission_time_ns;
+        // the frame's camera's estimator (the only one without [[cameras]])
+        let slot = if self.cameras.is_empty() { Some(None) } else { self.cameras.iter().position(|(id, _)| *id == h.camera_id).map(Some) };
+        let est = match slot {
+            Some(Some(k)) => self.cameras.get_mut(k).and_then(|(_, e)| e.as_mut()).unwrap_or(&mut self.estimator),
+            _ => &mut self.estimator,
+        };
         if let Some(n) = self.navigation.as_mut() {
-            n.before_frame(t, &mut self.estimator);
+            n.before_frame(t, est);
         }
         let frame = Frame::u16_bits(h.width, h.height, px, h.bit_depth).with_roll_prior(h.roll_prior_deg()).with_sun(h.sun_cam());
-        let (mut m, estimate) = match Processor::check(h, px, self.max_frame_side) {
+        let fault = Processor::check(h, px, self.max_frame_side).or(slot.is_none().then_some(FrameFault::UnknownCamera));
+        let (mut m, estimate) = match fault {
             Some(f) => (PoseMessage::refused(h, f), None),
             None => {
-                let e = self.estimator.estimate(&frame);
+                let e = est.estimate(&frame);
                 (PoseMessage::answer(h, &e), Some(e))
             }
         };
+        let (source_size, fov_deg) = (est.source_size(), est.camera().fov_deg());
         if let Some(n) = self.navigation.as_mut() {
             let mut f = n.after_frame(estimate.as_ref());
             if let Some(lane) = self.lane.as_mut() {
-                // a refinable frame: checked and posed, with the roll and the Sun
-                let scale = h.width as f64 / self.estimator.source_size().max(1) as f64;
+                // a refinable frame: checked and posed, with the roll and the Sun, and
+                // of the camera the lane renders
+                let scale = h.width as f64 / source_size.max(1) as f64;
                 let known = match (&estimate, h.roll_prior_deg(), h.sun_cam()) {
-                    (Some(e), Some(roll), Some(sun)) if e.status.has_pose() => Some(Known {
+                    (Some(e), Some(roll), Some(sun)) if e.status.has_pose() && (fov_deg - lane.fov_deg()).abs() < 1e-3 => Some(Known {
                         time_s: t as f64 * 1e-9,
                         roll_deg: roll as f64,
                         shift_px: [e.shift_px[0] as f64 * scale, e.shift_px[1] as f64 * scale],
@@ -508,6 +572,9 @@ impl Navd {
             if self.processor.estimator.roll_from_prior() { "the frames' prior" } else { "the roll nets" },
             self.cfg.estimator.lanes
         );
+        for c in &self.cfg.cameras {
+            tracing::info!(id = c.id, fov_deg = c.fov_deg, "camera '{}' served", c.name);
+        }
         if let Some(p) = self.processor.lane_priority() {
             match p {
                 crate::refine::lane::Priority::Refused(why) => {
@@ -708,5 +775,13 @@ mod tests {
         assert!(services::chain(&e).contains("shape"), "{}", services::chain(&e));
         std::fs::write(&bad, "[refine.search]\nsize = 4\n").unwrap();
         assert!(services::chain(&NavdConfig::load(&bad).unwrap_err()).contains("size"));
+        // cameras: one id each, a field of view in range
+        let cam = |id: u32, fov: f64| format!("[[cameras]]\nid = {id}\nname = \"c{id}\"\nfov_deg = {fov}\n");
+        std::fs::write(&bad, cam(1, 3.97) + &cam(2, 20.44)).unwrap();
+        assert_eq!(NavdConfig::load(&bad).unwrap().cameras.len(), 2);
+        std::fs::write(&bad, cam(1, 3.97) + &cam(1, 20.44)).unwrap();
+        assert!(NavdConfig::load(&bad).unwrap_err().to_string().contains("camera id 1 twice"));
+        std::fs::write(&bad, cam(3, 0.0)).unwrap();
+        assert!(NavdConfig::load(&bad).unwrap_err().to_string().contains("cameras.fov_deg"));
     }
 }
