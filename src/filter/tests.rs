@@ -286,6 +286,36 @@ fn a_refined_position_of_an_earlier_frame_is_a_measurement_of_the_state_then() {
     assert_eq!(f.refined_update_at(&truth52, &r, now + 1).gate, Gate::NoFix);
 }
 
+/// The median position NEES over the second half of 400 frames of `truth`, a white 5 %
+/// fix every frame and, when `answer(k, truth, rng)` gives one, a refined position with
+/// its per-axis sigma (m).
+fn median_nees_with_answers(
+    c: &FilterConfig,
+    seed: u64,
+    mut answer: impl FnMut(usize, &Vector3<f64>, &mut SplitMix64) -> Option<(Vector3<f64>, f64)>,
+) -> f64 {
+    let t = truth(400);
+    let mut f = NavFilter::new(c, None).unwrap();
+    let mut rng = SplitMix64::stream(seed, 0);
+    let mut nees = Vec::new();
+    for (k, s) in t.iter().enumerate() {
+        f.time_update(k as u64 * CADENCE_NS);
+        f.measurement_update(Some(&fix(noisy(&mut rng, &s.r, 0.05))));
+        if f.status() == FilterStatus::Tracking
+            && let Some((z, sigma)) = answer(k, &s.r, &mut rng)
+        {
+            f.refined_update(&z, &(Matrix3::identity() * sigma * sigma));
+        }
+        if k >= 200 {
+            let e = f.estimate();
+            let err = e.position_b - s.r;
+            let p = e.covariance_b.fixed_view::<3, 3>(0, 0).into_owned();
+            nees.push((err.transpose() * p.try_inverse().unwrap() * err)[0]);
+        }
+    }
+    median(nees)
+}
+
 #[test]
 fn refinements_that_share_an_error_are_not_averaged_into_false_confidence() {
     // Refined positions every tenth frame with a white 0.05 % sigma and a common offset
@@ -293,27 +323,11 @@ fn refinements_that_share_an_error_are_not_averaged_into_false_confidence() {
     // refinement astray alike): treated as white, forty of them promise a position
     // sigma the offset exceeds many times (NEES far above its 95 % band); with the
     // refined-bias state the covariance keeps the offset inside it.
-    let t = truth(400);
     let run = |refined_bias_fraction: f64| {
         let c = FilterConfig { refined_bias_fraction, refined_bias_time_s: 1e6, ..cfg() };
-        let mut f = NavFilter::new(&c, None).unwrap();
-        let mut rng = SplitMix64::stream(17, 0);
-        let mut nees = Vec::new();
-        for (k, s) in t.iter().enumerate() {
-            f.time_update(k as u64 * CADENCE_NS);
-            f.measurement_update(Some(&fix(noisy(&mut rng, &s.r, 0.05))));
-            if k % 10 == 0 && f.status() == FilterStatus::Tracking {
-                let z = noisy(&mut rng, &s.r, 0.0005) + Vector3::new(0.0, 0.0, 0.002 * s.r.norm());
-                f.refined_update(&z, &(Matrix3::identity() * (0.0005 * s.r.norm()).powi(2)));
-            }
-            if k >= 200 {
-                let e = f.estimate();
-                let err = e.position_b - s.r;
-                let p = e.covariance_b.fixed_view::<3, 3>(0, 0).into_owned();
-                nees.push((err.transpose() * p.try_inverse().unwrap() * err)[0]);
-            }
-        }
-        median(nees)
+        median_nees_with_answers(&c, 17, |k, r, rng| {
+            (k % 10 == 0).then(|| (noisy(rng, r, 0.0005) + Vector3::new(0.0, 0.0, 0.002 * r.norm()), 0.0005 * r.norm()))
+        })
     };
     let (white, with_state) = (run(0.0), run(0.003));
     assert!(white > 9.35, "white refinements: median position NEES {white:.1}, expected far above the band");
@@ -328,29 +342,13 @@ fn a_shared_error_that_grows_with_the_answers_is_carried_by_their_share() {
     // white noise of the rest: a bias of a fixed fraction of the range (0.05 %) fits the
     // first answers and not the last (median NEES over the second half far above the
     // band); a share of each answer's own sigma (`refined_bias_share`) keeps it inside.
-    let t = truth(400);
     let run = |refined_bias_fraction: f64, refined_bias_share: f64| {
         let c = FilterConfig { refined_bias_fraction, refined_bias_share, refined_bias_time_s: 1e6, ..cfg() };
-        let mut f = NavFilter::new(&c, None).unwrap();
-        let mut rng = SplitMix64::stream(18, 0);
-        let mut nees = Vec::new();
-        for (k, s) in t.iter().enumerate() {
-            f.time_update(k as u64 * CADENCE_NS);
-            f.measurement_update(Some(&fix(noisy(&mut rng, &s.r, 0.05))));
+        median_nees_with_answers(&c, 18, |k, r, rng| {
             let frac = 0.0005 * (1.0 + 19.0 * k as f64 / 399.0);
-            if k % 5 == 0 && f.status() == FilterStatus::Tracking {
-                let shared = Vector3::new(1.0, -1.0, 1.0) * (0.6 * frac * s.r.norm());
-                let z = noisy(&mut rng, &s.r, frac * 0.8) + shared;
-                f.refined_update(&z, &(Matrix3::identity() * (frac * s.r.norm()).powi(2)));
-            }
-            if k >= 200 {
-                let e = f.estimate();
-                let err = e.position_b - s.r;
-                let p = e.covariance_b.fixed_view::<3, 3>(0, 0).into_owned();
-                nees.push((err.transpose() * p.try_inverse().unwrap() * err)[0]);
-            }
-        }
-        median(nees)
+            let shared = Vector3::new(1.0, -1.0, 1.0) * (0.6 * frac * r.norm());
+            (k % 5 == 0).then(|| (noisy(rng, r, frac * 0.8) + shared, frac * r.norm()))
+        })
     };
     let (fixed, shared) = (run(0.0005, 0.0), run(0.0, 0.6));
     assert!(fixed > 9.35, "bias a fixed fraction of range: median position NEES {fixed:.1}, expected above the band");
