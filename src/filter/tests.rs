@@ -324,7 +324,7 @@ fn refinements_that_share_an_error_are_not_averaged_into_false_confidence() {
     // sigma the offset exceeds many times (NEES far above its 95 % band); with the
     // refined-bias state the covariance keeps the offset inside it.
     let run = |refined_bias_fraction: f64| {
-        let c = FilterConfig { refined_bias_fraction, refined_bias_time_s: 1e6, ..cfg() };
+        let c = FilterConfig { refined_bias_fraction, refined_bias_share: 0.0, refined_bias_time_s: 1e6, ..cfg() };
         median_nees_with_answers(&c, 17, |k, r, rng| {
             (k % 10 == 0).then(|| (noisy(rng, r, 0.0005) + Vector3::new(0.0, 0.0, 0.002 * r.norm()), 0.0005 * r.norm()))
         })
