@@ -51,12 +51,14 @@ def test_a_trajectory_runs_through_the_filter_with_faults_and_plots(tmp_path):
 
 
 def test_refinements_seeded_by_the_filter_run_at_their_period_and_never_pass_a_bad_answer(tmp_path):
-    # The committed bundle knows Bennu, not the embedded asteroid: its fixes (and so the
+    # Bundle 7 (models/) knows Bennu, not the embedded asteroid: its fixes (and so the
     # filter's state) are far off here, and a refinement from them must end "not
-    # converged" or gated, never as an accepted answer more than 5 % of range off.
+    # converged" or gated, never as an accepted answer more than 5 % of range off. (The
+    # trunk bundle's fixes on these 64 px frames, 80 % off, never let the filter's sigma
+    # fall to where a refinement starts: nothing to test.)
     arc = _tiny_arc(tmp_path, 30).parent
     out = tmp_path / "eval"
-    r = subprocess.run([str(BIN), "eval", "--data", str(arc), "--precision", "int8", "--refine",
+    r = subprocess.run([str(BIN), "eval", "--models", "models", "--data", str(arc), "--precision", "int8", "--refine",
                         "--refine-shape", "procedural", "--refine-period-s", "600", "--out", str(out)],
                        check=True, cwd=ROOT, capture_output=True, text=True)
     assert "refinements: run / converged / accepted" in r.stdout, r.stdout
