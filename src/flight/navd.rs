@@ -338,7 +338,9 @@ impl Processor {
     /// frames were skipped before it.
     pub fn process(&mut self, h: &FrameHeader, px: &[u16], dropped: u32, received: Instant) -> PoseMessage {
         let t = h.mission_time_ns;
-        // the frame's camera's estimator (the only one without [[cameras]])
+        // the frame's camera's estimator: None = an id not in [[cameras]] (refused below),
+        // Some(None) = the only camera, Some(Some(k)) = [[cameras]] entry k (the first's
+        // estimator is `self.estimator`)
         let slot = if self.cameras.is_empty() { Some(None) } else { self.cameras.iter().position(|(id, _)| *id == h.camera_id).map(Some) };
         let est = match slot {
             Some(Some(k)) => self.cameras.get_mut(k).and_then(|(_, e)| e.as_mut()).unwrap_or(&mut self.estimator),
