@@ -335,20 +335,27 @@ impl NavFilter {
         if !usable {
             return Measurement::uncompared(Gate::NoFix);
         }
-        // the share of the answer's error the next answers repeat goes to the bias state
-        // (from the next time update on), the rest is this answer's own
+        // the share of the answer's error the next answers repeat is the bias state's, the
+        // rest this answer's own; the bias process is at least that large now, not only
+        // after its correlation time (a positive addition to the diagonal: P stays
+        // positive definite), and the gate judges the answer with it
         let rho2 = self.cfg.refined_bias_share.powi(2);
-        self.refined_sigma_m = (covariance_b.trace() / 3.0).sqrt();
-        // the bias process is at least that large now, not only after its correlation
-        // time (a positive addition to the diagonal: P stays positive definite)
-        let floor = rho2 * self.refined_sigma_m.powi(2);
+        let sigma = (covariance_b.trace() / 3.0).sqrt();
         let k = Source::Refined.bias_at();
+        let before = [self.p[(k, k)], self.p[(k + 1, k + 1)], self.p[(k + 2, k + 2)]];
         for i in k..k + 3 {
-            self.p[(i, i)] = self.p[(i, i)].max(floor);
+            self.p[(i, i)] = self.p[(i, i)].max(rho2 * sigma * sigma);
         }
         match self.update_at(position_b, &(covariance_b * (1.0 - rho2)), Source::Refined, at_ns) {
-            Ok(m) => m,
+            Ok(m) => {
+                self.refined_sigma_m = sigma;
+                m
+            }
             Err((nis, nu)) => {
+                // a rejected answer changes nothing: neither the bias nor its scale
+                for (d, v) in before.into_iter().enumerate() {
+                    self.p[(k + d, k + d)] = v;
+                }
                 self.counts.refined_rejected += 1;
                 Measurement { gate: Gate::Rejected, nis, innovation_b: nu }
             }

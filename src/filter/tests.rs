@@ -354,3 +354,33 @@ fn a_shared_error_that_grows_with_the_answers_is_carried_by_their_share() {
     assert!(fixed > 9.35, "bias a fixed fraction of range: median position NEES {fixed:.1}, expected above the band");
     assert!((0.22..9.35).contains(&shared), "bias a share of the answers' sigma: median position NEES {shared:.2}, expected in [0.22, 9.35]");
 }
+
+#[test]
+fn a_rejected_refinement_changes_nothing() {
+    // A refined answer 30 % of range off with a 1 % sigma is gated out: the state, its
+    // covariance (the refined bias's variance, raised for the gate, included) and the
+    // scale the next answers' bias takes are as before it, so the next propagation and
+    // the next answer give the same bits as in a filter that never saw it.
+    let t = truth(60);
+    let run = |bad: bool| {
+        let mut f = NavFilter::new(&FilterConfig::default(), None).unwrap();
+        let mut rng = SplitMix64::stream(19, 0);
+        for (k, s) in t.iter().enumerate() {
+            f.time_update(k as u64 * CADENCE_NS);
+            f.measurement_update(Some(&fix(noisy(&mut rng, &s.r, 0.05))));
+            if k == 40 && bad {
+                let before = f.estimate();
+                let z = s.r * 1.3;
+                let m = f.refined_update(&z, &(Matrix3::identity() * (0.01 * s.r.norm()).powi(2)));
+                assert_eq!(m.gate, Gate::Rejected);
+                assert_eq!(f.estimate(), before, "a rejected answer moved the state or its covariance");
+            }
+            if k == 50 {
+                let z = noisy(&mut rng, &s.r, 0.002);
+                f.refined_update(&z, &(Matrix3::identity() * (0.002 * s.r.norm()).powi(2)));
+            }
+        }
+        f.estimate()
+    };
+    assert_eq!(run(true), run(false));
+}
