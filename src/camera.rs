@@ -95,6 +95,12 @@ impl FromStr for CameraPreset {
     }
 }
 
+/// Whether two fields of view (deg) are one camera's: labels carry four decimals, and a
+/// `Camera` gives its own back through its focal length.
+pub fn same_fov(a_deg: f64, b_deg: f64) -> bool {
+    (a_deg - b_deg).abs() <= 1e-3
+}
+
 /// A pinhole camera with square pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Camera {

@@ -1040,7 +1040,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     for set in &a.data {
         if a.fov_deg.is_none()
             && let Some(r) = bennunet::dataset::labels::read_split(set, split, Some(1))?.first()
-            && estimators.first().is_some_and(|(_, e)| (e.camera().fov_deg() - r.fov_deg).abs() > 1e-3)
+            && estimators.first().is_some_and(|(_, e)| !bennunet::camera::same_fov(e.camera().fov_deg(), r.fov_deg))
         {
             estimators = build(r.fov_deg)?;
         }
@@ -1098,7 +1098,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     }
     if a.real {
         // the real frames are MapCam's, [estimator] fov_deg (or --fov-deg)
-        if estimators.first().is_some_and(|(_, e)| (e.camera().fov_deg() - ecfg.fov_deg).abs() > 1e-3) {
+        if estimators.first().is_some_and(|(_, e)| !bennunet::camera::same_fov(e.camera().fov_deg(), ecfg.fov_deg)) {
             estimators = build(ecfg.fov_deg)?;
         }
         let data_dir = cfg.data_dir(dd)?;

@@ -79,18 +79,26 @@ fn assets() -> &'static SceneAssets {
 /// Range errors (% of range) of the trunk bundle on centred north-up re-renders of the
 /// procedural asteroid at low phase through a camera of `fov_deg`, the estimator told
 /// that camera.
+/// A 224 px frame of the procedural asteroid from `at`, centred and north-up through a
+/// camera of `fov_deg`, the Sun at a low phase: its 8-bit pixels and the Sun in the
+/// camera frame.
+fn centred_frame(fov_deg: f64, at: LatLon, range: f64) -> (Vec<u8>, [f32; 3]) {
+    let camera = Camera::new(fov_deg, 224, 224).unwrap();
+    let r = at.at_range(range);
+    let att = attitude::attitude(&r, &Pointing { roll_deg: 0.0, shift_px: [0.0, 0.0] }, &camera).unwrap();
+    let sun_b = r + Vector3::new(0.0, 0.0, range * 0.3);
+    let view = View { camera, position_b: r, attitude_bc: att, sun_b, brightness: 1.0 };
+    let px = Renderer::new().render(&assets().scene(), &view, &RenderSettings::default()).unwrap().image.to_u8();
+    let s = att.inverse() * sun_b.normalize();
+    (px, [s.x as f32, s.y as f32, s.z as f32])
+}
+
 fn range_errors_pct(fov_deg: f64, ranges: &[f64]) -> Vec<f64> {
     let mut est = Estimator::load(&trunk(), &EstimatorConfig { fov_deg, ..EstimatorConfig::default() }).unwrap();
-    let camera = Camera::new(fov_deg, 224, 224).unwrap();
     let mut errs: Vec<f64> = Vec::new();
     for (k, &range) in ranges.iter().enumerate() {
-        let r = LatLon { lat_deg: -30.0 + 12.0 * k as f64, lon_deg: 50.0 * k as f64 }.at_range(range);
-        let att = attitude::attitude(&r, &Pointing { roll_deg: 0.0, shift_px: [0.0, 0.0] }, &camera).unwrap();
-        let sun_b = r + Vector3::new(0.0, 0.0, range * 0.3);
-        let view = View { camera, position_b: r, attitude_bc: att, sun_b, brightness: 1.0 };
-        let px = Renderer::new().render(&assets().scene(), &view, &RenderSettings::default()).unwrap().image.to_u8();
-        let s = att.inverse() * sun_b.normalize();
-        let e = est.estimate(&Frame::u8(224, 224, &px).with_roll_prior(Some(0.0)).with_sun(Some([s.x as f32, s.y as f32, s.z as f32])));
+        let (px, sun) = centred_frame(fov_deg, LatLon { lat_deg: -30.0 + 12.0 * k as f64, lon_deg: 50.0 * k as f64 }, range);
+        let e = est.estimate(&Frame::u8(224, 224, &px).with_roll_prior(Some(0.0)).with_sun(Some(sun)));
         assert!(e.status.has_pose(), "fov {fov_deg} range {range}: {e:?}");
         let got = e.position_m.iter().map(|v| v * v).sum::<f64>().sqrt();
         errs.push((got / range - 1.0).abs() * 100.0);
@@ -187,19 +195,13 @@ fn navd_serves_each_camera_through_its_own_field_of_view() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut p = Processor::of_config(&cfg, &trunk(), root).unwrap();
     // a SamCam frame at 2.2 km, centred, north-up
-    let camera = Camera::new(20.44, 224, 224).unwrap();
     let range = 2200.0;
-    let r = LatLon { lat_deg: 20.0, lon_deg: 100.0 }.at_range(range);
-    let att = attitude::attitude(&r, &Pointing { roll_deg: 0.0, shift_px: [0.0, 0.0] }, &camera).unwrap();
-    let sun_b = r + Vector3::new(0.0, 0.0, range * 0.3);
-    let view = View { camera, position_b: r, attitude_bc: att, sun_b, brightness: 1.0 };
-    let px: Vec<u16> =
-        Renderer::new().render(&assets().scene(), &view, &RenderSettings::default()).unwrap().image.to_u8().into_iter().map(u16::from).collect();
-    let s = att.inverse() * sun_b.normalize();
+    let (px8, sun) = centred_frame(20.44, LatLon { lat_deg: 20.0, lon_deg: 100.0 }, range);
+    let px: Vec<u16> = px8.into_iter().map(u16::from).collect();
     let header = |id: u32| {
         FrameHeader { camera_id: id, width: 224, height: 224, bit_depth: 8, exposure_us: 500, crc32: scan_pixels(&px).0, ..FrameHeader::default() }
             .with_roll_prior(Some(0.0))
-            .with_sun(Some([s.x, s.y, s.z]))
+            .with_sun(Some(sun.map(f64::from)))
     };
     let range_of = |m: &bennunet::flight::messages::PoseMessage| m.position_m.iter().map(|v| v * v).sum::<f64>().sqrt();
     let now = std::time::Instant::now();

@@ -247,7 +247,7 @@ pub fn evaluate_set(
     // the frames' camera is the estimator's: a trunk bundle's range base and every
     // attitude follow from its focal length
     let fov = est.camera().fov_deg();
-    if let Some(r) = rows.iter().find(|r| (r.fov_deg - fov).abs() > 1e-3) {
+    if let Some(r) = rows.iter().find(|r| !crate::camera::same_fov(r.fov_deg, fov)) {
         return Err(EvalError::Camera { path: set_dir.join(&r.file), got: r.fov_deg, want: fov });
     }
     let faults = tracking.map(|t| t.faults).unwrap_or_default();
@@ -262,7 +262,7 @@ pub fn evaluate_set(
         if onboard.roll.is_none() {
             return Err(EvalError::RefineNeedsRoll { path: set_dir.to_path_buf() });
         }
-        if let Some(r) = rows.iter().find(|r| r.fov_deg != rf.fov_deg()) {
+        if let Some(r) = rows.iter().find(|r| !crate::camera::same_fov(r.fov_deg, rf.fov_deg())) {
             return Err(EvalError::RefineCamera { path: set_dir.join(&r.file), got: r.fov_deg, want: rf.fov_deg() });
         }
         rf.reset();

@@ -206,14 +206,21 @@ fn now_ns() -> u64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
 }
 
+/// One camera navd serves.
+struct Served {
+    /// The frame header's camera id; `None`: the only camera, whatever id a frame carries.
+    id: Option<u32>,
+    /// An estimator of its field of view.
+    estimator: Estimator,
+    /// The refinement lane renders frames of this field of view (set with the lane).
+    refinable: bool,
+}
+
 /// Frame checks, the estimator and the navigation filter: one frame in, one pose
 /// message out.
 pub struct Processor {
-    /// The first estimator, of the only camera or of `[[cameras]]`' first.
-    estimator: Estimator,
-    /// `[[cameras]]`: (id, that camera's estimator) of each, the first's in `estimator`;
-    /// empty: every frame goes to `estimator`.
-    cameras: Vec<(u32, Option<Estimator>)>,
+    /// Never empty: one entry without `[[cameras]]`, else one per entry.
+    cameras: Vec<Served>,
     /// The filter (`[filter] enabled`), or none.
     navigation: Option<Navigation>,
     deadline_us: u32,
@@ -224,19 +231,18 @@ pub struct Processor {
 }
 
 impl Processor {
+    /// One camera: every frame goes to `estimator`.
     pub fn new(estimator: Estimator, navigation: Option<Navigation>, deadline_ms: f64, max_frame_side: u32) -> Processor {
-        Processor { estimator, cameras: Vec::new(), navigation, deadline_us: (deadline_ms * 1000.0) as u32, max_frame_side, lane: None }
+        let one = Served { id: None, estimator, refinable: true };
+        Processor { cameras: vec![one], navigation, deadline_us: (deadline_ms * 1000.0) as u32, max_frame_side, lane: None }
     }
 
-    /// Serving `cameras` (id, estimator), the first's being the processor's estimator
-    /// (`None` in its slot); frames of another id are refused (`UnknownCamera`).
-    fn with_cameras(mut self, cameras: Vec<(u32, Option<Estimator>)>) -> Processor {
-        self.cameras = cameras;
-        self
-    }
-
-    /// With a refinement lane beside the filter (none without a filter).
+    /// With a refinement lane beside the filter (none without a filter); it refines the
+    /// frames of the cameras of its field of view.
     pub fn with_lane(mut self, lane: RefineLane) -> Processor {
+        for c in self.cameras.iter_mut() {
+            c.refinable = crate::camera::same_fov(c.estimator.camera().fov_deg(), lane.fov_deg());
+        }
         if self.navigation.is_some() {
             self.lane = Some(lane);
         }
@@ -258,17 +264,15 @@ impl Processor {
     /// `config_dir`).
     pub fn of_config(cfg: &NavdConfig, models: &Path, config_dir: &Path) -> Result<Processor, NavdError> {
         let bundle = crate::bundle::Bundle::load(models).map_err(EstimatorError::from)?;
-        let for_fov = |fov_deg: f64| Estimator::new(&bundle, &EstimatorConfig { fov_deg, ..cfg.estimator.clone() });
-        let estimator = match cfg.cameras.first() {
-            Some(c) => for_fov(c.fov_deg)?,
-            None => Estimator::new(&bundle, &cfg.estimator)?,
-        };
-        let mut cameras = Vec::with_capacity(cfg.cameras.len());
-        for (k, c) in cfg.cameras.iter().enumerate() {
-            cameras.push((c.id, if k == 0 { None } else { Some(for_fov(c.fov_deg)?) }));
-        }
         let navigation = if cfg.filter.enabled { Some(Navigation::new(&cfg.filter, bundle.residual_fractions())?) } else { None };
-        let p = Processor::new(estimator, navigation, cfg.deadline_ms, cfg.estimator.max_frame_side).with_cameras(cameras);
+        let mut p = Processor::new(Estimator::new(&bundle, &cfg.estimator)?, navigation, cfg.deadline_ms, cfg.estimator.max_frame_side);
+        if !cfg.cameras.is_empty() {
+            p.cameras = Vec::with_capacity(cfg.cameras.len());
+            for c in &cfg.cameras {
+                let estimator = Estimator::new(&bundle, &EstimatorConfig { fov_deg: c.fov_deg, ..cfg.estimator.clone() })?;
+                p.cameras.push(Served { id: Some(c.id), estimator, refinable: true });
+            }
+        }
         if !(cfg.refine.enabled && cfg.filter.enabled) {
             return Ok(p);
         }
@@ -278,15 +282,27 @@ impl Processor {
         Ok(p.with_lane(lane))
     }
 
-    pub fn estimator(&mut self) -> &mut Estimator {
-        &mut self.estimator
+    /// A warm-up frame through every camera's estimator (start-up: the first real frame
+    /// of each then finds every path run); the first camera's stage times.
+    pub fn warm_up(&mut self) -> crate::estimator::StageLatency {
+        let mut first = None;
+        for c in self.cameras.iter_mut() {
+            let l = c.estimator.warm_up();
+            first.get_or_insert(l);
+        }
+        first.unwrap_or_default()
+    }
+
+    /// The first camera's estimator (every camera's has the same bundle and settings but
+    /// its field of view).
+    fn first_estimator(&self) -> Option<&Estimator> {
+        self.cameras.first().map(|c| &c.estimator)
     }
 
     /// A new camera run: the sequence window and the filter's state start again.
     pub fn camera_restart(&mut self) {
-        self.estimator.reset();
-        for e in self.cameras.iter_mut().filter_map(|(_, e)| e.as_mut()) {
-            e.reset();
+        for c in self.cameras.iter_mut() {
+            c.estimator.reset();
         }
         if let Some(n) = self.navigation.as_mut() {
             n.restart();
@@ -338,27 +354,23 @@ impl Processor {
     /// frames were skipped before it.
     pub fn process(&mut self, h: &FrameHeader, px: &[u16], dropped: u32, received: Instant) -> PoseMessage {
         let t = h.mission_time_ns;
-        // the frame's camera's estimator: None = an id not in [[cameras]] (refused below),
-        // Some(None) = the only camera, Some(Some(k)) = [[cameras]] entry k (the first's
-        // estimator is `self.estimator`)
-        let slot = if self.cameras.is_empty() { Some(None) } else { self.cameras.iter().position(|(id, _)| *id == h.camera_id).map(Some) };
-        let est = match slot {
-            Some(Some(k)) => self.cameras.get_mut(k).and_then(|(_, e)| e.as_mut()).unwrap_or(&mut self.estimator),
-            _ => &mut self.estimator,
-        };
+        // the frame's camera; an id not served is refused, the filter still propagating
+        // (the first camera's estimator takes its prior and does not run)
+        let served = self.cameras.iter().position(|c| c.id.is_none_or(|id| id == h.camera_id));
+        let Some(cam) = self.cameras.get_mut(served.unwrap_or(0)) else { return PoseMessage::refused(h, FrameFault::UnknownCamera) };
         if let Some(n) = self.navigation.as_mut() {
-            n.before_frame(t, est);
+            n.before_frame(t, &mut cam.estimator);
         }
         let frame = Frame::u16_bits(h.width, h.height, px, h.bit_depth).with_roll_prior(h.roll_prior_deg()).with_sun(h.sun_cam());
-        let fault = Processor::check(h, px, self.max_frame_side).or(slot.is_none().then_some(FrameFault::UnknownCamera));
+        let fault = Processor::check(h, px, self.max_frame_side).or(served.is_none().then_some(FrameFault::UnknownCamera));
         let (mut m, estimate) = match fault {
             Some(f) => (PoseMessage::refused(h, f), None),
             None => {
-                let e = est.estimate(&frame);
+                let e = cam.estimator.estimate(&frame);
                 (PoseMessage::answer(h, &e), Some(e))
             }
         };
-        let (source_size, fov_deg) = (est.source_size(), est.camera().fov_deg());
+        let (source_size, refinable) = (cam.estimator.source_size(), cam.refinable);
         if let Some(n) = self.navigation.as_mut() {
             let mut f = n.after_frame(estimate.as_ref());
             if let Some(lane) = self.lane.as_mut() {
@@ -366,7 +378,7 @@ impl Processor {
                 // of the camera the lane renders
                 let scale = h.width as f64 / source_size.max(1) as f64;
                 let known = match (&estimate, h.roll_prior_deg(), h.sun_cam()) {
-                    (Some(e), Some(roll), Some(sun)) if e.status.has_pose() && (fov_deg - lane.fov_deg()).abs() < 1e-3 => Some(Known {
+                    (Some(e), Some(roll), Some(sun)) if e.status.has_pose() && refinable => Some(Known {
                         time_s: t as f64 * 1e-9,
                         roll_deg: roll as f64,
                         shift_px: [e.shift_px[0] as f64 * scale, e.shift_px[1] as f64 * scale],
@@ -458,7 +470,7 @@ impl Navd {
         let models = config_dir.join(&cfg.models);
         let mut processor = Processor::of_config(&cfg, &models, config_dir)?;
         let t = Instant::now();
-        let warm = processor.estimator().warm_up();
+        let warm = processor.warm_up();
         tracing::info!(
             "warm-up frame: {:.1} ms (shift {:.1}, de-shift + sector {:.1}, regressors {:.1}); the first real frame finds every path run",
             t.elapsed().as_secs_f64() * 1e3,
@@ -568,10 +580,10 @@ impl Navd {
         tracing::info!(
             frames = %self.cfg.services.frames, poses = %self.cfg.services.poses, deadline_ms = self.cfg.deadline_ms,
             "navd ready: {} nets, classifier {:?}, precision {:?}, roll from {}, {} lane(s)",
-            self.processor.estimator.net_count(),
+            self.processor.first_estimator().map_or(0, |e| e.net_count()),
             self.cfg.estimator.classifier,
             self.cfg.estimator.precision,
-            if self.processor.estimator.roll_from_prior() { "the frames' prior" } else { "the roll nets" },
+            if self.processor.first_estimator().is_some_and(|e| e.roll_from_prior()) { "the frames' prior" } else { "the roll nets" },
             self.cfg.estimator.lanes
         );
         for c in &self.cfg.cameras {
