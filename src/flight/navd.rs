@@ -198,6 +198,14 @@ impl NavdConfig {
         if self.refine.enabled && !self.filter.enabled {
             return bad("refine.enabled", "the refinement lane is seeded by the filter: set [filter] enabled = true, or [refine] enabled = false");
         }
+        // the lane renders one camera's frames: one navd serves
+        let served: Vec<f64> = if self.cameras.is_empty() { vec![self.estimator.fov_deg] } else { self.cameras.iter().map(|c| c.fov_deg).collect() };
+        if self.refine.enabled && !served.iter().any(|&f| crate::camera::same_fov(f, self.refine.fov_deg)) {
+            return bad(
+                "refine.fov_deg",
+                &format!("{} deg is no served camera's ({served:?} deg): the lane would never refine a frame", self.refine.fov_deg),
+            );
+        }
         self.refine.validate().map_err(|source| NavdError::Refine { path: path.to_path_buf(), source: Box::new(source) })
     }
 }
@@ -797,5 +805,10 @@ mod tests {
         assert!(NavdConfig::load(&bad).unwrap_err().to_string().contains("camera id 1 twice"));
         std::fs::write(&bad, cam(3, 0.0)).unwrap();
         assert!(NavdConfig::load(&bad).unwrap_err().to_string().contains("cameras.fov_deg"));
+        // the lane's camera must be one navd serves
+        std::fs::write(&bad, "[refine]\nenabled = true\nshape = \"procedural\"\nfov_deg = 20.44\n").unwrap();
+        assert!(NavdConfig::load(&bad).unwrap_err().to_string().contains("refine.fov_deg"));
+        std::fs::write(&bad, cam(2, 20.44) + "[refine]\nenabled = true\nshape = \"procedural\"\nfov_deg = 20.44\n").unwrap();
+        assert_eq!(NavdConfig::load(&bad).unwrap().refine.fov_deg, 20.44);
     }
 }
