@@ -43,7 +43,7 @@ fn bench(c: &mut Criterion) {
                 b.iter(|| {
                     round += 1;
                     (0..BATCH).into_par_iter().for_each_init(Renderer::new, |r, i| {
-                        let v = random_view(&cam, band, round, i as u64);
+                        let v = random_view(&cam, band.map(|h: f64| h + bennunet::geometry::BENNU_MEAN_RADIUS_M), round, i as u64);
                         std::hint::black_box(r.render(&scene, &v, &settings).expect("render"));
                     });
                 })

@@ -40,7 +40,8 @@ pub enum ConfigError {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AlbedoConfig {
-    /// Map path, relative to the data directory (or absolute).
+    /// Map path, relative to the data directory (or absolute); empty: the body has no map
+    /// (its renders use uniform albedo, and asking for the map is an error).
     pub map: String,
     /// Longitude added before the column lookup (0 for the Celestia map, verified).
     pub lon_offset_deg: f64,

@@ -8,7 +8,8 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-/// Bennu's mean radius (m), used only to turn a range into an altitude label.
+/// Bennu's mean radius (m): the default of the project's `[body] mean_radius_m`, which
+/// altitudes are above.
 pub const BENNU_MEAN_RADIUS_M: f64 = 245.0;
 
 /// Bennu's GM (m^3/s^2) and sidereal rotation period (h): the defaults of the project's
@@ -91,16 +92,6 @@ pub fn wrap_lon(lon_deg: f64) -> f64 {
     let w = lon_deg.rem_euclid(360.0);
     // rem_euclid can return 360.0 for tiny negative inputs through rounding.
     if w >= 360.0 { 0.0 } else { w }
-}
-
-/// Altitude label: |r| - Bennu mean radius (m).
-pub fn altitude_m(r: &Vector3<f64>) -> f64 {
-    r.norm() - BENNU_MEAN_RADIUS_M
-}
-
-/// Range (m) from the body origin for an altitude label.
-pub fn range_from_altitude_m(altitude_m: f64) -> f64 {
-    altitude_m + BENNU_MEAN_RADIUS_M
 }
 
 /// Latitude and longitude bounds of a (possibly extended) sector, degrees.

@@ -691,7 +691,7 @@ fn throughput(cfg: &ProjectConfig, dd: Option<&Path>, a: ThroughputArgs) -> Resu
     let dd = data_dir_for(cfg, dd, &a.scene.shape)?;
     let assets = load_assets(cfg, dd.as_deref(), &a.scene.shape, a.scene.units, !a.scene.no_albedo)?;
     let camera = Camera::from_preset(a.preset, a.size)?;
-    let band = a.altitudes.unwrap_or(a.preset.altitude_band_m());
+    let band = a.altitudes.unwrap_or(a.preset.altitude_band_m()).map(|h| h + cfg.body.mean_radius_m);
     if a.count == 0 {
         bail!("--count must be at least 1");
     }
@@ -787,6 +787,7 @@ fn dataset(cfg: &ProjectConfig, dd: Option<&Path>, a: DatasetArgs) -> Result<()>
                 // records the values used).
                 s.trajectory = Some(s.trajectory.take().unwrap_or_default().with_body(cfg.body.gm_m3_s2, cfg.body.rotation_period_h));
             }
+            s.body_radius_m = cfg.body.mean_radius_m;
             s.validate(&path)?;
             for e in s.expand() {
                 specs.push((path.clone(), e));

@@ -18,6 +18,10 @@ pub enum SceneError {
     Shape(#[from] ShapeError),
     #[error(transparent)]
     Albedo(#[from] AlbedoError),
+    #[error(
+        "shape '{shape}': an albedo map was asked for, but the project config's [albedo] map is empty (this body has none): render with uniform albedo (a data-set spec's scene.albedo = false, `render --no-albedo`) or name a map"
+    )]
+    NoAlbedoMap { shape: String },
 }
 
 /// Everything a render needs besides the view.
@@ -54,6 +58,9 @@ impl SceneAssets {
             }
             Some(p) => {
                 let mesh = shape::load(&p, unit)?;
+                if albedo && config.albedo.map.is_empty() {
+                    return Err(SceneError::NoAlbedoMap { shape: shape_name.to_string() });
+                }
                 let a = match (albedo, data_dir) {
                     (true, Some(d)) => Albedo::Map(AlbedoMap::load(&config.albedo_path(d), config.albedo.lon_offset_deg, config.body.mean_radius_m)?),
                     (true, None) => {

@@ -2,7 +2,7 @@
 
 use crate::attitude::{self, Pointing};
 use crate::camera::Camera;
-use crate::geometry::{LatLon, range_from_altitude_m};
+use crate::geometry::LatLon;
 use crate::render::{RenderError, RenderSettings, Renderer, View};
 use crate::rng::SplitMix64;
 use crate::scene::SceneAssets;
@@ -11,13 +11,13 @@ use rayon::prelude::*;
 use serde::Serialize;
 use std::time::Instant;
 
-/// A seeded random nadir view at an altitude in `altitude_m`, Sun anywhere on the
+/// A seeded random nadir view at a range in `range_m` (from the body's centre), Sun anywhere on the
 /// day side of the camera's hemisphere (phase below 90 deg), random roll.
-pub fn random_view(camera: &Camera, altitude_m: [f64; 2], seed: u64, index: u64) -> View {
+pub fn random_view(camera: &Camera, range_m: [f64; 2], seed: u64, index: u64) -> View {
     let mut rng = SplitMix64::stream(seed, index);
     let d = rng.unit_vector();
     let ll = LatLon::of(&Vector3::new(d[0], d[1], d[2])).unwrap_or(LatLon { lat_deg: 0.0, lon_deg: 0.0 });
-    let r = ll.at_range(range_from_altitude_m(rng.range(altitude_m[0], altitude_m[1])));
+    let r = ll.at_range(rng.range(range_m[0], range_m[1]));
     let dir = r.normalize();
     let sun = loop {
         let s = rng.unit_vector();
@@ -49,7 +49,7 @@ pub fn measure(
     assets: &SceneAssets,
     settings: &RenderSettings,
     camera: &Camera,
-    altitude_m: [f64; 2],
+    range_m: [f64; 2],
     count: usize,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<ThroughputReport, RenderError> {
@@ -58,7 +58,7 @@ pub fn measure(
     let lit: Result<Vec<f64>, RenderError> = (0..count)
         .into_par_iter()
         .map_init(Renderer::new, |r, i| {
-            let v = random_view(camera, altitude_m, 7, i as u64);
+            let v = random_view(camera, range_m, 7, i as u64);
             let out = r.render(&scene, &v, settings).map(|o| o.meta.lit_fraction);
             progress(1);
             out

@@ -310,3 +310,45 @@ fn trajectory_labels_follow_two_body_motion_about_the_rotating_body() {
     bad.val_fraction = 0.2;
     assert!(bad.validate(&path).unwrap_err().to_string().contains("val_fraction"));
 }
+
+/// Altitudes are above the project's body: the same spec at another `[body]` radius draws
+/// the same directions, Sun, roll and altitudes, and every range is the altitude plus that
+/// body's radius (Ryugu's 448 m against Bennu's 245 m), in the labels as in the geometry.
+#[test]
+fn altitudes_are_above_the_bodys_own_radius() {
+    let a = assets();
+    let base = std::env::temp_dir().join(format!("bennunet-radius-{}", std::process::id()));
+    let mut rows = Vec::new();
+    for radius in [245.0, 448.0] {
+        let mut s = small("sr.toml", 6, 2);
+        s.body_radius_m = radius;
+        let out = base.join(format!("r{radius}"));
+        run(&s, &a, &out, false, None, 1).unwrap();
+        let (r, _) = read(&out.join(&s.name));
+        let band = s.altitude_band();
+        for row in &r {
+            let range = Vector3::from(row.position_m).norm();
+            assert!((row.range_m - range).abs() < 1e-3, "{}", row.file);
+            assert!(
+                (row.range_m - row.altitude_m - radius).abs() < 1e-3,
+                "{}: range {} altitude {} at radius {radius}",
+                row.file,
+                row.range_m,
+                row.altitude_m
+            );
+            assert!(row.altitude_m >= band[0] - 1e-3 && row.altitude_m <= band[1] + 1e-3, "{}", row.file);
+        }
+        rows.push(r);
+    }
+    assert_eq!(rows[0].len(), rows[1].len());
+    for (b, r) in rows[0].iter().zip(&rows[1]) {
+        assert!(
+            (b.altitude_m - r.altitude_m).abs() < 1e-3 && (b.lat_deg - r.lat_deg).abs() < 1e-9 && (b.lon_deg - r.lon_deg).abs() < 1e-9,
+            "{}",
+            b.file
+        );
+        assert!((r.range_m - b.range_m - 203.0).abs() < 1e-3, "{}", b.file);
+        assert_eq!((b.roll_deg, b.sun_dir), (r.roll_deg, r.sun_dir), "{}", b.file);
+    }
+    std::fs::remove_dir_all(&base).ok();
+}

@@ -119,7 +119,7 @@ fn render_item(ctx: &Ctx, r: &mut Renderer, item: Item) -> Result<Vec<(String, L
             position_m: m.position_m,
             lat_deg: m.lat_deg,
             lon_deg: m.lon_deg,
-            altitude_m: m.altitude_m,
+            altitude_m: m.range_m - spec.body_radius_m,
             range_m: m.range_m,
             sector: SectorId::from_lat_lon(ll).into(),
             ext_sector_mask: extended_sector_mask(ll),

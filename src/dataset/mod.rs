@@ -21,7 +21,7 @@ pub use generate::{CHUNK_ITEMS, GenerateOptions, GenerateReport, generate, verif
 use crate::attitude::Pointing;
 use crate::augment::Eraser;
 use crate::camera::Camera;
-use crate::geometry::{LatLon, SectorId, range_from_altitude_m, wrap_lon};
+use crate::geometry::{LatLon, SectorId, wrap_lon};
 use crate::rng::SplitMix64;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -125,7 +125,7 @@ pub fn sample_item(spec: &DatasetSpec, camera: &Camera, stream_seed: u64, index:
     let mut rng = SplitMix64::stream(stream_seed, index);
     let ll = draw_direction(&mut rng, spec.sector_id());
     let band = spec.altitude_band();
-    let r = ll.at_range(range_from_altitude_m(rng.range(band[0], band[1])));
+    let r = ll.at_range(rng.range(band[0], band[1]) + spec.body_radius_m);
     let sun = draw_sun(&mut rng, &r.normalize(), spec.sun.max_phase_deg);
     let a = &spec.augment;
     let roll = draw_range(&mut rng, a.roll_deg, 0.0);
@@ -170,7 +170,7 @@ fn trajectory_start(spec: &DatasetSpec, stream_seed: u64) -> (crate::orbit::Stat
     let mut rng = SplitMix64::stream(stream_seed, u64::MAX);
     let ll = draw_direction(&mut rng, None);
     let band = spec.altitude_band();
-    let r = ll.at_range(range_from_altitude_m(rng.range(band[0], band[1])));
+    let r = ll.at_range(rng.range(band[0], band[1]) + spec.body_radius_m);
     let dir = r.normalize();
     // A random direction across the line of sight.
     let a = rng.unit_vector();
@@ -258,7 +258,7 @@ pub fn sample_frames(spec: &DatasetSpec, camera: &Camera, stream_seed: u64, inde
         let ll = LatLon::of(&cur.position_b).unwrap_or(LatLon { lat_deg: 0.0, lon_deg: 0.0 });
         let lat = (ll.lat_deg + q.dlat_deg * rng.normal()).clamp(-89.9, 89.9);
         let lon = wrap_lon(ll.lon_deg + q.dlon_deg * rng.normal());
-        let alt = (crate::geometry::altitude_m(&cur.position_b) * (1.0 + q.dalt_fraction * rng.normal())).clamp(band[0], band[1]);
+        let alt = ((cur.position_b.norm() - spec.body_radius_m) * (1.0 + q.dalt_fraction * rng.normal())).clamp(band[0], band[1]);
         let roll = wrap_lon(cur.pointing.roll_deg + q.droll_deg * rng.normal());
         let mut shift = cur.pointing.shift_px;
         if smax > 0.0 {
@@ -270,7 +270,7 @@ pub fn sample_frames(spec: &DatasetSpec, camera: &Camera, stream_seed: u64, inde
         let noise_seed = rng.next_u64();
         let eraser = draw_eraser(&mut rng, spec, camera);
         cur = Sample {
-            position_b: LatLon { lat_deg: lat, lon_deg: lon }.at_range(range_from_altitude_m(alt)),
+            position_b: LatLon { lat_deg: lat, lon_deg: lon }.at_range(alt + spec.body_radius_m),
             pointing: Pointing { roll_deg: roll, shift_px: shift },
             noise_sigma,
             noise_seed,

@@ -32,7 +32,8 @@ pub struct CameraSpec {
     /// Field of view override (deg); default the preset's.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fov_deg: Option<f64>,
-    /// Altitude band (m above 245 m); default the preset's.
+    /// Altitude band (m above the body's mean radius, `body_radius_m`); default the
+    /// preset's (the paper's bands at Bennu).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub altitude_m: Option<[f64; 2]>,
 }
@@ -181,6 +182,9 @@ impl TrajectorySpec {
     }
 }
 
+fn default_body_radius() -> f64 {
+    crate::geometry::BENNU_MEAN_RADIUS_M
+}
 fn default_count() -> usize {
     40_000
 }
@@ -224,6 +228,11 @@ pub struct DatasetSpec {
     pub sequence: Option<SequenceSpec>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub trajectory: Option<TrajectorySpec>,
+    /// The body's mean radius (m) that altitudes are above: `bennunet dataset` writes the
+    /// project's `[body] mean_radius_m` here (spec files leave it out). Manifests written
+    /// before the key existed read Bennu's 245 m, the radius their altitudes were above.
+    #[serde(default = "default_body_radius")]
+    pub body_radius_m: f64,
 }
 
 impl DatasetSpec {

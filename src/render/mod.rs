@@ -274,7 +274,6 @@ pub struct RenderMeta {
     pub lat_deg: f64,
     pub lon_deg: f64,
     pub range_m: f64,
-    pub altitude_m: f64,
     /// q_BC as (w, x, y, z).
     pub q_bc_wxyz: [f64; 4],
     pub sun_dir: [f64; 3],
@@ -508,7 +507,6 @@ impl Renderer {
             lat_deg: ll.lat_deg,
             lon_deg: ll.lon_deg,
             range_m: r.norm(),
-            altitude_m: crate::geometry::altitude_m(&r),
             q_bc_wxyz: [q.w, q.i, q.j, q.k],
             sun_dir: [c.sun_b.x, c.sun_b.y, c.sun_b.z],
             phase_deg: c.phase_deg,
