@@ -1098,12 +1098,18 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         println!("wrote {}; plots: training/py -m bennunet_train plot-track {}", p.display(), p.display());
     }
     if a.real {
+        if !cfg.body.name.eq_ignore_ascii_case("bennu") {
+            bail!(
+                "--real: the real frames of the data directory are Bennu's, but the project config's body is {} (leave out --real, or run with config/bennunet.toml)",
+                cfg.body.name
+            );
+        }
         // the real frames are MapCam's, [estimator] fov_deg (or --fov-deg)
         if estimators.first().is_some_and(|(_, e)| !bennunet::camera::same_fov(e.camera().fov_deg(), ecfg.fov_deg)) {
             estimators = build(ecfg.fov_deg)?;
         }
         let data_dir = cfg.data_dir(dd)?;
-        let (cases, skipped) = ev::real_cases(&data_dir);
+        let (cases, skipped) = ev::real_cases(&data_dir, ecfg.fov_deg, cfg.body.mean_radius_m);
         println!("\nreal frames ({}):", data_dir.display());
         println!("{}", ev::real_table_header());
         let mut real = Vec::new();

@@ -36,3 +36,35 @@ fn the_2019_05_09_frame_has_its_body_where_its_pose_puts_it() {
     let (left, right) = (col_lit(0, 16), col_lit(300, 512));
     assert!(left < 0.3 && right > 0.9, "lit fraction: left edge {left:.2}, right part {right:.2}");
 }
+
+/// The close-range TAGCAMS cubes are not evaluated, and the eval says why from their own
+/// labels: the camera model of the reduced NavCam cube is the full frame's (2592 px, the
+/// OpenCV focal length 3473.26 px of its kernel) scaled to its 259 px, a 40.9 deg field;
+/// at the SPICE range 0.471 km Bennu overfills it; NFTCam (41.0 deg) at 0.261 km the more.
+#[test]
+fn the_close_range_cubes_are_excused_from_their_own_camera_models() {
+    use bennunet::eval::{CLOSE_RANGE_CUBES, close_range_case};
+    use bennunet::imaging::isis::load_camera;
+    let Some(dd) = common::data_dir() else { return };
+    let dir = dd.join("bennu/real_images/isis3_testdata");
+    let nav = load_camera(&dir.join(CLOSE_RANGE_CUBES[0])).unwrap();
+    assert_eq!((nav.instrument.as_str(), nav.samples, nav.lines), ("NAVCam", 259, 194));
+    let want_fov = 2.0 * (1296.0f64 / 3473.26).atan().to_degrees();
+    assert!((nav.fov_deg - want_fov).abs() < 0.05, "fov {} against {want_fov}", nav.fov_deg);
+    assert!((nav.radial_k[0] + 0.53766).abs() < 1e-9, "{:?}", nav.radial_k);
+    let nft = load_camera(&dir.join(CLOSE_RANGE_CUBES[1])).unwrap();
+    assert_eq!(nft.instrument, "NFTCam");
+    assert!((nft.fov_deg - 2.0 * (1296.0f64 / 3462.53).atan().to_degrees()).abs() < 0.05);
+    for (name, fov, range) in [(CLOSE_RANGE_CUBES[0], "40.9", "0.471"), (CLOSE_RANGE_CUBES[1], "41.0", "0.261")] {
+        let why = close_range_case(&dd, name, 3.97, 245.0).unwrap();
+        for part in [&format!("field of view is {fov}"), "2xsamcam", range, "overfills", "k1 = -0.53"] {
+            assert!(why.contains(part), "{name}: '{part}' not in: {why}");
+        }
+    }
+    // A frame of the served camera, far enough for the whole body and without distortion,
+    // has nothing against it.
+    let pinhole = bennunet::imaging::isis::CubeCamera { radial_k: [0.0; 3], ..nav };
+    assert!(close_range_case(&dd, CLOSE_RANGE_CUBES[0], pinhole.fov_deg, 245.0).unwrap().contains("overfills"));
+    let why = bennunet::eval::close_range_excuse(&pinhole, 2000.0, pinhole.fov_deg, 245.0);
+    assert!(why.contains("within the estimator's camera and range"), "{why}");
+}

@@ -333,8 +333,11 @@ pub struct RealCase {
     pub sun_cam: Vector3<f64>,
 }
 
-/// Real frames the MapCam bundle can be evaluated on, and those it cannot (with why).
-pub fn real_cases(data_dir: &Path) -> (Vec<RealCase>, Vec<(String, String)>) {
+/// Real frames the MapCam bundle can be evaluated on, and those it cannot (with why): the
+/// close-range TAGCAMS cubes are judged from their own labels' camera models and SPICE
+/// ranges against the estimator's field of view `served_fov_deg` and the body's
+/// `[body] mean_radius_m` ([`close_range_excuse`]).
+pub fn real_cases(data_dir: &Path, served_fov_deg: f64, body_radius_m: f64) -> (Vec<RealCase>, Vec<(String, String)>) {
     let mut ok = Vec::new();
     let mut skipped = Vec::new();
     match RealFrame::load_mapcam(data_dir) {
@@ -364,13 +367,76 @@ pub fn real_cases(data_dir: &Path) -> (Vec<RealCase>, Vec<(String, String)>) {
             "a 100 x 100 crop of the frame's corner (samples 500-599, lines 1-100): no whole target to estimate from",
         ),
         ("20190425T211232S312_map_iofL2pan.png", "a 496 x 522 RGBA screenshot of the frame (not radiometric, framing unknown)"),
-        ("20200303T213031S138_ncm_L0-reduced.cub", "NavCam at 0.47 km: another camera and range than the MapCam bundle (6-20 km)"),
-        ("20201020T214241S004_nft_L0-reduced.cub", "NFTCam at 0.47 km: another camera and range than the MapCam bundle (6-20 km)"),
     ];
     for (name, why) in isis {
         skipped.push((format!("isis3_testdata/{name}"), why.to_string()));
     }
+    for name in CLOSE_RANGE_CUBES {
+        let why = close_range_case(data_dir, name, served_fov_deg, body_radius_m).unwrap_or_else(|e| e);
+        skipped.push((format!("isis3_testdata/{name}"), why));
+    }
     (ok, skipped)
+}
+
+/// The TAGCAMS NavCam (2020-03-03, Recon C) and NFTCam (2020-10-20, TAG day) cubes.
+pub const CLOSE_RANGE_CUBES: [&str; 2] = ["20200303T213031S138_ncm_L0-reduced.cub", "20201020T214241S004_nft_L0-reduced.cub"];
+const ISIS_TESTDATA_DIR: &str = "bennu/real_images/isis3_testdata";
+
+/// Why a close-range cube is not evaluated, from its label's camera model and the range of
+/// its SPICE pose (`derived_pose_from_cube_spice_tables.json`); an error says what is missing.
+pub fn close_range_case(data_dir: &Path, name: &str, served_fov_deg: f64, body_radius_m: f64) -> Result<String, String> {
+    let dir = data_dir.join(ISIS_TESTDATA_DIR);
+    let cam = imaging::isis::load_camera(&dir.join(name)).map_err(|e| e.to_string())?;
+    let pose_path = dir.join("derived_pose_from_cube_spice_tables.json");
+    let text = std::fs::read_to_string(&pose_path).map_err(|e| format!("{}: {e}", pose_path.display()))?;
+    let j: serde_json::Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", pose_path.display()))?;
+    let range_km = j[name]["derived_range_km"].as_f64().ok_or_else(|| format!("{}: no derived_range_km for {name}", pose_path.display()))?;
+    Ok(close_range_excuse(&cam, 1000.0 * range_km, served_fov_deg, body_radius_m))
+}
+
+/// What keeps the estimator from a frame of camera `cam` at `range_m`, each reason with its
+/// numbers: another field of view than the one served (and the nearest camera preset with
+/// the range band it was trained for, at the body's radius), a body that overfills the
+/// field (the de-scale measures centre and size on a whole silhouette), and lens
+/// distortion the pinhole-trained nets never saw.
+pub fn close_range_excuse(cam: &imaging::isis::CubeCamera, range_m: f64, served_fov_deg: f64, body_radius_m: f64) -> String {
+    let mut why = Vec::new();
+    let half = cam.fov_deg / 2.0;
+    let served = crate::camera::same_fov(cam.fov_deg, served_fov_deg);
+    if !served {
+        let nearest = crate::camera::CameraPreset::ALL
+            .into_iter()
+            .min_by(|a, b| (a.fov_deg() - cam.fov_deg).abs().total_cmp(&(b.fov_deg() - cam.fov_deg).abs()));
+        let near = nearest.map_or(String::new(), |p| {
+            let band = p.altitude_band_m().map(|h| (h + body_radius_m) / 1000.0);
+            format!(
+                "; the nearest trained camera is {} ({:.2} deg), {:.2}-{:.2} km from the centre, where this frame is {:.3} km",
+                p.name(),
+                p.fov_deg(),
+                band[0],
+                band[1],
+                range_m / 1000.0
+            )
+        });
+        why.push(format!(
+            "its field of view is {:.2} deg ({:.1} px focal length at {} px), the estimator's {served_fov_deg:.2} deg{near}",
+            cam.fov_deg, cam.f_px, cam.samples
+        ));
+    }
+    let body_deg = (body_radius_m / range_m).clamp(-1.0, 1.0).asin().to_degrees();
+    if body_deg >= half {
+        why.push(format!(
+            "at {:.3} km the body's mean radius ({body_radius_m:.0} m) spans {body_deg:.1} deg from its centre, beyond the {half:.1} deg half-field: it overfills the frame and the de-scale needs a whole silhouette",
+            range_m / 1000.0
+        ));
+    }
+    if cam.radial_k[0].abs() > 0.01 {
+        why.push(format!("its lens distorts radially (OpenCV k1 = {:.3}), the nets are trained on pinhole renders", cam.radial_k[0]));
+    }
+    if why.is_empty() {
+        return format!("{}: within the estimator's camera and range (evaluate it)", cam.instrument);
+    }
+    format!("{} (from its label and SPICE pose): {}", cam.instrument, why.join("; "))
 }
 
 /// The whole MapCam frame of 2019-05-09 18:05:52 (SOURCES.md 3c), reduced 2x to 512 px.

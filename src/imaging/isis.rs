@@ -75,3 +75,69 @@ pub fn load_cube(path: &Path) -> Result<Cube, ImagingError> {
         .collect();
     Ok(Cube { samples, lines, values })
 }
+
+/// The camera model a cube's label carries (spiceinit's NaifKeywords: the OpenCV focal
+/// length and radial distortion of the instrument kernel; the AlphaCube group of a reduced
+/// cube), at the cube's stored resolution.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CubeCamera {
+    /// The label's InstrumentId (e.g. `NAVCam`, `NFTCam`, `MapCam`).
+    pub instrument: String,
+    pub samples: usize,
+    pub lines: usize,
+    /// Focal length in pixels of the stored cube (the kernel's, times stored / original samples).
+    pub f_px: f64,
+    /// Full field of view across the samples (deg), of the pinhole with that focal length.
+    pub fov_deg: f64,
+    /// OpenCV radial distortion k1, k2, k3 (zero where the kernel has none).
+    pub radial_k: [f64; 3],
+}
+
+/// A parenthesised number list `name = (a, b, ...)`, possibly over several lines.
+fn tuple(label: &str, name: &str) -> Option<Vec<f64>> {
+    let at = label.lines().position(|l| l.split_once('=').is_some_and(|(k, _)| k.trim() == name))?;
+    let mut text = String::new();
+    for l in label.lines().skip(at) {
+        text.push_str(l.split_once('=').map_or(l, |(k, v)| if k.trim() == name { v } else { l }));
+        if l.contains(')') {
+            break;
+        }
+    }
+    text.trim().trim_start_matches('(').split(')').next()?.split(',').map(|v| v.trim().parse().ok()).collect()
+}
+
+/// Reads the camera model of an ISIS3 cube's label (after spiceinit); an error names what
+/// is missing.
+pub fn load_camera(path: &Path) -> Result<CubeCamera, ImagingError> {
+    let bytes = std::fs::read(path).map_err(|e| bad(path, e.to_string()))?;
+    let label = String::from_utf8_lossy(&bytes[..bytes.len().min(65536)]);
+    if !label.starts_with("Object = IsisCube") {
+        return Err(bad(path, "not an ISIS3 cube (no 'Object = IsisCube' label)".into()));
+    }
+    let num = |name: &str| key(&label, name).and_then(|v| v.parse::<usize>().ok());
+    let (samples, lines) = match (num("Samples"), num("Lines")) {
+        (Some(s), Some(l)) => (s, l),
+        _ => return Err(bad(path, "label: no Samples / Lines".into())),
+    };
+    let instrument = key(&label, "InstrumentId").unwrap_or("unknown").to_string();
+    // INS-<code>_OPENCV_OD_F: the focal length (px) of the full-resolution frame.
+    let named =
+        |suffix: &str| label.lines().find_map(|l| l.split_once('=').map(|(k, _)| k.trim()).filter(|k| k.starts_with("INS-") && k.ends_with(suffix)));
+    let f_full = named("_OPENCV_OD_F").and_then(|k| tuple(&label, k)).and_then(|v| v.first().copied());
+    let Some(f_full) = f_full.filter(|f| *f > 0.0) else {
+        return Err(bad(path, "label: no INS-*_OPENCV_OD_F focal length (run spiceinit with the instrument kernel)".into()));
+    };
+    let scale = match (num("AlphaSamples"), num("BetaSamples")) {
+        (Some(a), Some(b)) if a > 0 => b as f64 / a as f64,
+        _ => 1.0,
+    };
+    let f_px = f_full * scale;
+    let mut radial_k = [0.0; 3];
+    if let Some(k) = named("_OPENCV_OD_K").and_then(|k| tuple(&label, k)) {
+        for (d, s) in radial_k.iter_mut().zip(k) {
+            *d = s;
+        }
+    }
+    let fov_deg = 2.0 * (samples as f64 / 2.0 / f_px).atan().to_degrees();
+    Ok(CubeCamera { instrument, samples, lines, f_px, fov_deg, radial_k })
+}
