@@ -48,7 +48,8 @@ impl CameraPreset {
         }
     }
 
-    /// The paper's altitude band for this camera (m above the 245 m mean radius):
+    /// The paper's altitude band for this camera at Bennu (m above its 245 m mean radius;
+    /// another body's data-set specs give their own, `camera.altitude_m`):
     /// MapCam 6-20 km, SamCam 1-3 km, 2xSamCam 500-1000 m.
     pub fn altitude_band_m(self) -> [f64; 2] {
         match self {

@@ -73,12 +73,14 @@ struct ReplayArgs {
     /// Send the frames this many times over (a long run from a small sample).
     #[arg(long, default_value_t = 1)]
     repeat: usize,
-    /// The navd config whose [services] to use.
-    #[arg(long, default_value = "config/navd.toml")]
-    navd_config: PathBuf,
-    /// The bundle navd runs (for its source size, to compare shifts).
-    #[arg(long, default_value = "models/trunk")]
-    models: PathBuf,
+    /// The navd config whose [services] to use (default: navd_config of the project
+    /// config, config/navd.toml).
+    #[arg(long)]
+    navd_config: Option<PathBuf>,
+    /// The bundle navd runs, for its source size, to compare shifts (default: that navd
+    /// config's `models`, models/trunk).
+    #[arg(long)]
+    models: Option<PathBuf>,
     /// The roll prior (deg from north-up) sent with every frame that has no labels, e.g. a
     /// directory of real frames whose roll is known (a north-up bundle needs one).
     #[arg(long, conflicts_with = "roll_priors")]
@@ -135,9 +137,10 @@ struct TelemetryArgs {
 
 #[derive(Args)]
 struct EvalArgs {
-    /// Model bundle directory (manifest.toml).
-    #[arg(long, default_value = "models/trunk")]
-    models: PathBuf,
+    /// Model bundle directory (manifest.toml; default: the navd config's `models`,
+    /// models/trunk).
+    #[arg(long)]
+    models: Option<PathBuf>,
     /// Labelled data set directory(ies) written by `bennunet dataset`.
     #[arg(long)]
     data: Vec<PathBuf>,
@@ -225,9 +228,10 @@ struct RefineArgs {
     /// max_renders candidates).
     #[arg(long, default_value_t = 30)]
     limit: usize,
-    /// Model bundle of the estimator whose fixes are the first start.
-    #[arg(long, default_value = "models/trunk")]
-    models: PathBuf,
+    /// Model bundle of the estimator whose fixes are the first start (default: the
+    /// project's navd config's `models`, models/trunk).
+    #[arg(long)]
+    models: Option<PathBuf>,
     /// Also start from the truth moved by each of these errors, % of range in a random
     /// direction (comma-separated): the basin of convergence.
     #[arg(long, value_delimiter = ',')]
@@ -532,7 +536,7 @@ fn main() -> Result<()> {
         Cmd::NnCheck(a) => nn_check(a),
         Cmd::Eval(a) => eval(&cfg, cli.data_dir.as_deref(), a),
         Cmd::Refine(a) => refine(&cfg, cli.data_dir.as_deref(), a),
-        Cmd::Replay(a) => replay(a),
+        Cmd::Replay(a) => replay(&cfg, a),
         Cmd::Telemetry(a) => telemetry(a),
     }
 }
@@ -585,6 +589,7 @@ fn render(cfg: &ProjectConfig, dd: Option<&Path>, a: RenderArgs) -> Result<()> {
     out.image.save_png(&a.out, a.bits)?;
     let meta_path = a.meta.unwrap_or_else(|| a.out.with_extension("json"));
     let mut meta = serde_json::to_value(&out.meta)?;
+    meta["altitude_m"] = (out.meta.range_m - cfg.body.mean_radius_m).into();
     meta["roll_deg"] = pointing.roll_deg.into();
     meta["shift_px"] = serde_json::json!(pointing.shift_px);
     meta["brightness"] = a.brightness.into();
@@ -932,6 +937,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     };
     let navd_config = a.navd_config.clone().unwrap_or_else(|| PathBuf::from(&cfg.navd_config));
     let navd = bennunet::flight::navd::NavdConfig::load(&navd_config)?;
+    let models = a.models.clone().unwrap_or_else(|| PathBuf::from(&navd.models));
     let fcfg = (navd.filter.enabled && !a.no_filter).then_some(navd.filter.clone());
     let faults = ev::track::Faults { wrong: a.inject_wrong, drop: a.inject_drop, restart: a.inject_restart };
     let mut ecfg = navd.estimator;
@@ -950,7 +956,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     if a.data.is_empty() && !a.real {
         bail!("nothing to evaluate: give --data <set> and/or --real");
     }
-    let bundle = bennunet::bundle::Bundle::load(&a.models)?;
+    let bundle = bennunet::bundle::Bundle::load(&models)?;
     let window = bundle.net(bennunet::bundle::Role::SectorTdCnn, None).map(|n| n.frames);
     // the estimators for one camera; each set's own (its labels' field of view) unless
     // --fov-deg fixes one for all
@@ -1011,7 +1017,8 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
             bail!("--refine needs the navigation filter: [filter] enabled = true in {} and no --no-filter", navd_config.display());
         }
         let dd = data_dir_for(cfg, dd, &rcfg.shape)?;
-        Some(load_assets(cfg, dd.as_deref(), &rcfg.shape, LengthUnit::Auto, true)?)
+        // the body's albedo map where it has one (a body without renders uniform albedo)
+        Some(load_assets(cfg, dd.as_deref(), &rcfg.shape, LengthUnit::Auto, !cfg.albedo.map.is_empty())?)
     } else {
         None
     };
@@ -1025,6 +1032,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
                 search: rcfg.clone(),
                 render: cfg.render.clone(),
                 lag_frames: a.refine_lag_frames.unwrap_or(0),
+                warm_up_range_m: navd.refine.warm_up_range_m,
                 ..Default::default()
             };
             let assets = bennunet::refine::lane::LaneAssets::new(&assets.mesh, assets.albedo, cfg.photometry.clone());
@@ -1088,7 +1096,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     if a.record_residuals {
         let names: Vec<String> = a.data.iter().map(|d| format!("{} ({} split)", d.display(), split.as_str())).collect();
         let r = ev::residuals(&fixes, names.join(", "));
-        let path = ev::record_residuals(&a.models, &r)?;
+        let path = ev::record_residuals(&models, &r)?;
         let measured = r.frames.iter().filter(|&&n| n as usize >= ev::RESIDUAL_MIN_FRAMES).count();
         println!("\nwrote [residuals] into {} ({measured} of 32 sectors measured, {} fixes)", path.display(), fixes.len());
     }
@@ -1171,7 +1179,7 @@ fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
         );
     }
     let dd = data_dir_for(cfg, dd, &rcfg.shape)?;
-    let assets = load_assets(cfg, dd.as_deref(), &rcfg.shape, LengthUnit::Auto, true)?;
+    let assets = load_assets(cfg, dd.as_deref(), &rcfg.shape, LengthUnit::Auto, !cfg.albedo.map.is_empty())?;
     // checks the settings once (each worker thread builds its own below)
     Refiner::new(&rcfg, assets.scene(), &cfg.render, first.fov_deg)?;
     let mut cases = Vec::with_capacity(rows.len());
@@ -1184,8 +1192,9 @@ fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
     let roll: Vec<f64> = rows.iter().enumerate().map(|(k, r)| prior.prior_deg(r.roll_deg, k as u64)).collect();
     let mut starts: Vec<(StartFrom, Vec<Option<bennunet::refine::Start>>)> = Vec::new();
     if !a.no_estimator {
-        let bundle = bennunet::bundle::Bundle::load(&a.models)?;
         let navd = bennunet::flight::navd::NavdConfig::load(Path::new(&cfg.navd_config))?;
+        let models = a.models.clone().unwrap_or_else(|| PathBuf::from(&navd.models));
+        let bundle = bennunet::bundle::Bundle::load(&models)?;
         let mut est = Estimator::new(&bundle, &bennunet::estimator::EstimatorConfig { precision: Precision::Int8, ..navd.estimator })?;
         let (erows, _) = ev::evaluate_set(&mut est, &a.data, split, Some(a.limit), onboard, None, None, |_, _| {})?;
         let s = cases
@@ -1248,7 +1257,7 @@ const MAX_RATE_HZ: f64 = 10_000.0;
 /// The most frames one replay sends: it keeps every pose for its report (~150 bytes each).
 const MAX_REPLAY_FRAMES: usize = 2_000_000;
 
-fn replay(a: ReplayArgs) -> Result<()> {
+fn replay(cfg: &ProjectConfig, a: ReplayArgs) -> Result<()> {
     use bennunet::flight::navd::NavdConfig;
     use bennunet::replay as rp;
     let split = parse_split(&a.split)?;
@@ -1260,8 +1269,10 @@ fn replay(a: ReplayArgs) -> Result<()> {
     if a.timeout_ms == 0 || a.timeout_ms > 3_600_000 {
         bail!("--timeout-ms must be in 1..=3600000 (the longest wait for one pose), got {}", a.timeout_ms);
     }
-    let ncfg = if a.navd_config.exists() { NavdConfig::load(&a.navd_config)? } else { NavdConfig::default() };
-    let bundle = bennunet::bundle::Bundle::load(&a.models).with_context(|| format!("--models {}: the bundle navd runs", a.models.display()))?;
+    let navd_config = a.navd_config.clone().unwrap_or_else(|| PathBuf::from(&cfg.navd_config));
+    let ncfg = if navd_config.exists() { NavdConfig::load(&navd_config)? } else { NavdConfig::default() };
+    let models = a.models.clone().unwrap_or_else(|| PathBuf::from(&ncfg.models));
+    let bundle = bennunet::bundle::Bundle::load(&models).with_context(|| format!("--models {}: the bundle navd runs", models.display()))?;
     let source_size = bundle.nets.first().map_or(224, |n| n.source_size);
     let mut one = rp::load_frames(&a.frames, split, a.limit)?;
     if let Some(r) = a.unlabelled_roll_deg {

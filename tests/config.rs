@@ -33,8 +33,9 @@ fn unknown_keys_and_bad_values_are_named() {
 /// Each body's pair of configs (config/bennunet.toml with config/navd.toml, and every
 /// config/bodies/<body>/ directory) says the same of the body: the flight daemon's GM,
 /// rotation and refinement radius are the project's [body], the project's navd_config is
-/// the pair's navd file, every shape a data-set spec names is an alias of [shapes], and a
-/// body without an albedo map has no spec asking for one.
+/// the pair's navd file, the bundle it flies is committed, every shape a data-set spec
+/// names is an alias of [shapes], and a body without an albedo map has no spec asking for
+/// one.
 #[test]
 fn every_bodys_project_and_flight_configs_agree() {
     use bennunet::dataset::spec::DatasetSpec;
@@ -43,7 +44,9 @@ fn every_bodys_project_and_flight_configs_agree() {
     let mut pairs = vec![(root.join("config/bennunet.toml"), root.join("config/datasets"))];
     for d in std::fs::read_dir(root.join("config/bodies")).unwrap() {
         let d = d.unwrap().path();
-        pairs.push((d.join("bennunet.toml"), d.join("datasets")));
+        if d.is_dir() {
+            pairs.push((d.join("bennunet.toml"), d.join("datasets")));
+        }
     }
     assert!(pairs.len() >= 2, "config/bodies holds no body");
     let mut names = Vec::new();
@@ -56,7 +59,8 @@ fn every_bodys_project_and_flight_configs_agree() {
         assert_eq!(navd.filter.gm_m3_s2, cfg.body.gm_m3_s2, "{}", at("[filter] gm_m3_s2"));
         assert_eq!(navd.filter.rotation_period_h, cfg.body.rotation_period_h, "{}", at("[filter] rotation_period_h"));
         assert_eq!(navd.refine.body_radius_m, cfg.body.mean_radius_m, "{}", at("[refine] body_radius_m"));
-        assert!(root.join(&navd.models).join("manifest.toml").exists() || !navd.models.starts_with("models/"), "{}", at("models"));
+        // the committed bundle it flies (a ground tool's default with this config)
+        assert!(root.join(&navd.models).join("manifest.toml").exists(), "{}", at("models: no manifest.toml there"));
         let mut n = 0;
         for f in std::fs::read_dir(specs).unwrap() {
             let f = f.unwrap().path();
@@ -97,4 +101,5 @@ fn a_body_without_an_albedo_map_refuses_to_render_one() {
     assert!(e.contains("albedo") && e.contains("scene.albedo = false"), "{e}");
     let ok = bennunet::scene::SceneAssets::load(&cfg, Some(&d), obj.to_str().unwrap(), unit, false).unwrap();
     assert!(matches!(ok.albedo, bennunet::albedo::Albedo::Uniform));
+    std::fs::remove_dir_all(&d).ok();
 }

@@ -352,3 +352,36 @@ fn altitudes_are_above_the_bodys_own_radius() {
     }
     std::fs::remove_dir_all(&base).ok();
 }
+
+/// `bennunet dataset` takes the radius from the project config it runs with: Ryugu's config
+/// makes a set whose manifest records 448 m and whose every range is its altitude plus
+/// 448 m; a spec may not set the radius itself, and a spec without its own band is refused
+/// for a body that is not Bennu (the presets' bands are the paper's at Bennu).
+#[test]
+fn the_project_configs_body_sets_the_radius_of_its_sets() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let d = common::temp_dir("ds-body");
+    let ryugu = root.join("config/bodies/ryugu/bennunet.toml");
+    let run = |config: &Path, spec: &Path, extra: &[&str]| {
+        let mut args = vec!["--config", config.to_str().unwrap(), "dataset", spec.to_str().unwrap()];
+        args.extend(["--shape", "procedural", "--size", "32", "--count", "4", "--test-count", "1", "--out", d.to_str().unwrap()]);
+        args.extend(extra);
+        std::process::Command::new(env!("CARGO_BIN_EXE_bennunet")).current_dir(root).args(&args).output().unwrap()
+    };
+    let st = run(&ryugu, &root.join("config/bodies/ryugu/datasets/centred.toml"), &["--set", "name=ryugu_radius"]);
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("ryugu_radius/manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["spec"]["body_radius_m"].as_f64(), Some(448.0));
+    let rows = labels::read(&d.join("ryugu_radius/labels.csv")).unwrap();
+    assert_eq!(rows.len(), 5);
+    for r in &rows {
+        assert!((r.range_m - r.altitude_m - 448.0).abs() < 1e-3 && r.range_m > 11_000.0, "{}: range {} altitude {}", r.file, r.range_m, r.altitude_m);
+    }
+    let st = run(&ryugu, &spec_file("sr.toml"), &["--set", "name=bennu_band"]);
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert!(!st.status.success() && err.contains("camera.altitude_m") && err.contains("448"), "{err}");
+    let st = run(&root.join("config/bennunet.toml"), &spec_file("sr.toml"), &["--set", "body_radius_m=448"]);
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert!(!st.status.success() && err.contains("body_radius_m") && err.contains("[body]"), "{err}");
+    std::fs::remove_dir_all(&d).ok();
+}

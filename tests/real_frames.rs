@@ -61,10 +61,11 @@ fn the_close_range_cubes_are_excused_from_their_own_camera_models() {
             assert!(why.contains(part), "{name}: '{part}' not in: {why}");
         }
     }
-    // A frame of the served camera, far enough for the whole body and without distortion,
-    // has nothing against it.
+    // Each reason stands alone: served at its own field of view NavCam still overfills at
+    // 0.471 km, and a pinhole of that field 2 km out has nothing against it.
+    let served = close_range_case(&dd, CLOSE_RANGE_CUBES[0], nav.fov_deg, 245.0).unwrap();
+    assert!(served.contains("overfills") && !served.contains("field of view is"), "{served}");
     let pinhole = bennunet::imaging::isis::CubeCamera { radial_k: [0.0; 3], ..nav };
-    assert!(close_range_case(&dd, CLOSE_RANGE_CUBES[0], pinhole.fov_deg, 245.0).unwrap().contains("overfills"));
     let why = bennunet::eval::close_range_excuse(&pinhole, 2000.0, pinhole.fov_deg, 245.0);
     assert!(why.contains("within the estimator's camera and range"), "{why}");
 }

@@ -247,6 +247,11 @@ impl DatasetSpec {
         let bad = |message: String| DatasetError::Spec { path: path.to_path_buf(), message };
         let text = std::fs::read_to_string(path).map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
         let mut table: toml::Table = toml::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        if table.contains_key("body_radius_m") || sets.iter().any(|k| k.trim_start().starts_with("body_radius_m")) {
+            return Err(bad(
+                "body_radius_m is the project config's [body] mean_radius_m (bennunet dataset writes it): set it there, not in a spec".into()
+            ));
+        }
         for set in sets {
             let (key, value) = set.split_once('=').ok_or_else(|| bad(format!("--set '{set}': expected KEY=VALUE")))?;
             let value: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {value}")) {
@@ -343,6 +348,15 @@ impl DatasetSpec {
         }
         if !(0.0..1.0).contains(&self.val_fraction) {
             return key("val_fraction", format!("{} is not in [0, 1)", self.val_fraction));
+        }
+        if self.camera.altitude_m.is_none() && self.body_radius_m != crate::geometry::BENNU_MEAN_RADIUS_M {
+            return key(
+                "camera.altitude_m",
+                format!(
+                    "the camera presets' bands are the paper's at Bennu (245 m): give this body's band (m above its {} m radius) in the spec",
+                    self.body_radius_m
+                ),
+            );
         }
         if let Err(e) = self.camera() {
             return key("camera", e.to_string());
