@@ -66,6 +66,13 @@ def sector_of(d: np.ndarray) -> np.ndarray:
     return (8 * lat_bin + lon_bin).astype(np.int64)
 
 
+# The de-scale's range constant K (range = K / apparent radius in px) is stated at this
+# field of view, MapCam's (the manifest's `descale.fov_deg`): a frame of another camera
+# scales it by its focal length, as `Descale::range_k_for` does on the flight side, so one
+# arm trains on and one bundle reads the frames of every camera.
+K_FOV_DEG = 3.97
+
+
 class FrameSet:
     """A split of a data set held at its own size (uint8) with the labels the study needs."""
 
@@ -112,6 +119,8 @@ class FrameSet:
         self.sun_cam = np.stack([quat_to_matrix([float(r[k]) for k in ("qw", "qx", "qy", "qz")]).T @ s for r, s in zip(rows, sun_b)])
         self.phase = np.array([float(r["phase_deg"]) for r in rows])
         self.fov_deg = np.array([float(r["fov_deg"]) for r in rows])
+        # each frame's focal length over the K camera's (1 exactly for MapCam frames)
+        self.k_scale = np.tan(np.radians(K_FOV_DEG) / 2) / np.tan(np.radians(self.fov_deg) / 2)
         # The flight side's shift-net centre of each frame (NaN where it gave none), from
         # `bennunet eval` runs over the sets: <flight_shift>/<set>/<split>/eval.csv.
         self.flight_shift = np.full((len(rows), 2), np.nan)
@@ -312,7 +321,7 @@ class Arm:
             r = apparent_radius(torch.from_numpy(fs.mask[idx]).to(DEVICE), centre, s)
             x = crop(x, centre, 1.15 * r)
             aux.append(torch.log(r / 64.0)[:, None])
-            base = torch.log(k_range / r)
+            base = torch.log(torch.from_numpy((k_range * fs.k_scale[idx]).astype(np.float32)).to(DEVICE) / r)
         else:
             # the flown nets' input: the frame moved by the centre's error, box-filtered
             dx, dy = (centre - s / 2).round().long().T
@@ -373,13 +382,14 @@ def evaluate(model, arm: Arm, fs: FrameSet, k_range: float, seed: int = 12345) -
 
 
 def fit_k(arm: Arm, fs: FrameSet) -> float:
-    """K of range = K / apparent radius, the median over the training frames."""
+    """K of range = K / apparent radius (at K_FOV_DEG's focal length), the median over the
+    training frames."""
     if arm.input != "descale":
         return 1.0
     n = min(len(fs), 4000)
     centre = torch.from_numpy((fs.size / 2 + fs.shift[:n]).astype(np.float32))
     r = apparent_radius(torch.from_numpy(fs.mask[:n]), centre, fs.size).numpy()
-    return float(np.median(fs.range[:n] * r))
+    return float(np.median(fs.range[:n] * r / fs.k_scale[:n]))
 
 
 def train_arm(arm: Arm, train: FrameSet, val: FrameSet, test: FrameSet, out: Path, log=print) -> dict:

@@ -33,7 +33,7 @@ from torch import nn
 from . import __version__
 from .bundle import entry, write_manifest
 from .export import check_against_onnxruntime, quantize
-from .levers import SIZE, Arm, FrameSet, flight_shift_dir, set_dirs
+from .levers import K_FOV_DEG, SIZE, Arm, FrameSet, flight_shift_dir, set_dirs
 from .models import Dense, count_macs, fold_batchnorm
 
 THRESHOLD, MARGIN, RADIUS_REF = 0.12, 1.15, 64.0
@@ -122,11 +122,9 @@ def export_trunk(config: Path, slug: str, root: Path, base: Path, out: Path, cal
     fl = flight_shift_dir(exp)
     train = FrameSet(set_dir, ("train",), calib, log, fl)
     test = FrameSet(set_dir, ("test",), test_limit, log, fl)
-    # the range constant K belongs to the training camera (K = f R): the manifest names it
-    # so the flight side rescales K for another camera's focal length
-    fovs = np.unique(np.concatenate([train.fov_deg, test.fov_deg]))
-    if len(fovs) != 1:
-        raise ValueError(f"{', '.join(str(d) for d in set_dir)}: frames of several fields of view {list(fovs)}; one K fits one camera")
+    # the range constant K is stated at K_FOV_DEG's focal length (K = f R; levers.FrameSet
+    # scales it per frame): the manifest names that field of view, so the flight side
+    # rescales K for each camera's focal length, and frames of several cameras may train one arm
     folded = fold_batchnorm(copy.deepcopy(model)).eval()
     trunk = Trunk(folded.convs).eval()
     _, xc, auxc, _ = inputs_of(arm, train, k_range, calib, 1)
@@ -160,7 +158,7 @@ def export_trunk(config: Path, slug: str, root: Path, base: Path, out: Path, cal
 
     emit("trunk", "trunk", trunk, torch.zeros(1, 1, SIZE, SIZE), ["descaled_crop"], ["features"], xc, xt,
          extra={"descale": {"threshold": THRESHOLD, "margin": MARGIN, "radius_ref_px": RADIUS_REF, "range_k_m_px": k_range,
-                             "fov_deg": float(fovs[0])}})
+                             "fov_deg": K_FOV_DEG}})
     sector_head = nn.Sequential(folded.fc1, nn.ReLU(), folded.head).eval()
     la, lb = emit("sector_head", "sector_head", sector_head, torch.zeros(1, fc.shape[1]), ["features", *aux_names], ["logits"], fc, ft)
     truth = test.sector[idx]

@@ -103,3 +103,41 @@ def test_the_exported_graphs_compute_what_the_trained_net_does():
             h = Head(net.w1[s], net.b1[s], net.w2[s], net.b2[s])
             want = net.regress(f, torch.full((5,), s))
             assert torch.allclose(h(feats), want, atol=1e-4)
+
+
+def test_one_range_constant_reads_every_camera(tmp_path):
+    """K (range = K / apparent radius) is stated at MapCam's focal length and scaled by each
+    frame's: the same body seen by MapCam at 6-20 km and by SamCam at 1-3 km gives one K,
+    that of its radius (a silhouette radius of the procedural asteroid, 236-262 m, times
+    MapCam's 3,228 px focal length at 224 px), and the training's range base is the true
+    range on either camera's frames."""
+    import os
+    import subprocess
+    from pathlib import Path
+
+    from bennunet_train.levers import K_FOV_DEG, Arm, FrameSet, fit_k
+
+    root = Path(__file__).resolve().parents[2]
+    binary = Path(os.environ.get("BENNUNET_BIN", root / "target" / "release" / "bennunet"))
+    assert binary.exists(), f"{binary}: run `cargo build --release` first (or set BENNUNET_BIN)"
+    spec = root / "config" / "datasets" / "sr_rr_br.toml"
+    arm = Arm({"label": "k", "slug": "k", "input": "descale", "heads": "sector"}, {})
+    ks, sets = {}, {}
+    for preset in ("mapcam", "samcam"):
+        subprocess.run([str(binary), "dataset", str(spec), "--set", f"name=k_{preset}", "--preset", preset, "--shape", "procedural",
+                        "--count", "48", "--test-count", "1", "--set", "sun.max_phase_deg=60", "--out", str(tmp_path)],
+                       check=True, cwd=root, capture_output=True)
+        sets[preset] = FrameSet(tmp_path / f"k_{preset}", ("train", "val"), log=lambda *_: None)
+        ks[preset] = fit_k(arm, sets[preset])
+    f_ref = 112.0 / np.tan(np.radians(K_FOV_DEG) / 2)
+    for preset, k in ks.items():
+        assert 200.0 * f_ref < k < 290.0 * f_ref, (preset, k / f_ref)
+    assert abs(ks["samcam"] / ks["mapcam"] - 1.0) < 0.05, ks
+    # one K for both: the log-range base is the true range within a few per cent on each
+    both = FrameSet([tmp_path / "k_mapcam", tmp_path / "k_samcam"], ("train", "val"), log=lambda *_: None)
+    k = fit_k(arm, both)
+    _, _, base = arm.prepare(both, np.arange(len(both)), k, None, noise=False)
+    err = np.abs(np.exp(base.cpu().numpy()) / both.range - 1.0)
+    mapcam = both.fov_deg < 10.0
+    assert mapcam.any() and (~mapcam).any()
+    assert np.median(err[mapcam]) < 0.05 and np.median(err[~mapcam]) < 0.05, (np.median(err[mapcam]), np.median(err[~mapcam]))
