@@ -13,6 +13,10 @@
 #   (BODY and OUT relative to the repository root)
 #   ROOT (default data/bodies/<dir name of BODY>) holds the data sets and the runs; the
 #   flight centres go where trunk_flight.toml's flight_shift says.
+#   SHIFT_FROM=BUNDLE keeps that bundle's shift net instead of training one (step 2
+#   skipped): for Ryugu Bennu's flown one, `SHIFT_FROM=models`, finds the centre of Ryugu's
+#   centred frames to 7.0 px where the one trained on Ryugu's 32,000 frames errs by 13.3
+#   (docs/retarget.md).
 # Then: target/release/bennunet --config BODY/bennunet.toml eval --models OUT --data <held-out set> --precision int8
 set -euo pipefail
 body="${1:?usage: training/retarget.sh BODY OUT}"
@@ -42,14 +46,24 @@ slug2="$(key slug "$body/trunk_flight.toml")"
 log "1/6 data sets into $root/datasets"
 for s in shift centred; do "${b[@]}" dataset "$body/datasets/$s.toml" --out "$root/datasets" --resume; done
 
-log "2/6 the shift net (suite $body/suite_shift.toml) into $root/shift_bundle"
-training/py -m bennunet_train train-suite "$body/suite_shift.toml" --data "$root/datasets" --runs "$root/training" --bundle "$root/shift_bundle"
+if [ -n "${SHIFT_FROM:-}" ]; then
+    shift_base="${SHIFT_FROM%/}"
+    [ -f "$shift_base/manifest.toml" ] || { echo "retarget: SHIFT_FROM=$shift_base has no manifest.toml" >&2; exit 2; }
+    log "2/6 the shift net of $shift_base (SHIFT_FROM; none trained)"
+else
+    shift_base="$root/shift_bundle"
+    log "2/6 the shift net (suite $body/suite_shift.toml) into $shift_base"
+    training/py -m bennunet_train train-suite "$body/suite_shift.toml" --data "$root/datasets" --runs "$root/training" --bundle "$shift_base"
+fi
 
 log "3/6 the trunk on label centres (arm $slug1; log $root/$exp1/log.txt)"
 training/py -m bennunet_train levers "$body/trunk.toml" --root "$root" --only "$slug1"
-if [ ! "$root/stage1/manifest.toml" -nt "$root/$exp1/$slug1/best.pt" ] || [ "$root/shift_bundle/manifest.toml" -nt "$root/stage1/manifest.toml" ]; then
+# (redone when the arm or the shift net is newer, or the shift net comes from elsewhere)
+if [ ! "$root/stage1/manifest.toml" -nt "$root/$exp1/$slug1/best.pt" ] || [ "$shift_base/manifest.toml" -nt "$root/stage1/manifest.toml" ] \
+    || [ "$(cat "$root/stage1/shift_from.txt" 2>/dev/null)" != "$shift_base" ]; then
     rm -rf "$root/stage1.tmp"
-    training/py -m bennunet_train export-trunk "$body/trunk.toml" --arm "$slug1" --root "$root" --base "$root/shift_bundle" --out "$root/stage1.tmp"
+    training/py -m bennunet_train export-trunk "$body/trunk.toml" --arm "$slug1" --root "$root" --base "$shift_base" --out "$root/stage1.tmp"
+    echo "$shift_base" > "$root/stage1.tmp/shift_from.txt"
     rm -rf "$root/stage1" && mv "$root/stage1.tmp" "$root/stage1"
 fi
 
@@ -63,12 +77,18 @@ for sp in train val test; do
     fi
 done
 
+exp2="$(key name "$body/trunk_flight.toml")"
 log "5/6 the trunk fine-tuned on the flight centres (arm $slug2)"
+# an arm trained on older centres is trained again
+if [ -f "$root/$exp2/$slug2/result.json" ] && [ "$flight/$centred/train/eval.csv" -nt "$root/$exp2/$slug2/result.json" ]; then
+    log "  $root/$exp2/$slug2 is older than the centres: moved to $root/$exp2/$slug2.old"
+    rm -rf "$root/$exp2/$slug2.old" && mv "$root/$exp2/$slug2" "$root/$exp2/$slug2.old"
+fi
 training/py -m bennunet_train levers "$body/trunk_flight.toml" --root "$root" --only "$slug2"
 
 log "6/6 export into $out"
 rm -rf "$out.tmp"
-training/py -m bennunet_train export-trunk "$body/trunk_flight.toml" --arm "$slug2" --root "$root" --base "$root/shift_bundle" --out "$out.tmp"
+training/py -m bennunet_train export-trunk "$body/trunk_flight.toml" --arm "$slug2" --root "$root" --base "$shift_base" --out "$out.tmp"
 rm -rf "$out.old"; if [ -d "$out" ]; then mv "$out" "$out.old"; fi
 mv "$out.tmp" "$out" && rm -rf "$out.old"
 log "done: $out"
