@@ -109,7 +109,7 @@ def test_one_range_constant_reads_every_camera(tmp_path):
     """K (range = K / apparent radius) is stated at MapCam's focal length and scaled by each
     frame's: the same body seen by MapCam at 6-20 km and by SamCam at 1-3 km gives one K,
     that of its radius (a silhouette radius of the procedural asteroid, 236-262 m, times
-    MapCam's 3,228 px focal length at 224 px), and the training's range base is the true
+    MapCam's 3,232 px focal length at 224 px), and the training's range base is the true
     range on either camera's frames."""
     import os
     import subprocess
