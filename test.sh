@@ -17,6 +17,11 @@ cargo bench --no-run
 rm -rf target/ci-datasets
 cargo run --release -- dataset config/datasets config/trajectories --count 24 --test-count 4 --shape procedural --out target/ci-datasets --preview
 cargo run --release -- dataset config/datasets config/trajectories --count 24 --test-count 4 --shape procedural --out target/ci-datasets --verify
+# every other body's sets through its own project config (docs/retarget.md)
+for body in config/bodies/*/; do
+    cargo run --release -- --config "${body}bennunet.toml" dataset "${body}datasets" --count 24 --test-count 4 --shape procedural --out "target/ci-datasets/$(basename "$body")" --preview
+    cargo run --release -- --config "${body}bennunet.toml" dataset "${body}datasets" --count 24 --test-count 4 --shape procedural --out "target/ci-datasets/$(basename "$body")" --verify
+done
 
 venv="$(training/setup_venv.sh)"
 (cd training && BENNUNET_BIN="$PWD/../target/release/bennunet" PYTHONPATH=. "$venv/bin/python" -m pytest -q)
