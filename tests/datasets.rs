@@ -338,6 +338,16 @@ fn altitudes_are_above_the_bodys_own_radius() {
             );
             assert!(row.altitude_m >= band[0] - 1e-3 && row.altitude_m <= band[1] + 1e-3, "{}", row.file);
         }
+        if radius == 245.0 {
+            // a manifest written before the key existed reads Bennu's radius: the set is
+            // still the spec's (complete, verified), not a mismatch
+            let m = out.join(&s.name).join("manifest.json");
+            let mut j: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&m).unwrap()).unwrap();
+            assert_eq!(j["spec"].as_object_mut().unwrap().remove("body_radius_m").and_then(|v| v.as_f64()), Some(245.0));
+            std::fs::write(&m, serde_json::to_string_pretty(&j).unwrap()).unwrap();
+            assert!(run(&s, &a, &out, false, None, 1).unwrap().already_complete);
+            dataset::verify(&out.join(&s.name)).unwrap();
+        }
         rows.push(r);
     }
     assert_eq!(rows[0].len(), rows[1].len());
