@@ -187,7 +187,10 @@ fn navd_serves_each_camera_through_its_own_field_of_view() {
     use bennunet::flight::messages::{FrameHeader, scan_pixels};
     use bennunet::flight::navd::{CameraEntry, NavdConfig, Processor};
     let cfg = NavdConfig {
-        cameras: vec![CameraEntry { id: 1, name: "mapcam".into(), fov_deg: 3.97 }, CameraEntry { id: 2, name: "samcam".into(), fov_deg: 20.44 }],
+        cameras: vec![
+            CameraEntry { id: 1, name: "mapcam".into(), fov_deg: 3.97, models: None },
+            CameraEntry { id: 2, name: "samcam".into(), fov_deg: 20.44, models: None },
+        ],
         filter: bennunet::filter::FilterConfig { enabled: false, ..Default::default() },
         ..NavdConfig::default()
     };
@@ -213,4 +216,45 @@ fn navd_serves_each_camera_through_its_own_field_of_view() {
     assert!(range_of(&as_mapcam) / range > 3.0, "SamCam frame as MapCam: range {:.0} m", range_of(&as_mapcam));
     let unknown = p.process(&header(9), &px, 0, now);
     assert_eq!((unknown.status, unknown.fault), (Status::InvalidFrame as u8, FrameFault::code(Some(FrameFault::UnknownCamera))));
+}
+
+/// A camera may fly its own bundle (`[[cameras]] models`): navd's pose for a SamCam frame
+/// of camera 2 is, bit for bit, what an estimator of that bundle at SamCam's field of view
+/// gives, and not what the top-level bundle gives for the same pixels as camera 3.
+#[test]
+fn a_camera_flies_its_own_bundle_when_it_names_one() {
+    use bennunet::flight::messages::{FrameHeader, scan_pixels};
+    use bennunet::flight::navd::{CameraEntry, NavdConfig, Processor};
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let cameras = root.join("models/cameras");
+    let cfg = NavdConfig {
+        cameras: vec![
+            CameraEntry { id: 2, name: "samcam".into(), fov_deg: 20.44, models: Some(cameras.to_string_lossy().into_owned()) },
+            CameraEntry { id: 3, name: "samcam-top-level".into(), fov_deg: 20.44, models: None },
+        ],
+        filter: bennunet::filter::FilterConfig { enabled: false, ..Default::default() },
+        ..NavdConfig::default()
+    };
+    cfg.validate(Path::new("navd.toml")).unwrap();
+    let mut p = Processor::of_config(&cfg, &trunk(), root).unwrap();
+    let (px8, sun) = centred_frame(20.44, LatLon { lat_deg: -35.0, lon_deg: 200.0 }, 1800.0);
+    let px: Vec<u16> = px8.iter().map(|&v| u16::from(v)).collect();
+    let header = |id: u32| {
+        FrameHeader { camera_id: id, width: 224, height: 224, bit_depth: 8, exposure_us: 500, crc32: scan_pixels(&px).0, ..FrameHeader::default() }
+            .with_roll_prior(Some(0.0))
+            .with_sun(Some(sun.map(f64::from)))
+    };
+    let now = std::time::Instant::now();
+    let own = p.process(&header(2), &px, 0, now);
+    let top = p.process(&header(3), &px, 0, now);
+    let direct = |bundle: &Path| {
+        let mut est = Estimator::load(bundle, &EstimatorConfig { fov_deg: 20.44, ..EstimatorConfig::default() }).unwrap();
+        est.estimate(&Frame::u8(224, 224, &px8).with_roll_prior(Some(0.0)).with_sun(Some(sun))).position_m
+    };
+    assert_eq!(own.position_m, direct(&cameras), "camera 2 through its own bundle");
+    assert_eq!(top.position_m, direct(&trunk()), "camera 3 through the top-level bundle");
+    assert_ne!(own.position_m, top.position_m, "the two bundles agree to the bit: the test cannot tell them apart");
+    let mut bad = cfg.clone();
+    bad.cameras[0].models = Some(" ".into());
+    assert!(bad.validate(Path::new("navd.toml")).unwrap_err().to_string().contains("cameras.models"));
 }

@@ -98,6 +98,10 @@ pub struct CameraEntry {
     pub name: String,
     /// Field of view across the frame width (deg).
     pub fov_deg: f64,
+    /// The bundle this camera's frames go through (relative to navd's working directory,
+    /// like `models`); absent: `models`. The filter keeps `models`' per-sector residuals.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub models: Option<String>,
 }
 
 /// config/navd.toml.
@@ -187,6 +191,9 @@ impl NavdConfig {
             return bad("cameras", &format!("{} cameras, at most {MAX_CAMERAS} (an estimator each)", self.cameras.len()));
         }
         for (k, c) in self.cameras.iter().enumerate() {
+            if c.models.as_deref().is_some_and(|m| m.trim().is_empty()) {
+                return bad("cameras.models", &format!("camera {} ('{}'): an empty bundle path (leave the key out for `models`)", c.id, c.name));
+            }
             if self.cameras[..k].iter().any(|o| o.id == c.id) {
                 return bad("cameras.id", &format!("camera id {} twice: each id names one camera", c.id));
             }
@@ -277,7 +284,11 @@ impl Processor {
         if !cfg.cameras.is_empty() {
             p.cameras = Vec::with_capacity(cfg.cameras.len());
             for c in &cfg.cameras {
-                let estimator = Estimator::new(&bundle, &EstimatorConfig { fov_deg: c.fov_deg, ..cfg.estimator.clone() })?;
+                let own = match &c.models {
+                    Some(m) => Some(crate::bundle::Bundle::load(Path::new(m)).map_err(EstimatorError::from)?),
+                    None => None,
+                };
+                let estimator = Estimator::new(own.as_ref().unwrap_or(&bundle), &EstimatorConfig { fov_deg: c.fov_deg, ..cfg.estimator.clone() })?;
                 p.cameras.push(Served { id: Some(c.id), estimator, refinable: true });
             }
         }
@@ -595,7 +606,7 @@ impl Navd {
             self.cfg.estimator.lanes
         );
         for c in &self.cfg.cameras {
-            tracing::info!(id = c.id, fov_deg = c.fov_deg, "camera '{}' served", c.name);
+            tracing::info!(id = c.id, fov_deg = c.fov_deg, models = c.models.as_deref().unwrap_or(&self.cfg.models), "camera '{}' served", c.name);
         }
         if let Some(p) = self.processor.lane_priority() {
             match p {
