@@ -49,6 +49,13 @@ pub struct AlbedoConfig {
     pub procedural_width: u32,
 }
 
+impl AlbedoConfig {
+    /// Whether the body has a map (an empty `map` says it has none).
+    pub fn has_map(&self) -> bool {
+        !self.map.is_empty()
+    }
+}
+
 impl Default for AlbedoConfig {
     fn default() -> Self {
         AlbedoConfig { map: "bennu/albedo/bennu_albedo_4096x2048_celestia.jpg".into(), lon_offset_deg: 0.0, procedural_width: 1024 }

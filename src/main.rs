@@ -249,6 +249,12 @@ struct RefineArgs {
     out: PathBuf,
 }
 
+/// `--models` of eval, refine and replay: the flag's bundle, else the navd config's (what
+/// the body's navd flies).
+fn bundle_dir(flag: Option<&PathBuf>, navd: &bennunet::flight::navd::NavdConfig) -> PathBuf {
+    flag.cloned().unwrap_or_else(|| PathBuf::from(&navd.models))
+}
+
 /// `--split` of eval, refine and replay.
 fn parse_split(s: &str) -> Result<bennunet::dataset::labels::Split> {
     match bennunet::dataset::labels::Split::parse(s) {
@@ -937,7 +943,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     };
     let navd_config = a.navd_config.clone().unwrap_or_else(|| PathBuf::from(&cfg.navd_config));
     let navd = bennunet::flight::navd::NavdConfig::load(&navd_config)?;
-    let models = a.models.clone().unwrap_or_else(|| PathBuf::from(&navd.models));
+    let models = bundle_dir(a.models.as_ref(), &navd);
     let fcfg = (navd.filter.enabled && !a.no_filter).then_some(navd.filter.clone());
     let faults = ev::track::Faults { wrong: a.inject_wrong, drop: a.inject_drop, restart: a.inject_restart };
     let mut ecfg = navd.estimator;
@@ -1018,7 +1024,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         }
         let dd = data_dir_for(cfg, dd, &rcfg.shape)?;
         // the body's albedo map where it has one (a body without renders uniform albedo)
-        Some(load_assets(cfg, dd.as_deref(), &rcfg.shape, LengthUnit::Auto, !cfg.albedo.map.is_empty())?)
+        Some(load_assets(cfg, dd.as_deref(), &rcfg.shape, LengthUnit::Auto, cfg.albedo.has_map())?)
     } else {
         None
     };
@@ -1179,7 +1185,7 @@ fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
         );
     }
     let dd = data_dir_for(cfg, dd, &rcfg.shape)?;
-    let assets = load_assets(cfg, dd.as_deref(), &rcfg.shape, LengthUnit::Auto, !cfg.albedo.map.is_empty())?;
+    let assets = load_assets(cfg, dd.as_deref(), &rcfg.shape, LengthUnit::Auto, cfg.albedo.has_map())?;
     // checks the settings once (each worker thread builds its own below)
     Refiner::new(&rcfg, assets.scene(), &cfg.render, first.fov_deg)?;
     let mut cases = Vec::with_capacity(rows.len());
@@ -1193,7 +1199,7 @@ fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
     let mut starts: Vec<(StartFrom, Vec<Option<bennunet::refine::Start>>)> = Vec::new();
     if !a.no_estimator {
         let navd = bennunet::flight::navd::NavdConfig::load(Path::new(&cfg.navd_config))?;
-        let models = a.models.clone().unwrap_or_else(|| PathBuf::from(&navd.models));
+        let models = bundle_dir(a.models.as_ref(), &navd);
         let bundle = bennunet::bundle::Bundle::load(&models)?;
         let mut est = Estimator::new(&bundle, &bennunet::estimator::EstimatorConfig { precision: Precision::Int8, ..navd.estimator })?;
         let (erows, _) = ev::evaluate_set(&mut est, &a.data, split, Some(a.limit), onboard, None, None, |_, _| {})?;
@@ -1271,7 +1277,7 @@ fn replay(cfg: &ProjectConfig, a: ReplayArgs) -> Result<()> {
     }
     let navd_config = a.navd_config.clone().unwrap_or_else(|| PathBuf::from(&cfg.navd_config));
     let ncfg = if navd_config.exists() { NavdConfig::load(&navd_config)? } else { NavdConfig::default() };
-    let models = a.models.clone().unwrap_or_else(|| PathBuf::from(&ncfg.models));
+    let models = bundle_dir(a.models.as_ref(), &ncfg);
     let bundle = bennunet::bundle::Bundle::load(&models).with_context(|| format!("--models {}: the bundle navd runs", models.display()))?;
     let source_size = bundle.nets.first().map_or(224, |n| n.source_size);
     let mut one = rp::load_frames(&a.frames, split, a.limit)?;

@@ -58,7 +58,7 @@ impl SceneAssets {
             }
             Some(p) => {
                 let mesh = shape::load(&p, unit)?;
-                if albedo && config.albedo.map.is_empty() {
+                if albedo && !config.albedo.has_map() {
                     return Err(SceneError::NoAlbedoMap { shape: shape_name.to_string() });
                 }
                 let a = match (albedo, data_dir) {

@@ -1,5 +1,7 @@
 //! The committed config documents the built-in defaults, and bad configs name the key.
 
+mod common;
+
 use bennunet::config::{ConfigError, ProjectConfig};
 use std::path::Path;
 
@@ -90,8 +92,7 @@ fn every_bodys_project_and_flight_configs_agree() {
 /// the map is an error that says what to do, not a silent Bennu map.
 #[test]
 fn a_body_without_an_albedo_map_refuses_to_render_one() {
-    let d = std::env::temp_dir().join(format!("bennunet-noalbedo-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
+    let d = common::temp_dir("noalbedo");
     let obj = d.join("tetra.obj");
     std::fs::write(&obj, "v 0.1 0 0\nv 0 0.1 0\nv 0 0 0.1\nv -0.1 -0.1 -0.1\nf 1 2 3\nf 1 4 2\nf 2 4 3\nf 3 4 1\n").unwrap();
     let mut cfg = ProjectConfig::default();

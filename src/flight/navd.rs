@@ -98,8 +98,8 @@ pub struct CameraEntry {
     pub name: String,
     /// Field of view across the frame width (deg).
     pub fov_deg: f64,
-    /// The bundle this camera's frames go through (relative to navd's working directory,
-    /// like `models`); absent: `models`. The filter keeps `models`' per-sector residuals.
+    /// The bundle this camera's frames go through (a path resolved as `models` is);
+    /// absent: `models`. The filter keeps `models`' per-sector residuals.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub models: Option<String>,
 }
@@ -285,7 +285,7 @@ impl Processor {
             p.cameras = Vec::with_capacity(cfg.cameras.len());
             for c in &cfg.cameras {
                 let own = match &c.models {
-                    Some(m) => Some(crate::bundle::Bundle::load(Path::new(m)).map_err(EstimatorError::from)?),
+                    Some(m) => Some(crate::bundle::Bundle::load(&config_dir.join(m)).map_err(EstimatorError::from)?),
                     None => None,
                 };
                 let estimator = Estimator::new(own.as_ref().unwrap_or(&bundle), &EstimatorConfig { fov_deg: c.fov_deg, ..cfg.estimator.clone() })?;

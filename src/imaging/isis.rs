@@ -29,14 +29,20 @@ fn key<'a>(label: &'a str, name: &str) -> Option<&'a str> {
     })
 }
 
-/// Reads the first band of an ISIS3 cube.
-pub fn load_cube(path: &Path) -> Result<Cube, ImagingError> {
+/// A cube's bytes and the text of its label (the first 64 KiB).
+fn read_cube(path: &Path) -> Result<(Vec<u8>, String), ImagingError> {
     let bytes = std::fs::read(path).map_err(|e| bad(path, e.to_string()))?;
-    let head = String::from_utf8_lossy(&bytes[..bytes.len().min(65536)]);
-    let label = head.split("End_Object").next().unwrap_or("");
+    let head = String::from_utf8_lossy(&bytes[..bytes.len().min(65536)]).into_owned();
     if !head.starts_with("Object = IsisCube") {
         return Err(bad(path, "not an ISIS3 cube (no 'Object = IsisCube' label)".into()));
     }
+    Ok((bytes, head))
+}
+
+/// Reads the first band of an ISIS3 cube.
+pub fn load_cube(path: &Path) -> Result<Cube, ImagingError> {
+    let (bytes, head) = read_cube(path)?;
+    let label = head.split("End_Object").next().unwrap_or("");
     let num = |name: &str| -> Result<usize, ImagingError> {
         key(label, name).and_then(|v| v.parse().ok()).ok_or_else(|| bad(path, format!("label: no integer '{name}'")))
     };
@@ -109,11 +115,7 @@ fn tuple(label: &str, name: &str) -> Option<Vec<f64>> {
 /// Reads the camera model of an ISIS3 cube's label (after spiceinit); an error names what
 /// is missing.
 pub fn load_camera(path: &Path) -> Result<CubeCamera, ImagingError> {
-    let bytes = std::fs::read(path).map_err(|e| bad(path, e.to_string()))?;
-    let label = String::from_utf8_lossy(&bytes[..bytes.len().min(65536)]);
-    if !label.starts_with("Object = IsisCube") {
-        return Err(bad(path, "not an ISIS3 cube (no 'Object = IsisCube' label)".into()));
-    }
+    let (_, label) = read_cube(path)?;
     let num = |name: &str| key(&label, name).and_then(|v| v.parse::<usize>().ok());
     let (samples, lines) = match (num("Samples"), num("Lines")) {
         (Some(s), Some(l)) => (s, l),
