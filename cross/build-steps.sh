@@ -20,11 +20,14 @@ cargo build --locked --profile "$profile" --target $target --bin bennunet
 cp target/$target/$profile/bennunet "$root/bin/"
 aarch64-linux-gnu-strip "$root/bin/navd" "$root/bin/bennunet"
 cp config/navd.toml config/navd.service config/bennunet.toml "$root/config/"
-# the flown bundles, manifests and int8 files (float twins stay on the ground): the trunk
-# bundle config/navd.toml flies (models/trunk) and bundle 7 (models)
-mkdir -p "$root/models/trunk"
+# the flown bundles, manifests and int8 files (float twins stay on the ground): those
+# config/navd.toml flies (models/trunk for MapCam, models/cameras for SamCam,
+# models/2xsamcam for 2xSamCam) and bundle 7 (models)
 cp models/manifest.toml models/*.onnx "$root/models/"
-cp models/trunk/manifest.toml models/trunk/*.onnx "$root/models/trunk/"
+for b in trunk cameras 2xsamcam; do
+    mkdir -p "$root/models/$b"
+    cp models/$b/manifest.toml models/$b/*.onnx "$root/models/$b/"
+done
 cp -r cross/frames/. "$root/frames/"
 # the shift net's float twin, when the bundle has it here, for the int8-vs-float timing of
 # cross/qemu-system-bench.sh (not flown)

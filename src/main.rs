@@ -153,8 +153,8 @@ struct EvalArgs {
     /// Which weights: int8, float or both (float needs the bundle's float/ twins).
     #[arg(long, value_enum, default_value_t = EvalPrecision::Both)]
     precision: EvalPrecision,
-    /// The navd config whose [estimator] section to use (default: navd_config of the
-    /// project config, config/navd.toml).
+    /// The navd config whose [estimator], [filter] and [refine] sections to use (default:
+    /// navd_config of the project config, config/navd.toml).
     #[arg(long)]
     navd_config: Option<PathBuf>,
     /// Sector classifier (overrides [estimator] classifier).
@@ -963,20 +963,39 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         bail!("nothing to evaluate: give --data <set> and/or --real");
     }
     let bundle = bennunet::bundle::Bundle::load(&models)?;
-    let window = bundle.net(bennunet::bundle::Role::SectorTdCnn, None).map(|n| n.frames);
+    // the bundle of a camera: --models for every set, else the navd config's (a
+    // [[cameras]] entry of that field of view with its own bundle, else its models), as
+    // navd serves the camera
+    let bundle_for = |fov_deg: f64| -> PathBuf {
+        if a.models.is_some() {
+            return models.clone();
+        }
+        let own = navd.cameras.iter().find(|c| bennunet::camera::same_fov(c.fov_deg, fov_deg)).and_then(|c| c.models.as_ref());
+        own.map_or_else(|| models.clone(), PathBuf::from)
+    };
     // the estimators for one camera; each set's own (its labels' field of view) unless
     // --fov-deg fixes one for all
-    let build = |fov_deg: f64| -> Result<Vec<(String, Estimator)>> {
+    let build = |fov_deg: f64| -> Result<(PathBuf, Option<u32>, Vec<(String, Estimator)>)> {
+        let dir = bundle_for(fov_deg);
+        let own;
+        let bundle = if dir == models {
+            &bundle
+        } else {
+            own = bennunet::bundle::Bundle::load(&dir)?;
+            &own
+        };
+        let window = bundle.net(bennunet::bundle::Role::SectorTdCnn, None).map(|n| n.frames);
         let mut estimators = Vec::new();
         for p in &precisions {
             let c = bennunet::estimator::EstimatorConfig { precision: *p, fov_deg, ..ecfg.clone() };
             let t = std::time::Instant::now();
-            match Estimator::new(&bundle, &c) {
+            match Estimator::new(bundle, &c) {
                 Ok(e) => {
                     let roll = if e.roll_from_prior() { "the roll prior alone" } else { "the roll nets" };
                     eprintln!(
-                        "estimator {p:?}: {} nets built in {:.1} s for a {fov_deg} deg field of view; roll from {roll}",
+                        "estimator {p:?}: {} nets of {} built in {:.1} s for a {fov_deg} deg field of view; roll from {roll}",
                         bundle.nets.len(),
+                        dir.display(),
                         t.elapsed().as_secs_f64()
                     );
                     estimators.push((format!("{p:?}").to_lowercase(), e));
@@ -985,9 +1004,9 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
                 Err(e) => return Err(e.into()),
             }
         }
-        Ok(estimators)
+        Ok((dir, window, estimators))
     };
-    let mut estimators = build(ecfg.fov_deg)?;
+    let (mut served_by, mut window, mut estimators) = build(ecfg.fov_deg)?;
     let onboard = a.onboard.get()?;
     if bundle.north_up() {
         match onboard.roll {
@@ -1057,7 +1076,16 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
             && let Some(r) = bennunet::dataset::labels::read_split(set, split, Some(1))?.first()
             && estimators.first().is_some_and(|(_, e)| !bennunet::camera::same_fov(e.camera().fov_deg(), r.fov_deg))
         {
-            estimators = build(r.fov_deg)?;
+            (served_by, window, estimators) = build(r.fov_deg)?;
+        }
+        if a.record_residuals && served_by != models {
+            bail!(
+                "--record-residuals writes into {} but {} is served by {} (its camera's bundle in {}): give --models",
+                models.display(),
+                set.display(),
+                served_by.display(),
+                navd_config.display()
+            );
         }
         let mut sums = Vec::new();
         let mut tracks = Vec::new();
@@ -1120,7 +1148,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         }
         // the real frames are MapCam's, [estimator] fov_deg (or --fov-deg)
         if estimators.first().is_some_and(|(_, e)| !bennunet::camera::same_fov(e.camera().fov_deg(), ecfg.fov_deg)) {
-            estimators = build(ecfg.fov_deg)?;
+            (_, _, estimators) = build(ecfg.fov_deg)?;
         }
         let data_dir = cfg.data_dir(dd)?;
         let (cases, skipped) = ev::real_cases(&data_dir, ecfg.fov_deg, cfg.body.mean_radius_m);

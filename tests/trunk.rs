@@ -258,3 +258,43 @@ fn a_camera_flies_its_own_bundle_when_it_names_one() {
     bad.cameras[0].models = Some(" ".into());
     assert!(bad.validate(Path::new("navd.toml")).unwrap_err().to_string().contains("cameras.models"));
 }
+
+/// The flown config (config/navd.toml) serves each camera through its bundle: a centred
+/// re-render of the procedural asteroid (not a trained shape) in the middle of each
+/// camera's band (MapCam 12 km, SamCam 2.2 km, 2xSamCam 0.85 km) comes back within 20 % of
+/// its range under that camera's id, and bit for bit as an estimator of the bundle that
+/// camera's entry names (2xSamCam: models/2xsamcam, bundle 14) would give it.
+#[test]
+fn the_flown_config_serves_each_camera_through_its_bundle() {
+    use bennunet::flight::messages::{FrameHeader, scan_pixels};
+    use bennunet::flight::navd::{NavdConfig, Processor};
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut cfg = NavdConfig::load(&root.join("config/navd.toml")).unwrap();
+    cfg.filter.enabled = false;
+    let mut p = Processor::of_config(&cfg, &root.join(&cfg.models), root).unwrap();
+    let band_middle = [(1, 12000.0), (2, 2200.0), (3, 850.0)];
+    assert_eq!(cfg.cameras.iter().map(|c| c.id).collect::<Vec<_>>(), band_middle.map(|(id, _)| id), "config/navd.toml's cameras");
+    for (c, (_, range)) in cfg.cameras.iter().zip(band_middle) {
+        let (px8, sun) = centred_frame(c.fov_deg, LatLon { lat_deg: 25.0, lon_deg: 140.0 }, range);
+        let px: Vec<u16> = px8.iter().map(|&v| u16::from(v)).collect();
+        let header = FrameHeader {
+            camera_id: c.id,
+            width: 224,
+            height: 224,
+            bit_depth: 8,
+            exposure_us: 500,
+            crc32: scan_pixels(&px).0,
+            ..FrameHeader::default()
+        }
+        .with_roll_prior(Some(0.0))
+        .with_sun(Some(sun.map(f64::from)));
+        let m = p.process(&header, &px, 0, std::time::Instant::now());
+        assert_eq!(m.status, Status::Ok as u8, "{}: {m:?}", c.name);
+        let got = m.position_m.iter().map(|v| v * v).sum::<f64>().sqrt();
+        assert!((got / range - 1.0).abs() < 0.2, "{} at {range} m: range {got:.0} m", c.name);
+        let bundle = root.join(c.models.as_deref().unwrap_or(&cfg.models));
+        let mut est = Estimator::load(&bundle, &EstimatorConfig { fov_deg: c.fov_deg, ..cfg.estimator.clone() }).unwrap();
+        let direct = est.estimate(&Frame::u8(224, 224, &px8).with_roll_prior(Some(0.0)).with_sun(Some(sun)));
+        assert_eq!(m.position_m, direct.position_m, "{} through {}", c.name, bundle.display());
+    }
+}

@@ -56,6 +56,10 @@ pub(super) struct RefineStep {
     position_m: Vector3<f64>,
     /// The answer's whole-image and detail match, and the detail's peak (NaN: none).
     matches: [f64; 3],
+    /// What the filter made of it (NIS, per-axis sigma m; NaN: not compared).
+    nis: f64,
+    innovation_b: Vector3<f64>,
+    sigma_m: f64,
     ms: f64,
 }
 
@@ -92,7 +96,8 @@ impl InLoopRefine {
         f.estimate = filter.estimate();
         let position_m = step.refined.map_or(Vector3::repeat(f64::NAN), |a| Vector3::from(a.position_m));
         let matches = step.refined.map_or([f64::NAN; 3], |a| [a.ncc, a.detail_ncc, a.detail_peak]);
-        Some(RefineStep { outcome, position_m, matches, ms: step.worker_us as f64 / 1e3 })
+        let (nis, innovation_b, sigma_m) = step.fit.map_or((f64::NAN, Vector3::repeat(f64::NAN), f64::NAN), |a| (a.nis, a.innovation_b, a.sigma_m));
+        Some(RefineStep { outcome, position_m, matches, nis, innovation_b, sigma_m, ms: step.worker_us as f64 / 1e3 })
     }
 }
 
@@ -120,8 +125,14 @@ pub struct TrackRow {
     /// (`refine` column of filter.csv: its `LaneOutcome` code, 0 where none was due.)
     pub refine: Option<LaneOutcome>,
     pub refined_m: f64,
+    /// ... its error vector (B, m: refined minus true),
+    pub refined_err_b: [f64; 3],
     /// ... and its range error (m, signed: refined range minus true).
     pub refined_range_m: f64,
+    /// ... its NIS in the filter, innovation (B, m) and per-axis sigma (m; NaN: not compared).
+    pub refine_nis: f64,
+    pub refine_innovation_b: [f64; 3],
+    pub refine_sigma_m: f64,
     /// ... its whole-image and surface-detail match and the detail's peak (`Refined`).
     pub refine_matches: [f64; 3],
     pub refine_ms: f64,
@@ -177,7 +188,11 @@ impl TrackRow {
             nees,
             refine: refined.map(|s| s.outcome),
             refined_m: refined.map_or(f64::NAN, |s| (s.position_m - truth_r).norm()),
+            refined_err_b: refined.map_or([f64::NAN; 3], |s| (s.position_m - truth_r).into()),
             refined_range_m: refined.map_or(f64::NAN, |s| s.position_m.norm() - truth_r.norm()),
+            refine_nis: refined.map_or(f64::NAN, |s| s.nis),
+            refine_innovation_b: refined.map_or([f64::NAN; 3], |s| s.innovation_b.into()),
+            refine_sigma_m: refined.map_or(f64::NAN, |s| s.sigma_m),
             refine_matches: refined.map_or([f64::NAN; 3], |s| s.matches),
             refine_ms: refined.map_or(f64::NAN, |s| s.ms),
         }
@@ -300,13 +315,13 @@ pub fn table(columns: &[(&str, &TrackSummary)]) -> String {
     t.finish()
 }
 
-pub const CSV_HEADER: &str = "variant,index,time_s,range_m,raw_err_m,injected,filter_status,gate,nis,filtered_err_m,bound_3sigma_m,velocity_err_mps,nees_pos,nees,refine,refined_err_m,refined_range_err_m,refine_ncc,refine_detail_ncc,refine_detail_peak,refine_ms";
+pub const CSV_HEADER: &str = "variant,index,time_s,range_m,raw_err_m,injected,filter_status,gate,nis,filtered_err_m,bound_3sigma_m,velocity_err_mps,nees_pos,nees,refine,refined_err_m,refined_range_err_m,refine_ncc,refine_detail_ncc,refine_detail_peak,refine_ms,refined_dx_m,refined_dy_m,refined_dz_m,refine_nis,refine_nu_x_m,refine_nu_y_m,refine_nu_z_m,refine_sigma_m";
 
 pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
     for r in track {
         let _ = writeln!(
             out,
-            "{variant},{},{:.3},{:.2},{:.2},{},{},{},{:.4},{:.2},{:.2},{:.5},{:.4},{:.4},{},{:.2},{:.2},{:.4},{:.4},{:.4},{:.0}",
+            "{variant},{},{:.3},{:.2},{:.2},{},{},{},{:.4},{:.2},{:.2},{:.5},{:.4},{:.4},{},{:.2},{:.2},{:.4},{:.4},{:.4},{:.0},{:.2},{:.2},{:.2},{:.4},{:.2},{:.2},{:.2},{:.2}",
             r.index,
             r.time_s,
             r.range_m,
@@ -326,7 +341,15 @@ pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
             r.refine_matches[0],
             r.refine_matches[1],
             r.refine_matches[2],
-            r.refine_ms
+            r.refine_ms,
+            r.refined_err_b[0],
+            r.refined_err_b[1],
+            r.refined_err_b[2],
+            r.refine_nis,
+            r.refine_innovation_b[0],
+            r.refine_innovation_b[1],
+            r.refine_innovation_b[2],
+            r.refine_sigma_m
         );
     }
 }

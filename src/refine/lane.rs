@@ -236,8 +236,20 @@ pub struct LaneStep {
     /// m, at its own frame's time; matches) where the refiner answered (converged or not).
     pub outcome: Option<LaneOutcome>,
     pub refined: Option<super::Refined>,
+    /// What the filter made of a converged answer: its normalised innovation squared and
+    /// innovation (B, m) against the state moved back to its frame, and the answer's
+    /// per-axis sigma (m) from its match.
+    pub fit: Option<AnswerFit>,
     /// Its time on the worker, us.
     pub worker_us: u64,
+}
+
+/// A converged answer against the filter (`LaneStep::fit`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AnswerFit {
+    pub nis: f64,
+    pub innovation_b: Vector3<f64>,
+    pub sigma_m: f64,
 }
 
 /// What the loop knows of a frame beside its pixels (for the refinement's start).
@@ -501,7 +513,9 @@ impl RefineLane {
                         let z = Vector3::from(a.position_m);
                         let r = self.cfg.covariance(&z, side, a.ncc);
                         // a position at its own frame's time, the filter's state moved back to it
-                        if filter.refined_update_at(&z, &r, f.t_ns).gate == Gate::Accepted { LaneOutcome::Accepted } else { LaneOutcome::Rejected }
+                        let m = filter.refined_update_at(&z, &r, f.t_ns);
+                        out.fit = Some(AnswerFit { nis: m.nis, innovation_b: m.innovation_b, sigma_m: (r.trace() / 3.0).sqrt() });
+                        if m.gate == Gate::Accepted { LaneOutcome::Accepted } else { LaneOutcome::Rejected }
                     }
                     Ok(_) => LaneOutcome::NotConverged,
                     Err(_) => LaneOutcome::Failed,
