@@ -975,7 +975,9 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     };
     // the estimators for one camera; each set's own (its labels' field of view) unless
     // --fov-deg fixes one for all
-    let build = |fov_deg: f64| -> Result<(PathBuf, Option<u32>, Vec<(String, Estimator)>)> {
+    // (the bundle that serves the camera, its sequence window, the estimators by precision)
+    type Served = (PathBuf, Option<u32>, Vec<(String, Estimator)>);
+    let build = |fov_deg: f64| -> Result<Served> {
         let dir = bundle_for(fov_deg);
         let own;
         let bundle = if dir == models {
