@@ -23,6 +23,7 @@ cp config/navd.toml config/navd.service config/bennunet.toml "$root/config/"
 # the flown bundles, manifests and int8 files (float twins stay on the ground): those
 # config/navd.toml flies (models/trunk for MapCam, models/cameras for SamCam,
 # models/2xsamcam for 2xSamCam) and bundle 7 (models)
+mkdir -p "$root/models"
 cp models/manifest.toml models/*.onnx "$root/models/"
 for b in trunk cameras 2xsamcam; do
     mkdir -p "$root/models/$b"
