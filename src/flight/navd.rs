@@ -792,9 +792,18 @@ mod tests {
     }
 
     #[test]
-    fn the_committed_navd_config_is_valid_and_equals_the_defaults() {
-        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/navd.toml");
-        assert_eq!(NavdConfig::load(&p).unwrap(), NavdConfig::default());
+    fn the_committed_navd_config_is_valid_and_equals_the_defaults_but_its_cameras() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let mut committed = NavdConfig::load(&root.join("config/navd.toml")).unwrap();
+        // the committed config maps the three cameras to their bundles (the code's default
+        // serves one camera and names no bundle beyond `models`); each bundle is in the tree
+        let cameras: Vec<(u32, Option<&str>)> = committed.cameras.iter().map(|c| (c.id, c.models.as_deref())).collect();
+        assert_eq!(cameras, [(1, None), (2, Some("models/cameras")), (3, Some("models/2xsamcam"))]);
+        for m in cameras.iter().filter_map(|c| c.1) {
+            assert!(root.join(m).join("manifest.toml").is_file(), "{m}: no manifest.toml");
+        }
+        committed.cameras.clear();
+        assert_eq!(committed, NavdConfig::default());
         let bad = std::env::temp_dir().join(format!("navd-bad-{}.toml", std::process::id()));
         std::fs::write(&bad, "deadline_ms = -1.0\n").unwrap();
         assert!(NavdConfig::load(&bad).unwrap_err().to_string().contains("deadline_ms"));
