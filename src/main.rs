@@ -963,22 +963,34 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         bail!("nothing to evaluate: give --data <set> and/or --real");
     }
     let bundle = bennunet::bundle::Bundle::load(&models)?;
-    // the bundle of a camera: --models for every set, else the navd config's (a
-    // [[cameras]] entry of that field of view with its own bundle, else its models), as
-    // navd serves the camera
-    let bundle_for = |fov_deg: f64| -> PathBuf {
+    // the bundle of a camera: --models for every set, else the navd config's, as navd
+    // serves the camera (the [[cameras]] entry of the labels' camera id, else of that field
+    // of view; its own bundle, else models)
+    let bundle_for = |id: Option<u32>, fov_deg: f64| -> PathBuf {
         if a.models.is_some() {
             return models.clone();
         }
-        let own = navd.cameras.iter().find(|c| bennunet::camera::same_fov(c.fov_deg, fov_deg)).and_then(|c| c.models.as_ref());
-        own.map_or_else(|| models.clone(), PathBuf::from)
+        let by_id = id.and_then(|id| navd.cameras.iter().find(|c| c.id == id));
+        let entry = by_id.or_else(|| navd.cameras.iter().find(|c| bennunet::camera::same_fov(c.fov_deg, fov_deg)));
+        if entry.is_none() && !navd.cameras.is_empty() {
+            eprintln!(
+                "warning: no [[cameras]] entry of {} is camera {id:?} or {fov_deg} deg (navd would answer unknown_camera): served by {}",
+                navd_config.display(),
+                models.display()
+            );
+        }
+        entry.and_then(|c| c.models.as_ref()).map_or_else(|| models.clone(), PathBuf::from)
+    };
+    // each set's camera from its first label: (camera id, field of view)
+    let camera_of = |set: &Path| -> Result<Option<(Option<u32>, f64)>> {
+        let first = bennunet::dataset::labels::read_split(set, split, Some(1))?;
+        Ok(first.first().map(|r| (r.camera.parse::<bennunet::camera::CameraPreset>().ok().map(|c| c.id()), r.fov_deg)))
     };
     // the estimators for one camera; each set's own (its labels' field of view) unless
     // --fov-deg fixes one for all
     // (the bundle that serves the camera, its sequence window, the estimators by precision)
     type Served = (PathBuf, Option<u32>, Vec<(String, Estimator)>);
-    let build = |fov_deg: f64| -> Result<Served> {
-        let dir = bundle_for(fov_deg);
+    let build = |dir: PathBuf, fov_deg: f64| -> Result<Served> {
         let own;
         let bundle = if dir == models {
             &bundle
@@ -1008,7 +1020,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         }
         Ok((dir, window, estimators))
     };
-    let (mut served_by, mut window, mut estimators) = build(ecfg.fov_deg)?;
+    let (mut served_by, mut window, mut estimators) = build(bundle_for(None, ecfg.fov_deg), ecfg.fov_deg)?;
     let onboard = a.onboard.get()?;
     if bundle.north_up() {
         match onboard.roll {
@@ -1073,21 +1085,30 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     }
     // where the error lives (by phase, range, sector-border distance), breakdown.txt
     let mut breakdown = String::new();
+    // --record-residuals writes the fixes into one bundle: every set must be its
+    if a.record_residuals && a.models.is_none() {
+        for set in &a.data {
+            if let Some((id, fov)) = camera_of(set)?
+                && bundle_for(id, fov) != models
+            {
+                bail!(
+                    "--record-residuals writes into {} but {} is served by {} (its camera's bundle in {}): give --models",
+                    models.display(),
+                    set.display(),
+                    bundle_for(id, fov).display(),
+                    navd_config.display()
+                );
+            }
+        }
+    }
     for set in &a.data {
         if a.fov_deg.is_none()
-            && let Some(r) = bennunet::dataset::labels::read_split(set, split, Some(1))?.first()
-            && estimators.first().is_some_and(|(_, e)| !bennunet::camera::same_fov(e.camera().fov_deg(), r.fov_deg))
+            && let Some((id, fov)) = camera_of(set)?
         {
-            (served_by, window, estimators) = build(r.fov_deg)?;
-        }
-        if a.record_residuals && served_by != models {
-            bail!(
-                "--record-residuals writes into {} but {} is served by {} (its camera's bundle in {}): give --models",
-                models.display(),
-                set.display(),
-                served_by.display(),
-                navd_config.display()
-            );
+            let dir = bundle_for(id, fov);
+            if dir != served_by || estimators.first().is_some_and(|(_, e)| !bennunet::camera::same_fov(e.camera().fov_deg(), fov)) {
+                (served_by, window, estimators) = build(dir, fov)?;
+            }
         }
         let mut sums = Vec::new();
         let mut tracks = Vec::new();
@@ -1149,8 +1170,9 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
             );
         }
         // the real frames are MapCam's, [estimator] fov_deg (or --fov-deg)
-        if estimators.first().is_some_and(|(_, e)| !bennunet::camera::same_fov(e.camera().fov_deg(), ecfg.fov_deg)) {
-            (_, _, estimators) = build(ecfg.fov_deg)?;
+        let dir = bundle_for(bennunet::camera::CameraPreset::MapCam.id().into(), ecfg.fov_deg);
+        if dir != served_by || estimators.first().is_some_and(|(_, e)| !bennunet::camera::same_fov(e.camera().fov_deg(), ecfg.fov_deg)) {
+            (_, _, estimators) = build(dir, ecfg.fov_deg)?;
         }
         let data_dir = cfg.data_dir(dd)?;
         let (cases, skipped) = ev::real_cases(&data_dir, ecfg.fov_deg, cfg.body.mean_radius_m);

@@ -123,9 +123,10 @@ pub struct NavdConfig {
     pub services: ServiceConfig,
     pub estimator: EstimatorConfig,
     /// The cameras navd serves, by the frame header's camera id, each through an
-    /// estimator of its field of view (one bundle for all: a trunk bundle's de-scale
-    /// makes its nets blind to the scale, docs/models.md "One bundle, three cameras").
-    /// Empty: one camera, `[estimator] fov_deg`, whatever id a frame carries.
+    /// estimator of its field of view and the entry's bundle (`models` where it names
+    /// none: a trunk bundle's de-scale makes its nets blind to the scale, docs/models.md
+    /// "One bundle, three cameras"). Empty: one camera, `[estimator] fov_deg`, whatever
+    /// id a frame carries.
     pub cameras: Vec<CameraEntry>,
     pub filter: crate::filter::FilterConfig,
     /// The onboard refinement lane (off unless `enabled`; needs the filter).
@@ -312,8 +313,9 @@ impl Processor {
         first.unwrap_or_default()
     }
 
-    /// The first camera's estimator (every camera's has the same bundle and settings but
-    /// its field of view).
+    /// The first camera's estimator (the start-up log's net count and roll source; every
+    /// camera's has the same settings but its field of view, and its bundle is named in
+    /// the log line of its camera).
     fn first_estimator(&self) -> Option<&Estimator> {
         self.cameras.first().map(|c| &c.estimator)
     }

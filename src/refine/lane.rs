@@ -514,7 +514,9 @@ impl RefineLane {
                         let r = self.cfg.covariance(&z, side, a.ncc);
                         // a position at its own frame's time, the filter's state moved back to it
                         let m = filter.refined_update_at(&z, &r, f.t_ns);
-                        out.fit = Some(AnswerFit { nis: m.nis, innovation_b: m.innovation_b, sigma_m: (r.trace() / 3.0).sqrt() });
+                        // (an answer the filter could not compare, NaN NIS, has no fit)
+                        out.fit =
+                            m.nis.is_finite().then(|| AnswerFit { nis: m.nis, innovation_b: m.innovation_b, sigma_m: (r.trace() / 3.0).sqrt() });
                         if m.gate == Gate::Accepted { LaneOutcome::Accepted } else { LaneOutcome::Rejected }
                     }
                     Ok(_) => LaneOutcome::NotConverged,
