@@ -263,7 +263,7 @@ fn a_camera_flies_its_own_bundle_when_it_names_one() {
 /// re-render of the procedural asteroid (not a trained shape) in the middle of each
 /// camera's band (MapCam 12 km, SamCam 2.2 km, 2xSamCam 0.85 km) comes back within 20 % of
 /// its range under that camera's id, and bit for bit as an estimator of the bundle that
-/// camera's entry names (2xSamCam: models/2xsamcam, bundle 14) would give it.
+/// camera's entry names (2xSamCam: models/2xsamcam, bundle 15) would give it.
 #[test]
 fn the_flown_config_serves_each_camera_through_its_bundle() {
     use bennunet::flight::messages::{FrameHeader, scan_pixels};
