@@ -20,14 +20,17 @@ cargo build --locked --profile "$profile" --target $target --bin bennunet
 cp target/$target/$profile/bennunet "$root/bin/"
 aarch64-linux-gnu-strip "$root/bin/navd" "$root/bin/bennunet"
 cp config/navd.toml config/navd.service config/bennunet.toml "$root/config/"
-# the flown bundles, manifests and int8 files (float twins stay on the ground): those
-# config/navd.toml flies (models/trunk for MapCam, models/cameras for SamCam,
-# models/2xsamcam for 2xSamCam) and bundle 7 (models)
+# the flown bundles, manifests and int8 files (float twins stay on the ground): bundle 7
+# (models) and every bundle config/navd.toml names (its `models` and each camera's), read
+# from the config so that a camera added there is in the image
 mkdir -p "$root/models"
 cp models/manifest.toml models/*.onnx "$root/models/"
-for b in trunk cameras 2xsamcam; do
-    mkdir -p "$root/models/$b"
-    cp models/$b/manifest.toml models/$b/*.onnx "$root/models/$b/"
+flown=$(sed -n 's/^models = "\(models\/[^"]*\)".*/\1/p' config/navd.toml | sort -u)
+[[ -n $flown ]] || { echo "build-steps: config/navd.toml names no bundle under models/" >&2; exit 1; }
+for b in $flown; do
+    [[ -f $b/manifest.toml ]] || { echo "build-steps: config/navd.toml names $b, which has no manifest.toml" >&2; exit 1; }
+    mkdir -p "$root/$b"
+    cp "$b"/manifest.toml "$b"/*.onnx "$root/$b/"
 done
 cp -r cross/frames/. "$root/frames/"
 # the shift net's float twin, when the bundle has it here, for the int8-vs-float timing of

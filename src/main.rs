@@ -946,7 +946,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     let models = bundle_dir(a.models.as_ref(), &navd);
     let fcfg = (navd.filter.enabled && !a.no_filter).then_some(navd.filter.clone());
     let faults = ev::track::Faults { wrong: a.inject_wrong, drop: a.inject_drop, restart: a.inject_restart };
-    let mut ecfg = navd.estimator;
+    let mut ecfg = navd.estimator.clone();
     if let Some(c) = a.classifier {
         ecfg.classifier = c;
     }
@@ -971,20 +971,24 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
             return models.clone();
         }
         let by_id = id.and_then(|id| navd.cameras.iter().find(|c| c.id == id));
-        let entry = by_id.or_else(|| navd.cameras.iter().find(|c| bennunet::camera::same_fov(c.fov_deg, fov_deg)));
-        if entry.is_none() && !navd.cameras.is_empty() {
-            eprintln!(
-                "warning: no [[cameras]] entry of {} is camera {id:?} or {fov_deg} deg (navd would answer unknown_camera): served by {}",
-                navd_config.display(),
-                models.display()
-            );
+        match by_id.or_else(|| navd.cameras.iter().find(|c| bennunet::camera::same_fov(c.fov_deg, fov_deg))) {
+            Some(c) => PathBuf::from(navd.bundle_of(c)),
+            None => {
+                if !navd.cameras.is_empty() {
+                    eprintln!(
+                        "warning: no [[cameras]] entry of {} is camera {id:?} or {fov_deg} deg (navd would answer unknown_camera): served by {}",
+                        navd_config.display(),
+                        models.display()
+                    );
+                }
+                models.clone()
+            }
         }
-        entry.and_then(|c| c.models.as_ref()).map_or_else(|| models.clone(), PathBuf::from)
     };
     // each set's camera from its first label: (camera id, field of view)
     let camera_of = |set: &Path| -> Result<Option<(Option<u32>, f64)>> {
         let first = bennunet::dataset::labels::read_split(set, split, Some(1))?;
-        Ok(first.first().map(|r| (r.camera.parse::<bennunet::camera::CameraPreset>().ok().map(|c| c.id()), r.fov_deg)))
+        Ok(first.first().map(|r| (r.camera_id(), r.fov_deg)))
     };
     // the estimators for one camera; each set's own (its labels' field of view) unless
     // --fov-deg fixes one for all
@@ -1089,13 +1093,14 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     if a.record_residuals && a.models.is_none() {
         for set in &a.data {
             if let Some((id, fov)) = camera_of(set)?
-                && bundle_for(id, fov) != models
+                && let served = bundle_for(id, fov)
+                && served != models
             {
                 bail!(
                     "--record-residuals writes into {} but {} is served by {} (its camera's bundle in {}): give --models",
                     models.display(),
                     set.display(),
-                    bundle_for(id, fov).display(),
+                    served.display(),
                     navd_config.display()
                 );
             }

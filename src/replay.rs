@@ -163,7 +163,7 @@ pub fn load_frames(dir: &Path, split: Split, limit: Option<usize>) -> Result<Vec
                 truth: Some(Truth::of_label(&r)),
                 sun_cam: Some(crate::eval::label_sun_cam(&r).into()),
                 roll_prior_deg: None,
-                camera_id: r.camera.parse::<crate::camera::CameraPreset>().ok().map(|c| c.id()),
+                camera_id: r.camera_id(),
                 time_s: timed.then_some(r.time_s),
             });
         }

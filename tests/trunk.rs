@@ -292,7 +292,7 @@ fn the_flown_config_serves_each_camera_through_its_bundle() {
         assert_eq!(m.status, Status::Ok as u8, "{}: {m:?}", c.name);
         let got = m.position_m.iter().map(|v| v * v).sum::<f64>().sqrt();
         assert!((got / range - 1.0).abs() < 0.2, "{} at {range} m: range {got:.0} m", c.name);
-        let bundle = root.join(c.models.as_deref().unwrap_or(&cfg.models));
+        let bundle = root.join(cfg.bundle_of(c));
         let mut est = Estimator::load(&bundle, &EstimatorConfig { fov_deg: c.fov_deg, ..cfg.estimator.clone() }).unwrap();
         let direct = est.estimate(&Frame::u8(224, 224, &px8).with_roll_prior(Some(0.0)).with_sun(Some(sun)));
         assert_eq!(m.position_m, direct.position_m, "{} through {}", c.name, bundle.display());

@@ -97,6 +97,12 @@ pub const HEADER: &str = concat!(columns_v1!(), ",time_s,vx_mps,vy_mps,vz_mps");
 pub const HEADER_V1: &str = columns_v1!();
 
 impl LabelRow {
+    /// The frame header's camera id of the label's camera (`CameraPreset::id`; None: a
+    /// camera name that is no preset).
+    pub fn camera_id(&self) -> Option<u32> {
+        self.camera.parse::<crate::camera::CameraPreset>().ok().map(|c| c.id())
+    }
+
     /// The CSV line (no newline).
     pub fn to_csv(&self) -> String {
         let mut s = String::with_capacity(360);

@@ -9,7 +9,7 @@ use crate::estimator::Estimate;
 use crate::estimator::frame::Frame;
 use crate::filter::{FilterOutput, FilterStatus, Gate, NavFilter};
 use crate::geometry::{LatLon, SectorId};
-use crate::refine::lane::{Known, LaneAssets, LaneConfig, LaneError, LaneOutcome, RefineLane};
+use crate::refine::lane::{AnswerFit, Known, LaneAssets, LaneConfig, LaneError, LaneOutcome, RefineLane};
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -56,10 +56,8 @@ pub(super) struct RefineStep {
     position_m: Vector3<f64>,
     /// The answer's whole-image and detail match, and the detail's peak (NaN: none).
     matches: [f64; 3],
-    /// What the filter made of it (NIS, per-axis sigma m; NaN: not compared).
-    nis: f64,
-    innovation_b: Vector3<f64>,
-    sigma_m: f64,
+    /// What the filter made of it (None: not compared).
+    fit: Option<AnswerFit>,
     ms: f64,
 }
 
@@ -96,13 +94,12 @@ impl InLoopRefine {
         f.estimate = filter.estimate();
         let position_m = step.refined.map_or(Vector3::repeat(f64::NAN), |a| Vector3::from(a.position_m));
         let matches = step.refined.map_or([f64::NAN; 3], |a| [a.ncc, a.detail_ncc, a.detail_peak]);
-        let (nis, innovation_b, sigma_m) = step.fit.map_or((f64::NAN, Vector3::repeat(f64::NAN), f64::NAN), |a| (a.nis, a.innovation_b, a.sigma_m));
-        Some(RefineStep { outcome, position_m, matches, nis, innovation_b, sigma_m, ms: step.worker_us as f64 / 1e3 })
+        Some(RefineStep { outcome, position_m, matches, fit: step.fit, ms: step.worker_us as f64 / 1e3 })
     }
 }
 
-/// One frame of a tracked arc.
-#[derive(Debug, Clone, Serialize)]
+/// One frame of a tracked arc (a line of filter.csv, `csv_lines`).
+#[derive(Debug, Clone)]
 pub struct TrackRow {
     pub index: usize,
     pub time_s: f64,
@@ -129,10 +126,8 @@ pub struct TrackRow {
     pub refined_err_b: [f64; 3],
     /// ... and its range error (m, signed: refined range minus true).
     pub refined_range_m: f64,
-    /// ... its NIS in the filter, innovation (B, m) and per-axis sigma (m; NaN: not compared).
-    pub refine_nis: f64,
-    pub refine_innovation_b: [f64; 3],
-    pub refine_sigma_m: f64,
+    /// ... what the filter made of it (None: not compared).
+    pub refine_fit: Option<AnswerFit>,
     /// ... its whole-image and surface-detail match and the detail's peak (`Refined`).
     pub refine_matches: [f64; 3],
     pub refine_ms: f64,
@@ -190,9 +185,7 @@ impl TrackRow {
             refined_m: refined.map_or(f64::NAN, |s| (s.position_m - truth_r).norm()),
             refined_err_b: refined.map_or([f64::NAN; 3], |s| (s.position_m - truth_r).into()),
             refined_range_m: refined.map_or(f64::NAN, |s| s.position_m.norm() - truth_r.norm()),
-            refine_nis: refined.map_or(f64::NAN, |s| s.nis),
-            refine_innovation_b: refined.map_or([f64::NAN; 3], |s| s.innovation_b.into()),
-            refine_sigma_m: refined.map_or(f64::NAN, |s| s.sigma_m),
+            refine_fit: refined.and_then(|s| s.fit),
             refine_matches: refined.map_or([f64::NAN; 3], |s| s.matches),
             refine_ms: refined.map_or(f64::NAN, |s| s.ms),
         }
@@ -319,6 +312,8 @@ pub const CSV_HEADER: &str = "variant,index,time_s,range_m,raw_err_m,injected,fi
 
 pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
     for r in track {
+        let (nis, nu, sigma) =
+            r.refine_fit.map_or((f64::NAN, [f64::NAN; 3], f64::NAN), |f| (f.measurement.nis, f.measurement.innovation_b.into(), f.sigma_m));
         let _ = writeln!(
             out,
             "{variant},{},{:.3},{:.2},{:.2},{},{},{},{:.4},{:.2},{:.2},{:.5},{:.4},{:.4},{},{:.2},{:.2},{:.4},{:.4},{:.4},{:.0},{:.2},{:.2},{:.2},{:.4},{:.2},{:.2},{:.2},{:.2}",
@@ -345,11 +340,11 @@ pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
             r.refined_err_b[0],
             r.refined_err_b[1],
             r.refined_err_b[2],
-            r.refine_nis,
-            r.refine_innovation_b[0],
-            r.refine_innovation_b[1],
-            r.refine_innovation_b[2],
-            r.refine_sigma_m
+            nis,
+            nu[0],
+            nu[1],
+            nu[2],
+            sigma
         );
     }
 }

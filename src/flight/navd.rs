@@ -153,6 +153,11 @@ impl Default for NavdConfig {
 }
 
 impl NavdConfig {
+    /// The bundle `camera`'s frames go through: its own, else `models`.
+    pub fn bundle_of<'a>(&'a self, camera: &'a CameraEntry) -> &'a str {
+        camera.models.as_deref().unwrap_or(&self.models)
+    }
+
     /// Reads and validates a config; errors name the file and the key.
     pub fn load(path: &Path) -> Result<NavdConfig, NavdError> {
         let text = std::fs::read_to_string(path).map_err(|source| NavdError::Read { path: path.to_path_buf(), source })?;
@@ -608,7 +613,7 @@ impl Navd {
             self.cfg.estimator.lanes
         );
         for c in &self.cfg.cameras {
-            tracing::info!(id = c.id, fov_deg = c.fov_deg, models = c.models.as_deref().unwrap_or(&self.cfg.models), "camera '{}' served", c.name);
+            tracing::info!(id = c.id, fov_deg = c.fov_deg, models = self.cfg.bundle_of(c), "camera '{}' served", c.name);
         }
         if let Some(p) = self.processor.lane_priority() {
             match p {

@@ -24,7 +24,7 @@
 use super::{RefineConfig, RefineError, Refiner, Start};
 use crate::albedo::{Albedo, AlbedoError, AlbedoMap};
 use crate::estimator::frame::Frame;
-use crate::filter::{FilterEstimate, FilterStatus, Gate, NavFilter};
+use crate::filter::{FilterEstimate, FilterStatus, Gate, Measurement, NavFilter};
 use crate::imaging::GrayImage;
 use crate::photometry::{PhaseTable, Photometry};
 use crate::render::{RenderModel, RenderSettings, Scene};
@@ -236,19 +236,18 @@ pub struct LaneStep {
     /// m, at its own frame's time; matches) where the refiner answered (converged or not).
     pub outcome: Option<LaneOutcome>,
     pub refined: Option<super::Refined>,
-    /// What the filter made of a converged answer: its normalised innovation squared and
-    /// innovation (B, m) against the state moved back to its frame, and the answer's
-    /// per-axis sigma (m) from its match.
+    /// What the filter made of a converged answer it compared with its state.
     pub fit: Option<AnswerFit>,
     /// Its time on the worker, us.
     pub worker_us: u64,
 }
 
-/// A converged answer against the filter (`LaneStep::fit`).
+/// A converged answer against the filter (`LaneStep::fit`): the filter's measurement
+/// (gate, NIS, innovation against the state moved back to the answer's frame) and the
+/// answer's per-axis sigma (m) from its match.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AnswerFit {
-    pub nis: f64,
-    pub innovation_b: Vector3<f64>,
+    pub measurement: Measurement,
     pub sigma_m: f64,
 }
 
@@ -514,9 +513,7 @@ impl RefineLane {
                         let r = self.cfg.covariance(&z, side, a.ncc);
                         // a position at its own frame's time, the filter's state moved back to it
                         let m = filter.refined_update_at(&z, &r, f.t_ns);
-                        // (an answer the filter could not compare, NaN NIS, has no fit)
-                        out.fit =
-                            m.nis.is_finite().then(|| AnswerFit { nis: m.nis, innovation_b: m.innovation_b, sigma_m: (r.trace() / 3.0).sqrt() });
+                        out.fit = (m.gate != Gate::NoFix).then(|| AnswerFit { measurement: m, sigma_m: (r.trace() / 3.0).sqrt() });
                         if m.gate == Gate::Accepted { LaneOutcome::Accepted } else { LaneOutcome::Rejected }
                     }
                     Ok(_) => LaneOutcome::NotConverged,
