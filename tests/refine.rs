@@ -70,6 +70,37 @@ fn a_start_a_few_percent_off_converges_to_the_rendered_pose() {
     assert!(out.renders <= cfg.max_renders);
 }
 
+/// A start `deg` degrees of direction off the truth (north-east), 1 % long in range, the
+/// shift 3 px off.
+fn off_by(t: &Truth, deg: f64) -> Start {
+    let u = t.r.normalize();
+    let east = Vector3::z().cross(&u).normalize();
+    let off = (u + (east + u.cross(&east)) * (deg.to_radians().tan() / 2f64.sqrt())).normalize() * t.r.norm() * 1.01;
+    Start { position_m: off, roll_deg: t.roll_deg, shift_px: [t.shift_px[0] + 3.0, t.shift_px[1] - 2.0], sun_c: t.sun_c }
+}
+
+#[test]
+fn a_start_12_percent_off_comes_back_through_the_grid_within_its_budget() {
+    let a = assets();
+    let (img, t) = frame(&a);
+    // 7 deg off (12 % of range): the grid (10 deg, 2.5 deg apart) has a direction within
+    // 1.5 deg of the truth, and the search goes on from the best of its 61
+    let start = off_by(&t, 7.0);
+    let before = pct(&[start.position_m.x, start.position_m.y, start.position_m.z], &t.r);
+    assert!(before > 10.0, "start {before} %");
+    let cfg = RefineConfig { grid_radius_deg: 10.0, grid_rings: 4, ..RefineConfig::default() };
+    let mut refiner = Refiner::new(&cfg, a.scene(), &RenderSettings::default(), CameraPreset::MapCam.fov_deg()).unwrap();
+    let out = refiner.refine(&img, &start).unwrap();
+    let after = pct(&out.position_m, &t.r);
+    assert!(out.converged && after < 1.0, "refined to {after} % of range from {before} %: {out:?}");
+    // the grid's renders are within the budget: 1 + 61 of them, then the search
+    assert!(out.renders > cfg.grid_renders() && out.renders <= cfg.max_renders, "{out:?}");
+    // a budget that cannot hold the grid and one round of the search is refused by key
+    let small = RefineConfig { max_renders: 60, ..cfg };
+    let e = Refiner::new(&small, a.scene(), &RenderSettings::default(), 4.0).err().unwrap().to_string();
+    assert!(e.contains("max_renders") && e.contains("grid"), "{e}");
+}
+
 #[test]
 fn a_start_on_the_wrong_side_is_never_a_converged_bad_answer() {
     let a = assets();

@@ -13,11 +13,15 @@
 //! the normalised cross-correlation of the rendering and the frame over the whole image
 //! (the silhouette and the terminator count as much as the surface; gain and offset do
 //! not). The search is a pattern search (Hooke-Jeeves): each unknown is moved by plus
-//! and minus its step, the first improvement is kept, a sweep that improved is followed
-//! by a move along its displacement, and the steps halve when none improves, down to the
-//! configured resolution. It needs no gradient of the renderer and is
-//! deterministic. The answer is `converged` only if the steps reached their floor within
-//! the render budget, the whole-image match is at least `min_ncc` and the match of the
+//! and minus its step, and so are two "limb moves" (a shift with the direction change
+//! that keeps the surface point at the disk's centre where it is: the limb moves, the
+//! detail stays), the first improvement is kept, a sweep that improved is followed by a
+//! move along its displacement, and the steps halve when none improves, down to the
+//! configured resolution. Optionally a grid of directions about the start, compared at
+//! a small size, picks where the search starts. It needs no gradient of the renderer and
+//! is deterministic. The answer is `converged` only if the coarse search's steps reached
+//! their floor within the render budget (the fine search only polishes that answer), the
+//! whole-image match is at least `min_ncc` and the match of the
 //! surface detail at least `min_detail_ncc`: a frame the search could not explain is
 //! reported as such, never as a silent bad fix.
 
@@ -62,6 +66,15 @@ pub struct RefineConfig {
     /// Side of a second, finer search from the first one's answer, from steps of four
     /// times the floors down to half of them (0: none).
     pub fine_size: u32,
+    /// A grid of directions about the start's, tried before the search: its widest ring,
+    /// deg (0: no grid, the search starts at the start). The pattern search's basin is a
+    /// few degrees; a start further off (the estimator's single-frame fix) ends in a wrong
+    /// nearby optimum, so the search starts from the grid's best match instead.
+    pub grid_radius_deg: f64,
+    /// Rings of the grid: ring k (1..=rings) at k / rings of the radius, 6 k directions.
+    pub grid_rings: u32,
+    /// Side of the grid's compared images, px.
+    pub grid_size: u32,
     /// Visibility samples per pixel along each axis of the candidate renders.
     pub supersample: u32,
     /// First and last step of the two direction angles, deg.
@@ -115,6 +128,9 @@ impl Default for RefineConfig {
             shape: "spo-v054-49k".into(),
             size: 112,
             fine_size: 224,
+            grid_radius_deg: 0.0,
+            grid_rings: 4,
+            grid_size: 56,
             supersample: 2,
             step_deg: 2.0,
             min_step_deg: 0.03,
@@ -158,8 +174,20 @@ impl RefineConfig {
         px.max(self.fix_sigma_min_px) / r
     }
 
+    /// Renders of the grid (the start's own match at `size` and every direction at
+    /// `grid_size`); 0 without a grid.
+    pub fn grid_renders(&self) -> u32 {
+        match self.grid_radius_deg > 0.0 {
+            true => 2 + 3 * self.grid_rings * (self.grid_rings + 1),
+            false => 0,
+        }
+    }
+
     pub fn validate(&self) -> Result<(), RefineError> {
-        let checks: [(&'static str, f64, bool, &'static str); 22] = [
+        let checks: [(&'static str, f64, bool, &'static str); 25] = [
+            ("grid_radius_deg", self.grid_radius_deg, (0.0..=45.0).contains(&self.grid_radius_deg), "use [0, 45] deg (0: no grid)"),
+            ("grid_rings", self.grid_rings as f64, (1..=12).contains(&self.grid_rings), "use 1..=12"),
+            ("grid_size", self.grid_size as f64, (16..=1024).contains(&self.grid_size), "use 16..=1024 px"),
             ("size", self.size as f64, (16..=1024).contains(&self.size), "use 16..=1024 px"),
             (
                 "fine_size",
@@ -218,11 +246,11 @@ impl RefineConfig {
                 return Err(RefineError::Config { key, value, hint });
             }
         }
-        if self.max_renders < 13 + PEAK_RENDERS {
+        if self.max_renders < 13 + PEAK_RENDERS + self.grid_renders() {
             return Err(RefineError::Config {
                 key: "max_renders",
                 value: self.max_renders as f64,
-                hint: "use at least 18 (one round of the search and the detail peak)",
+                hint: "use at least 18 (one round of the search and the detail peak) plus the grid's renders (1 + 1 + 3 rings (rings + 1))",
             });
         }
         Ok(())
@@ -259,8 +287,8 @@ pub struct Refined {
     /// away in direction (at the coarse size).
     pub detail_peak: f64,
     pub renders: u32,
-    /// The steps reached their floor within the budget and both matches are at least
-    /// their thresholds.
+    /// The coarse stage's steps reached their floor within the budget and both matches
+    /// are at least their thresholds.
     pub converged: bool,
 }
 
@@ -274,15 +302,18 @@ pub struct Refiner<'a> {
     settings: RenderSettings,
     renderer: Renderer,
     fov_deg: f64,
-    /// The frame at `size` and at `fine_size` (when set).
+    /// The frame at `size`, at `fine_size` and at `grid_size` (when set).
     coarse: Target,
     fine: Option<Target>,
+    grid: Option<Target>,
     /// A candidate's rendering, its detail and the pixels its detail match counts.
     candidate: GrayImage,
     detail: GrayImage,
     lit: Vec<bool>,
     /// Set from another thread: the refinement in progress stops at its next render.
     abandon: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
+    /// The body's mean radius, m: the surface point whose image the limb moves keep.
+    mean_radius_m: f64,
     /// Busy fraction of the refining thread: after each render it sleeps so that it
     /// renders at most this fraction of the time (1: no pause).
     duty: f64,
@@ -294,6 +325,14 @@ type Params = [f64; 6];
 
 /// A candidate's (whole-image, surface-detail) match with the frame.
 type Match = (f64, f64);
+
+/// Which compared size a candidate is rendered at.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Stage {
+    Grid,
+    Coarse,
+    Fine,
+}
 
 impl<'a> Refiner<'a> {
     /// `settings`: the renderer's (the project's `[render]`); its supersampling is the
@@ -314,7 +353,9 @@ impl<'a> Refiner<'a> {
         };
         let coarse = Target::new(camera(cfg.size)?);
         let fine = if cfg.fine_size > 0 { Some(Target::new(camera(cfg.fine_size)?)) } else { None };
-        let largest = cfg.size.max(cfg.fine_size);
+        let grid = if cfg.grid_radius_deg > 0.0 { Some(Target::new(camera(cfg.grid_size)?)) } else { None };
+        let largest = cfg.size.max(cfg.fine_size).max(if grid.is_some() { cfg.grid_size } else { 0 });
+        let mean_radius_m = scene.model.mean_radius_m();
         let n = (largest * largest) as usize;
         Ok(Refiner {
             cfg: cfg.clone(),
@@ -324,9 +365,11 @@ impl<'a> Refiner<'a> {
             fov_deg,
             coarse,
             fine,
+            grid,
             candidate: GrayImage::new(largest, largest),
             detail: GrayImage::new(largest, largest),
             lit: vec![false; n],
+            mean_radius_m,
             abandon: None,
             duty: 1.0,
         })
@@ -351,13 +394,11 @@ impl<'a> Refiner<'a> {
     /// the renderer's buffers grow to their largest here, at start-up, not in flight.
     pub fn warm_up(&mut self, position_m: &Vector3<f64>) -> Result<(), RefineError> {
         let sun_c = Vector3::new(0.3, 0.0, -1.0);
-        for fine in [false, true] {
-            let camera = match (fine, &self.fine) {
-                (false, _) => self.coarse.camera,
-                (true, Some(t)) => t.camera,
-                (true, None) => continue,
-            };
-            self.render(&camera, position_m, 0.0, [0.0, 0.0], &sun_c)?;
+        for stage in [Stage::Grid, Stage::Coarse, Stage::Fine] {
+            if let Some(t) = self.target(stage) {
+                let camera = t.camera;
+                self.render(&camera, position_m, 0.0, [0.0, 0.0], &sun_c)?;
+            }
         }
         Ok(())
     }
@@ -393,22 +434,67 @@ impl<'a> Refiner<'a> {
         Ok(())
     }
 
+    /// The frame at a stage's size (the coarse one's when that stage is not configured).
+    fn target(&self, stage: Stage) -> Option<&Target> {
+        match stage {
+            Stage::Grid => self.grid.as_ref(),
+            Stage::Coarse => Some(&self.coarse),
+            Stage::Fine => self.fine.as_ref(),
+        }
+    }
+
     /// The (whole-image, detail) match of the candidate `p` at `position` with the
-    /// frame at the coarse or the fine size.
-    fn score(&mut self, fine: bool, start: &Start, position: &Vector3<f64>, p: &Params, renders: &mut u32) -> Result<Match, RefineError> {
+    /// frame at a stage's size.
+    fn score(&mut self, stage: Stage, start: &Start, position: &Vector3<f64>, p: &Params, renders: &mut u32) -> Result<Match, RefineError> {
         *renders += 1;
-        let t = match (fine, &self.fine) {
-            (true, Some(t)) => t,
-            _ => &self.coarse,
-        };
+        let t = self.target(stage).unwrap_or(&self.coarse);
         let (camera, k) = (t.camera, t.k);
         let shift = [(start.shift_px[0] + p[3]) * k, (start.shift_px[1] + p[4]) * k];
         self.render(&camera, position, start.roll_deg + p[5], shift, &start.sun_c)?;
-        let t = match (fine, &self.fine) {
-            (true, Some(t)) => t,
-            _ => &self.coarse,
+        // the fields by name: the target is read while the scratch is written
+        let t = match stage {
+            Stage::Grid => self.grid.as_ref(),
+            Stage::Coarse => None,
+            Stage::Fine => self.fine.as_ref(),
         };
-        t.score(&self.candidate, &mut self.detail, &mut self.lit)
+        t.unwrap_or(&self.coarse).score(&self.candidate, &mut self.detail, &mut self.lit)
+    }
+
+    /// The grid's best direction about the start (`p`'s first two unknowns, set to it;
+    /// the start itself is the grid's centre): the whole-image match at `grid_size` of
+    /// every direction on `grid_rings` rings out to `grid_radius_deg`.
+    fn grid_start(
+        &mut self,
+        start: &Start,
+        position: &dyn Fn(&Params) -> Vector3<f64>,
+        p: &mut Params,
+        renders: &mut u32,
+    ) -> Result<(), RefineError> {
+        if self.grid.is_none() {
+            return Ok(());
+        }
+        let (radius, rings) = (self.cfg.grid_radius_deg.to_radians(), self.cfg.grid_rings);
+        // the detail counts as much as the whole image here: the Sun is fixed in the
+        // camera frame, so every direction of the grid shows nearly the same lit disk
+        // (ranking by the whole image's match alone: docs/refine.md "The grid")
+        let sum = |m: Match| m.0 + m.1;
+        let mut best = (sum(self.score(Stage::Grid, start, &position(p), p, renders)?), *p);
+        for k in 1..=rings {
+            let theta = (radius * k as f64 / rings as f64).tan();
+            let n = 6 * k;
+            for j in 0..n {
+                let phi = std::f64::consts::TAU * j as f64 / n as f64;
+                let mut q = *p;
+                q[0] += theta * phi.cos();
+                q[1] += theta * phi.sin();
+                let v = sum(self.score(Stage::Grid, start, &position(&q), &q, renders)?);
+                if v > best.0 {
+                    best = (v, q);
+                }
+            }
+        }
+        *p = best.1;
+        Ok(())
     }
 
     /// Refines `start` against `frame` (square, linear values; the start's shift is in
@@ -443,22 +529,35 @@ impl<'a> Refiner<'a> {
         let (min_ncc, min_detail_ncc) = (c.min_ncc, c.min_detail_ncc);
         let (mut p, mut renders) = ([0.0f64; 6], 0u32);
         self.coarse.fill(frame);
-        if let Some(t) = self.fine.as_mut() {
+        for t in [self.fine.as_mut(), self.grid.as_mut()].into_iter().flatten() {
             t.fill(frame);
         }
-        let (at_start, mut best, mut at_floor) = self.search(false, start, &position, &mut p, first, floor, &mut renders)?;
+        // the start's own match (the search's entry when there is no grid)
+        let before_grid = match self.grid {
+            Some(_) => Some(self.score(Stage::Coarse, start, &position(&p), &p, &mut renders)?),
+            None => None,
+        };
+        self.grid_start(start, &position, &mut p, &mut renders)?;
+        let budget = self.cfg.max_renders - PEAK_RENDERS;
+        let limb = self.limb_moves(start, &position, &p);
+        let (entry, mut best, at_floor) = self.search(Stage::Coarse, start, &position, &mut p, first, floor, limb, budget, &mut renders)?;
+        let at_start = before_grid.unwrap_or(entry);
+        // the fine stage polishes the coarse answer (it keeps only improvements of the
+        // match): ending it on the budget leaves a searched answer, so only the coarse
+        // stage must reach its floor for `converged`
         if at_floor && self.fine.is_some() {
-            (_, best, at_floor) = self.search(true, start, &position, &mut p, floor.map(|f| 4.0 * f), floor.map(|f| 0.5 * f), &mut renders)?;
+            (_, best, _) =
+                self.search(Stage::Fine, start, &position, &mut p, floor.map(|f| 4.0 * f), floor.map(|f| 0.5 * f), limb, budget, &mut renders)?;
         }
         // how much the detail match falls a little away from the answer (four candidates
         // PEAK_OFFSET_DEG east, west, north and south at the coarse size): a place the frame
         // shows has a detail peak, a wrong place a flat one, whatever the model's mismatch
-        let here = self.score(false, start, &position(&p), &p, &mut renders)?.1;
+        let here = self.score(Stage::Coarse, start, &position(&p), &p, &mut renders)?.1;
         let mut around = f64::NEG_INFINITY;
         for (i, sign) in [(0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0)] {
             let mut q = p;
             q[i] += sign * PEAK_OFFSET_DEG.to_radians();
-            around = around.max(self.score(false, start, &position(&q), &q, &mut renders)?.1);
+            around = around.max(self.score(Stage::Coarse, start, &position(&q), &q, &mut renders)?.1);
         }
         let r = position(&p);
         let (ncc, detail) = best;
@@ -475,37 +574,76 @@ impl<'a> Refiner<'a> {
         })
     }
 
+    /// The direction change per px of shift that keeps the surface point at the disk's
+    /// centre where it is in the image (`None` if the geometry is degenerate): column i
+    /// for shift axis i. A shift alone moves the limb and the surface detail together, a
+    /// direction change the detail alone (the Sun is fixed in the camera frame), so an
+    /// answer with the detail aligned and the limb a pixel off lies on a ridge no single
+    /// unknown climbs; a shift move with this direction change moves the limb alone.
+    fn limb_moves(&self, start: &Start, position: &dyn Fn(&Params) -> Vector3<f64>, p: &Params) -> Option<[[f64; 2]; 2]> {
+        let (camera, k) = (self.coarse.camera, self.coarse.k);
+        let anchor = position(p).try_normalize(1e-12)? * self.mean_radius_m;
+        let project = |q: &Params| -> Option<[f64; 2]> {
+            let r = position(q);
+            let shift = [(start.shift_px[0] + q[3]) * k, (start.shift_px[1] + q[4]) * k];
+            let r_bc = attitude(&r, &Pointing { roll_deg: start.roll_deg + q[5], shift_px: shift }, &camera).ok()?;
+            let (u, v) = camera.project(&(r_bc.inverse() * (anchor - r)))?;
+            Some([u, v])
+        };
+        let at = project(p)?;
+        let column = |i: usize, h: f64| -> Option<[f64; 2]> {
+            let mut q = *p;
+            q[i] += h;
+            let m = project(&q)?;
+            Some([(m[0] - at[0]) / h, (m[1] - at[1]) / h])
+        };
+        // image motion per rad of direction (east, north) and per px of shift (x, y)
+        let (d0, d1) = (column(0, 1e-5)?, column(1, 1e-5)?);
+        let (s0, s1) = (column(3, 1e-2)?, column(4, 1e-2)?);
+        let jd = nalgebra::Matrix2::new(d0[0], d1[0], d0[1], d1[1]);
+        let js = nalgebra::Matrix2::new(s0[0], s1[0], s0[1], s1[1]);
+        let c = -jd.try_inverse()? * js;
+        c.iter().all(|x| x.is_finite()).then(|| [[c[(0, 0)], c[(0, 1)]], [c[(1, 0)], c[(1, 1)]]])
+    }
+
     /// One pattern search on a stage from `p` (updated), from `step` down to `floor`;
     /// returns the (whole, detail) match at the entry `p` and the best one, and whether
-    /// the floor was reached within the render budget. It maximises the whole image's match (a smooth, wide basin);
+    /// the floor was reached before the refinement's renders reached `budget`. It maximises the whole image's match (a smooth, wide basin);
     /// the detail's decides only whether the answer is trusted (it is the part a
     /// different shape model of the same body renders differently).
     #[allow(clippy::too_many_arguments)]
     fn search(
         &mut self,
-        fine: bool,
+        stage: Stage,
         start: &Start,
         position: &dyn Fn(&Params) -> Vector3<f64>,
         p: &mut Params,
         mut step: Params,
         floor: Params,
+        limb: Option<[[f64; 2]; 2]>,
+        budget: u32,
         renders: &mut u32,
     ) -> Result<(Match, Match, bool), RefineError> {
-        // the last renders are the detail peak's
-        let budget = self.cfg.max_renders - PEAK_RENDERS;
-        let entry = self.score(fine, start, &position(p), p, renders)?;
+        let entry = self.score(stage, start, &position(p), p, renders)?;
         let mut best = entry;
         loop {
             let mut improved = false;
             let base = *p;
-            for i in 0..p.len() {
+            // the six unknowns, then (with `limb`) the two shifts that move the limb alone
+            let moves = p.len() + if limb.is_some() { 2 } else { 0 };
+            for m in 0..moves {
+                let i = if m < p.len() { m } else { m - 3 };
                 for sign in [1.0, -1.0] {
                     if *renders >= budget {
                         return Ok((entry, best, false));
                     }
                     let mut q = *p;
                     q[i] += sign * step[i];
-                    let v = self.score(fine, start, &position(&q), &q, renders)?;
+                    if let (Some(c), true) = (limb, m >= p.len()) {
+                        q[0] += sign * step[i] * c[0][i - 3];
+                        q[1] += sign * step[i] * c[1][i - 3];
+                    }
+                    let v = self.score(stage, start, &position(&q), &q, renders)?;
                     if v.0 > best.0 {
                         (best, *p, improved) = (v, q, true);
                         break;
@@ -520,7 +658,7 @@ impl<'a> Refiner<'a> {
                 // follows a valley coupling the unknowns (roll and direction) faster
                 // than moves along one axis at a time
                 let q: Params = std::array::from_fn(|i| 2.0 * p[i] - base[i]);
-                let v = self.score(fine, start, &position(&q), &q, renders)?;
+                let v = self.score(stage, start, &position(&q), &q, renders)?;
                 if v.0 > best.0 {
                     (best, *p) = (v, q);
                 }
@@ -618,5 +756,57 @@ impl Target {
         high_pass(img, detail);
         let detail = metrics::ncc(detail, &self.detail, Some(lit))?;
         Ok((whole, detail))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::albedo::{Albedo, AlbedoMap};
+    use crate::geometry::LatLon;
+
+    #[test]
+    fn a_limb_move_turns_the_view_by_the_shift_over_the_disk_centre_s_distance() {
+        let cfg = crate::config::ProjectConfig::default();
+        let spec = crate::shape::procedural::ProceduralSpec { subdivisions: 3, ..cfg.procedural.clone() };
+        let mesh = crate::shape::procedural::generate(&spec).unwrap();
+        let albedo = Albedo::Map(AlbedoMap::procedural(spec.seed, 64, cfg.body.mean_radius_m));
+        let assets = crate::scene::SceneAssets::from_mesh(mesh, albedo, cfg.photometry.clone());
+        let fov = 3.97;
+        let refiner = Refiner::new(&RefineConfig::default(), assets.scene(), &RenderSettings::default(), fov).unwrap();
+        let mut refiner = refiner;
+        // a 224 px frame: the coarse compare size is half of it
+        refiner.coarse.fill(&GrayImage::new(224, 224));
+        let d = 9000.0;
+        let r0 = LatLon { lat_deg: 25.0, lon_deg: 130.0 }.at_range(d);
+        let start = Start { position_m: r0, roll_deg: 10.0, shift_px: [6.0, -4.0], sun_c: Vector3::z() };
+        let u0 = r0.normalize();
+        let east = Vector3::z().cross(&u0).normalize();
+        let north = u0.cross(&east);
+        let position = |p: &Params| (u0 + east * p[0] + north * p[1]).normalize() * d * p[2].exp();
+        let c = refiner.limb_moves(&start, &position, &[0.0; 6]).unwrap();
+        // a shift of one frame pixel moves the surface point at the disk's centre (radius
+        // rho, d - rho from the camera) by one pixel; turning the view by delta moves it by
+        // f rho delta / (d - rho) pixels: the limb move turns by (d - rho) / (f rho) per px,
+        // along orthogonal directions for the two image axes
+        let rho = refiner.mean_radius_m;
+        let f_224 = 112.0 / (fov.to_radians() / 2.0).tan();
+        let want = (d - rho) / (f_224 * rho);
+        let col = |i: usize| nalgebra::Vector2::new(c[0][i], c[1][i]);
+        for i in 0..2 {
+            let got = col(i).norm();
+            assert!((got / want - 1.0).abs() < 0.03, "axis {i}: {got} rad/px, want {want}");
+        }
+        assert!(col(0).dot(&col(1)).abs() < 0.03 * want * want, "{c:?}");
+        // and the sign: a shift of +1 px along an image axis moves the disk that way, so the
+        // camera moves along that camera axis (the body, and its centre point, then slide
+        // back across the boresight)
+        let camera = refiner.coarse.camera;
+        let r_bc = attitude(&r0, &Pointing { roll_deg: 10.0, shift_px: [3.0, -2.0] }, &camera).unwrap();
+        for (i, axis) in [Vector3::x(), Vector3::y()].into_iter().enumerate() {
+            let t = east * c[0][i] + north * c[1][i];
+            let cos = t.normalize().dot(&(r_bc * axis));
+            assert!(cos > 0.99, "axis {i}: the limb move turns the view along {t}, cos {cos} with the camera axis");
+        }
     }
 }

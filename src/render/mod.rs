@@ -223,6 +223,11 @@ impl RenderModel {
     pub fn bounding_radius_m(&self) -> f64 {
         self.bounding_radius
     }
+    /// Mean distance of the vertices from the body origin, m.
+    pub fn mean_radius_m(&self) -> f64 {
+        let n = self.positions.len().max(1) as f64;
+        self.positions.iter().map(|p| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64).norm()).sum::<f64>() / n
+    }
 }
 
 /// Per-face shading data.
