@@ -71,7 +71,7 @@ fn a_start_a_few_percent_off_converges_to_the_rendered_pose() {
 }
 
 /// A start `deg` degrees of direction off the truth (north-east), 1 % long in range, the
-/// shift 3 px off.
+/// shift (3, -2) px off.
 fn off_by(t: &Truth, deg: f64) -> Start {
     let u = t.r.normalize();
     let east = Vector3::z().cross(&u).normalize();

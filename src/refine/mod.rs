@@ -246,11 +246,12 @@ impl RefineConfig {
                 return Err(RefineError::Config { key, value, hint });
             }
         }
-        if self.max_renders < 13 + PEAK_RENDERS + self.grid_renders() {
+        // one round of the search: its entry and the eight moves both ways
+        if self.max_renders < 17 + PEAK_RENDERS + self.grid_renders() {
             return Err(RefineError::Config {
                 key: "max_renders",
                 value: self.max_renders as f64,
-                hint: "use at least 18 (one round of the search and the detail peak) plus the grid's renders (1 + 1 + 3 rings (rings + 1))",
+                hint: "use at least 22 (one round of the search and the detail peak) plus the grid's renders (2 + 3 rings (rings + 1))",
             });
         }
         Ok(())
@@ -461,8 +462,8 @@ impl<'a> Refiner<'a> {
     }
 
     /// The grid's best direction about the start (`p`'s first two unknowns, set to it;
-    /// the start itself is the grid's centre): the whole-image match at `grid_size` of
-    /// every direction on `grid_rings` rings out to `grid_radius_deg`.
+    /// the start itself is the grid's centre): the whole-image plus the detail match at
+    /// `grid_size` of every direction on `grid_rings` rings out to `grid_radius_deg`.
     fn grid_start(
         &mut self,
         start: &Start,
@@ -476,7 +477,8 @@ impl<'a> Refiner<'a> {
         let (radius, rings) = (self.cfg.grid_radius_deg.to_radians(), self.cfg.grid_rings);
         // the detail counts as much as the whole image here: the Sun is fixed in the
         // camera frame, so every direction of the grid shows nearly the same lit disk
-        // (ranking by the whole image's match alone: docs/refine.md "The grid")
+        // (ranked by the whole image's match alone it picked worse starts: docs/refine.md
+        // "Limb moves and the grid")
         let sum = |m: Match| m.0 + m.1;
         let mut best = (sum(self.score(Stage::Grid, start, &position(p), p, renders)?), *p);
         for k in 1..=rings {
@@ -498,8 +500,9 @@ impl<'a> Refiner<'a> {
     }
 
     /// Refines `start` against `frame` (square, linear values; the start's shift is in
-    /// its pixels): a search at `size`, then, with `fine_size`, one at that size from
-    /// steps of four times the floors down to half of them.
+    /// its pixels): with a grid, the start moved to the grid's best direction; a search at
+    /// `size`, then, with `fine_size`, one at that size from steps of four times the floors
+    /// down to half of them.
     pub fn refine(&mut self, frame: &GrayImage, start: &Start) -> Result<Refined, RefineError> {
         if frame.width != frame.height || frame.width < 16 {
             return Err(RefineError::FrameSize { width: frame.width, height: frame.height });
@@ -545,7 +548,7 @@ impl<'a> Refiner<'a> {
         // the fine stage polishes the coarse answer (it keeps only improvements of the
         // match): ending it on the budget leaves a searched answer, so only the coarse
         // stage must reach its floor for `converged`
-        if at_floor && self.fine.is_some() {
+        if at_floor && self.fine.is_some() && renders < budget {
             (_, best, _) =
                 self.search(Stage::Fine, start, &position, &mut p, floor.map(|f| 4.0 * f), floor.map(|f| 0.5 * f), limb, budget, &mut renders)?;
         }
