@@ -970,8 +970,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         if a.models.is_some() {
             return models.clone();
         }
-        let by_id = id.and_then(|id| navd.cameras.iter().find(|c| c.id == id));
-        match by_id.or_else(|| navd.cameras.iter().find(|c| bennunet::camera::same_fov(c.fov_deg, fov_deg))) {
+        match navd.camera_entry(id, fov_deg) {
             Some(c) => PathBuf::from(navd.bundle_of(c)),
             None => {
                 if !navd.cameras.is_empty() {

@@ -121,8 +121,7 @@ pub struct TrackRow {
     /// ran) and its time (ms).
     /// (`refine` column of filter.csv: its `LaneOutcome` code, 0 where none was due.)
     pub refine: Option<LaneOutcome>,
-    pub refined_m: f64,
-    /// ... its error vector (B, m: refined minus true),
+    /// ... its error vector (B, m: refined minus true; `refined_m` its length),
     pub refined_err_b: [f64; 3],
     /// ... and its range error (m, signed: refined range minus true).
     pub refined_range_m: f64,
@@ -160,6 +159,11 @@ pub(super) fn wrong_fix(mut e: Estimate) -> Estimate {
 }
 
 impl TrackRow {
+    /// The refinement's position error, m (NaN where none answered).
+    pub fn refined_m(&self) -> f64 {
+        Vector3::from(self.refined_err_b).norm()
+    }
+
     /// Frame `index` of the arc: its label, the estimator's row and the filter's output.
     pub(super) fn of(index: usize, r: &LabelRow, row: &Row, f: &FilterOutput, injected: bool, refined: Option<RefineStep>) -> TrackRow {
         let truth_r = Vector3::from(r.position_m);
@@ -182,7 +186,6 @@ impl TrackRow {
             nees_pos,
             nees,
             refine: refined.map(|s| s.outcome),
-            refined_m: refined.map_or(f64::NAN, |s| (s.position_m - truth_r).norm()),
             refined_err_b: refined.map_or([f64::NAN; 3], |s| (s.position_m - truth_r).into()),
             refined_range_m: refined.map_or(f64::NAN, |s| s.position_m.norm() - truth_r.norm()),
             refine_fit: refined.and_then(|s| s.fit),
@@ -275,7 +278,7 @@ pub fn summarise(track: &[TrackRow], faults: &Faults) -> TrackSummary {
         refinements: refined.len(),
         refined_converged: converged.len(),
         refined_accepted: refined.iter().filter(|r| r.refine == Some(LaneOutcome::Accepted)).count(),
-        refined_pct: median_p95(converged.iter().map(|r| pct(r.refined_m, r.range_m))),
+        refined_pct: median_p95(converged.iter().map(|r| pct(r.refined_m(), r.range_m))),
         refine_ms_mean: refined.iter().map(|r| r.refine_ms).sum::<f64>() / refined.len().max(1) as f64,
     }
 }
@@ -331,7 +334,7 @@ pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
             r.nees_pos,
             r.nees,
             r.refine.map_or(0, |o| o as u8),
-            r.refined_m,
+            r.refined_m(),
             r.refined_range_m,
             r.refine_matches[0],
             r.refine_matches[1],

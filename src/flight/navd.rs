@@ -158,6 +158,13 @@ impl NavdConfig {
         camera.models.as_deref().unwrap_or(&self.models)
     }
 
+    /// The `[[cameras]]` entry that serves a camera of header id `id`, or (no id, or no
+    /// entry of it: labels of an older set) of that field of view; None: none listed.
+    pub fn camera_entry(&self, id: Option<u32>, fov_deg: f64) -> Option<&CameraEntry> {
+        let by_id = id.and_then(|id| self.cameras.iter().find(|c| c.id == id));
+        by_id.or_else(|| self.cameras.iter().find(|c| crate::camera::same_fov(c.fov_deg, fov_deg)))
+    }
+
     /// Reads and validates a config; errors name the file and the key.
     pub fn load(path: &Path) -> Result<NavdConfig, NavdError> {
         let text = std::fs::read_to_string(path).map_err(|source| NavdError::Read { path: path.to_path_buf(), source })?;

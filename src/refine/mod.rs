@@ -435,13 +435,9 @@ impl<'a> Refiner<'a> {
         Ok(())
     }
 
-    /// The frame at a stage's size (the coarse one's when that stage is not configured).
+    /// The frame at a stage's size (None: that stage is not configured).
     fn target(&self, stage: Stage) -> Option<&Target> {
-        match stage {
-            Stage::Grid => self.grid.as_ref(),
-            Stage::Coarse => Some(&self.coarse),
-            Stage::Fine => self.fine.as_ref(),
-        }
+        stage_target(stage, &self.coarse, &self.fine, &self.grid)
     }
 
     /// The (whole-image, detail) match of the candidate `p` at `position` with the
@@ -453,12 +449,8 @@ impl<'a> Refiner<'a> {
         let shift = [(start.shift_px[0] + p[3]) * k, (start.shift_px[1] + p[4]) * k];
         self.render(&camera, position, start.roll_deg + p[5], shift, &start.sun_c)?;
         // the fields by name: the target is read while the scratch is written
-        let t = match stage {
-            Stage::Grid => self.grid.as_ref(),
-            Stage::Coarse => None,
-            Stage::Fine => self.fine.as_ref(),
-        };
-        t.unwrap_or(&self.coarse).score(&self.candidate, &mut self.detail, &mut self.lit)
+        let t = stage_target(stage, &self.coarse, &self.fine, &self.grid).unwrap_or(&self.coarse);
+        t.score(&self.candidate, &mut self.detail, &mut self.lit)
     }
 
     /// The grid's best direction about the start (`p`'s first two unknowns, set to it;
@@ -674,6 +666,15 @@ impl<'a> Refiner<'a> {
                 }
             }
         }
+    }
+}
+
+/// The frame at a stage's size among the refiner's targets (None: not configured).
+fn stage_target<'t>(stage: Stage, coarse: &'t Target, fine: &'t Option<Target>, grid: &'t Option<Target>) -> Option<&'t Target> {
+    match stage {
+        Stage::Grid => grid.as_ref(),
+        Stage::Coarse => Some(coarse),
+        Stage::Fine => fine.as_ref(),
     }
 }
 

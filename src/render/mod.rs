@@ -147,6 +147,7 @@ pub struct RenderModel {
     bounding_centre: Vector3<f64>,
     bounding_radius: f64,
     max_radius: f64,
+    mean_radius: f64,
 }
 
 impl RenderModel {
@@ -214,6 +215,7 @@ impl RenderModel {
             bounding_centre,
             bounding_radius,
             max_radius: mesh.max_radius_m(),
+            mean_radius: mesh.mean_radius_m(),
         }
     }
 
@@ -223,10 +225,9 @@ impl RenderModel {
     pub fn bounding_radius_m(&self) -> f64 {
         self.bounding_radius
     }
-    /// Mean distance of the vertices from the body origin, m.
+    /// Mean distance of the vertices from the body origin, m (`Mesh::mean_radius_m`).
     pub fn mean_radius_m(&self) -> f64 {
-        let n = self.positions.len().max(1) as f64;
-        self.positions.iter().map(|p| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64).norm()).sum::<f64>() / n
+        self.mean_radius
     }
 }
 

@@ -245,6 +245,11 @@ impl Mesh {
         self.vertices.iter().map(|v| v.norm()).fold(0.0, f64::max)
     }
 
+    /// Mean distance of the vertices from the body origin.
+    pub fn mean_radius_m(&self) -> f64 {
+        self.vertices.iter().map(|v| v.norm()).sum::<f64>() / self.vertices.len().max(1) as f64
+    }
+
     pub fn mean_edge_m(&self) -> f64 {
         let mut s = 0.0;
         for i in 0..self.faces.len() {
