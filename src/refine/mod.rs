@@ -771,13 +771,16 @@ mod tests {
 
     #[test]
     fn a_limb_move_turns_the_view_by_the_shift_over_the_disk_centre_s_distance() {
-        let cfg = crate::config::ProjectConfig::default();
-        let spec = crate::shape::procedural::ProceduralSpec { subdivisions: 3, ..cfg.procedural.clone() };
+        // flight-build pieces only (the aarch64 flight unit tests run this without `ground`)
+        let spec = crate::shape::procedural::ProceduralSpec { subdivisions: 3, ..Default::default() };
         let mesh = crate::shape::procedural::generate(&spec).unwrap();
-        let albedo = Albedo::Map(AlbedoMap::procedural(spec.seed, 64, cfg.body.mean_radius_m));
-        let assets = crate::scene::SceneAssets::from_mesh(mesh, albedo, cfg.photometry.clone());
+        let model = crate::render::RenderModel::new(&mesh);
+        let albedo = Albedo::Map(AlbedoMap::procedural(spec.seed, 64, crate::geometry::BENNU_MEAN_RADIUS_M));
+        let photometry = crate::photometry::Photometry::default();
+        let phase_table = photometry.table();
+        let scene = Scene { model: &model, albedo: &albedo, photometry: &photometry, phase_table: &phase_table };
         let fov = 3.97;
-        let refiner = Refiner::new(&RefineConfig::default(), assets.scene(), &RenderSettings::default(), fov).unwrap();
+        let refiner = Refiner::new(&RefineConfig::default(), scene, &RenderSettings::default(), fov).unwrap();
         let mut refiner = refiner;
         // a 224 px frame: the coarse compare size is half of it
         refiner.coarse.fill(&GrayImage::new(224, 224));
