@@ -219,8 +219,17 @@ struct EvalArgs {
 #[derive(Args)]
 struct RefineArgs {
     /// Labelled data set directory written by `bennunet dataset`.
+    #[arg(long, required_unless_present = "real", conflicts_with = "real")]
+    data: Option<PathBuf>,
+    /// Refine the real MapCam frames of the data directory instead (those `eval --real`
+    /// evaluates), from their SUMFILE / SPICE pose and from it moved by --basin-pct in
+    /// --directions random directions: the best pose the frame and the shape model allow,
+    /// beside the pose, with an overlay per frame (frame | render at the pose | at the best match).
     #[arg(long)]
-    data: PathBuf,
+    real: bool,
+    /// With --real: random directions per --basin-pct error and frame.
+    #[arg(long, default_value_t = 8)]
+    directions: u64,
     /// Split: test (held out), val or train.
     #[arg(long, default_value = "test")]
     split: String,
@@ -1229,12 +1238,16 @@ fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
     let rcfg = RefineConfig { shape: a.shape.clone().unwrap_or_else(|| cfg.refine.shape.clone()), ..cfg.refine.clone() };
     let onboard = a.onboard.get()?;
     let Some(prior) = onboard.roll else { bail!("refine needs the roll about the boresight (the attitude system's): drop --no-roll-prior") };
-    let rows = labels::read_split(&a.data, split, Some(a.limit))?;
-    let Some(first) = rows.first() else { bail!("{}: no {} frames", a.data.join("labels.csv").display(), split.as_str()) };
+    if a.real {
+        return refine_real(cfg, dd, &a, &rcfg, prior);
+    }
+    let Some(data) = a.data.as_ref() else { bail!("give --data DATASET_DIR or --real") };
+    let rows = labels::read_split(data, split, Some(a.limit))?;
+    let Some(first) = rows.first() else { bail!("{}: no {} frames", data.join("labels.csv").display(), split.as_str()) };
     if let Some(r) = rows.iter().find(|r| r.fov_deg != first.fov_deg) {
         bail!(
             "{}: frame {} has a {} deg field of view, the first {} deg: refine one camera at a time",
-            a.data.display(),
+            data.display(),
             r.file,
             r.fov_deg,
             first.fov_deg
@@ -1246,7 +1259,7 @@ fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
     Refiner::new(&rcfg, assets.scene(), &cfg.render, first.fov_deg)?;
     let mut cases = Vec::with_capacity(rows.len());
     for (k, r) in rows.iter().enumerate() {
-        let p = a.data.join(&r.file);
+        let p = data.join(&r.file);
         let img = bennunet::imaging::GrayImage::load(&p)?;
         cases.push(Case::of_label(k, r, img));
     }
@@ -1258,7 +1271,7 @@ fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
         let models = bundle_dir(a.models.as_ref(), &navd);
         let bundle = bennunet::bundle::Bundle::load(&models)?;
         let mut est = Estimator::new(&bundle, &bennunet::estimator::EstimatorConfig { precision: Precision::Int8, ..navd.estimator })?;
-        let (erows, _) = ev::evaluate_set(&mut est, &a.data, split, Some(a.limit), onboard, None, None, |_, _| {})?;
+        let (erows, _) = ev::evaluate_set(&mut est, data, split, Some(a.limit), onboard, None, None, |_, _| {})?;
         let s = cases
             .iter()
             .zip(&erows)
@@ -1275,7 +1288,7 @@ fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
     eprintln!(
         "refine: {} frames of {} ({} split), candidates from {} at {} px, {total} refinements",
         cases.len(),
-        a.data.display(),
+        data.display(),
         split.as_str(),
         rcfg.shape,
         rcfg.size
@@ -1304,13 +1317,171 @@ fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
         sums.push(rt::summarise(&from.name(), &outcomes));
     }
     bar.finish_and_clear();
-    println!("\n{} ({} split), refined against {} at {} then {} px:", a.data.display(), split.as_str(), rcfg.shape, rcfg.size, rcfg.fine_size);
+    println!("\n{} ({} split), refined against {} at {} then {} px:", data.display(), split.as_str(), rcfg.shape, rcfg.size, rcfg.fine_size);
     print!("{}", rt::table(&sums));
     let p = a.out.join("refine.csv");
     ev::write(&p, &csv)?;
     ev::write(&a.out.join("summary.json"), &serde_json::to_string_pretty(&serde_json::json!({"config": rcfg, "starts": sums}))?)?;
     println!("\nwrote {} and summary.json; plots: training/py -m bennunet_train plot-refine {}", p.display(), p.display());
     Ok(())
+}
+
+/// `bennunet refine --real`: the real MapCam frames from their SUMFILE / SPICE pose and
+/// from it moved by each --basin-pct in --directions directions; each answer compared with
+/// the pose and with the answer from the pose (the frame's own best match), and an overlay
+/// per frame.
+fn refine_real(
+    cfg: &ProjectConfig,
+    dd: Option<&Path>,
+    a: &RefineArgs,
+    rcfg: &bennunet::refine::RefineConfig,
+    prior: bennunet::attitude::RollPriorSim,
+) -> Result<()> {
+    use bennunet::attitude::{Pointing, attitude};
+    use bennunet::camera::Camera;
+    use bennunet::eval as ev;
+    use bennunet::imaging::{GrayImage, side_by_side};
+    use bennunet::refine::Refiner;
+    use bennunet::refine::tool::{self as rt, Case, StartFrom};
+    use bennunet::render::{Renderer, View};
+    use rayon::prelude::*;
+    if a.directions == 0 || a.directions > 64 {
+        bail!("--directions must be in 1..=64 (random directions per --basin-pct error and frame), got {}", a.directions);
+    }
+    let data_dir = cfg.data_dir(dd)?;
+    let side = rcfg.fine_size.max(rcfg.size);
+    let (real, skipped) = ev::real_cases(&data_dir, bennunet::camera::CameraPreset::MapCam.fov_deg(), cfg.body.mean_radius_m);
+    for (f, why) in &skipped {
+        // the estimator's reasons; the refiner renders any field of view, but a pinhole one
+        let lens =
+            if why.contains("distorts") { " (the refiner renders pinhole views: the lens distortion would have to be undone first)" } else { "" };
+        eprintln!("{f}: not refined: {why}{lens}");
+    }
+    if real.is_empty() {
+        bail!("{}: no real frame to refine (each is listed above with why)", data_dir.display());
+    }
+    let sdd = data_dir_for(cfg, dd, &rcfg.shape)?;
+    let assets = load_assets(cfg, sdd.as_deref(), &rcfg.shape, LengthUnit::Auto, cfg.albedo.has_map())?;
+    let mut csv = String::from(rt::CSV_HEADER);
+    csv.push('\n');
+    let mut report = Vec::new();
+    println!(
+        "\nreal frames ({}), refined against {} at {} then {} px (the frames area-averaged to {side} px); offsets from the frame's pose:",
+        data_dir.display(),
+        rcfg.shape,
+        rcfg.size,
+        rcfg.fine_size
+    );
+    println!(
+        "{:<44}{:>9}{:>16}{:>11}{:>11}{:>10}{:>13}{:>13}{:>10}",
+        "frame / start", "range km", "converged", "off pose %", "(p95)", "to best %", "NCC at pose", "NCC answer", "renders"
+    );
+    for (k, c) in real.iter().enumerate() {
+        let case = Case::of_real(k, c, side).map_err(|e| anyhow::anyhow!(e))?;
+        let fov_deg = 2.0 * (c.camera.width as f64 / 2.0 / c.camera.f_px).atan().to_degrees();
+        Refiner::new(rcfg, assets.scene(), &cfg.render, fov_deg)?;
+        let roll = prior.prior_deg(case.truth.roll_deg, k as u64);
+        let mut starts = vec![(StartFrom::Perturbed { fraction: 0.0 }, case.perturbed_draw(0.0, roll, 0))];
+        for &p in &a.basin_pct {
+            for d in 0..a.directions {
+                starts.push((StartFrom::Perturbed { fraction: p / 100.0 }, case.perturbed_draw(p / 100.0, roll, d)));
+            }
+        }
+        let bar = indicatif::ProgressBar::new(starts.len() as u64);
+        bar.set_style(indicatif::ProgressStyle::with_template(&format!("refine {} {{bar:30}} {{pos}}/{{len}}, eta {{eta}}", c.name))?);
+        let outcomes: Vec<rt::Outcome> = starts
+            .par_iter()
+            .map_init(
+                || Refiner::new(rcfg, assets.scene(), &cfg.render, fov_deg),
+                |r, (from, st)| {
+                    bar.inc(1);
+                    match r {
+                        Ok(r) => rt::refine_case(r, &case, *from, st).map_err(|e| anyhow::anyhow!("{}: {e}", c.name)),
+                        Err(e) => Err(anyhow::anyhow!("{e}")),
+                    }
+                },
+            )
+            .collect::<Result<_>>()?;
+        bar.finish_and_clear();
+        rt::csv_lines(&outcomes, &mut csv);
+        // the frame's best match any start reached (a start at the pose may stop short of it)
+        let best = outcomes.iter().max_by(|x, y| x.refined.ncc.total_cmp(&y.refined.ncc)).map(|o| o.refined.clone()).context("no refinement")?;
+        let b = Vector3::from(best.position_m);
+        let t = Vector3::from(case.truth.position_m);
+        println!(
+            "{:<44} best match (NCC {:.4}, from {}): {:.2} % of range from the pose ({:+.2} % in range, {:.3} deg in direction), roll {:+.2} deg",
+            short_name(&c.name),
+            best.ncc,
+            outcomes.iter().find(|o| o.refined.position_m == best.position_m).map_or("?".into(), |o| o.start.replace("truth", "pose")),
+            100.0 * (b - t).norm() / t.norm(),
+            100.0 * (b.norm() / t.norm() - 1.0),
+            b.angle(&t).to_degrees(),
+            best.roll_deg - case.truth.roll_deg
+        );
+        report.push(serde_json::json!({"frame": c.name, "best": {"ncc": best.ncc, "detail_ncc": best.detail_ncc, "position_m": best.position_m,
+            "off_pose_pct": 100.0 * (b - t).norm() / t.norm(), "range_off_pct": 100.0 * (b.norm() / t.norm() - 1.0),
+            "direction_off_deg": b.angle(&t).to_degrees(), "roll_off_deg": best.roll_deg - case.truth.roll_deg}}));
+        let to_best = |o: &rt::Outcome| 100.0 * (Vector3::from(o.refined.position_m) - Vector3::from(best.position_m)).norm() / case.truth.range_m;
+        let mut groups: Vec<(String, Vec<&rt::Outcome>)> = Vec::new();
+        for o in &outcomes {
+            match groups.iter_mut().find(|(s, _)| *s == o.start) {
+                Some((_, g)) => g.push(o),
+                None => groups.push((o.start.clone(), vec![o])),
+            }
+        }
+        for (start, g) in &groups {
+            let (off, off95) = ev::median_p95(g.iter().map(|o| o.err_pct));
+            let (tb, _) = ev::median_p95(g.iter().map(|o| to_best(o)));
+            let (ncc, _) = ev::median_p95(g.iter().map(|o| o.refined.ncc));
+            let (ncc0, _) = ev::median_p95(g.iter().map(|o| o.refined.ncc_start));
+            let (rend, _) = ev::median_p95(g.iter().map(|o| o.refined.renders as f64));
+            let conv = g.iter().filter(|o| o.refined.converged).count();
+            let label = if start == "truth+0.0%" { "the pose".to_string() } else { start.replace("truth", "pose") };
+            println!(
+                "{:<44}{:>9.3}{:>16}{:>11.2}{:>11.2}{:>10.2}{:>13.4}{:>13.4}{:>10.0}",
+                format!("{} / {label}", short_name(&c.name)),
+                case.truth.range_m / 1e3,
+                format!("{}/{} ", conv, g.len()),
+                off,
+                off95,
+                tb,
+                ncc0,
+                ncc,
+                rend
+            );
+            report.push(serde_json::json!({"frame": c.name, "note": c.note, "start": label, "answers": g.len(), "converged": conv,
+                "off_pose_pct": [off, off95], "to_best_pct": tb, "ncc_start": ncc0, "ncc": ncc, "renders": rend}));
+        }
+        // frame | render at the pose | render at the best match (each stretched)
+        let cam = Camera::new(fov_deg, side, side)?;
+        let scene = assets.scene();
+        let mut renderer = Renderer::new();
+        let mut view_at = |r: Vector3<f64>, roll_deg: f64, shift_px: [f64; 2]| -> Result<GrayImage> {
+            let att = attitude(&r, &Pointing { roll_deg, shift_px }, &cam)?;
+            let v = View { camera: cam.clone(), position_b: r, attitude_bc: att, sun_b: att * case.sun_c, brightness: 1.0 };
+            Ok(renderer.render(&scene, &v, &cfg.render)?.image.stretched(0.999, 0.9))
+        };
+        let at_pose = view_at(Vector3::from(case.truth.position_m), case.truth.roll_deg, case.truth.shift_px)?;
+        let at_best = view_at(Vector3::from(best.position_m), best.roll_deg, best.shift_px)?;
+        let overlay = side_by_side(&[&case.frame.stretched(0.999, 0.9), &at_pose, &at_best], 8);
+        let p = a.out.join(format!("real_{}.png", c.name.replace(['/', ' ', '.'], "_")));
+        std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+        overlay.save_png(&p, 8)?;
+        eprintln!("{}: frame | render at its pose | render at the best match: {}", c.name, p.display());
+    }
+    println!(
+        "(off pose: the answers' distance from the frame's SUMFILE / SPICE pose, median and p95; to best: from the best match, median; % of range)"
+    );
+    let p = a.out.join("refine.csv");
+    ev::write(&p, &csv)?;
+    ev::write(&a.out.join("summary.json"), &serde_json::to_string_pretty(&serde_json::json!({"config": rcfg, "real": report}))?)?;
+    println!("wrote {} and summary.json", p.display());
+    Ok(())
+}
+
+/// A real frame's name, cut for a table column.
+fn short_name(name: &str) -> &str {
+    name.get(..name.len().min(28)).unwrap_or(name)
 }
 
 /// `replay --rate` bounds: below, a frame's due time overflows; above, no camera.

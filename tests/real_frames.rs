@@ -69,3 +69,37 @@ fn the_close_range_cubes_are_excused_from_their_own_camera_models() {
     let why = bennunet::eval::close_range_excuse(&pinhole, 2000.0, pinhole.fov_deg, 245.0);
     assert!(why.contains("within the estimator's camera and range"), "{why}");
 }
+
+/// Render-and-compare on a real frame (`bennunet refine --real`): the 2019-03-14 MapCam
+/// frame at 3.9 km, refined against the 49k SPO model and the albedo map from its SPC
+/// SUMFILE pose moved 2 % of range in four random directions, comes back toward that pose
+/// (an independent solution: SPC's, from many frames and landmarks), and the best match of
+/// the four (by the search's own score, blind to the pose) lies within 1 % of range of it:
+/// the real frame, the model and the pose agree to that (docs/refine.md "Real frames").
+#[test]
+fn the_real_mapcam_frame_refines_back_toward_its_sumfile_pose() {
+    use bennunet::refine::Refiner;
+    use bennunet::refine::tool::{Case, StartFrom, refine_case};
+    use bennunet::scene::SceneAssets;
+    let Some(dd) = common::data_dir() else { return };
+    let cfg = bennunet::config::ProjectConfig::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/bennunet.toml")).unwrap();
+    let (real, _) = bennunet::eval::real_cases(&dd, 3.97, cfg.body.mean_radius_m);
+    let c = real.iter().find(|c| c.name == bennunet::validate::MAPCAM_FRAME).expect("the SUMFILE frame among the real cases");
+    let assets = SceneAssets::load(&cfg, Some(&dd), &cfg.refine.shape, Default::default(), true).unwrap();
+    let case = Case::of_real(0, c, cfg.refine.fine_size).unwrap();
+    let fov = 2.0 * (c.camera.width as f64 / 2.0 / c.camera.f_px).atan().to_degrees();
+    let mut refiner = Refiner::new(&cfg.refine, assets.scene(), &cfg.render, fov).unwrap();
+    let from = StartFrom::Perturbed { fraction: 0.02 };
+    let outcomes: Vec<_> =
+        (0..4).map(|d| refine_case(&mut refiner, &case, from, &case.perturbed_draw(0.02, case.truth.roll_deg, d)).unwrap()).collect();
+    for o in &outcomes {
+        assert!((o.start_err_pct - 2.0).abs() < 1e-6);
+        assert!(o.refined.renders <= cfg.refine.max_renders);
+    }
+    // the body overfills this frame (no whole limb to fix the range), and the model is not
+    // the body: answers land 0.3-2.5 % off (docs/refine.md), most of them nearer than the start
+    let errs: Vec<f64> = outcomes.iter().map(|o| o.err_pct).collect();
+    assert!(errs.iter().filter(|&&e| e < 1.5).count() >= 3, "from 2 % of range off the SUMFILE pose the answers are {errs:.2?} % off");
+    let best = outcomes.iter().max_by(|a, b| a.refined.ncc.total_cmp(&b.refined.ncc)).unwrap();
+    assert!(best.err_pct < 1.0, "the best match is {:.2} % of range from the SUMFILE pose: {:?}", best.err_pct, best.refined);
+}

@@ -68,6 +68,12 @@ fn a_start_a_few_percent_off_converges_to_the_rendered_pose() {
     let shift_err = (out.shift_px[0] - t.shift_px[0]).hypot(out.shift_px[1] - t.shift_px[1]);
     assert!(shift_err < 1.0, "shift off by {shift_err} px: {out:?}");
     assert!(out.renders <= cfg.max_renders);
+    assert!(out.detail_peak >= cfg.min_detail_peak, "the right place is a peak of the detail match: {out:?}");
+    // the detail-peak threshold decides the verdict only: the same search, the same answer
+    let strict = RefineConfig { min_detail_peak: 2.0, ..cfg.clone() };
+    let again = Refiner::new(&strict, a.scene(), &RenderSettings::default(), CameraPreset::MapCam.fov_deg()).unwrap().refine(&img, &start).unwrap();
+    assert_eq!((again.position_m, again.detail_peak, again.renders), (out.position_m, out.detail_peak, out.renders));
+    assert!(!again.converged, "a detail peak above 2 cannot be reached: {again:?}");
 }
 
 /// A start `deg` degrees of direction off the truth (north-east), 1 % long in range, the
@@ -122,6 +128,9 @@ fn bad_settings_and_frames_are_refused_with_the_key() {
     let bad = RefineConfig { min_step_deg: 5.0, step_deg: 2.0, ..RefineConfig::default() };
     let e = Refiner::new(&bad, a.scene(), &RenderSettings::default(), 4.0).err().unwrap().to_string();
     assert!(e.contains("min_step_deg"), "{e}");
+    let bad = RefineConfig { min_detail_peak: 2.5, ..RefineConfig::default() };
+    let e = Refiner::new(&bad, a.scene(), &RenderSettings::default(), 4.0).err().unwrap().to_string();
+    assert!(e.contains("min_detail_peak") && e.contains("-2: off"), "{e}");
     let mut r = Refiner::new(&RefineConfig::default(), a.scene(), &RenderSettings::default(), 4.0).unwrap();
     let start = Start { position_m: Vector3::new(9000.0, 0.0, 0.0), roll_deg: 0.0, shift_px: [0.0; 2], sun_c: Vector3::z() };
     let e = r.refine(&GrayImage::new(64, 48), &start).err().unwrap().to_string();

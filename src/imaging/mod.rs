@@ -104,6 +104,41 @@ impl GrayImage {
         resample_into(self.width, self.height, |x, y| self.get(x, y), width, height, out);
     }
 
+    /// The image at `width` x `height` by area averaging: each output pixel the mean of
+    /// the input area it covers (fractional edges weighted), so a large reduction does not
+    /// alias as `resize_into`'s bilinear fallback does at non-integer ratios.
+    pub fn area_resized(&self, width: u32, height: u32) -> GrayImage {
+        // separable: the weights of one axis, (first source index, weights) per output
+        let weights = |n_in: u32, n_out: u32| -> Vec<(usize, Vec<f32>)> {
+            let s = n_in as f64 / n_out as f64;
+            (0..n_out)
+                .map(|o| {
+                    let (a, b) = (o as f64 * s, (o as f64 + 1.0) * s);
+                    let first = a.floor() as usize;
+                    let last = (b.ceil() as usize).min(n_in as usize);
+                    let w = (first..last).map(|i| ((b.min(i as f64 + 1.0) - a.max(i as f64)) / s) as f32).collect();
+                    (first, w)
+                })
+                .collect()
+        };
+        let (wx, wy) = (weights(self.width, width), weights(self.height, height));
+        let (w_in, w_out) = (self.width as usize, width as usize);
+        let mut rows = vec![0.0f32; w_out * self.height as usize];
+        for y in 0..self.height as usize {
+            let src = &self.data[y * w_in..(y + 1) * w_in];
+            for (x, (first, w)) in wx.iter().enumerate() {
+                rows[y * w_out + x] = w.iter().zip(&src[*first..]).map(|(w, v)| w * v).sum();
+            }
+        }
+        let mut out = GrayImage::new(width, height);
+        for (y, (first, w)) in wy.iter().enumerate() {
+            for x in 0..w_out {
+                out.data[y * w_out + x] = w.iter().enumerate().map(|(k, w)| w * rows[(first + k) * w_out + x]).sum();
+            }
+        }
+        out
+    }
+
     /// Mirror top-bottom.
     pub fn flip_vertical(&self) -> GrayImage {
         let mut out = GrayImage::new(self.width, self.height);
@@ -219,4 +254,35 @@ pub fn side_by_side(images: &[&GrayImage], gap: u32) -> GrayImage {
         x0 += img.width + gap;
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn area_resizing_keeps_the_mean_and_does_not_alias_a_fine_pattern() {
+        // alternate columns 0 / 1 (the finest pattern a frame holds), 1024 -> 224 px: every
+        // output pixel covers 4.57 columns, so it is 0.5 within a column's weight (1/4.57
+        // of 1 over 2, at worst 0.11 off); the bilinear fallback samples single columns
+        let mut img = GrayImage::new(1024, 1024);
+        for (i, v) in img.data.iter_mut().enumerate() {
+            *v = (i % 2) as f32;
+        }
+        let small = img.area_resized(224, 224);
+        let worst = small.data.iter().map(|v| (v - 0.5).abs()).fold(0.0f32, f32::max);
+        assert!(worst <= 0.5 / (1024.0 / 224.0) + 1e-4, "area average off 0.5 by {worst}");
+        let mut bilinear = vec![0.0; 224 * 224];
+        img.resize_into(224, 224, &mut bilinear);
+        assert!(bilinear.iter().any(|v| (v - 0.5).abs() > 0.3), "the bilinear fallback was expected to alias");
+        // the mean of any image is kept (each input pixel's weights sum to n_out / n_in)
+        let mut rng = crate::rng::SplitMix64::new(7);
+        let mut noisy = GrayImage::new(300, 170);
+        for v in noisy.data.iter_mut() {
+            *v = rng.uniform() as f32;
+        }
+        let r = noisy.area_resized(112, 64);
+        let mean = |d: &[f32]| d.iter().map(|&v| v as f64).sum::<f64>() / d.len() as f64;
+        assert!((mean(&r.data) - mean(&noisy.data)).abs() < 1e-5);
+    }
 }

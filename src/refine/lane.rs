@@ -117,7 +117,7 @@ impl Default for LaneConfig {
             warm_up_range_m: 6000.0,
             idle_priority: true,
             max_duty: 1.0,
-            search: RefineConfig { min_detail_ncc: RefineConfig::default().loop_min_detail_ncc, ..RefineConfig::default() },
+            search: RefineConfig::default().in_loop(),
             render: RenderSettings::default(),
         }
     }

@@ -21,9 +21,9 @@
 //! a small size, picks where the search starts. It needs no gradient of the renderer and
 //! is deterministic. The answer is `converged` only if the coarse search's steps reached
 //! their floor within the render budget (the fine search only polishes that answer), the
-//! whole-image match is at least `min_ncc` and the match of the
-//! surface detail at least `min_detail_ncc`: a frame the search could not explain is
-//! reported as such, never as a silent bad fix.
+//! whole-image match is at least `min_ncc`, the match of the surface detail at least
+//! `min_detail_ncc` and the answer a peak of that match (`min_detail_peak`): a frame the
+//! search could not explain is reported as such, never as a silent bad fix.
 
 pub mod lane;
 #[cfg(feature = "ground")]
@@ -99,6 +99,14 @@ pub struct RefineConfig {
     /// tests each answer again, and against a shape model other than the frames' a good
     /// answer's detail match is 0.1-0.5 (calibrated on a third model, docs/refine.md).
     pub loop_min_detail_ncc: f64,
+    /// Below this detail peak (`detail_peak`: the detail match at the answer minus the
+    /// best of four candidates PEAK_OFFSET_DEG away) too: the answer must be a peak of the
+    /// detail match (a wrong place that matches well is flat there); -2, the least
+    /// difference of two matches, turns the test off.
+    pub min_detail_peak: f64,
+    /// Along a tracked arc, `min_detail_peak` is this instead (off: there good answers
+    /// against another model are flat too, and the filter's gate tests them again).
+    pub loop_min_detail_peak: f64,
     /// Along a tracked arc (`bennunet eval --refine`): the least time between two
     /// refinements of the filter's state, s.
     pub period_s: f64,
@@ -144,6 +152,8 @@ impl Default for RefineConfig {
             min_ncc: 0.95,
             min_detail_ncc: 0.5,
             loop_min_detail_ncc: 0.26,
+            min_detail_peak: 0.0,
+            loop_min_detail_peak: -2.0,
             period_s: 600.0,
             max_start_sigma_fraction: 0.07,
             fix_sigma_px: 0.23,
@@ -157,10 +167,10 @@ impl Default for RefineConfig {
 }
 
 impl RefineConfig {
-    /// The settings along a tracked arc: `loop_min_detail_ncc` as the detail threshold
-    /// (there the filter's gate tests each answer again).
+    /// The settings along a tracked arc: `loop_min_detail_ncc` and `loop_min_detail_peak`
+    /// as the detail thresholds (there the filter's gate tests each answer again).
     pub fn in_loop(&self) -> RefineConfig {
-        RefineConfig { min_detail_ncc: self.loop_min_detail_ncc, ..self.clone() }
+        RefineConfig { min_detail_ncc: self.loop_min_detail_ncc, min_detail_peak: self.loop_min_detail_peak, ..self.clone() }
     }
 
     /// A converged refinement's per-axis 1-sigma as a fraction of the range, where the
@@ -184,7 +194,7 @@ impl RefineConfig {
     }
 
     pub fn validate(&self) -> Result<(), RefineError> {
-        let checks: [(&'static str, f64, bool, &'static str); 25] = [
+        let checks: [(&'static str, f64, bool, &'static str); 27] = [
             ("grid_radius_deg", self.grid_radius_deg, (0.0..=45.0).contains(&self.grid_radius_deg), "use [0, 45] deg (0: no grid)"),
             ("grid_rings", self.grid_rings as f64, (1..=12).contains(&self.grid_rings), "use 1..=12"),
             ("grid_size", self.grid_size as f64, (16..=1024).contains(&self.grid_size), "use 16..=1024 px"),
@@ -217,6 +227,8 @@ impl RefineConfig {
             ("min_ncc", self.min_ncc, (-1.0..=1.0).contains(&self.min_ncc), "use [-1, 1]"),
             ("min_detail_ncc", self.min_detail_ncc, (-1.0..=1.0).contains(&self.min_detail_ncc), "use [-1, 1]"),
             ("loop_min_detail_ncc", self.loop_min_detail_ncc, (-1.0..=1.0).contains(&self.loop_min_detail_ncc), "use [-1, 1]"),
+            ("min_detail_peak", self.min_detail_peak, (-2.0..=2.0).contains(&self.min_detail_peak), "use [-2, 2] (-2: off)"),
+            ("loop_min_detail_peak", self.loop_min_detail_peak, (-2.0..=2.0).contains(&self.loop_min_detail_peak), "use [-2, 2] (-2: off)"),
             ("period_s", self.period_s, self.period_s.is_finite() && self.period_s >= 0.0, "use >= 0 s (0: every frame)"),
             (
                 "max_start_sigma_fraction",
@@ -288,8 +300,8 @@ pub struct Refined {
     /// away in direction (at the coarse size).
     pub detail_peak: f64,
     pub renders: u32,
-    /// The coarse stage's steps reached their floor within the budget and both matches
-    /// are at least their thresholds.
+    /// The coarse stage's steps reached their floor within the budget, both matches are
+    /// at least their thresholds and the detail peak at least `min_detail_peak`.
     pub converged: bool,
 }
 
@@ -521,7 +533,7 @@ impl<'a> Refiner<'a> {
         ];
         let first: Params =
             [c.step_deg.to_radians(), c.step_deg.to_radians(), c.range_step, c.shift_step_px / px, c.shift_step_px / px, c.roll_step_deg];
-        let (min_ncc, min_detail_ncc) = (c.min_ncc, c.min_detail_ncc);
+        let (min_ncc, min_detail_ncc, min_detail_peak) = (c.min_ncc, c.min_detail_ncc, c.min_detail_peak);
         let (mut p, mut renders) = ([0.0f64; 6], 0u32);
         self.coarse.fill(frame);
         for t in [self.fine.as_mut(), self.grid.as_mut()].into_iter().flatten() {
@@ -565,7 +577,7 @@ impl<'a> Refiner<'a> {
             detail_ncc: detail,
             detail_peak: here - around,
             renders,
-            converged: at_floor && ncc >= min_ncc && detail >= min_detail_ncc,
+            converged: at_floor && ncc >= min_ncc && detail >= min_detail_ncc && here - around >= min_detail_peak,
         })
     }
 

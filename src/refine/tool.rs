@@ -4,7 +4,7 @@
 
 use super::{RefineError, Refined, Refiner, Start};
 use crate::dataset::labels::LabelRow;
-use crate::eval::{Truth, median_p95};
+use crate::eval::{RealCase, Truth, median_p95};
 use crate::imaging::GrayImage;
 use crate::rng::SplitMix64;
 use nalgebra::Vector3;
@@ -54,10 +54,27 @@ impl Case {
         Start { position_m, roll_deg: roll_prior_deg, shift_px, sun_c: self.sun_c }
     }
 
+    /// A real frame (`eval::real_cases`) area-averaged to `side` px, its SUMFILE or SPICE
+    /// pose as the truth (shift in px at `side`); an error says why not (the body centre
+    /// behind the camera in that pose).
+    pub fn of_real(index: usize, c: &RealCase, side: u32) -> Result<Case, String> {
+        let q =
+            nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(c.truth.q_bc[0], c.truth.q_bc[1], c.truth.q_bc[2], c.truth.q_bc[3]));
+        let truth = Truth::of_pose(Vector3::from(c.truth.position_m), q, &c.camera, side)
+            .ok_or_else(|| format!("{}: the body centre is behind the camera in its pose", c.name))?;
+        Ok(Case { file: c.name.clone(), index, frame: c.image.area_resized(side, side), truth, sun_c: c.sun_cam })
+    }
+
     /// The basin's start: the true position moved by `fraction` of the range in a random
     /// direction (seeded per frame), the true shift.
     pub fn perturbed(&self, fraction: f64, roll_prior_deg: f64) -> Start {
-        let mut rng = SplitMix64::stream(0x5EF1_4E00, self.index as u64);
+        self.perturbed_draw(fraction, roll_prior_deg, 0)
+    }
+
+    /// `perturbed`'s start in the `draw`-th random direction (draw 0 is `perturbed`'s):
+    /// several per frame where there are few frames (the real ones).
+    pub fn perturbed_draw(&self, fraction: f64, roll_prior_deg: f64, draw: u64) -> Start {
+        let mut rng = SplitMix64::stream(0x5EF1_4E00 + draw, self.index as u64);
         let d = Vector3::from(rng.unit_vector());
         self.start_at(Vector3::from(self.truth.position_m) + d * fraction * self.truth.range_m, self.truth.shift_px, roll_prior_deg)
     }
