@@ -1405,7 +1405,7 @@ fn refine_real(
         bar.finish_and_clear();
         rt::csv_lines(&outcomes, &mut csv);
         // the frame's best match any start reached (a start at the pose may stop short of it)
-        let best = outcomes.iter().max_by(|x, y| x.refined.ncc.total_cmp(&y.refined.ncc)).map(|o| o.refined.clone()).context("no refinement")?;
+        let best = outcomes.iter().max_by(|x, y| x.refined.ncc.total_cmp(&y.refined.ncc)).map(|o| o.refined).context("no refinement")?;
         let b = Vector3::from(best.position_m);
         let t = Vector3::from(case.truth.position_m);
         println!(
@@ -1458,7 +1458,7 @@ fn refine_real(
         let mut renderer = Renderer::new();
         let mut view_at = |r: Vector3<f64>, roll_deg: f64, shift_px: [f64; 2]| -> Result<GrayImage> {
             let att = attitude(&r, &Pointing { roll_deg, shift_px }, &cam)?;
-            let v = View { camera: cam.clone(), position_b: r, attitude_bc: att, sun_b: att * case.sun_c, brightness: 1.0 };
+            let v = View { camera: cam, position_b: r, attitude_bc: att, sun_b: att * case.sun_c, brightness: 1.0 };
             Ok(renderer.render(&scene, &v, &cfg.render)?.image.stretched(0.999, 0.9))
         };
         let at_pose = view_at(Vector3::from(case.truth.position_m), case.truth.roll_deg, case.truth.shift_px)?;
