@@ -67,12 +67,19 @@ fn a_start_a_few_percent_off_converges_to_the_rendered_pose() {
     assert!(out.ncc >= cfg.min_ncc && out.detail_ncc >= cfg.min_detail_ncc, "{out:?}");
     let shift_err = (out.shift_px[0] - t.shift_px[0]).hypot(out.shift_px[1] - t.shift_px[1]);
     assert!(shift_err < 1.0, "shift off by {shift_err} px: {out:?}");
-    assert!(out.renders <= cfg.max_renders);
+    // two searches (the second from the answer moved by verify_offset_pct), each within its budget
+    assert!(out.renders <= 2 * cfg.max_renders);
+    assert!(out.verify_pct.is_some_and(|d| d <= cfg.verify_agree_pct), "the second search came back elsewhere: {out:?}");
     assert!(out.detail_peak >= cfg.min_detail_peak, "the right place is a peak of the detail match: {out:?}");
     // the detail-peak threshold decides the verdict only: the same search, the same answer
-    let strict = RefineConfig { min_detail_peak: 2.0, ..cfg.clone() };
-    let again = Refiner::new(&strict, a.scene(), &RenderSettings::default(), CameraPreset::MapCam.fov_deg()).unwrap().refine(&img, &start).unwrap();
-    assert_eq!((again.position_m, again.detail_peak, again.renders), (out.position_m, out.detail_peak, out.renders));
+    // (one search each: the second search's agreement would converge it anyway)
+    let fov = CameraPreset::MapCam.fov_deg();
+    let single = RefineConfig { verify_offset_pct: 0.0, ..cfg.clone() };
+    let once = Refiner::new(&single, a.scene(), &RenderSettings::default(), fov).unwrap().refine(&img, &start).unwrap();
+    let strict = RefineConfig { min_detail_peak: 2.0, ..single };
+    let again = Refiner::new(&strict, a.scene(), &RenderSettings::default(), fov).unwrap().refine(&img, &start).unwrap();
+    assert!(once.converged, "{once:?}");
+    assert_eq!((again.position_m, again.detail_peak, again.renders), (once.position_m, once.detail_peak, once.renders));
     assert!(!again.converged, "a detail peak above 2 cannot be reached: {again:?}");
 }
 
@@ -100,11 +107,31 @@ fn a_start_12_percent_off_comes_back_through_the_grid_within_its_budget() {
     let after = pct(&out.position_m, &t.r);
     assert!(out.converged && after < 1.0, "refined to {after} % of range from {before} %: {out:?}");
     // the grid's renders are within the budget: 1 + 61 of them, then the search
-    assert!(out.renders > cfg.grid_renders() && out.renders <= cfg.max_renders, "{out:?}");
+    assert!(out.renders > cfg.grid_renders() && out.renders <= 2 * cfg.max_renders, "{out:?}");
     // a budget that cannot hold the grid and one round of the search is refused by key
     let small = RefineConfig { max_renders: 60, ..cfg };
     let e = Refiner::new(&small, a.scene(), &RenderSettings::default(), 4.0).err().unwrap().to_string();
     assert!(e.contains("max_renders") && e.contains("grid"), "{e}");
+}
+
+/// The second search decides where the matches cannot: with thresholds no answer can
+/// reach (as against a shape model unlike the frame's, whose good answers match poorly),
+/// the answer both searches come back to is still converged, and without the second
+/// search it is not.
+#[test]
+fn an_answer_both_searches_come_back_to_is_converged_whatever_the_thresholds() {
+    let a = assets();
+    let (img, t) = frame(&a);
+    let strict = RefineConfig { min_ncc: 1.0, ..RefineConfig::default() };
+    let start = off_by(&t, 1.5);
+    let fov = CameraPreset::MapCam.fov_deg();
+    let out = Refiner::new(&strict, a.scene(), &RenderSettings::default(), fov).unwrap().refine(&img, &start).unwrap();
+    let err = pct(&out.position_m, &t.r);
+    assert!(out.ncc < strict.min_ncc && out.converged, "{out:?}");
+    assert!(out.verify_pct.is_some_and(|d| d <= strict.verify_agree_pct) && err < 1.0, "{err} % of range: {out:?}");
+    let single = RefineConfig { verify_offset_pct: 0.0, ..strict };
+    let one = Refiner::new(&single, a.scene(), &RenderSettings::default(), fov).unwrap().refine(&img, &start).unwrap();
+    assert!(!one.converged && one.verify_pct.is_none() && one.renders <= single.max_renders, "{one:?}");
 }
 
 #[test]
@@ -119,7 +146,7 @@ fn a_start_on_the_wrong_side_is_never_a_converged_bad_answer() {
     let err = pct(&out.position_m, &t.r);
     assert!(err <= 5.0 || !out.converged, "a {err} % answer declared converged: {out:?}");
     // the budget holds
-    assert!(out.renders <= 200, "{out:?}");
+    assert!(out.renders <= 2 * 200, "{out:?}");
 }
 
 #[test]

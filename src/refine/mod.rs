@@ -89,7 +89,7 @@ pub struct RefineConfig {
     /// First and last step of the roll residual about the start's roll, deg.
     pub roll_step_deg: f64,
     pub min_roll_step_deg: f64,
-    /// Renders allowed per refinement.
+    /// Renders allowed per search (a refinement with `verify_offset_pct` makes two).
     pub max_renders: u32,
     /// Below this final match the answer is "not converged".
     pub min_ncc: f64,
@@ -107,6 +107,15 @@ pub struct RefineConfig {
     /// Along a tracked arc, `min_detail_peak` is this instead (off: there good answers
     /// against another model are flat too, and the filter's gate tests them again).
     pub loop_min_detail_peak: f64,
+    /// A second search from the answer moved by this % of range (in the tangent plane
+    /// and the range alike, a fixed direction), after the first: an answer the second
+    /// search comes back to within `verify_agree_pct` is `converged` whatever the match
+    /// thresholds say (against a model unlike the frames', a good answer's matches are
+    /// low, but it is still the place both searches climb to). 0: no second search.
+    /// Doubles the renders at most (each search has `max_renders`).
+    pub verify_offset_pct: f64,
+    /// ... the agreement the second search must reach, % of range.
+    pub verify_agree_pct: f64,
     /// Along a tracked arc (`bennunet eval --refine`): the least time between two
     /// refinements of the filter's state, s.
     pub period_s: f64,
@@ -154,6 +163,8 @@ impl Default for RefineConfig {
             loop_min_detail_ncc: 0.26,
             min_detail_peak: 0.0,
             loop_min_detail_peak: -2.0,
+            verify_offset_pct: 3.0,
+            verify_agree_pct: 0.5,
             period_s: 600.0,
             max_start_sigma_fraction: 0.07,
             fix_sigma_px: 0.23,
@@ -168,9 +179,10 @@ impl Default for RefineConfig {
 
 impl RefineConfig {
     /// The settings along a tracked arc: `loop_min_detail_ncc` and `loop_min_detail_peak`
-    /// as the detail thresholds (there the filter's gate tests each answer again).
+    /// as the detail thresholds and no second search (there the filter's gate tests each
+    /// answer again, and renders are the lane's budget).
     pub fn in_loop(&self) -> RefineConfig {
-        RefineConfig { min_detail_ncc: self.loop_min_detail_ncc, min_detail_peak: self.loop_min_detail_peak, ..self.clone() }
+        RefineConfig { min_detail_ncc: self.loop_min_detail_ncc, min_detail_peak: self.loop_min_detail_peak, verify_offset_pct: 0.0, ..self.clone() }
     }
 
     /// A converged refinement's per-axis 1-sigma as a fraction of the range, where the
@@ -194,7 +206,7 @@ impl RefineConfig {
     }
 
     pub fn validate(&self) -> Result<(), RefineError> {
-        let checks: [(&'static str, f64, bool, &'static str); 27] = [
+        let checks: [(&'static str, f64, bool, &'static str); 29] = [
             ("grid_radius_deg", self.grid_radius_deg, (0.0..=45.0).contains(&self.grid_radius_deg), "use [0, 45] deg (0: no grid)"),
             ("grid_rings", self.grid_rings as f64, (1..=12).contains(&self.grid_rings), "use 1..=12"),
             ("grid_size", self.grid_size as f64, (16..=1024).contains(&self.grid_size), "use 16..=1024 px"),
@@ -229,6 +241,8 @@ impl RefineConfig {
             ("loop_min_detail_ncc", self.loop_min_detail_ncc, (-1.0..=1.0).contains(&self.loop_min_detail_ncc), "use [-1, 1]"),
             ("min_detail_peak", self.min_detail_peak, (-2.0..=2.0).contains(&self.min_detail_peak), "use [-2, 2] (-2: off)"),
             ("loop_min_detail_peak", self.loop_min_detail_peak, (-2.0..=2.0).contains(&self.loop_min_detail_peak), "use [-2, 2] (-2: off)"),
+            ("verify_offset_pct", self.verify_offset_pct, (0.0..=20.0).contains(&self.verify_offset_pct), "use [0, 20] % of range (0: off)"),
+            ("verify_agree_pct", self.verify_agree_pct, self.verify_agree_pct > 0.0 && self.verify_agree_pct <= 10.0, "use (0, 10] % of range"),
             ("period_s", self.period_s, self.period_s.is_finite() && self.period_s >= 0.0, "use >= 0 s (0: every frame)"),
             (
                 "max_start_sigma_fraction",
@@ -299,9 +313,14 @@ pub struct Refined {
     /// The detail match at the answer minus the best of four candidates PEAK_OFFSET_DEG
     /// away in direction (at the coarse size).
     pub detail_peak: f64,
+    /// Renders of both searches.
     pub renders: u32,
-    /// The coarse stage's steps reached their floor within the budget, both matches are
-    /// at least their thresholds and the detail peak at least `min_detail_peak`.
+    /// With `verify_offset_pct`: how far apart the two searches' answers are, % of range
+    /// (the answer is the one that matches better); `None` without a second search.
+    pub verify_pct: Option<f64>,
+    /// The coarse stage's steps reached their floor within the budget and either both
+    /// matches are at least their thresholds and the detail peak at least
+    /// `min_detail_peak`, or the second search came back within `verify_agree_pct`.
     pub converged: bool,
 }
 
@@ -506,11 +525,44 @@ impl<'a> Refiner<'a> {
     /// Refines `start` against `frame` (square, linear values; the start's shift is in
     /// its pixels): with a grid, the start moved to the grid's best direction; a search at
     /// `size`, then, with `fine_size`, one at that size from steps of four times the floors
-    /// down to half of them.
+    /// down to half of them; with `verify_offset_pct`, the same again from the answer
+    /// moved by that much, and the better of the two answers.
     pub fn refine(&mut self, frame: &GrayImage, start: &Start) -> Result<Refined, RefineError> {
         if frame.width != frame.height || frame.width < 16 {
             return Err(RefineError::FrameSize { width: frame.width, height: frame.height });
         }
+        self.coarse.fill(frame);
+        for t in [self.fine.as_mut(), self.grid.as_mut()].into_iter().flatten() {
+            t.fill(frame);
+        }
+        let (first, at_floor) = self.search_from(frame, start, true)?;
+        let offset = self.cfg.verify_offset_pct / 100.0;
+        if offset <= 0.0 {
+            return Ok(first);
+        }
+        // the second start: the answer moved along a fixed direction mixing both tangent
+        // axes and the range (any fixed one will do: it must only not be the first's path)
+        let r = Vector3::from(first.position_m);
+        let u = r.normalize();
+        let east = Vector3::z().cross(&u).try_normalize(1e-9).unwrap_or_else(|| Vector3::x().cross(&u).normalize());
+        let d = (east + u.cross(&east) + u) / 3f64.sqrt();
+        let again = Start { position_m: r + d * offset * r.norm(), roll_deg: first.roll_deg, shift_px: first.shift_px, sun_c: start.sun_c };
+        let (second, at_floor2) = self.search_from(frame, &again, false)?;
+        let apart = 100.0 * (Vector3::from(second.position_m) - r).norm() / r.norm();
+        let agreed = at_floor && at_floor2 && apart <= self.cfg.verify_agree_pct;
+        let better = if second.ncc > first.ncc { second } else { first };
+        Ok(Refined {
+            ncc_start: first.ncc_start,
+            renders: first.renders + second.renders,
+            verify_pct: Some(apart),
+            converged: better.converged || agreed,
+            ..better
+        })
+    }
+
+    /// One search (with the grid when `grid`) from `start` against the frame filled in
+    /// by `refine`, and whether its coarse stage reached its floor.
+    fn search_from(&mut self, frame: &GrayImage, start: &Start, grid: bool) -> Result<(Refined, bool), RefineError> {
         let r0 = start.position_m;
         let range0 = r0.norm();
         if !(range0.is_finite() && range0 > 0.0) {
@@ -535,16 +587,14 @@ impl<'a> Refiner<'a> {
             [c.step_deg.to_radians(), c.step_deg.to_radians(), c.range_step, c.shift_step_px / px, c.shift_step_px / px, c.roll_step_deg];
         let (min_ncc, min_detail_ncc, min_detail_peak) = (c.min_ncc, c.min_detail_ncc, c.min_detail_peak);
         let (mut p, mut renders) = ([0.0f64; 6], 0u32);
-        self.coarse.fill(frame);
-        for t in [self.fine.as_mut(), self.grid.as_mut()].into_iter().flatten() {
-            t.fill(frame);
-        }
         // the start's own match (the search's entry when there is no grid)
-        let before_grid = match self.grid {
-            Some(_) => Some(self.score(Stage::Coarse, start, &position(&p), &p, &mut renders)?),
-            None => None,
+        let before_grid = match (&self.grid, grid) {
+            (Some(_), true) => Some(self.score(Stage::Coarse, start, &position(&p), &p, &mut renders)?),
+            _ => None,
         };
-        self.grid_start(start, &position, &mut p, &mut renders)?;
+        if grid {
+            self.grid_start(start, &position, &mut p, &mut renders)?;
+        }
         let budget = self.cfg.max_renders - PEAK_RENDERS;
         let limb = self.limb_moves(start, &position, &p);
         let (entry, mut best, at_floor) = self.search(Stage::Coarse, start, &position, &mut p, first, floor, limb, budget, &mut renders)?;
@@ -568,7 +618,7 @@ impl<'a> Refiner<'a> {
         }
         let r = position(&p);
         let (ncc, detail) = best;
-        Ok(Refined {
+        let refined = Refined {
             position_m: [r.x, r.y, r.z],
             shift_px: [start.shift_px[0] + p[3], start.shift_px[1] + p[4]],
             roll_deg: start.roll_deg + p[5],
@@ -577,8 +627,10 @@ impl<'a> Refiner<'a> {
             detail_ncc: detail,
             detail_peak: here - around,
             renders,
+            verify_pct: None,
             converged: at_floor && ncc >= min_ncc && detail >= min_detail_ncc && here - around >= min_detail_peak,
-        })
+        };
+        Ok((refined, at_floor))
     }
 
     /// The direction change per px of shift that keeps the surface point at the disk's

@@ -173,14 +173,14 @@ pub fn table(s: &[Summary]) -> String {
 }
 
 pub const CSV_HEADER: &str =
-    "start,file,start_err_pct,err_pct,ncc_start,ncc,detail_ncc,detail_peak,renders,converged,ms,x_m,y_m,z_m,dx_px,dy_px,roll_deg";
+    "start,file,start_err_pct,err_pct,ncc_start,ncc,detail_ncc,detail_peak,verify_pct,renders,converged,ms,x_m,y_m,z_m,dx_px,dy_px,roll_deg";
 
 pub fn csv_lines(o: &[Outcome], out: &mut String) {
     for x in o {
         let r = &x.refined;
         let _ = writeln!(
             out,
-            "{},{},{:.4},{:.4},{:.5},{:.5},{:.5},{:.5},{},{},{:.1},{:.2},{:.2},{:.2},{:.3},{:.3},{:.3}",
+            "{},{},{:.4},{:.4},{:.5},{:.5},{:.5},{:.5},{:.4},{},{},{:.1},{:.2},{:.2},{:.2},{:.3},{:.3},{:.3}",
             x.start,
             x.file,
             x.start_err_pct,
@@ -189,6 +189,7 @@ pub fn csv_lines(o: &[Outcome], out: &mut String) {
             r.ncc,
             r.detail_ncc,
             r.detail_peak,
+            r.verify_pct.unwrap_or(f64::NAN),
             r.renders,
             r.converged as u8,
             x.ms,
