@@ -171,7 +171,7 @@ struct EvalArgs {
     #[arg(long, value_enum)]
     roll_source: Option<bennunet::estimator::RollSource>,
     /// Also evaluate the real frames of the data directory.
-    #[arg(long)]
+    #[arg(long, conflicts_with_all = ["split", "limit", "models", "no_estimator"])]
     real: bool,
     #[command(flatten)]
     onboard: OnboardArgs,
@@ -225,7 +225,7 @@ struct RefineArgs {
     /// evaluates), from their SUMFILE / SPICE pose and from it moved by --basin-pct in
     /// --directions random directions: the best pose the frame and the shape model allow,
     /// beside the pose, with an overlay per frame (frame | render at the pose | at the best match).
-    #[arg(long)]
+    #[arg(long, conflicts_with_all = ["split", "limit", "models", "no_estimator"])]
     real: bool,
     /// With --real: random directions per --basin-pct error and frame.
     #[arg(long, default_value_t = 8)]
@@ -234,7 +234,7 @@ struct RefineArgs {
     #[arg(long, default_value = "test")]
     split: String,
     /// Refine at most this many frames (each refinement renders up to [refine]
-    /// max_renders candidates).
+    /// max_renders candidates a search, two searches with verify_offset_pct).
     #[arg(long, default_value_t = 30)]
     limit: usize,
     /// Model bundle of the estimator whose fixes are the first start (default: the
@@ -1382,7 +1382,8 @@ fn refine_real(
         Refiner::new(rcfg, assets.scene(), &cfg.render, fov_deg)?;
         let roll = prior.prior_deg(case.truth.roll_deg, k as u64);
         let mut starts = vec![(StartFrom::Perturbed { fraction: 0.0 }, case.perturbed_draw(0.0, roll, 0))];
-        for &p in &a.basin_pct {
+        // a 0 % start is the pose's own, already there
+        for &p in a.basin_pct.iter().filter(|p| **p > 0.0) {
             for d in 0..a.directions {
                 starts.push((StartFrom::Perturbed { fraction: p / 100.0 }, case.perturbed_draw(p / 100.0, roll, d)));
             }

@@ -171,6 +171,10 @@ fn refine_moves_perturbed_starts_towards_the_truth() {
         (vec!["refine", "--data", set, "--no-estimator", "--out", o], "--no-estimator"),
         (vec!["refine", "--data", set, "--no-roll-prior", "--out", o], "--no-roll-prior"),
         (vec!["refine", "--data", "/nonexistent", "--out", o], "/nonexistent"),
+        (vec!["refine", "--real", "--data", set, "--out", o], "--real"),
+        (vec!["refine", "--real", "--limit", "3", "--out", o], "--limit"),
+        (vec!["refine", "--real", "--directions", "0", "--data-dir", "/nonexistent", "--out", o], "--directions"),
+        (vec!["refine", "--out", o], "--data"),
     ] {
         let out = bennunet().args(&args).output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr);

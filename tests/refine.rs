@@ -158,6 +158,9 @@ fn bad_settings_and_frames_are_refused_with_the_key() {
     let bad = RefineConfig { min_detail_peak: 2.5, ..RefineConfig::default() };
     let e = Refiner::new(&bad, a.scene(), &RenderSettings::default(), 4.0).err().unwrap().to_string();
     assert!(e.contains("min_detail_peak") && e.contains("-2: off"), "{e}");
+    let loose = RefineConfig { verify_offset_pct: 2.0, verify_agree_pct: 1.5, ..RefineConfig::default() };
+    let e = Refiner::new(&loose, a.scene(), &RenderSettings::default(), 4.0).err().unwrap().to_string();
+    assert!(e.contains("verify_agree_pct") && e.contains("half of verify_offset_pct"), "{e}");
     let mut r = Refiner::new(&RefineConfig::default(), a.scene(), &RenderSettings::default(), 4.0).unwrap();
     let start = Start { position_m: Vector3::new(9000.0, 0.0, 0.0), roll_deg: 0.0, shift_px: [0.0; 2], sun_c: Vector3::z() };
     let e = r.refine(&GrayImage::new(64, 48), &start).err().unwrap().to_string();

@@ -144,6 +144,14 @@ impl LaneConfig {
         if !(self.max_duty > 0.0 && self.max_duty <= 1.0) {
             return bad("max_duty", "use (0, 1] (1: no pause between renders)");
         }
+        // a partial [refine.search] takes the ground defaults for what it leaves out: the
+        // second search would double the lane's renders unasked
+        if self.search.verify_offset_pct != 0.0 {
+            return bad(
+                "search.verify_offset_pct",
+                "use 0 in the loop (one search a refinement: the filter's gate tests each answer, and the lane's renders are its budget)",
+            );
+        }
         self.search.validate().map_err(|e| LaneError::Config { key: "search", message: e.to_string() })
     }
 
@@ -777,6 +785,11 @@ mod tests {
         assert!(matches!(LaneAssets::load(&no_shape, Path::new(".")), Err(LaneError::Config { key: "shape", .. })));
         let lag = LaneConfig { lag_frames: 0, ..LaneConfig::default() };
         assert!(matches!(lag.validate(), Err(LaneError::Config { key: "lag_frames", .. })));
+        // the ground tool's second search is refused in the loop (a partial [refine.search]
+        // would take it from the defaults)
+        let twice = LaneConfig { search: RefineConfig { verify_offset_pct: 3.0, ..LaneConfig::default().search }, ..LaneConfig::default() };
+        assert!(matches!(twice.validate(), Err(LaneError::Config { key: "search.verify_offset_pct", .. })));
+        assert!(LaneConfig::default().validate().is_ok());
         let missing = LaneConfig { enabled: true, shape: "no/such/model.obj".into(), ..LaneConfig::default() };
         let e = LaneAssets::load(&missing, Path::new("/nonexistent")).err().expect("a missing shape model is an error");
         assert!(e.to_string().contains("no/such/model.obj"), "{e}");

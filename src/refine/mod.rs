@@ -22,8 +22,10 @@
 //! is deterministic. The answer is `converged` only if the coarse search's steps reached
 //! their floor within the render budget (the fine search only polishes that answer), the
 //! whole-image match is at least `min_ncc`, the match of the surface detail at least
-//! `min_detail_ncc` and the answer a peak of that match (`min_detail_peak`): a frame the
-//! search could not explain is reported as such, never as a silent bad fix.
+//! `min_detail_ncc` and the answer a peak of that match (`min_detail_peak`), or a second
+//! search from the answer moved by `verify_offset_pct` came back to it (against a model
+//! unlike the frame's, where the matches of good answers are low): a frame the search
+//! could not explain is reported as such, never as a silent bad fix.
 
 pub mod lane;
 #[cfg(feature = "ground")]
@@ -91,7 +93,8 @@ pub struct RefineConfig {
     pub min_roll_step_deg: f64,
     /// Renders allowed per search (a refinement with `verify_offset_pct` makes two).
     pub max_renders: u32,
-    /// Below this final match the answer is "not converged".
+    /// Below this final match the answer is "not converged" (unless the second search
+    /// agreed: `verify_offset_pct`).
     pub min_ncc: f64,
     /// Below this final match of the surface detail (`detail_ncc`) too.
     pub min_detail_ncc: f64,
@@ -273,6 +276,13 @@ impl RefineConfig {
             }
         }
         // one round of the search: its entry and the eight moves both ways
+        if self.verify_offset_pct > 0.0 && self.verify_agree_pct > 0.5 * self.verify_offset_pct {
+            return Err(RefineError::Config {
+                key: "verify_agree_pct",
+                value: self.verify_agree_pct,
+                hint: "use at most half of verify_offset_pct (a second search that did not move would agree)",
+            });
+        }
         if self.max_renders < 17 + PEAK_RENDERS + self.grid_renders() {
             return Err(RefineError::Config {
                 key: "max_renders",
@@ -550,7 +560,9 @@ impl<'a> Refiner<'a> {
         let (second, at_floor2) = self.search_from(frame, &again, false)?;
         let apart = 100.0 * (Vector3::from(second.position_m) - r).norm() / r.norm();
         let agreed = at_floor && at_floor2 && apart <= self.cfg.verify_agree_pct;
-        let better = if second.ncc > first.ncc { second } else { first };
+        // the matches compare only between searches that both reached the fine stage (a
+        // search out of renders before its floor ends on the coarse size's match)
+        let better = if at_floor2 && (!at_floor || second.ncc > first.ncc) { second } else { first };
         Ok(Refined {
             ncc_start: first.ncc_start,
             renders: first.renders + second.renders,

@@ -55,9 +55,12 @@ impl Case {
     }
 
     /// A real frame (`eval::real_cases`) area-averaged to `side` px, its SUMFILE or SPICE
-    /// pose as the truth (shift in px at `side`); an error says why not (the body centre
-    /// behind the camera in that pose).
+    /// pose as the truth (shift in px at `side`); an error says why not (a frame that is
+    /// not square, the body centre behind the camera in that pose).
     pub fn of_real(index: usize, c: &RealCase, side: u32) -> Result<Case, String> {
+        if c.image.width != c.image.height {
+            return Err(format!("{}: {} x {} px: the refiner compares square frames", c.name, c.image.width, c.image.height));
+        }
         let q =
             nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(c.truth.q_bc[0], c.truth.q_bc[1], c.truth.q_bc[2], c.truth.q_bc[3]));
         let truth = Truth::of_pose(Vector3::from(c.truth.position_m), q, &c.camera, side)
