@@ -144,15 +144,16 @@ impl LaneConfig {
         if !(self.max_duty > 0.0 && self.max_duty <= 1.0) {
             return bad("max_duty", "use (0, 1] (1: no pause between renders)");
         }
-        // a partial [refine.search] takes the ground defaults for what it leaves out: the
+        self.search.validate().map_err(|e| LaneError::Config { key: "search", message: e.to_string() })?;
+        // a [refine.search] table takes the ground defaults for the keys it leaves out: the
         // second search would double the lane's renders unasked
         if self.search.verify_offset_pct != 0.0 {
             return bad(
                 "search.verify_offset_pct",
-                "use 0 in the loop (one search a refinement: the filter's gate tests each answer, and the lane's renders are its budget)",
+                "set it to 0 in [refine.search] (one search a refinement in the loop: the filter's gate tests each answer, and the lane's renders are its budget)",
             );
         }
-        self.search.validate().map_err(|e| LaneError::Config { key: "search", message: e.to_string() })
+        Ok(())
     }
 
     /// The measurement covariance (B, m^2) of a refined position at `position_m` in a
