@@ -171,7 +171,7 @@ struct EvalArgs {
     #[arg(long, value_enum)]
     roll_source: Option<bennunet::estimator::RollSource>,
     /// Also evaluate the real frames of the data directory.
-    #[arg(long, conflicts_with_all = ["split", "limit", "models", "no_estimator"])]
+    #[arg(long)]
     real: bool,
     #[command(flatten)]
     onboard: OnboardArgs,

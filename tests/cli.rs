@@ -175,6 +175,8 @@ fn refine_moves_perturbed_starts_towards_the_truth() {
         (vec!["refine", "--real", "--limit", "3", "--out", o], "--limit"),
         (vec!["refine", "--real", "--directions", "0", "--data-dir", "/nonexistent", "--out", o], "--directions"),
         (vec!["refine", "--out", o], "--data"),
+        // eval's --real goes with every other eval flag (only refine's --real replaces the set)
+        (vec!["eval", "--models", "models/trunk", "--limit", "3", "--real", "--data", "/nonexistent", "--out", o], "/nonexistent"),
     ] {
         let out = bennunet().args(&args).output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
