@@ -1061,7 +1061,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     let rcfg = bennunet::refine::RefineConfig {
         shape: a.refine_shape.clone().unwrap_or_else(|| cfg.refine.shape.clone()),
         period_s: a.refine_period_s.unwrap_or(cfg.refine.period_s),
-        ..cfg.refine.in_loop()
+        ..cfg.refine.clone()
     };
     let refine_assets = if a.refine {
         if tracking.is_none() {

@@ -831,10 +831,11 @@ mod tests {
         assert!(services::chain(&e).contains("shape"), "{}", services::chain(&e));
         std::fs::write(&bad, "[refine.search]\nsize = 4\n").unwrap();
         assert!(services::chain(&NavdConfig::load(&bad).unwrap_err()).contains("size"));
-        // a [refine.search] table without the loop's `verify_offset_pct = 0` would take the
-        // ground tool's second search: refused by key
+        // a [refine.search] table leaves the rest to the ground defaults, and the lane still
+        // runs the loop's settings (one search, the loop's detail threshold)
         std::fs::write(&bad, "[refine.search]\nsize = 112\n").unwrap();
-        assert!(services::chain(&NavdConfig::load(&bad).unwrap_err()).contains("verify_offset_pct"));
+        let search = NavdConfig::load(&bad).unwrap().refine.search.in_loop();
+        assert!(search.verify_offset_pct == 0.0 && search.min_detail_ncc == search.loop_min_detail_ncc, "{search:?}");
         // cameras: one id each, a field of view in range
         let cam = |id: u32, fov: f64| format!("[[cameras]]\nid = {id}\nname = \"c{id}\"\nfov_deg = {fov}\n");
         std::fs::write(&bad, cam(1, 3.97) + &cam(2, 20.44)).unwrap();

@@ -64,7 +64,9 @@ pub enum LaneError {
 }
 
 /// navd's `[refine]` (config/navd.toml): the lane, its assets and the search
-/// (`[refine.search]`, the keys of the project config's `[refine]`).
+/// (`[refine.search]`, the keys of the project config's `[refine]`; the lane runs them as
+/// `RefineConfig::in_loop`: the `loop_*` thresholds and one search a refinement;
+/// `bennunet eval --refine` runs the same lane).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LaneConfig {
@@ -117,7 +119,7 @@ impl Default for LaneConfig {
             warm_up_range_m: 6000.0,
             idle_priority: true,
             max_duty: 1.0,
-            search: RefineConfig::default().in_loop(),
+            search: RefineConfig::default(),
             render: RenderSettings::default(),
         }
     }
@@ -144,16 +146,7 @@ impl LaneConfig {
         if !(self.max_duty > 0.0 && self.max_duty <= 1.0) {
             return bad("max_duty", "use (0, 1] (1: no pause between renders)");
         }
-        self.search.validate().map_err(|e| LaneError::Config { key: "search", message: e.to_string() })?;
-        // a [refine.search] table takes the ground defaults for the keys it leaves out: the
-        // second search would double the lane's renders unasked
-        if self.search.verify_offset_pct != 0.0 {
-            return bad(
-                "search.verify_offset_pct",
-                "set it to 0 in [refine.search] (one search a refinement in the loop: the filter's gate tests each answer, and the lane's renders are its budget)",
-            );
-        }
-        Ok(())
+        self.search.validate().map_err(|e| LaneError::Config { key: "search", message: e.to_string() })
     }
 
     /// The measurement covariance (B, m^2) of a refined position at `position_m` in a
@@ -344,7 +337,7 @@ impl RefineLane {
         let (answers, from_worker) = sync_channel::<Box<Job>>(1);
         let abandon = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = sync_channel::<Result<Priority, String>>(1);
-        let (search, render, fov, flag, warm) = (cfg.search.clone(), cfg.render.clone(), cfg.fov_deg, abandon.clone(), cfg.warm_up_range_m);
+        let (search, render, fov, flag, warm) = (cfg.search.in_loop(), cfg.render.clone(), cfg.fov_deg, abandon.clone(), cfg.warm_up_range_m);
         let (idle, duty) = (cfg.idle_priority, cfg.max_duty);
         #[cfg(all(test, target_os = "linux"))]
         let (tid_tx, tid_rx) = sync_channel::<i32>(1);
@@ -652,6 +645,12 @@ mod tests {
         assert!(steps[0].started && steps[0].outcome.is_none(), "{:?}", steps[0]);
         assert!(steps[1..3].iter().all(|s| s.outcome.is_none() && !s.started), "nothing due before the lag: {steps:?}");
         assert_eq!(steps[3].outcome, Some(LaneOutcome::Accepted), "{:?}", steps[3]);
+        // the loop runs one search a refinement, whatever `[refine.search]` (the ground
+        // keys, here their defaults) says of the second search
+        let cfg = lane_config(3, true);
+        assert!(cfg.search.verify_offset_pct > 0.0);
+        let answer = steps[3].refined.expect("the answer");
+        assert!(answer.verify_pct.is_none() && answer.renders <= cfg.search.max_renders, "{answer:?}");
         // the next frames are within period_s: no second refinement
         assert!(!steps[4].started);
         let after = (filter.estimate().position_b - truth).norm() / truth.norm();
@@ -786,10 +785,9 @@ mod tests {
         assert!(matches!(LaneAssets::load(&no_shape, Path::new(".")), Err(LaneError::Config { key: "shape", .. })));
         let lag = LaneConfig { lag_frames: 0, ..LaneConfig::default() };
         assert!(matches!(lag.validate(), Err(LaneError::Config { key: "lag_frames", .. })));
-        // the ground tool's second search is refused in the loop (a partial [refine.search]
-        // would take it from the defaults)
+        // the ground keys' second search is no error: the lane runs the loop's settings
         let twice = LaneConfig { search: RefineConfig { verify_offset_pct: 3.0, ..LaneConfig::default().search }, ..LaneConfig::default() };
-        assert!(matches!(twice.validate(), Err(LaneError::Config { key: "search.verify_offset_pct", .. })));
+        assert!(twice.validate().is_ok() && twice.search.in_loop().verify_offset_pct == 0.0);
         assert!(LaneConfig::default().validate().is_ok());
         let missing = LaneConfig { enabled: true, shape: "no/such/model.obj".into(), ..LaneConfig::default() };
         let e = LaneAssets::load(&missing, Path::new("/nonexistent")).err().expect("a missing shape model is an error");
