@@ -1378,19 +1378,19 @@ fn refine_real(
     );
     for (k, c) in real.iter().enumerate() {
         let case = Case::of_real(k, c, side).map_err(|e| anyhow::anyhow!(e))?;
-        let fov_deg = 2.0 * (c.camera.width as f64 / 2.0 / c.camera.f_px).atan().to_degrees();
+        let fov_deg = c.camera.fov_deg();
         Refiner::new(rcfg, assets.scene(), &cfg.render, fov_deg)?;
         let roll = prior.prior_deg(case.truth.roll_deg, k as u64);
-        let mut starts = vec![(StartFrom::Perturbed { fraction: 0.0 }, case.perturbed_draw(0.0, roll, 0))];
-        // a 0 % start is the pose's own, already there
+        // the pose itself, then each error in its directions (a 0 % error is the pose's)
+        let pose = StartFrom::Perturbed { fraction: 0.0 };
+        let mut groups = vec![(pose, vec![case.perturbed_draw(0.0, roll, 0)])];
         for &p in a.basin_pct.iter().filter(|p| **p > 0.0) {
-            for d in 0..a.directions {
-                starts.push((StartFrom::Perturbed { fraction: p / 100.0 }, case.perturbed_draw(p / 100.0, roll, d)));
-            }
+            groups.push((StartFrom::Perturbed { fraction: p / 100.0 }, (0..a.directions).map(|d| case.perturbed_draw(p / 100.0, roll, d)).collect()));
         }
-        let bar = indicatif::ProgressBar::new(starts.len() as u64);
+        let work: Vec<(StartFrom, &bennunet::refine::Start)> = groups.iter().flat_map(|(from, s)| s.iter().map(move |st| (*from, st))).collect();
+        let bar = indicatif::ProgressBar::new(work.len() as u64);
         bar.set_style(indicatif::ProgressStyle::with_template(&format!("refine {} {{bar:30}} {{pos}}/{{len}}, eta {{eta}}", c.name))?);
-        let outcomes: Vec<rt::Outcome> = starts
+        let outcomes: Vec<rt::Outcome> = work
             .par_iter()
             .map_init(
                 || Refiner::new(rcfg, assets.scene(), &cfg.render, fov_deg),
@@ -1406,52 +1406,46 @@ fn refine_real(
         bar.finish_and_clear();
         rt::csv_lines(&outcomes, &mut csv);
         // the frame's best match any start reached (a start at the pose may stop short of it)
-        let best = outcomes.iter().max_by(|x, y| x.refined.ncc.total_cmp(&y.refined.ncc)).map(|o| o.refined).context("no refinement")?;
+        let best_of = outcomes.iter().max_by(|x, y| x.refined.ncc.total_cmp(&y.refined.ncc)).context("no refinement")?;
+        let best = best_of.refined;
         let b = Vector3::from(best.position_m);
         let t = Vector3::from(case.truth.position_m);
+        let off_pct = 100.0 * (b - t).norm() / t.norm();
+        let (range_pct, direction_deg, roll_deg) =
+            (100.0 * (b.norm() / t.norm() - 1.0), b.angle(&t).to_degrees(), best.roll_deg - case.truth.roll_deg);
         println!(
-            "{:<44} best match (NCC {:.4}, from {}): {:.2} % of range from the pose ({:+.2} % in range, {:.3} deg in direction), roll {:+.2} deg",
+            "{:<44} best match (NCC {:.4}, from {}): {off_pct:.2} % of range from the pose ({range_pct:+.2} % in range, {direction_deg:.3} deg in direction), roll {roll_deg:+.2} deg",
             short_name(&c.name),
             best.ncc,
-            outcomes.iter().find(|o| o.refined.position_m == best.position_m).map_or("?".into(), |o| o.start.replace("truth", "pose")),
-            100.0 * (b - t).norm() / t.norm(),
-            100.0 * (b.norm() / t.norm() - 1.0),
-            b.angle(&t).to_degrees(),
-            best.roll_deg - case.truth.roll_deg
+            best_of.start.replace("truth", "pose"),
         );
         report.push(serde_json::json!({"frame": c.name, "best": {"ncc": best.ncc, "detail_ncc": best.detail_ncc, "position_m": best.position_m,
-            "off_pose_pct": 100.0 * (b - t).norm() / t.norm(), "range_off_pct": 100.0 * (b.norm() / t.norm() - 1.0),
-            "direction_off_deg": b.angle(&t).to_degrees(), "roll_off_deg": best.roll_deg - case.truth.roll_deg}}));
-        let to_best = |o: &rt::Outcome| 100.0 * (Vector3::from(o.refined.position_m) - Vector3::from(best.position_m)).norm() / case.truth.range_m;
-        let mut groups: Vec<(String, Vec<&rt::Outcome>)> = Vec::new();
-        for o in &outcomes {
-            match groups.iter_mut().find(|(s, _)| *s == o.start) {
-                Some((_, g)) => g.push(o),
-                None => groups.push((o.start.clone(), vec![o])),
-            }
-        }
-        for (start, g) in &groups {
-            let (off, off95) = ev::median_p95(g.iter().map(|o| o.err_pct));
-            let (tb, _) = ev::median_p95(g.iter().map(|o| to_best(o)));
+            "off_pose_pct": off_pct, "range_off_pct": range_pct, "direction_off_deg": direction_deg, "roll_off_deg": roll_deg}}));
+        let to_best = |o: &rt::Outcome| 100.0 * (Vector3::from(o.refined.position_m) - b).norm() / case.truth.range_m;
+        // the outcomes come in the groups' order
+        let mut rest = &outcomes[..];
+        for (from, starts) in &groups {
+            let (g, r) = rest.split_at(starts.len());
+            rest = r;
+            let sum = rt::summarise(&from.name(), g);
+            let (tb, _) = ev::median_p95(g.iter().map(to_best));
             let (ncc, _) = ev::median_p95(g.iter().map(|o| o.refined.ncc));
             let (ncc0, _) = ev::median_p95(g.iter().map(|o| o.refined.ncc_start));
-            let (rend, _) = ev::median_p95(g.iter().map(|o| o.refined.renders as f64));
-            let conv = g.iter().filter(|o| o.refined.converged).count();
-            let label = if start == "truth+0.0%" { "the pose".to_string() } else { start.replace("truth", "pose") };
+            let label = if *from == pose { "the pose".to_string() } else { from.name().replace("truth", "pose") };
             println!(
                 "{:<44}{:>9.3}{:>16}{:>11.2}{:>11.2}{:>10.2}{:>13.4}{:>13.4}{:>10.0}",
                 format!("{} / {label}", short_name(&c.name)),
                 case.truth.range_m / 1e3,
-                format!("{}/{} ", conv, g.len()),
-                off,
-                off95,
+                format!("{}/{} ", sum.converged, sum.frames),
+                sum.refined_pct.0,
+                sum.refined_pct.1,
                 tb,
                 ncc0,
                 ncc,
-                rend
+                sum.renders_mean
             );
-            report.push(serde_json::json!({"frame": c.name, "note": c.note, "start": label, "answers": g.len(), "converged": conv,
-                "off_pose_pct": [off, off95], "to_best_pct": tb, "ncc_start": ncc0, "ncc": ncc, "renders": rend}));
+            report.push(serde_json::json!({"frame": c.name, "note": c.note, "start": label, "answers": sum.frames, "converged": sum.converged,
+                "off_pose_pct": [sum.refined_pct.0, sum.refined_pct.1], "to_best_pct": tb, "ncc_start": ncc0, "ncc": ncc, "renders": sum.renders_mean}));
         }
         // frame | render at the pose | render at the best match (each stretched)
         let cam = Camera::new(fov_deg, side, side)?;

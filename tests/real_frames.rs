@@ -87,7 +87,7 @@ fn the_real_mapcam_frame_refines_back_toward_its_sumfile_pose() {
     let c = real.iter().find(|c| c.name == bennunet::validate::MAPCAM_FRAME).expect("the SUMFILE frame among the real cases");
     let assets = SceneAssets::load(&cfg, Some(&dd), &cfg.refine.shape, Default::default(), true).unwrap();
     let case = Case::of_real(0, c, cfg.refine.fine_size).unwrap();
-    let fov = 2.0 * (c.camera.width as f64 / 2.0 / c.camera.f_px).atan().to_degrees();
+    let fov = c.camera.fov_deg();
     let mut refiner = Refiner::new(&cfg.refine, assets.scene(), &cfg.render, fov).unwrap();
     let from = StartFrom::Perturbed { fraction: 0.02 };
     let outcomes: Vec<_> =

@@ -554,8 +554,8 @@ impl<'a> Refiner<'a> {
         // axes and the range (any fixed one will do: it must only not be the first's path)
         let r = Vector3::from(first.position_m);
         let u = r.normalize();
-        let east = Vector3::z().cross(&u).try_normalize(1e-9).unwrap_or_else(|| Vector3::x().cross(&u).normalize());
-        let d = (east + u.cross(&east) + u) / 3f64.sqrt();
+        let (east, north) = tangent_axes(&u);
+        let d = (east + north + u) / 3f64.sqrt();
         let again = Start { position_m: r + d * offset * r.norm(), roll_deg: first.roll_deg, shift_px: first.shift_px, sun_c: start.sun_c };
         let (second, at_floor2) = self.search_from(frame, &again, false)?;
         let apart = 100.0 * (Vector3::from(second.position_m) - r).norm() / r.norm();
@@ -581,9 +581,7 @@ impl<'a> Refiner<'a> {
             return Err(GeometryError::DegeneratePosition([r0.x, r0.y, r0.z]).into());
         }
         let u0 = r0 / range0;
-        // tangent axes at the start's direction (east, north; near a pole, any pair)
-        let east = Vector3::z().cross(&u0).try_normalize(1e-9).unwrap_or_else(|| Vector3::x().cross(&u0).normalize());
-        let north = u0.cross(&east);
+        let (east, north) = tangent_axes(&u0);
         let position = |p: &Params| (u0 + east * p[0] + north * p[1]).normalize() * range0 * p[2].exp();
         let c = &self.cfg;
         let px = c.size as f64 / frame.width as f64;
@@ -745,6 +743,12 @@ impl<'a> Refiner<'a> {
     }
 }
 
+/// Tangent axes (east, north) at the unit direction `u`; near a pole, any orthonormal pair.
+fn tangent_axes(u: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    let east = Vector3::z().cross(u).try_normalize(1e-9).unwrap_or_else(|| Vector3::x().cross(u).normalize());
+    (east, u.cross(&east))
+}
+
 /// The frame at a stage's size among the refiner's targets (None: not configured).
 fn stage_target<'t>(stage: Stage, coarse: &'t Target, fine: &'t Option<Target>, grid: &'t Option<Target>) -> Option<&'t Target> {
     match stage {
@@ -856,8 +860,7 @@ mod tests {
         let phase_table = photometry.table();
         let scene = Scene { model: &model, albedo: &albedo, photometry: &photometry, phase_table: &phase_table };
         let fov = 3.97;
-        let refiner = Refiner::new(&RefineConfig::default(), scene, &RenderSettings::default(), fov).unwrap();
-        let mut refiner = refiner;
+        let mut refiner = Refiner::new(&RefineConfig::default(), scene, &RenderSettings::default(), fov).unwrap();
         // a 224 px frame: the coarse compare size is half of it
         refiner.coarse.fill(&GrayImage::new(224, 224));
         let d = 9000.0;

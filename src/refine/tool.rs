@@ -56,15 +56,14 @@ impl Case {
 
     /// A real frame (`eval::real_cases`) area-averaged to `side` px, its SUMFILE or SPICE
     /// pose as the truth (shift in px at `side`); an error says why not (a frame that is
-    /// not square, the body centre behind the camera in that pose).
+    /// not square).
     pub fn of_real(index: usize, c: &RealCase, side: u32) -> Result<Case, String> {
         if c.image.width != c.image.height {
             return Err(format!("{}: {} x {} px: the refiner compares square frames", c.name, c.image.width, c.image.height));
         }
-        let q =
-            nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(c.truth.q_bc[0], c.truth.q_bc[1], c.truth.q_bc[2], c.truth.q_bc[3]));
-        let truth = Truth::of_pose(Vector3::from(c.truth.position_m), q, &c.camera, side)
-            .ok_or_else(|| format!("{}: the body centre is behind the camera in its pose", c.name))?;
+        // the pose's truth with its shift at `side` px
+        let k = side as f64 / c.image.width as f64;
+        let truth = Truth { shift_px: c.truth.shift_px.map(|v| v * k), ..c.truth.clone() };
         Ok(Case { file: c.name.clone(), index, frame: c.image.area_resized(side, side), truth, sun_c: c.sun_cam })
     }
 
