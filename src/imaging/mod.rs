@@ -92,7 +92,8 @@ impl GrayImage {
         }
     }
 
-    /// Area-averaging resize to an integer fraction, or bilinear otherwise ([`resample_into`]).
+    /// The image at `width` x `height` by [`resample_into`]'s rule (the area average for
+    /// any reduction, bilinear for an enlargement).
     pub fn resize(&self, width: u32, height: u32) -> GrayImage {
         let mut out = GrayImage::new(width, height);
         self.resize_into(width, height, &mut out.data);
@@ -102,41 +103,6 @@ impl GrayImage {
     /// [`GrayImage::resize`] into `out` (`width` x `height` values, row-major).
     pub fn resize_into(&self, width: u32, height: u32, out: &mut [f32]) {
         resample_into(self.width, self.height, |x, y| self.get(x, y), width, height, out);
-    }
-
-    /// The image at `width` x `height` by area averaging: each output pixel the mean of
-    /// the input area it covers (fractional edges weighted), so a large reduction does not
-    /// alias as `resize_into`'s bilinear fallback does at non-integer ratios.
-    pub fn area_resized(&self, width: u32, height: u32) -> GrayImage {
-        // separable: the weights of one axis, (first source index, weights) per output
-        let weights = |n_in: u32, n_out: u32| -> Vec<(usize, Vec<f32>)> {
-            let s = n_in as f64 / n_out as f64;
-            (0..n_out)
-                .map(|o| {
-                    let (a, b) = (o as f64 * s, (o as f64 + 1.0) * s);
-                    let first = a.floor() as usize;
-                    let last = (b.ceil() as usize).min(n_in as usize);
-                    let w = (first..last).map(|i| ((b.min(i as f64 + 1.0) - a.max(i as f64)) / s) as f32).collect();
-                    (first, w)
-                })
-                .collect()
-        };
-        let (wx, wy) = (weights(self.width, width), weights(self.height, height));
-        let (w_in, w_out) = (self.width as usize, width as usize);
-        let mut rows = vec![0.0f32; w_out * self.height as usize];
-        for y in 0..self.height as usize {
-            let src = &self.data[y * w_in..(y + 1) * w_in];
-            for (x, (first, w)) in wx.iter().enumerate() {
-                rows[y * w_out + x] = w.iter().zip(&src[*first..]).map(|(w, v)| w * v).sum();
-            }
-        }
-        let mut out = GrayImage::new(width, height);
-        for (y, (first, w)) in wy.iter().enumerate() {
-            for x in 0..w_out {
-                out.data[y * w_out + x] = w.iter().enumerate().map(|(k, w)| w * rows[(first + k) * w_out + x]).sum();
-            }
-        }
-        out
     }
 
     /// Mirror top-bottom.
@@ -197,9 +163,12 @@ pub fn load_words(path: &Path) -> Result<Words, ImagingError> {
 }
 
 /// Resamples a `width` x `height` image read through `get` into `out` (`out_w` x
-/// `out_h`, row-major): the area average for an integer factor (a copy at factor 1),
-/// bilinear otherwise. One rule for the ground tools and the flight estimator, which
-/// reads borrowed frames through it without copying them.
+/// `out_h`, row-major): the k x k block mean for an integer factor (a copy at factor 1;
+/// the rule `bennunet_train.data.box_downscale` matches), the area average for any other
+/// reduction (1024 -> 224 px: each output pixel the mean of the 4.57 x 4.57 input pixels
+/// it covers; sampling a few of them, as bilinear does, aliases the detail), bilinear for
+/// an enlargement. One rule for the ground tools, the flight estimator (which reads
+/// borrowed frames through it without copying them) and the refinement; allocates nothing.
 pub fn resample_into(width: u32, height: u32, get: impl Fn(u32, u32) -> f32, out_w: u32, out_h: u32, out: &mut [f32]) {
     if width % out_w == 0 && height % out_h == 0 && width / out_w == height / out_h {
         let k = width / out_w;
@@ -217,6 +186,9 @@ pub fn resample_into(width: u32, height: u32, get: impl Fn(u32, u32) -> f32, out
         }
         return;
     }
+    if width >= out_w && height >= out_h {
+        return area_into(width, height, get, out_w, out_h, out);
+    }
     let sx = width as f32 / out_w as f32;
     let sy = height as f32 / out_h as f32;
     for y in 0..out_h {
@@ -229,6 +201,32 @@ pub fn resample_into(width: u32, height: u32, get: impl Fn(u32, u32) -> f32, out
             let top = get(x0, y0) * (1.0 - tx) + get(x1, y0) * tx;
             let bot = get(x0, y1) * (1.0 - tx) + get(x1, y1) * tx;
             out[(y * out_w + x) as usize] = top * (1.0 - ty) + bot * ty;
+        }
+    }
+}
+
+/// The area average (`resample_into`'s reduction at a non-integer ratio): output pixel
+/// (x, y) covers input [x sx, (x + 1) sx) x [y sy, (y + 1) sy), edge pixels weighted by
+/// the part of them it covers.
+fn area_into(width: u32, height: u32, get: impl Fn(u32, u32) -> f32, out_w: u32, out_h: u32, out: &mut [f32]) {
+    let (sx, sy) = (width as f64 / out_w as f64, height as f64 / out_h as f64);
+    // the span [a, b) of output index o along an axis of n input pixels, and its pixels
+    let span = |o: u32, s: f64, n: u32| {
+        let (a, b) = (o as f64 * s, (o as f64 + 1.0) * s);
+        (a, b, a.floor() as u32, (b.ceil() as u32).min(n))
+    };
+    let cover = |i: u32, a: f64, b: f64| b.min(i as f64 + 1.0) - a.max(i as f64);
+    let norm = 1.0 / (sx * sy);
+    for oy in 0..out_h {
+        let (ay, by, y0, y1) = span(oy, sy, height);
+        for ox in 0..out_w {
+            let (ax, bx, x0, x1) = span(ox, sx, width);
+            let mut acc = 0.0f64;
+            for y in y0..y1 {
+                let row: f64 = (x0..x1).map(|x| cover(x, ax, bx) * get(x, y) as f64).sum();
+                acc += cover(y, ay, by) * row;
+            }
+            out[(oy * out_w + ox) as usize] = (acc * norm) as f32;
         }
     }
 }
@@ -261,28 +259,45 @@ mod tests {
     use super::*;
 
     #[test]
-    fn area_resizing_keeps_the_mean_and_does_not_alias_a_fine_pattern() {
+    fn a_reduction_at_any_ratio_keeps_the_mean_and_does_not_alias_a_fine_pattern() {
         // alternate columns 0 / 1 (the finest pattern a frame holds), 1024 -> 224 px: every
         // output pixel covers 4.57 columns, so it is 0.5 within a column's weight (1/4.57
-        // of 1 over 2, at worst 0.11 off); the bilinear fallback samples single columns
+        // of 1 over 2, at worst 0.11 off); sampling 2 columns (bilinear) gives 0 to 1
         let mut img = GrayImage::new(1024, 1024);
         for (i, v) in img.data.iter_mut().enumerate() {
             *v = (i % 2) as f32;
         }
-        let small = img.area_resized(224, 224);
+        let small = img.resize(224, 224);
         let worst = small.data.iter().map(|v| (v - 0.5).abs()).fold(0.0f32, f32::max);
         assert!(worst <= 0.5 / (1024.0 / 224.0) + 1e-4, "area average off 0.5 by {worst}");
-        let mut bilinear = vec![0.0; 224 * 224];
-        img.resize_into(224, 224, &mut bilinear);
-        assert!(bilinear.iter().any(|v| (v - 0.5).abs() > 0.3), "the bilinear fallback was expected to alias");
         // the mean of any image is kept (each input pixel's weights sum to n_out / n_in)
         let mut rng = crate::rng::SplitMix64::new(7);
         let mut noisy = GrayImage::new(300, 170);
         for v in noisy.data.iter_mut() {
             *v = rng.uniform() as f32;
         }
-        let r = noisy.area_resized(112, 64);
+        let r = noisy.resize(112, 64);
         let mean = |d: &[f32]| d.iter().map(|&v| v as f64).sum::<f64>() / d.len() as f64;
         assert!((mean(&r.data) - mean(&noisy.data)).abs() < 1e-5);
+        // at an integer factor the area average is the block mean (the integer path)
+        let blocks = noisy.resize(150, 85);
+        let mut area = vec![0.0; 150 * 85];
+        area_into(300, 170, |x, y| noisy.get(x, y), 150, 85, &mut area);
+        assert!(blocks.data.iter().zip(&area).all(|(a, b)| (a - b).abs() < 1e-6));
+        // a constant stays itself, and a left-right ramp stays a ramp through the same
+        // pixel centres: output x is the mean of input [x s, (x + 1) s), centred on the
+        // input coordinate (x + 0.5) s
+        let mut ramp = GrayImage::new(1000, 700);
+        for (i, v) in ramp.data.iter_mut().enumerate() {
+            *v = (i % 1000) as f32 + 0.5;
+        }
+        let r = ramp.resize(224, 160);
+        let s = 1000.0 / 224.0;
+        for x in 0..224 {
+            let want = (x as f32 + 0.5) * s;
+            // (the input is a staircase, not a line: its mean over a span of 4.46 px that
+            // starts and ends part-way into a step is within 0.25 / 4.46 of the line's)
+            assert!((r.get(x, 80) - want).abs() < 0.25 / s + 1e-3, "x {x}: {} against {want}", r.get(x, 80));
+        }
     }
 }

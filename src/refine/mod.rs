@@ -814,6 +814,7 @@ impl Target {
         if frame.width as usize == w && frame.height as usize == h {
             self.frame.data.copy_from_slice(&frame.data);
         } else {
+            // any ratio (a 1024 px frame to 112 px) by area: sampling would alias the detail
             frame.resize_into(w as u32, h as u32, &mut self.frame.data);
         }
         // a saturated pixel's 5 x 5 neighbourhood has a clipped local mean too
@@ -894,5 +895,39 @@ mod tests {
             let cos = t.normalize().dot(&(r_bc * axis));
             assert!(cos > 0.99, "axis {i}: the limb move turns the view along {t}, cos {cos} with the camera axis");
         }
+    }
+
+    #[test]
+    fn a_frame_larger_than_the_compared_size_is_reduced_by_area_as_a_render_at_that_size() {
+        // a 1024 px frame compared at 112 px (9.14 frame pixels each, navd's MapCam frame in
+        // the lane): the target must hold what a 112 px camera would have seen, which the
+        // renderer gives independently (coverage-weighted pixels)
+        let spec = crate::shape::procedural::ProceduralSpec { subdivisions: 4, ..Default::default() };
+        let mesh = crate::shape::procedural::generate(&spec).unwrap();
+        let model = crate::render::RenderModel::new(&mesh);
+        let albedo = Albedo::Map(AlbedoMap::procedural(spec.seed, 256, crate::geometry::BENNU_MEAN_RADIUS_M));
+        let photometry = crate::photometry::Photometry::default();
+        let phase_table = photometry.table();
+        let scene = Scene { model: &model, albedo: &albedo, photometry: &photometry, phase_table: &phase_table };
+        // shadows off: their maps' resolution follows the pixel size, not the scene; the
+        // 112 px reference shades 16 samples a pixel, so each pixel is its area's mean
+        let frame_settings = RenderSettings { shadows: false, ..RenderSettings::default() };
+        let reference_settings = RenderSettings { supersample: 4, antialias: crate::render::Antialias::Full, ..frame_settings };
+        let fov = 3.97;
+        let r0 = LatLon { lat_deg: -20.0, lon_deg: 40.0 }.at_range(6500.0);
+        let sun_c = Vector3::new(0.6, 0.2, 0.77).normalize();
+        let render = |side: u32, settings: &RenderSettings| {
+            let camera = Camera::new(fov, side, side).unwrap();
+            let r_bc = attitude(&r0, &Pointing { roll_deg: 10.0, shift_px: [0.0, 0.0] }, &camera).unwrap();
+            let view = View { camera, position_b: r0, attitude_bc: r_bc, sun_b: r_bc * sun_c, brightness: 1.0 };
+            Renderer::new().render(&scene, &view, settings).unwrap().image
+        };
+        let (frame, at_112) = (render(1024, &frame_settings), render(112, &reference_settings));
+        let mut target = Target::new(Camera::new(fov, 112, 112).unwrap());
+        target.fill(&frame);
+        let area = metrics::ncc(&target.frame, &at_112, None).unwrap();
+        // measured: 0.99957; bilinear sampling, which this reduction was before, 0.98812
+        assert!(area > 0.999, "the 1024 px frame reduced by area matches a 112 px render to NCC {area}");
+        assert!((target.k - 112.0 / 1024.0).abs() < 1e-12);
     }
 }

@@ -64,7 +64,7 @@ impl Case {
         // the pose's truth with its shift at `side` px
         let k = side as f64 / c.image.width as f64;
         let truth = Truth { shift_px: c.truth.shift_px.map(|v| v * k), ..c.truth.clone() };
-        Ok(Case { file: c.name.clone(), index, frame: c.image.area_resized(side, side), truth, sun_c: c.sun_cam })
+        Ok(Case { file: c.name.clone(), index, frame: c.image.resize(side, side), truth, sun_c: c.sun_cam })
     }
 
     /// The basin's start: the true position moved by `fraction` of the range in a random
