@@ -71,6 +71,21 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
+/// The frame's reduction to the nets' source size (`imaging::resample_into`): a 1024 px
+/// MapCam frame (area average at 4.57 frame pixels per output pixel) and a 672 px one
+/// (the integer 3 x 3 block mean), each to 224 px.
+fn resample(c: &mut Criterion) {
+    let mut g = c.benchmark_group("resample");
+    g.sample_size(20).measurement_time(Duration::from_secs(2)).warm_up_time(Duration::from_millis(500));
+    let mut out = vec![0.0f32; 224 * 224];
+    for side in [1024u32, 672] {
+        let px: Vec<u8> = (0..side * side).map(|i| ((i * 7919) % 251) as u8).collect();
+        let get = |x: u32, y: u32| px[(y * side + x) as usize] as f32 / 255.0;
+        g.bench_function(format!("{side}px_to_224"), |b| b.iter(|| bennunet::imaging::resample_into(side, side, get, 224, 224, &mut out)));
+    }
+    g.finish();
+}
+
 /// The navigation filter per frame, tracking: time update (60 s: one propagation step,
 /// or 83 ms at 12 frames/s), the sector prior, and a measurement update of a fix.
 fn filter(c: &mut Criterion) {
@@ -102,5 +117,5 @@ fn filter(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench, filter);
+criterion_group!(benches, bench, filter, resample);
 criterion_main!(benches);

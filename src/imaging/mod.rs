@@ -210,23 +210,29 @@ pub fn resample_into(width: u32, height: u32, get: impl Fn(u32, u32) -> f32, out
 /// the part of them it covers.
 fn area_into(width: u32, height: u32, get: impl Fn(u32, u32) -> f32, out_w: u32, out_h: u32, out: &mut [f32]) {
     let (sx, sy) = (width as f64 / out_w as f64, height as f64 / out_h as f64);
-    // the span [a, b) of output index o along an axis of n input pixels, and its pixels
+    // output index o along an axis of n input pixels covers [o s, (o + 1) s): its first
+    // and one-past-last input pixel, and the covered parts of the first and the last
+    // (the pixels between are covered whole)
     let span = |o: u32, s: f64, n: u32| {
         let (a, b) = (o as f64 * s, (o as f64 + 1.0) * s);
-        (a, b, a.floor() as u32, (b.ceil() as u32).min(n))
+        let (first, end) = (a.floor() as u32, (b.ceil() as u32).clamp(a.floor() as u32 + 1, n));
+        let (w_first, w_last) =
+            if end - first == 1 { (b.min(n as f64) - a, 0.0) } else { (first as f64 + 1.0 - a, b.min(n as f64) - (end - 1) as f64) };
+        (first, end, w_first as f32, w_last as f32)
     };
-    let cover = |i: u32, a: f64, b: f64| b.min(i as f64 + 1.0) - a.max(i as f64);
-    let norm = 1.0 / (sx * sy);
+    let norm = (1.0 / (sx * sy)) as f32;
     for oy in 0..out_h {
-        let (ay, by, y0, y1) = span(oy, sy, height);
+        let (y0, y1, wy0, wy1) = span(oy, sy, height);
         for ox in 0..out_w {
-            let (ax, bx, x0, x1) = span(ox, sx, width);
-            let mut acc = 0.0f64;
-            for y in y0..y1 {
-                let row: f64 = (x0..x1).map(|x| cover(x, ax, bx) * get(x, y) as f64).sum();
-                acc += cover(y, ay, by) * row;
-            }
-            out[(oy * out_w + ox) as usize] = (acc * norm) as f32;
+            let (x0, x1, wx0, wx1) = span(ox, sx, width);
+            let row = |y: u32| {
+                let inner: f32 = (x0 + 1..x1.saturating_sub(1).max(x0 + 1)).map(|x| get(x, y)).sum();
+                let last = if x1 - x0 > 1 { wx1 * get(x1 - 1, y) } else { 0.0 };
+                wx0 * get(x0, y) + inner + last
+            };
+            let inner: f32 = (y0 + 1..y1.saturating_sub(1).max(y0 + 1)).map(row).sum();
+            let last = if y1 - y0 > 1 { wy1 * row(y1 - 1) } else { 0.0 };
+            out[(oy * out_w + ox) as usize] = (wy0 * row(y0) + inner + last) * norm;
         }
     }
 }
