@@ -126,6 +126,29 @@ fn the_range_base_follows_the_camera() {
     assert!(errs[errs.len() / 2] < 8.0 && errs[errs.len() - 1] < 20.0, "range errors % {errs:?}");
 }
 
+/// A body closer than the band (3.5 km: the procedural asteroid's disc 2.2 times the
+/// frame, the frame lit to its border) is answered `low_confidence` with the fault
+/// `silhouette_cut`, its pose kept; the same body in the band (12 km, whole in the frame)
+/// carries no fault; `max_cut_border_fraction = 1` turns the check off.
+#[test]
+fn a_body_closer_than_the_band_is_declared_cut_not_read() {
+    let mut est = Estimator::load(&trunk(), &EstimatorConfig::default()).unwrap();
+    let mut off = Estimator::load(&trunk(), &EstimatorConfig { max_cut_border_fraction: 1.0, ..EstimatorConfig::default() }).unwrap();
+    let at = LatLon { lat_deg: 20.0, lon_deg: 75.0 };
+    let answer = |est: &mut Estimator, range: f64| {
+        let (px, sun) = centred_frame(3.97, at, range);
+        est.estimate(&Frame::u8(224, 224, &px).with_roll_prior(Some(0.0)).with_sun(Some(sun)))
+    };
+    let close = answer(&mut est, 3500.0);
+    assert_eq!((close.status, close.fault), (Status::LowConfidence, Some(FrameFault::SilhouetteCut)), "{close:?}");
+    assert!(close.position_m.iter().all(|v| v.is_finite() && *v != 0.0), "the pose is kept: {close:?}");
+    let far = answer(&mut est, 12000.0);
+    assert!(far.status.has_pose() && far.fault.is_none(), "{far:?}");
+    let unchecked = answer(&mut off, 3500.0);
+    assert!(unchecked.fault.is_none(), "{unchecked:?}");
+    assert_eq!(unchecked.position_m, close.position_m, "the check changes the status, not the pose");
+}
+
 #[test]
 fn same_frames_give_bit_identical_trunk_poses() {
     let fs = frames();

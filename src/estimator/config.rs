@@ -87,6 +87,13 @@ pub struct EstimatorConfig {
     pub max_frame_side: u32,
     /// A shift beyond this fraction of the frame width puts the target out of view.
     pub max_shift_fraction: f32,
+    /// A frame whose border pixels are lit (above `cut_lit_level` of its peak level) over
+    /// more than this fraction of the border shows a body closer than the nets' band:
+    /// `low_confidence` with the fault `silhouette_cut` (1 turns the check off).
+    pub max_cut_border_fraction: f32,
+    /// ... the lit level of that test, a fraction of the peak level (the trunk bundles'
+    /// lit-mask threshold).
+    pub cut_lit_level: f32,
     /// Where the reported roll comes from (north-up bundles: the prior by default).
     pub roll_source: RollSource,
     /// Threads of the estimator: 1 runs every net on the caller's thread; 2 runs the roll
@@ -110,6 +117,8 @@ impl Default for EstimatorConfig {
             max_saturated_fraction: 0.9,
             max_frame_side: 1024,
             max_shift_fraction: 0.75,
+            max_cut_border_fraction: 0.2,
+            cut_lit_level: 0.12,
             roll_source: RollSource::Auto,
             lanes: 2,
         }
@@ -139,6 +148,12 @@ impl EstimatorConfig {
         }
         if self.max_frame_side == 0 {
             return bad("max_frame_side", "must be positive");
+        }
+        if !(0.0..=1.0).contains(&self.max_cut_border_fraction) {
+            return bad("max_cut_border_fraction", "must be in [0, 1] (1 turns the check off)");
+        }
+        if !(self.cut_lit_level > 0.0 && self.cut_lit_level < 1.0) {
+            return bad("cut_lit_level", "must be in (0, 1), a fraction of the frame's peak level");
         }
         if !(self.max_shift_fraction > 0.0) {
             return bad("max_shift_fraction", "must be positive");

@@ -71,10 +71,15 @@ pub enum FrameFault {
     NoSunDirection = 15,
     /// The header's camera id is none of navd's `[[cameras]]`.
     UnknownCamera = 16,
+    /// The frame cuts the lit body along more of its border than any frame of the
+    /// bundles' band (`max_cut_border_fraction`): closer than the nets were trained for,
+    /// the silhouette they read range and place from is not whole. Status
+    /// `low_confidence`: the pose is kept for the record, the filter does not take it.
+    SilhouetteCut = 17,
 }
 
 impl FrameFault {
-    pub const ALL: [FrameFault; 15] = [
+    pub const ALL: [FrameFault; 16] = [
         FrameFault::PixelCount,
         FrameFault::Crc,
         FrameFault::Exposure,
@@ -90,6 +95,7 @@ impl FrameFault {
         FrameFault::Format,
         FrameFault::NoSunDirection,
         FrameFault::UnknownCamera,
+        FrameFault::SilhouetteCut,
     ];
 
     /// The wire code (`PoseMessage::fault`) of an optional fault: 0 for none.
@@ -120,6 +126,7 @@ impl FrameFault {
             FrameFault::Format => "format",
             FrameFault::NoSunDirection => "no_sun_direction",
             FrameFault::UnknownCamera => "unknown_camera",
+            FrameFault::SilhouetteCut => "silhouette_cut",
         }
     }
 }

@@ -250,7 +250,7 @@ impl Estimator {
     /// regressors run, so that every stage runs whatever the nets make of the frame.
     fn try_estimate_as(&mut self, frame: &Frame, warm_up: bool) -> Result<Estimate, RunError> {
         let mut lat = StageLatency::default();
-        let Source { stats: st, roll: prior, sun } = match self.source(frame, &mut lat) {
+        let Source { stats: st, roll: prior, sun, cut } = match self.source(frame, &mut lat) {
             Ok(v) => v,
             Err(e) => return Ok(e),
         };
@@ -328,8 +328,8 @@ impl Estimator {
         }
         lat.pose_us = micros(t);
         Ok(Estimate {
-            status: if conf >= self.cfg.min_confidence { Status::Ok } else { Status::LowConfidence },
-            fault: None,
+            status: if conf >= self.cfg.min_confidence && !cut { Status::Ok } else { Status::LowConfidence },
+            fault: cut.then_some(FrameFault::SilhouetteCut),
             confidence: conf,
             position_m: [pos.x, pos.y, pos.z],
             q_bc: [q.w, q.i, q.j, q.k],
@@ -386,7 +386,10 @@ impl Estimator {
         if needs_sun && sun.is_none() {
             return Err(with_level(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NoSunDirection))));
         }
-        Ok(Source { stats: st, roll, sun })
+        // A body the frame cuts along much of its border: closer than the nets' band.
+        let cut =
+            preprocess::cut_border_fraction(&self.src, self.source_size, st.peak_level, self.cfg.cut_lit_level) > self.cfg.max_cut_border_fraction;
+        Ok(Source { stats: st, roll, sun, cut })
     }
 
     /// How many nets run in flight (for logs; the lane's copies of the position nets
@@ -413,6 +416,9 @@ struct Source {
     stats: Stats,
     roll: Option<f32>,
     sun: Option<[f32; 3]>,
+    /// The frame cuts the body's silhouette along more of its border than the band's
+    /// frames (`max_cut_border_fraction`).
+    cut: bool,
 }
 
 /// The sector(s) to regress from the classifier's probabilities and the navigation

@@ -127,6 +127,26 @@ const BLOCK: usize = 4;
 /// The widest source image whose rows the stack buffers of `structure` hold.
 const MAX_SIDE: usize = 1024;
 
+/// The fraction of the source image's border pixels (the 4 s - 4 of the outermost ring)
+/// that are lit: above `level` of the peak level (the de-scale's lit rule, unit =
+/// min(v / peak, 1)). A body whose silhouette the frame cuts along much of its border
+/// is closer than any band the nets were trained on (docs/estimator.md "A silhouette the
+/// frame cuts"). Integer comparisons, no buffer.
+pub fn cut_border_fraction(src: &[u8], s: usize, peak_level: u8, level: f32) -> f32 {
+    if s < 2 || src.len() < s * s {
+        return 0.0;
+    }
+    // v / peak > level  <=>  v > level * peak (v and peak 8-bit levels)
+    let above = (level.clamp(0.0, 1.0) * peak_level.max(1) as f32).floor() as u16;
+    let lit = |v: u8| (v as u16 > above) as u32;
+    let (top, bottom) = (&src[..s], &src[(s - 1) * s..s * s]);
+    let mut n: u32 = top.iter().chain(bottom).map(|&v| lit(v)).sum();
+    for y in 1..s - 1 {
+        n += lit(src[y * s]) + lit(src[y * s + s - 1]);
+    }
+    n as f32 / (4 * s - 4) as f32
+}
+
 /// `Structure` of an `s` x `s` 8-bit source image, in integers but for the last
 /// divisions, on fixed stack buffers (no allocation).
 pub fn structure(src: &[u8], s: usize) -> Structure {
@@ -294,5 +314,31 @@ pub fn derotate_into(src: &[u8], s: usize, shift_px: [f32; 2], roll_deg: f32, ou
             px += step_x;
             py += step_y;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The border fraction counts the outer ring's 4 s - 4 pixels once each, lit above
+    /// the level of the peak: a frame lit on its left half has half its border lit.
+    #[test]
+    fn the_cut_border_fraction_counts_the_lit_ring_pixels() {
+        let s = 8;
+        let half: Vec<u8> = (0..s * s).map(|i| if i % s < s / 2 { 200 } else { 0 }).collect();
+        // top and bottom rows: 4 lit each; left column without its corners: 6; right: 0
+        assert_eq!(cut_border_fraction(&half, s, 200, 0.12), 14.0 / 28.0);
+        // every pixel lit, none lit
+        assert_eq!(cut_border_fraction(&[200; 64], s, 200, 0.12), 1.0);
+        assert_eq!(cut_border_fraction(&[0; 64], s, 200, 0.12), 0.0);
+        let dimmer: Vec<u8> = half.iter().map(|&v| v.saturating_sub(1)).collect();
+        assert_eq!(cut_border_fraction(&dimmer, s, 200, 0.999), 0.0, "199 is below 0.999 of 200");
+        assert_eq!(cut_border_fraction(&half, s, 200, 0.999), 0.5, "the peak level itself is above it");
+        // the level is a fraction of the peak: 30 is above 0.12 of 200 (24), not of 255 x 0.2
+        assert_eq!(cut_border_fraction(&[30; 64], s, 200, 0.12), 1.0);
+        assert_eq!(cut_border_fraction(&[30; 64], s, 200, 0.2), 0.0);
+        // a buffer too short for its side answers 0, not a panic
+        assert_eq!(cut_border_fraction(&[200; 10], s, 200, 0.12), 0.0);
     }
 }

@@ -10,7 +10,7 @@ use crate::attitude::{RollPriorSim, pointing_of, quaternion_wxyz};
 use crate::camera::Camera;
 use crate::dataset::DatasetError;
 use crate::dataset::labels::{self, LabelRow, Split};
-use crate::estimator::frame::Frame;
+use crate::estimator::frame::{Frame, FrameFault};
 use crate::estimator::{Estimate, Estimator, StageLatency, Status};
 use crate::filter::{FilterConfig, Navigation};
 use crate::geometry::{LatLon, SectorId};
@@ -531,6 +531,13 @@ pub struct Summary {
     pub sector_top1_full_window: Option<f64>,
     pub position_m: (f64, f64),
     pub position_pct: (f64, f64),
+    /// Frames answered `ok` (the fixes the navigation filter takes), their sector top-1
+    /// and position error (median, p95, % of range).
+    pub ok_frames: usize,
+    pub ok_sector_top1: f64,
+    pub ok_position_pct: (f64, f64),
+    /// Frames whose silhouette the frame cuts beyond the band's (fault `silhouette_cut`).
+    pub silhouette_cut: usize,
     pub roll_deg: (f64, f64),
     pub attitude_deg: (f64, f64),
     pub border_frames: usize,
@@ -542,6 +549,7 @@ pub struct Summary {
 pub fn summarise(rows: &[Row], window: Option<u32>) -> Summary {
     let n = rows.len().max(1) as f64;
     let posed: Vec<&Row> = rows.iter().filter(|r| r.estimate.status.has_pose()).collect();
+    let ok: Vec<&Row> = rows.iter().filter(|r| r.estimate.status == Status::Ok).collect();
     let status = Status::ALL.map(|s| (s.name().to_string(), rows.iter().filter(|r| r.estimate.status == s).count()));
     let mean = |f: &dyn Fn(&StageLatency) -> u32| (rows.iter().map(|r| f(&r.estimate.latency) as f64).sum::<f64>() / n) as u32;
     let full: Vec<&Row> = match window {
@@ -557,6 +565,10 @@ pub fn summarise(rows: &[Row], window: Option<u32>) -> Summary {
         sector_top1_full_window: (!full.is_empty()).then(|| full.iter().filter(|r| r.err.sector_ok).count() as f64 / full.len() as f64),
         position_m: median_p95(posed.iter().map(|r| r.err.position_m)),
         position_pct: median_p95(posed.iter().map(|r| r.err.position_pct)),
+        ok_frames: ok.len(),
+        ok_sector_top1: ok.iter().filter(|r| r.err.sector_ok).count() as f64 / ok.len().max(1) as f64,
+        ok_position_pct: median_p95(ok.iter().map(|r| r.err.position_pct)),
+        silhouette_cut: rows.iter().filter(|r| r.estimate.fault == Some(FrameFault::SilhouetteCut)).count(),
         roll_deg: median_p95(posed.iter().map(|r| r.err.roll_deg)),
         attitude_deg: median_p95(posed.iter().map(|r| r.err.attitude_deg)),
         border_frames: rows.iter().filter(|r| r.estimate.second_sector.is_some()).count(),
@@ -619,6 +631,8 @@ pub fn table(columns: &[(&str, &Summary)]) -> String {
     line("sector top-1, full window", &|c| c.sector_top1_full_window.map_or("-".into(), |v| format!("{v:.3}")));
     line("position error m (median / p95)", &|c| pair(c.position_m, 0));
     line("position error % range (med/p95)", &|c| pair(c.position_pct, 2));
+    line("status ok: frames, sector top-1", &|c| format!("{}, {:.3}", c.ok_frames, c.ok_sector_top1));
+    line("status ok: % range (med/p95)", &|c| pair(c.ok_position_pct, 2));
     line("roll error deg (median / p95)", &|c| pair(c.roll_deg, 1));
     line("attitude error deg (median / p95)", &|c| pair(c.attitude_deg, 3));
     line("border frames (two sectors run)", &|c| c.border_frames.to_string());
@@ -626,6 +640,7 @@ pub fn table(columns: &[(&str, &Summary)]) -> String {
     for k in 0..4 {
         line(&format!("status {}", Status::ALL[k].name()), &|c| c.status[k].1.to_string());
     }
+    line("  fault silhouette_cut (low_conf.)", &|c| c.silhouette_cut.to_string());
     line("latency us: preprocess", &|c| c.latency_mean_us.preprocess_us.to_string());
     line("latency us: shift net", &|c| c.latency_mean_us.shift_us.to_string());
     line("latency us: de-shift + sector", &|c| c.latency_mean_us.sector_us.to_string());
@@ -730,7 +745,7 @@ pub fn breakdown_table(variant: &str, axes: &[(Axis, Vec<Bin>)]) -> String {
     s
 }
 
-pub const CSV_HEADER: &str = "variant,file,sequence_id,frame_index,status,confidence,true_sector,sector,second_sector,blended,lat_deg,lon_deg,range_m,\
+pub const CSV_HEADER: &str = "variant,file,sequence_id,frame_index,status,fault,confidence,true_sector,sector,second_sector,blended,lat_deg,lon_deg,range_m,\
 true_x_m,true_y_m,true_z_m,x_m,y_m,z_m,position_err_m,position_err_pct,true_roll_deg,roll_deg,roll_err_deg,true_dx_px,true_dy_px,dx_px,dy_px,\
 shift_err_px,shift_err_deg,attitude_err_deg,latency_us,phase_deg,border_deg";
 
@@ -740,11 +755,12 @@ pub fn csv_lines(variant: &str, rows: &[Row], out: &mut String) {
         let (t, e) = (&r.truth, &r.estimate);
         let _ = writeln!(
             out,
-            "{variant},{},{},{},{},{:.4},{},{},{},{},{:.4},{:.4},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.3},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{:.3},{:.5},{:.4},{},{},{:.3}",
+            "{variant},{},{},{},{},{},{:.4},{},{},{},{},{:.4},{:.4},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.3},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{:.3},{:.5},{:.4},{},{},{:.3}",
             r.file,
             r.sequence_id,
             r.frame_index,
             e.status.name(),
+            e.fault.map_or("", |f| f.name()),
             e.confidence,
             t.sector,
             e.sector,
@@ -811,15 +827,15 @@ pub fn deshift_overlay(frame: &GrayImage, est: &Estimator, shift_px: [f32; 2]) -
 /// The header of the real-frame table `bennunet eval --real` prints.
 pub fn real_table_header() -> String {
     format!(
-        "{:<48}{:>8}{:>10}{:>8}{:>12}{:>10}{:>10}{:>10}{:>10}",
-        "frame", "variant", "status", "sector", "true sect.", "pos err m", "% range", "roll err", "shift px"
+        "{:<48}{:>8}{:>10}{:>8}{:>12}{:>10}{:>10}{:>10}{:>10}  {}",
+        "frame", "variant", "status", "sector", "true sect.", "pos err m", "% range", "roll err", "shift px", "fault"
     )
 }
 
 /// One row of the real-frame table under [`real_table_header`].
 pub fn real_table_row(frame: &str, variant: &str, r: &Row) -> String {
     format!(
-        "{:<48}{:>8}{:>10}{:>8}{:>12}{:>10.0}{:>10.2}{:>10.1}{:>10.1}",
+        "{:<48}{:>8}{:>10}{:>8}{:>12}{:>10.0}{:>10.2}{:>10.1}{:>10.1}  {}",
         frame,
         variant,
         r.estimate.status.name().split('_').next().unwrap_or(""),
@@ -828,7 +844,8 @@ pub fn real_table_row(frame: &str, variant: &str, r: &Row) -> String {
         r.err.position_m,
         r.err.position_pct,
         r.err.roll_deg,
-        r.err.shift_px
+        r.err.shift_px,
+        r.estimate.fault.map_or("-", |f| f.name())
     )
 }
 
