@@ -134,6 +134,29 @@ fn an_answer_both_searches_come_back_to_is_converged_whatever_the_thresholds() {
     assert!(!one.converged && one.verify_pct.is_none() && one.renders <= single.max_renders, "{one:?}");
 }
 
+/// More second searches keep the best match of a superset of the searches one second
+/// search makes (the first of their directions is its): the answer matches at least as
+/// well, from more renders; and their count is refused outside 1-4, by name.
+#[test]
+fn more_second_searches_never_match_worse() {
+    let a = assets();
+    let (img, t) = frame(&a);
+    let start = off_by(&t, 2.0);
+    let fov = CameraPreset::MapCam.fov_deg();
+    let run = |n: u32| {
+        let cfg = RefineConfig { verify_searches: n, ..RefineConfig::default() };
+        Refiner::new(&cfg, a.scene(), &RenderSettings::default(), fov).unwrap().refine(&img, &start).unwrap()
+    };
+    let (one, three) = (run(1), run(3));
+    assert!(three.ncc >= one.ncc && three.renders > one.renders, "one {one:?}\nthree {three:?}");
+    assert!(three.verify_pct.is_some_and(|d| d.is_finite()), "{three:?}");
+    for n in [0, 5] {
+        let bad = RefineConfig { verify_searches: n, ..RefineConfig::default() };
+        let e = Refiner::new(&bad, a.scene(), &RenderSettings::default(), fov).err().unwrap().to_string();
+        assert!(e.contains("verify_searches"), "{e}");
+    }
+}
+
 #[test]
 fn a_start_on_the_wrong_side_is_never_a_converged_bad_answer() {
     let a = assets();

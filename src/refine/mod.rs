@@ -119,6 +119,12 @@ pub struct RefineConfig {
     pub verify_offset_pct: f64,
     /// ... the agreement the second search must reach, % of range.
     pub verify_agree_pct: f64,
+    /// ... how many such searches (1-4), each from the first answer moved along its own
+    /// fixed direction: the best-matching answer of all the searches that reached their
+    /// floor is kept, and it is `converged` when another of them came back within
+    /// `verify_agree_pct` of it. More searches escape more of the wrong optima a crescent
+    /// leaves (docs/refine.md "More second searches"), for their renders.
+    pub verify_searches: u32,
     /// Along a tracked arc (`bennunet eval --refine`): the least time between two
     /// refinements of the filter's state, s.
     pub period_s: f64,
@@ -168,6 +174,7 @@ impl Default for RefineConfig {
             loop_min_detail_peak: -2.0,
             verify_offset_pct: 3.0,
             verify_agree_pct: 0.5,
+            verify_searches: 1,
             period_s: 600.0,
             max_start_sigma_fraction: 0.07,
             fix_sigma_px: 0.23,
@@ -275,7 +282,9 @@ impl RefineConfig {
                 return Err(RefineError::Config { key, value, hint });
             }
         }
-        // one round of the search: its entry and the eight moves both ways
+        if !(1..=VERIFY_DIRECTIONS.len() as u32).contains(&self.verify_searches) {
+            return Err(RefineError::Config { key: "verify_searches", value: self.verify_searches as f64, hint: "use 1 to 4 second searches" });
+        }
         if self.verify_offset_pct > 0.0 && self.verify_agree_pct > 0.5 * self.verify_offset_pct {
             return Err(RefineError::Config {
                 key: "verify_agree_pct",
@@ -283,6 +292,7 @@ impl RefineConfig {
                 hint: "use at most half of verify_offset_pct (a second search that did not move would agree)",
             });
         }
+        // one round of the search: its entry and the eight moves both ways
         if self.max_renders < 17 + PEAK_RENDERS + self.grid_renders() {
             return Err(RefineError::Config {
                 key: "max_renders",
@@ -550,26 +560,38 @@ impl<'a> Refiner<'a> {
         if offset <= 0.0 {
             return Ok(first);
         }
-        // the second start: the answer moved along a fixed direction mixing both tangent
-        // axes and the range (any fixed one will do: it must only not be the first's path)
+        // the second starts: the answer moved along fixed directions mixing both tangent
+        // axes and the range (any fixed ones will do: they must only not be the first's
+        // path); the first is the direction of a single second search
         let r = Vector3::from(first.position_m);
         let u = r.normalize();
         let (east, north) = tangent_axes(&u);
-        let d = (east + north + u) / 3f64.sqrt();
-        let again = Start { position_m: r + d * offset * r.norm(), roll_deg: first.roll_deg, shift_px: first.shift_px, sun_c: start.sun_c };
-        let (second, at_floor2) = self.search_from(frame, &again, false)?;
-        let apart = 100.0 * (Vector3::from(second.position_m) - r).norm() / r.norm();
-        let agreed = at_floor && at_floor2 && apart <= self.cfg.verify_agree_pct;
-        // the matches compare only between searches that both reached the fine stage (a
-        // search out of renders before its floor ends on the coarse size's match)
-        let better = if at_floor2 && (!at_floor || second.ncc > first.ncc) { second } else { first };
-        Ok(Refined {
-            ncc_start: first.ncc_start,
-            renders: first.renders + second.renders,
-            verify_pct: Some(apart),
-            converged: better.converged || agreed,
-            ..better
-        })
+        let mut answers: [Option<(Refined, bool)>; 1 + VERIFY_DIRECTIONS.len()] = [None; 1 + VERIFY_DIRECTIONS.len()];
+        answers[0] = Some((first, at_floor));
+        let mut renders = first.renders;
+        for (k, [a, b, c]) in VERIFY_DIRECTIONS.iter().take(self.cfg.verify_searches as usize).enumerate() {
+            let d = (east * *a + north * *b + u * *c) / 3f64.sqrt();
+            let again = Start { position_m: r + d * offset * r.norm(), roll_deg: first.roll_deg, shift_px: first.shift_px, sun_c: start.sun_c };
+            let (second, at_floor2) = self.search_from(frame, &again, false)?;
+            renders += second.renders;
+            answers[k + 1] = Some((second, at_floor2));
+        }
+        // the matches compare only between searches that reached their floor (a search
+        // out of renders before it ends on the coarse size's match); ties keep the earlier
+        let done = || answers.iter().enumerate().filter_map(|(k, a)| a.filter(|a| a.1).map(|a| (k, a.0)));
+        let (kb, better) = done()
+            .fold(None, |acc: Option<(usize, Refined)>, (k, a)| match acc {
+                Some((_, b)) if a.ncc <= b.ncc => acc,
+                _ => Some((k, a)),
+            })
+            .unwrap_or((0, first));
+        let at = Vector3::from(better.position_m);
+        let apart_of = |a: &Refined| 100.0 * (Vector3::from(a.position_m) - at).norm() / r.norm();
+        // how far the nearest other search's answer is, and whether one that reached its
+        // floor came back within the agreement
+        let apart = answers.iter().enumerate().filter(|(k, _)| *k != kb).filter_map(|(_, a)| a.map(|a| apart_of(&a.0))).fold(f64::INFINITY, f64::min);
+        let agreed = answers[kb].is_some_and(|a| a.1) && done().any(|(k, a)| k != kb && apart_of(&a) <= self.cfg.verify_agree_pct);
+        Ok(Refined { ncc_start: first.ncc_start, renders, verify_pct: Some(apart), converged: better.converged || agreed, ..better })
     }
 
     /// One search (with the grid when `grid`) from `start` against the frame filled in
@@ -787,6 +809,10 @@ const PEAK_RENDERS: u32 = 5;
 /// Frame levels at or above this are saturated (the camera clipped them): left out of
 /// both matches, since the renders are not clipped alike.
 const SATURATED: f32 = 0.98;
+/// The second searches' directions from the first answer, (east, north, up) before
+/// normalising: the first is the one a single second search takes.
+const VERIFY_DIRECTIONS: [[f64; 3]; 4] = [[1.0, 1.0, 1.0], [-1.0, -1.0, -1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, 1.0]];
+
 /// A pixel lit in either image above this takes part in the detail match.
 const LIT: f32 = 0.02;
 
