@@ -876,16 +876,37 @@ mod tests {
     use crate::albedo::{Albedo, AlbedoMap};
     use crate::geometry::LatLon;
 
+    /// The procedural asteroid and its albedo map, from flight-build pieces only (the
+    /// aarch64 flight unit tests run these without `ground`).
+    struct Procedural {
+        model: crate::render::RenderModel,
+        albedo: Albedo,
+        photometry: crate::photometry::Photometry,
+        phase_table: crate::photometry::PhaseTable,
+    }
+
+    impl Procedural {
+        fn new(subdivisions: u32, albedo_side: u32) -> Procedural {
+            let spec = crate::shape::procedural::ProceduralSpec { subdivisions, ..Default::default() };
+            let mesh = crate::shape::procedural::generate(&spec).unwrap();
+            let photometry = crate::photometry::Photometry::default();
+            Procedural {
+                model: crate::render::RenderModel::new(&mesh),
+                albedo: Albedo::Map(AlbedoMap::procedural(spec.seed, albedo_side, crate::geometry::BENNU_MEAN_RADIUS_M)),
+                phase_table: photometry.table(),
+                photometry,
+            }
+        }
+
+        fn scene(&self) -> Scene<'_> {
+            Scene { model: &self.model, albedo: &self.albedo, photometry: &self.photometry, phase_table: &self.phase_table }
+        }
+    }
+
     #[test]
     fn a_limb_move_turns_the_view_by_the_shift_over_the_disk_centre_s_distance() {
-        // flight-build pieces only (the aarch64 flight unit tests run this without `ground`)
-        let spec = crate::shape::procedural::ProceduralSpec { subdivisions: 3, ..Default::default() };
-        let mesh = crate::shape::procedural::generate(&spec).unwrap();
-        let model = crate::render::RenderModel::new(&mesh);
-        let albedo = Albedo::Map(AlbedoMap::procedural(spec.seed, 64, crate::geometry::BENNU_MEAN_RADIUS_M));
-        let photometry = crate::photometry::Photometry::default();
-        let phase_table = photometry.table();
-        let scene = Scene { model: &model, albedo: &albedo, photometry: &photometry, phase_table: &phase_table };
+        let body = Procedural::new(3, 64);
+        let scene = body.scene();
         let fov = 3.97;
         let mut refiner = Refiner::new(&RefineConfig::default(), scene, &RenderSettings::default(), fov).unwrap();
         // a 224 px frame: the coarse compare size is half of it
@@ -928,13 +949,8 @@ mod tests {
         // a 1024 px frame compared at 112 px (9.14 frame pixels each, navd's MapCam frame in
         // the lane): the target must hold what a 112 px camera would have seen, which the
         // renderer gives independently (coverage-weighted pixels)
-        let spec = crate::shape::procedural::ProceduralSpec { subdivisions: 4, ..Default::default() };
-        let mesh = crate::shape::procedural::generate(&spec).unwrap();
-        let model = crate::render::RenderModel::new(&mesh);
-        let albedo = Albedo::Map(AlbedoMap::procedural(spec.seed, 256, crate::geometry::BENNU_MEAN_RADIUS_M));
-        let photometry = crate::photometry::Photometry::default();
-        let phase_table = photometry.table();
-        let scene = Scene { model: &model, albedo: &albedo, photometry: &photometry, phase_table: &phase_table };
+        let body = Procedural::new(4, 256);
+        let scene = body.scene();
         // shadows off: their maps' resolution follows the pixel size, not the scene; the
         // 112 px reference shades 16 samples a pixel, so each pixel is its area's mean
         let frame_settings = RenderSettings { shadows: false, ..RenderSettings::default() };
