@@ -117,7 +117,7 @@ impl Default for EstimatorConfig {
             max_saturated_fraction: 0.9,
             max_frame_side: 1024,
             max_shift_fraction: 0.75,
-            max_cut_border_fraction: 0.2,
+            max_cut_border_fraction: 0.3,
             cut_lit_level: 0.12,
             roll_source: RollSource::Auto,
             lanes: 2,

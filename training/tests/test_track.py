@@ -58,8 +58,17 @@ def test_refinements_seeded_by_the_filter_run_at_their_period_and_never_pass_a_b
     # fall to where a refinement starts: nothing to test.)
     arc = _tiny_arc(tmp_path, 30).parent
     out = tmp_path / "eval"
+    # The embedded asteroid (262 m) is larger than Bennu: at the arc's 6.4 km start the
+    # frame cuts its disc, which the estimator declares (`silhouette_cut`, no fix for the
+    # filter). This test is about the refinements, so the check is off in its navd config.
+    navd = (ROOT / "config" / "navd.toml").read_text()
+    assert "max_cut_border_fraction = " in navd
+    navd_copy = tmp_path / "navd.toml"
+    navd_copy.write_text("\n".join("max_cut_border_fraction = 1.0" if l.startswith("max_cut_border_fraction = ") else l
+                                    for l in navd.splitlines()) + "\n")
     r = subprocess.run([str(BIN), "eval", "--models", "models", "--data", str(arc), "--precision", "int8", "--refine",
-                        "--refine-shape", "procedural", "--refine-period-s", "600", "--out", str(out)],
+                        "--refine-shape", "procedural", "--refine-period-s", "600", "--navd-config", str(navd_copy),
+                        "--out", str(out)],
                        check=True, cwd=ROOT, capture_output=True, text=True)
     assert "refinements: run / converged / accepted" in r.stdout, r.stdout
     rows = list(csv.DictReader(open(out / "filter.csv")))
