@@ -546,7 +546,8 @@ impl<'a> Refiner<'a> {
     /// its pixels): with a grid, the start moved to the grid's best direction; a search at
     /// `size`, then, with `fine_size`, one at that size from steps of four times the floors
     /// down to half of them; with `verify_offset_pct`, the same again from the answer
-    /// moved by that much, and the better of the two answers.
+    /// moved by that much (`verify_searches` times, along as many directions), and the
+    /// best of the answers.
     pub fn refine(&mut self, frame: &GrayImage, start: &Start) -> Result<Refined, RefineError> {
         if frame.width != frame.height || frame.width < 16 {
             return Err(RefineError::FrameSize { width: frame.width, height: frame.height });
