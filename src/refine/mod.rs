@@ -121,9 +121,10 @@ pub struct RefineConfig {
     pub verify_agree_pct: f64,
     /// ... how many such searches (1-4), each from the first answer moved along its own
     /// fixed direction: the best-matching answer of all the searches that reached their
-    /// floor is kept, and it is `converged` when another of them came back within
-    /// `verify_agree_pct` of it. More searches escape more of the wrong optima a crescent
-    /// leaves (docs/refine.md "More second searches"), for their renders.
+    /// floor is kept, and it is `converged` when at least half as many others as there are
+    /// second searches (one of one, two of three) came back within `verify_agree_pct` of
+    /// it. More searches escape more of the wrong optima a crescent leaves (docs/refine.md
+    /// "More second searches"), for their renders.
     pub verify_searches: u32,
     /// Along a tracked arc (`bennunet eval --refine`): the least time between two
     /// refinements of the filter's state, s.
@@ -588,10 +589,13 @@ impl<'a> Refiner<'a> {
             .unwrap_or((0, first));
         let at = Vector3::from(better.position_m);
         let apart_of = |a: &Refined| 100.0 * (Vector3::from(a.position_m) - at).norm() / r.norm();
-        // how far the nearest other search's answer is, and whether one that reached its
-        // floor came back within the agreement
+        // how far the nearest other search's answer is, and whether enough of those that
+        // reached their floor came back within the agreement: half of the second searches
+        // (one of one): with more searches, more chances that one stops at the same wrong
+        // place (docs/refine.md "More second searches")
         let apart = answers.iter().enumerate().filter(|(k, _)| *k != kb).filter_map(|(_, a)| a.map(|a| apart_of(&a.0))).fold(f64::INFINITY, f64::min);
-        let agreed = answers[kb].is_some_and(|a| a.1) && done().any(|(k, a)| k != kb && apart_of(&a) <= self.cfg.verify_agree_pct);
+        let back = done().filter(|(k, a)| *k != kb && apart_of(a) <= self.cfg.verify_agree_pct).count() as u32;
+        let agreed = answers[kb].is_some_and(|a| a.1) && back >= self.cfg.verify_searches.div_ceil(2);
         Ok(Refined { ncc_start: first.ncc_start, renders, verify_pct: Some(apart), converged: better.converged || agreed, ..better })
     }
 
