@@ -570,14 +570,12 @@ impl<'a> Refiner<'a> {
         let (east, north) = tangent_axes(&u);
         let mut answers: [Option<(Refined, bool)>; 1 + VERIFY_DIRECTIONS.len()] = [None; 1 + VERIFY_DIRECTIONS.len()];
         answers[0] = Some((first, at_floor));
-        let mut renders = first.renders;
         for (k, [a, b, c]) in VERIFY_DIRECTIONS.iter().take(self.cfg.verify_searches as usize).enumerate() {
             let d = (east * *a + north * *b + u * *c) / 3f64.sqrt();
             let again = Start { position_m: r + d * offset * r.norm(), roll_deg: first.roll_deg, shift_px: first.shift_px, sun_c: start.sun_c };
-            let (second, at_floor2) = self.search_from(frame, &again, false)?;
-            renders += second.renders;
-            answers[k + 1] = Some((second, at_floor2));
+            answers[k + 1] = Some(self.search_from(frame, &again, false)?);
         }
+        let renders = answers.iter().flatten().map(|a| a.0.renders).sum();
         // the matches compare only between searches that reached their floor (a search
         // out of renders before it ends on the coarse size's match); ties keep the earlier
         let done = || answers.iter().enumerate().filter_map(|(k, a)| a.filter(|a| a.1).map(|a| (k, a.0)));
