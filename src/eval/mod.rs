@@ -536,8 +536,9 @@ pub struct Summary {
     pub ok_frames: usize,
     pub ok_sector_top1: f64,
     pub ok_position_pct: (f64, f64),
-    /// Frames whose silhouette the frame cuts beyond the band's (fault `silhouette_cut`).
-    pub silhouette_cut: usize,
+    /// Frames per fault (`FrameFault::ALL`'s order), whatever their status: `invalid_frame`
+    /// ones and the `low_confidence` ones that carry a reason (`silhouette_cut`).
+    pub faults: [(String, usize); FrameFault::ALL.len()],
     pub roll_deg: (f64, f64),
     pub attitude_deg: (f64, f64),
     pub border_frames: usize,
@@ -568,7 +569,7 @@ pub fn summarise(rows: &[Row], window: Option<u32>) -> Summary {
         ok_frames: ok.len(),
         ok_sector_top1: ok.iter().filter(|r| r.err.sector_ok).count() as f64 / ok.len().max(1) as f64,
         ok_position_pct: median_p95(ok.iter().map(|r| r.err.position_pct)),
-        silhouette_cut: rows.iter().filter(|r| r.estimate.fault == Some(FrameFault::SilhouetteCut)).count(),
+        faults: FrameFault::ALL.map(|f| (f.name().to_string(), rows.iter().filter(|r| r.estimate.fault == Some(f)).count())),
         roll_deg: median_p95(posed.iter().map(|r| r.err.roll_deg)),
         attitude_deg: median_p95(posed.iter().map(|r| r.err.attitude_deg)),
         border_frames: rows.iter().filter(|r| r.estimate.second_sector.is_some()).count(),
@@ -640,7 +641,12 @@ pub fn table(columns: &[(&str, &Summary)]) -> String {
     for k in 0..4 {
         line(&format!("status {}", Status::ALL[k].name()), &|c| c.status[k].1.to_string());
     }
-    line("  fault silhouette_cut (low_conf.)", &|c| c.silhouette_cut.to_string());
+    // the faults any variant met, under the statuses they came with
+    for k in 0..FrameFault::ALL.len() {
+        if columns.iter().any(|(_, c)| c.faults[k].1 > 0) {
+            line(&format!("  fault {}", FrameFault::ALL[k].name()), &|c| c.faults[k].1.to_string());
+        }
+    }
     line("latency us: preprocess", &|c| c.latency_mean_us.preprocess_us.to_string());
     line("latency us: shift net", &|c| c.latency_mean_us.shift_us.to_string());
     line("latency us: de-shift + sector", &|c| c.latency_mean_us.sector_us.to_string());
