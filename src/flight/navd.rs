@@ -832,8 +832,8 @@ mod tests {
         std::fs::write(&bad, "[refine.search]\nsize = 4\n").unwrap();
         assert!(services::chain(&NavdConfig::load(&bad).unwrap_err()).contains("size"));
         // a [refine.search] table leaves the rest to the ground defaults, and the lane still
-        // runs the loop's settings (one search, the loop's detail threshold)
-        std::fs::write(&bad, "[refine.search]\nsize = 112\n").unwrap();
+        // runs the loop's settings (the loop's second search and detail threshold)
+        std::fs::write(&bad, "[refine.search]\nsize = 112\nloop_verify_offset_pct = 0.0\n").unwrap();
         let search = NavdConfig::load(&bad).unwrap().refine.search.in_loop();
         assert!(search.verify_offset_pct == 0.0 && search.min_detail_ncc == search.loop_min_detail_ncc, "{search:?}");
         // cameras: one id each, a field of view in range

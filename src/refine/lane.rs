@@ -21,7 +21,7 @@
 //! One job buffer, one bounded channel each way: nothing is allocated per refinement
 //! after start-up (the worker's renderer grows its buffers in a warm-up refinement).
 
-use super::{RefineConfig, RefineError, Refiner, Start};
+use super::{MismatchReference, RefineConfig, RefineError, Refiner, Start};
 use crate::albedo::{Albedo, AlbedoError, AlbedoMap};
 use crate::estimator::frame::Frame;
 use crate::filter::{FilterEstimate, FilterStatus, Gate, Measurement, NavFilter};
@@ -65,7 +65,7 @@ pub enum LaneError {
 
 /// navd's `[refine]` (config/navd.toml): the lane, its assets and the search
 /// (`[refine.search]`, the keys of the project config's `[refine]`; the lane runs them as
-/// `RefineConfig::in_loop`: the `loop_*` thresholds and one search a refinement;
+/// `RefineConfig::in_loop`: the `loop_*` thresholds and the loop's second search;
 /// `bennunet eval --refine` runs the same lane).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -150,12 +150,12 @@ impl LaneConfig {
     }
 
     /// The measurement covariance (B, m^2) of a refined position at `position_m` in a
-    /// frame of `size_px`: isotropic, `RefineConfig::fix_sigma_fraction` of the range at
-    /// the body's apparent radius.
-    pub fn covariance(&self, position_m: &Vector3<f64>, size_px: u32, ncc: f64) -> Matrix3<f64> {
+    /// frame of `size_px`: isotropic, `RefineConfig::fix_sigma_fraction_at` of the range at
+    /// the body's apparent radius, the law's reference answer at mismatch `residual`.
+    pub fn covariance(&self, position_m: &Vector3<f64>, size_px: u32, ncc: f64, residual: f64) -> Matrix3<f64> {
         let range = position_m.norm();
         let radius_px = (self.body_radius_m / range).atan() / (self.fov_deg.to_radians() / size_px as f64);
-        let sigma = range * self.search.fix_sigma_fraction(radius_px, ncc);
+        let sigma = range * self.search.fix_sigma_fraction_at(radius_px, ncc, residual);
         Matrix3::identity() * (sigma * sigma)
     }
 }
@@ -292,6 +292,9 @@ pub struct RefineLane {
     abandon: Arc<AtomicBool>,
     last_start_s: Option<f64>,
     counts: LaneCounts,
+    /// The converged answers' mismatches: the sigma law's reference (kept across
+    /// re-initialisations: it belongs to the model and the body, not to the state).
+    mismatch: MismatchReference,
     /// The largest frame side the job buffer holds.
     max_side: u32,
     priority: Priority,
@@ -399,6 +402,7 @@ impl RefineLane {
             abandon,
             last_start_s: None,
             counts: LaneCounts::default(),
+            mismatch: MismatchReference::new(&cfg.search),
             max_side: side,
             priority,
             _worker: worker,
@@ -512,7 +516,9 @@ impl RefineLane {
                     _ if filter.counts().initialisations != f.initialisations || filter.status() != FilterStatus::Tracking => LaneOutcome::Stale,
                     Ok(a) if a.converged => {
                         let z = Vector3::from(a.position_m);
-                        let r = self.cfg.covariance(&z, side, a.ncc);
+                        // the reference from the answers before this one, then this one joins them
+                        let r = self.cfg.covariance(&z, side, a.ncc, self.mismatch.residual());
+                        self.mismatch.push(a.ncc);
                         // a position at its own frame's time, the filter's state moved back to it
                         let m = filter.refined_update_at(&z, &r, f.t_ns);
                         out.fit = (m.gate != Gate::NoFix).then(|| AnswerFit { measurement: m, sigma_m: (r.trace() / 3.0).sqrt() });
@@ -645,12 +651,14 @@ mod tests {
         assert!(steps[0].started && steps[0].outcome.is_none(), "{:?}", steps[0]);
         assert!(steps[1..3].iter().all(|s| s.outcome.is_none() && !s.started), "nothing due before the lag: {steps:?}");
         assert_eq!(steps[3].outcome, Some(LaneOutcome::Accepted), "{:?}", steps[3]);
-        // the loop runs one search a refinement, whatever `[refine.search]` (the ground
-        // keys, here their defaults) says of the second search
+        // the loop's second search is `loop_verify_offset_pct`'s (3 % by default), whatever
+        // the ground keys' `verify_offset_pct` says: two searches, each within its renders
         let cfg = lane_config(3, true);
-        assert!(cfg.search.verify_offset_pct > 0.0);
+        assert!(cfg.search.loop_verify_offset_pct > 0.0);
         let answer = steps[3].refined.expect("the answer");
-        assert!(answer.verify_pct.is_none() && answer.renders <= cfg.search.max_renders, "{answer:?}");
+        assert!(answer.verify_pct.is_some() && answer.renders <= 2 * cfg.search.max_renders, "{answer:?}");
+        let one = LaneConfig { search: RefineConfig { loop_verify_offset_pct: 0.0, verify_offset_pct: 3.0, ..cfg.search.clone() }, ..cfg.clone() };
+        assert_eq!(one.search.in_loop().verify_offset_pct, 0.0, "0: one search a refinement");
         // the next frames are within period_s: no second refinement
         assert!(!steps[4].started);
         let after = (filter.estimate().position_b - truth).norm() / truth.norm();
@@ -770,7 +778,7 @@ mod tests {
             (120.0, 0.9995, 0.1),     // 0.5 (7/12)^2 (1/4)^1.5 = 0.02: the floor
         ] {
             let range = at(r);
-            let c = cfg.covariance(&Vector3::new(0.0, range, 0.0), 224, ncc);
+            let c = cfg.covariance(&Vector3::new(0.0, range, 0.0), 224, ncc, 0.0);
             let sigma = c[(0, 0)].sqrt();
             assert!((sigma - px / r * range).abs() < 1e-6 * range, "r {r}, ncc {ncc}: sigma {sigma} m, want {px} px of r");
             assert_eq!(c, Matrix3::identity() * c[(0, 0)], "isotropic");
@@ -787,7 +795,9 @@ mod tests {
         assert!(matches!(lag.validate(), Err(LaneError::Config { key: "lag_frames", .. })));
         // the ground keys' second search is no error: the lane runs the loop's settings
         let twice = LaneConfig { search: RefineConfig { verify_offset_pct: 3.0, ..LaneConfig::default().search }, ..LaneConfig::default() };
-        assert!(twice.validate().is_ok() && twice.search.in_loop().verify_offset_pct == 0.0);
+        assert!(twice.validate().is_ok() && twice.search.in_loop().verify_offset_pct == twice.search.loop_verify_offset_pct);
+        let agree = LaneConfig { search: RefineConfig { loop_verify_offset_pct: 0.5, ..LaneConfig::default().search }, ..LaneConfig::default() };
+        assert!(matches!(agree.validate(), Err(LaneError::Config { key: "search", .. })), "an offset below twice verify_agree_pct");
         assert!(LaneConfig::default().validate().is_ok());
         let missing = LaneConfig { enabled: true, shape: "no/such/model.obj".into(), ..LaneConfig::default() };
         let e = LaneAssets::load(&missing, Path::new("/nonexistent")).err().expect("a missing shape model is an error");

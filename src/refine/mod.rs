@@ -126,6 +126,12 @@ pub struct RefineConfig {
     /// it. More searches escape more of the wrong optima a crescent leaves (docs/refine.md
     /// "More second searches"), for their renders.
     pub verify_searches: u32,
+    /// Along a tracked arc, `verify_offset_pct` is this instead (0: one search a
+    /// refinement, the filter's gate testing each answer). Against a model unlike the
+    /// frames', good answers from the filter's start match the detail below
+    /// `loop_min_detail_ncc` for hours; the second search lets them count when it comes
+    /// back (docs/refine.md "The second search in the loop"). Doubles the renders.
+    pub loop_verify_offset_pct: f64,
     /// Along a tracked arc (`bennunet eval --refine`): the least time between two
     /// refinements of the filter's state, s.
     pub period_s: f64,
@@ -147,6 +153,21 @@ pub struct RefineConfig {
     pub fix_sigma_residual_exponent: f64,
     /// ... but never below this, px (the law is fitted to answers of 0.05-2 px).
     pub fix_sigma_min_px: f64,
+    /// Along a tracked arc, `fix_sigma_residual` is at least the lower quartile of the
+    /// mismatches of the last this many converged answers (from 4 of them on; 0: the
+    /// configured value alone). A good answer's mismatch is the model's own as much as the
+    /// answer's: against a shape model unlike the frames' (the 218k renders, a real body)
+    /// every answer has 10-15x the mismatch of a same-model one at about the same error,
+    /// and the law, fitted on same-model arcs, gave them a sigma of 25-30 % of range for
+    /// errors of 1 % (docs/refine.md "The mismatch a good answer has").
+    pub fix_sigma_residual_answers: u32,
+    /// ... and where that reference is above `fix_sigma_residual`, the reference answer's
+    /// sigma (`fix_sigma_px`) grows as (reference / `fix_sigma_residual`)^this: against a
+    /// model unlike the frames' a good answer is itself worse (0.49 px rms per axis on the
+    /// 218k arc, 0.29-0.41 on same-model arcs). 0.5: the sigma grows as the root of the
+    /// residual's variance; on the 218k model's train arc 0.5 was the more consistent of
+    /// 0.3 and 0.5 (docs/refine.md "The mismatch a good answer has").
+    pub fix_sigma_model_exponent: f64,
 }
 
 impl Default for RefineConfig {
@@ -176,6 +197,7 @@ impl Default for RefineConfig {
             verify_offset_pct: 3.0,
             verify_agree_pct: 0.5,
             verify_searches: 1,
+            loop_verify_offset_pct: 3.0,
             period_s: 600.0,
             max_start_sigma_fraction: 0.07,
             fix_sigma_px: 0.23,
@@ -184,26 +206,45 @@ impl Default for RefineConfig {
             fix_sigma_residual: 0.002,
             fix_sigma_residual_exponent: 1.75,
             fix_sigma_min_px: 0.05,
+            fix_sigma_residual_answers: 16,
+            fix_sigma_model_exponent: 0.5,
         }
     }
 }
 
 impl RefineConfig {
     /// The settings along a tracked arc: `loop_min_detail_ncc` and `loop_min_detail_peak`
-    /// as the detail thresholds and no second search (there the filter's gate tests each
-    /// answer again, and renders are the lane's budget).
+    /// as the detail thresholds and `loop_verify_offset_pct` as the second search's offset
+    /// (by default none: there the filter's gate tests each answer again, and renders are
+    /// the lane's budget).
     pub fn in_loop(&self) -> RefineConfig {
-        RefineConfig { min_detail_ncc: self.loop_min_detail_ncc, min_detail_peak: self.loop_min_detail_peak, verify_offset_pct: 0.0, ..self.clone() }
+        RefineConfig {
+            min_detail_ncc: self.loop_min_detail_ncc,
+            min_detail_peak: self.loop_min_detail_peak,
+            verify_offset_pct: self.loop_verify_offset_pct,
+            ..self.clone()
+        }
     }
 
     /// A converged refinement's per-axis 1-sigma as a fraction of the range, where the
     /// body's apparent radius is `radius_px` (px of the refined frame) and the answer's
     /// whole-image match is `ncc`.
     pub fn fix_sigma_fraction(&self, radius_px: f64, ncc: f64) -> f64 {
+        self.fix_sigma_fraction_at(radius_px, ncc, self.fix_sigma_residual)
+    }
+
+    /// ... with `residual` as the mismatch of the law's reference answer (at least
+    /// `fix_sigma_residual`: [`MismatchReference`]).
+    pub fn fix_sigma_fraction_at(&self, radius_px: f64, ncc: f64, residual: f64) -> f64 {
         let r = radius_px.max(1.0);
+        let reference = residual.max(self.fix_sigma_residual);
         // a perfect match (1 - ncc = 0) would promise an exact answer: the floor decides
-        let mismatch = (1.0 - ncc).max(1e-9) / self.fix_sigma_residual;
-        let px = self.fix_sigma_px * (self.fix_sigma_radius_px / r).powf(self.fix_sigma_exponent) * mismatch.powf(self.fix_sigma_residual_exponent);
+        let mismatch = (1.0 - ncc).max(1e-9) / reference;
+        let model = (reference / self.fix_sigma_residual).powf(self.fix_sigma_model_exponent);
+        let px = self.fix_sigma_px
+            * model
+            * (self.fix_sigma_radius_px / r).powf(self.fix_sigma_exponent)
+            * mismatch.powf(self.fix_sigma_residual_exponent);
         px.max(self.fix_sigma_min_px) / r
     }
 
@@ -217,7 +258,7 @@ impl RefineConfig {
     }
 
     pub fn validate(&self) -> Result<(), RefineError> {
-        let checks: [(&'static str, f64, bool, &'static str); 29] = [
+        let checks: [(&'static str, f64, bool, &'static str); 32] = [
             ("grid_radius_deg", self.grid_radius_deg, (0.0..=45.0).contains(&self.grid_radius_deg), "use [0, 45] deg (0: no grid)"),
             ("grid_rings", self.grid_rings as f64, (1..=12).contains(&self.grid_rings), "use 1..=12"),
             ("grid_size", self.grid_size as f64, (16..=1024).contains(&self.grid_size), "use 16..=1024 px"),
@@ -253,6 +294,13 @@ impl RefineConfig {
             ("min_detail_peak", self.min_detail_peak, (-2.0..=2.0).contains(&self.min_detail_peak), "use [-2, 2] (-2: off)"),
             ("loop_min_detail_peak", self.loop_min_detail_peak, (-2.0..=2.0).contains(&self.loop_min_detail_peak), "use [-2, 2] (-2: off)"),
             ("verify_offset_pct", self.verify_offset_pct, (0.0..=20.0).contains(&self.verify_offset_pct), "use [0, 20] % of range (0: off)"),
+            (
+                "loop_verify_offset_pct",
+                self.loop_verify_offset_pct,
+                (0.0..=20.0).contains(&self.loop_verify_offset_pct)
+                    && (self.loop_verify_offset_pct == 0.0 || self.verify_agree_pct <= 0.5 * self.loop_verify_offset_pct),
+                "use [0, 20] % of range (0: off), at least twice verify_agree_pct",
+            ),
             ("verify_agree_pct", self.verify_agree_pct, self.verify_agree_pct > 0.0 && self.verify_agree_pct <= 10.0, "use (0, 10] % of range"),
             ("period_s", self.period_s, self.period_s.is_finite() && self.period_s >= 0.0, "use >= 0 s (0: every frame)"),
             (
@@ -277,6 +325,18 @@ impl RefineConfig {
                 "use [0, 4] (0: the match does not matter)",
             ),
             ("fix_sigma_min_px", self.fix_sigma_min_px, (0.0..=100.0).contains(&self.fix_sigma_min_px), "use [0, 100] px"),
+            (
+                "fix_sigma_model_exponent",
+                self.fix_sigma_model_exponent,
+                (0.0..=2.0).contains(&self.fix_sigma_model_exponent),
+                "use [0, 2] (0: the reference answer's sigma whatever the model)",
+            ),
+            (
+                "fix_sigma_residual_answers",
+                self.fix_sigma_residual_answers as f64,
+                self.fix_sigma_residual_answers as usize <= MISMATCH_ANSWERS,
+                "use 0..=64 answers (0: fix_sigma_residual alone)",
+            ),
         ];
         for (key, value, ok, hint) in checks {
             if !ok {
@@ -774,6 +834,56 @@ fn tangent_axes(u: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
     (east, u.cross(&east))
 }
 
+/// The most answers [`MismatchReference`] keeps (`fix_sigma_residual_answers`).
+pub const MISMATCH_ANSWERS: usize = 64;
+/// Answers [`MismatchReference`] needs before it moves the law's reference.
+const MISMATCH_MIN_ANSWERS: usize = 4;
+
+/// The mismatch (1 - ncc) of the last converged answers along an arc, and the law's
+/// reference from them: their lower quartile, never below `fix_sigma_residual`. A fixed
+/// ring (no allocation); the same answers in the same order give the same reference.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MismatchReference {
+    ring: [f64; MISMATCH_ANSWERS],
+    len: usize,
+    next: usize,
+    keep: usize,
+    floor: f64,
+}
+
+impl MismatchReference {
+    pub fn new(cfg: &RefineConfig) -> MismatchReference {
+        let keep = (cfg.fix_sigma_residual_answers as usize).min(MISMATCH_ANSWERS);
+        MismatchReference { ring: [0.0; MISMATCH_ANSWERS], len: 0, next: 0, keep, floor: cfg.fix_sigma_residual }
+    }
+
+    /// A converged answer's whole-image match.
+    pub fn push(&mut self, ncc: f64) {
+        let m = 1.0 - ncc;
+        if self.keep == 0 || !m.is_finite() {
+            return;
+        }
+        self.ring[self.next] = m.max(0.0);
+        self.next = (self.next + 1) % self.keep;
+        self.len = (self.len + 1).min(self.keep);
+    }
+
+    /// The reference mismatch now.
+    pub fn residual(&self) -> f64 {
+        if self.len < MISMATCH_MIN_ANSWERS {
+            return self.floor;
+        }
+        let mut sorted = [0.0f64; MISMATCH_ANSWERS];
+        sorted[..self.len].copy_from_slice(&self.ring[..self.len]);
+        sorted[..self.len].sort_unstable_by(f64::total_cmp);
+        // the lower quartile, interpolated between order statistics
+        let at = 0.25 * (self.len - 1) as f64;
+        let (i, f) = (at.floor() as usize, at.fract());
+        let q = sorted[i] + f * (sorted[(i + 1).min(self.len - 1)] - sorted[i]);
+        q.max(self.floor)
+    }
+}
+
 /// The frame at a stage's size among the refiner's targets (None: not configured).
 fn stage_target<'t>(stage: Stage, coarse: &'t Target, fine: &'t Option<Target>, grid: &'t Option<Target>) -> Option<&'t Target> {
     match stage {
@@ -974,5 +1084,46 @@ mod tests {
         // measured: 0.99957; bilinear sampling, which this reduction was before, 0.98812
         assert!(area > 0.999, "the 1024 px frame reduced by area matches a 112 px render to NCC {area}");
         assert!((target.k - 112.0 / 1024.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_law_s_reference_is_the_lower_quartile_of_the_last_answers_never_below_the_configured_one() {
+        let cfg = RefineConfig { fix_sigma_residual: 0.002, fix_sigma_residual_answers: 8, ..RefineConfig::default() };
+        let mut m = MismatchReference::new(&cfg);
+        // fewer than four answers: the configured reference
+        for ncc in [0.97, 0.96, 0.95] {
+            m.push(ncc);
+            assert_eq!(m.residual(), 0.002);
+        }
+        // mismatches 0.03, 0.04, 0.05, 0.01: the lower quartile 0.75 of the way from the 1st
+        // to the 2nd order statistic (numpy's default), 0.01 + 0.75 x 0.02
+        m.push(0.99);
+        assert!((m.residual() - 0.025).abs() < 1e-12, "{}", m.residual());
+        // eight more same-model answers push the ring's eight out: back at the floor
+        for _ in 0..8 {
+            m.push(0.9995);
+        }
+        assert_eq!(m.residual(), 0.002);
+        // only the last eight count: four bad answers among them leave the quartile low
+        for ncc in [0.9, 0.9, 0.9, 0.9] {
+            m.push(ncc);
+        }
+        assert_eq!(m.residual(), 0.002, "half the ring at 0.1 and half at 0.0005: the quartile is the floor");
+        // off: the configured value whatever came
+        let mut off = MismatchReference::new(&RefineConfig { fix_sigma_residual_answers: 0, ..cfg.clone() });
+        for _ in 0..10 {
+            off.push(0.9);
+        }
+        assert_eq!(off.residual(), 0.002);
+        // the law divides the mismatch by the reference: 15x the mismatch at 15x the
+        // reference is the configured answer's sigma times 15^fix_sigma_model_exponent (0.5)
+        let (a, b) = (cfg.fix_sigma_fraction(70.0, 1.0 - 0.002), cfg.fix_sigma_fraction_at(70.0, 1.0 - 0.03, 0.03));
+        assert!((a - 0.23 / 70.0).abs() < 1e-12, "{a}");
+        assert!((b - a * 15f64.sqrt()).abs() < 1e-12, "{a} {b}");
+        let flat = RefineConfig { fix_sigma_model_exponent: 0.0, ..cfg.clone() };
+        assert!((flat.fix_sigma_fraction_at(70.0, 1.0 - 0.03, 0.03) - a).abs() < 1e-15);
+        // a reference below the configured one is the configured one
+        assert_eq!(cfg.fix_sigma_fraction_at(50.0, 0.99, 0.0005), cfg.fix_sigma_fraction(50.0, 0.99));
+        assert!(RefineConfig { fix_sigma_residual_answers: 65, ..cfg }.validate().is_err());
     }
 }
