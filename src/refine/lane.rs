@@ -667,6 +667,41 @@ mod tests {
     }
 
     #[test]
+    fn an_answer_s_sigma_takes_its_reference_from_the_answers_before_it() {
+        let (assets, img, truth, known) = scene_and_frame();
+        // a reference floor below any answer's mismatch, so that the answers set it
+        let mut cfg = lane_config(2, true);
+        cfg.search.fix_sigma_residual = 1e-7;
+        let mut lane = RefineLane::spawn(&cfg, assets, 224).unwrap();
+        let mut answers = Vec::new();
+        for _ in 0..5 {
+            // a fresh state each time (the frames' clock starts again); the lane keeps the
+            // answers' mismatches, which belong to the model, not to the state
+            let mut filter = filter_off(&truth);
+            lane.restart();
+            let steps = run(&mut lane, &mut filter, &img, &known, 3);
+            let step = steps.iter().find(|s| s.outcome.is_some()).expect("an answer within the lag");
+            let (a, fit) = (step.refined.expect("answered"), step.fit.expect("compared with the state"));
+            answers.push((a, fit.sigma_m));
+        }
+        assert!(answers.iter().all(|(a, _)| a.converged && 1.0 - a.ncc > 1e-6), "{answers:?}");
+        // the first four answers' sigmas use the floor; the fifth the lower quartile of the
+        // four mismatches before it (numpy's interpolation, by hand)
+        let sigma_at =
+            |a: &crate::refine::Refined, reference: f64| cfg.covariance(&Vector3::from(a.position_m), 224, a.ncc, reference)[(0, 0)].sqrt();
+        for (a, sigma) in &answers[..4] {
+            assert!((sigma - sigma_at(a, 0.0)).abs() <= 1e-9 * sigma, "{sigma} against the floor's {}", sigma_at(a, 0.0));
+        }
+        let mut m: Vec<f64> = answers[..4].iter().map(|(a, _)| 1.0 - a.ncc).collect();
+        m.sort_by(f64::total_cmp);
+        let quartile = m[0] + 0.75 * (m[1] - m[0]);
+        let (fifth, sigma) = &answers[4];
+        assert!((sigma - sigma_at(fifth, quartile)).abs() <= 1e-9 * sigma, "{sigma} against {}", sigma_at(fifth, quartile));
+        // far below the floor's law, which takes the model's own mismatch for the answer's
+        assert!(*sigma < 0.1 * sigma_at(fifth, 0.0), "{sigma} against the floor's {}", sigma_at(fifth, 0.0));
+    }
+
+    #[test]
     fn the_same_frames_give_the_same_bits() {
         let (assets, img, truth, known) = scene_and_frame();
         let mut lane = RefineLane::spawn(&lane_config(2, true), assets, 224).unwrap();
