@@ -215,8 +215,8 @@ impl Default for RefineConfig {
 impl RefineConfig {
     /// The settings along a tracked arc: `loop_min_detail_ncc` and `loop_min_detail_peak`
     /// as the detail thresholds and `loop_verify_offset_pct` as the second search's offset
-    /// (by default none: there the filter's gate tests each answer again, and renders are
-    /// the lane's budget).
+    /// (3 % by default; 0 for one search a refinement, where renders are the lane's budget
+    /// and the filter's gate tests each answer again).
     pub fn in_loop(&self) -> RefineConfig {
         RefineConfig {
             min_detail_ncc: self.loop_min_detail_ncc,
@@ -297,9 +297,8 @@ impl RefineConfig {
             (
                 "loop_verify_offset_pct",
                 self.loop_verify_offset_pct,
-                (0.0..=20.0).contains(&self.loop_verify_offset_pct)
-                    && (self.loop_verify_offset_pct == 0.0 || self.verify_agree_pct <= 0.5 * self.loop_verify_offset_pct),
-                "use [0, 20] % of range (0: off), at least twice verify_agree_pct",
+                (0.0..=20.0).contains(&self.loop_verify_offset_pct),
+                "use [0, 20] % of range (0: off)",
             ),
             ("verify_agree_pct", self.verify_agree_pct, self.verify_agree_pct > 0.0 && self.verify_agree_pct <= 10.0, "use (0, 10] % of range"),
             ("period_s", self.period_s, self.period_s.is_finite() && self.period_s >= 0.0, "use >= 0 s (0: every frame)"),
@@ -346,12 +345,15 @@ impl RefineConfig {
         if !(1..=VERIFY_DIRECTIONS.len() as u32).contains(&self.verify_searches) {
             return Err(RefineError::Config { key: "verify_searches", value: self.verify_searches as f64, hint: "use 1 to 4 second searches" });
         }
-        if self.verify_offset_pct > 0.0 && self.verify_agree_pct > 0.5 * self.verify_offset_pct {
-            return Err(RefineError::Config {
-                key: "verify_agree_pct",
-                value: self.verify_agree_pct,
-                hint: "use at most half of verify_offset_pct (a second search that did not move would agree)",
-            });
+        // the one agreement serves the ground's and the loop's second search
+        for offset in [self.verify_offset_pct, self.loop_verify_offset_pct] {
+            if offset > 0.0 && self.verify_agree_pct > 0.5 * offset {
+                return Err(RefineError::Config {
+                    key: "verify_agree_pct",
+                    value: self.verify_agree_pct,
+                    hint: "use at most half of verify_offset_pct and of loop_verify_offset_pct (a second search that did not move would agree)",
+                });
+            }
         }
         // one round of the search: its entry and the eight moves both ways
         if self.max_renders < 17 + PEAK_RENDERS + self.grid_renders() {
