@@ -48,6 +48,13 @@ pub struct FilterConfig {
     /// size, 0.1 % of range close in, 2 % far out), and the answer enters the filter
     /// with the rest, (1 - rho^2) of its covariance. 0: `refined_bias_fraction` alone.
     pub refined_bias_share: f64,
+    /// The share of an answer's model-mismatch variance (the part of its sigma that a
+    /// shape model unlike the frames' adds: `RefineConfig::fix_sigma_model_exponent`)
+    /// that successive answers share: it goes to the refined bias whole, not split by
+    /// `refined_bias_share`. Against another model an answer's error is the view's (the
+    /// same terrain read the same wrong way), so it repeats until the view changes.
+    /// 0: split like the rest.
+    pub refined_model_share: f64,
     /// Fixes below this confidence have their sigma divided by it (at most 4x).
     pub full_confidence: f32,
     /// Chi-square gate on a fix's normalised innovation squared (3 degrees of
@@ -89,6 +96,7 @@ impl Default for FilterConfig {
             refined_bias_fraction: 0.0,
             refined_bias_time_s: 3600.0,
             refined_bias_share: 0.4,
+            refined_model_share: 0.0,
             full_confidence: 0.5,
             gate_chi2: 16.27,
             reinit_after_rejections: 15,
@@ -120,6 +128,7 @@ impl FilterConfig {
             ("refined_bias_fraction", self.refined_bias_fraction, 0.0, 10.0),
             ("refined_bias_time_s", self.refined_bias_time_s, 1e-3, 1e9),
             ("refined_bias_share", self.refined_bias_share, 0.0, 0.99),
+            ("refined_model_share", self.refined_model_share, 0.0, 1.0),
             ("full_confidence", self.full_confidence as f64, 0.0, 1.0),
             ("gate_chi2", self.gate_chi2, 0.1, 1e6),
             ("init_agree_fraction", self.init_agree_fraction, 1e-4, 10.0),

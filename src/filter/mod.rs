@@ -159,9 +159,11 @@ pub struct NavFilter {
     collected: heapless::Vec<Collected, MAX_INIT_FIXES>,
     rejected_run: u32,
     counts: FilterCounts,
-    /// Per-axis sigma (m) of the last refined answer (0 before the first): sets the
-    /// refined bias's scale with `refined_bias_share`.
+    /// Per-axis sigma (m) of the last refined answer's own error (0 before the first):
+    /// sets the refined bias's scale with `refined_bias_share`; and the per-axis variance
+    /// (m^2) its model mismatch shares whole (`refined_model_share`).
     refined_sigma_m: f64,
+    refined_model_m2: f64,
 }
 
 impl NavFilter {
@@ -190,6 +192,7 @@ impl NavFilter {
             rejected_run: 0,
             counts: FilterCounts::default(),
             refined_sigma_m: 0.0,
+            refined_model_m2: 0.0,
         })
     }
 
@@ -267,7 +270,10 @@ impl NavFilter {
     fn bias_sigma(&self, source: Source, range: f64) -> f64 {
         match source {
             Source::Fix => range * self.cfg.fix_bias_fraction,
-            Source::Refined => (range * self.cfg.refined_bias_fraction).max(self.cfg.refined_bias_share * self.refined_sigma_m),
+            Source::Refined => {
+                let own = self.cfg.refined_bias_share * self.refined_sigma_m;
+                (range * self.cfg.refined_bias_fraction).max((own * own + self.refined_model_m2).sqrt())
+            }
         }
     }
 
@@ -312,7 +318,7 @@ impl NavFilter {
     /// count toward a re-initialisation (the refinement, seeded by the state, is the
     /// likelier one to be wrong).
     pub fn refined_update(&mut self, position_b: &Vector3<f64>, covariance_b: &Matrix3<f64>) -> Measurement {
-        self.refined_update_at(position_b, covariance_b, self.t_ns)
+        self.refined_update_at(position_b, covariance_b, 0.0, self.t_ns)
     }
 
     /// [`NavFilter::refined_update`] of a position at an earlier time `at_ns` (a
@@ -323,7 +329,11 @@ impl NavFilter {
     /// current state would (the fixes of the frames between move the state too). What the
     /// linearisation leaves, the gravity gradient over the lag, is below a millimetre for
     /// a minute at these ranges.
-    pub fn refined_update_at(&mut self, position_b: &Vector3<f64>, covariance_b: &Matrix3<f64>, at_ns: u64) -> Measurement {
+    ///
+    /// `model_m2`: the per-axis variance (m^2) within `covariance_b` that a shape model
+    /// unlike the frames' adds (0 on the model's own frames); `refined_model_share` of
+    /// it is the bias's whole.
+    pub fn refined_update_at(&mut self, position_b: &Vector3<f64>, covariance_b: &Matrix3<f64>, model_m2: f64, at_ns: u64) -> Measurement {
         if self.status != FilterStatus::Tracking {
             return Measurement::uncompared(Gate::NoFix);
         }
@@ -331,6 +341,7 @@ impl NavFilter {
         let usable = position_b.iter().chain(covariance_b.iter()).all(|v| v.is_finite())
             && position_b.norm() > 0.0
             && covariance_b.cholesky().is_some()
+            && model_m2.is_finite()
             && (0.0..=self.cfg.max_gap_s).contains(&lag_s);
         if !usable {
             return Measurement::uncompared(Gate::NoFix);
@@ -339,16 +350,21 @@ impl NavFilter {
         // rest this answer's own; the bias process is at least that large now, not only
         // after its correlation time (a positive addition to the diagonal: P stays
         // positive definite), and the gate judges the answer with it
+        // the model's share of it goes to the bias whole (with none, the same bits as
+        // before: sqrt(x * x) is x)
         let rho2 = self.cfg.refined_bias_share.powi(2);
-        let sigma = (covariance_b.trace() / 3.0).sqrt();
+        let sigma2 = covariance_b.trace() / 3.0;
+        let model2 = (self.cfg.refined_model_share * model_m2).clamp(0.0, 0.99 * sigma2);
+        let sigma = (sigma2 - model2).sqrt();
         let k = Source::Refined.bias_at();
         let before = [self.p[(k, k)], self.p[(k + 1, k + 1)], self.p[(k + 2, k + 2)]];
         for i in k..k + 3 {
-            self.p[(i, i)] = self.p[(i, i)].max(rho2 * sigma * sigma);
+            self.p[(i, i)] = self.p[(i, i)].max(rho2 * sigma * sigma + model2);
         }
-        match self.update_at(position_b, &(covariance_b * (1.0 - rho2)), Source::Refined, at_ns) {
+        match self.update_at(position_b, &(covariance_b * ((1.0 - rho2) * (1.0 - model2 / sigma2))), Source::Refined, at_ns) {
             Ok(m) => {
                 self.refined_sigma_m = sigma;
+                self.refined_model_m2 = model2;
                 m
             }
             Err((nis, nu)) => {

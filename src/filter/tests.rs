@@ -271,7 +271,7 @@ fn a_refined_position_of_an_earlier_frame_is_a_measurement_of_the_state_then() {
             }
             if k == 50 + lag {
                 let at = start.unwrap();
-                assert_eq!(f.refined_update_at(&t[50].r, &r, at).gate, Gate::Accepted);
+                assert_eq!(f.refined_update_at(&t[50].r, &r, 0.0, at).gate, Gate::Accepted);
             }
         }
         (f.estimate().position_b, f)
@@ -283,16 +283,16 @@ fn a_refined_position_of_an_earlier_frame_is_a_measurement_of_the_state_then() {
     assert!((later - truth52).norm() < 3.0 * sigma, "{:.1} m off (sigma {sigma:.1} m)", (later - truth52).norm());
     // a time beyond max_gap_s or in the future is no measurement
     let now = f.time_ns();
-    assert_eq!(f.refined_update_at(&truth52, &r, now + 1).gate, Gate::NoFix);
+    assert_eq!(f.refined_update_at(&truth52, &r, 0.0, now + 1).gate, Gate::NoFix);
 }
 
 /// The median position NEES over the second half of 400 frames of `truth`, a white 5 %
 /// fix every frame and, when `answer(k, truth, rng)` gives one, a refined position with
-/// its per-axis sigma (m).
+/// its per-axis sigma (m) and the model mismatch's part of that sigma (m).
 fn median_nees_with_answers(
     c: &FilterConfig,
     seed: u64,
-    mut answer: impl FnMut(usize, &Vector3<f64>, &mut SplitMix64) -> Option<(Vector3<f64>, f64)>,
+    mut answer: impl FnMut(usize, &Vector3<f64>, &mut SplitMix64) -> Option<(Vector3<f64>, f64, f64)>,
 ) -> f64 {
     let t = truth(400);
     let mut f = NavFilter::new(c, None).unwrap();
@@ -302,9 +302,9 @@ fn median_nees_with_answers(
         f.time_update(k as u64 * CADENCE_NS);
         f.measurement_update(Some(&fix(noisy(&mut rng, &s.r, 0.05))));
         if f.status() == FilterStatus::Tracking
-            && let Some((z, sigma)) = answer(k, &s.r, &mut rng)
+            && let Some((z, sigma, model)) = answer(k, &s.r, &mut rng)
         {
-            f.refined_update(&z, &(Matrix3::identity() * sigma * sigma));
+            f.refined_update_at(&z, &(Matrix3::identity() * sigma * sigma), model * model, k as u64 * CADENCE_NS);
         }
         if k >= 200 {
             let e = f.estimate();
@@ -326,7 +326,7 @@ fn refinements_that_share_an_error_are_not_averaged_into_false_confidence() {
     let run = |refined_bias_fraction: f64| {
         let c = FilterConfig { refined_bias_fraction, refined_bias_share: 0.0, refined_bias_time_s: 1e6, ..cfg() };
         median_nees_with_answers(&c, 17, |k, r, rng| {
-            (k % 10 == 0).then(|| (noisy(rng, r, 0.0005) + Vector3::new(0.0, 0.0, 0.002 * r.norm()), 0.0005 * r.norm()))
+            (k % 10 == 0).then(|| (noisy(rng, r, 0.0005) + Vector3::new(0.0, 0.0, 0.002 * r.norm()), 0.0005 * r.norm(), 0.0))
         })
     };
     let (white, with_state) = (run(0.0), run(0.003));
@@ -347,12 +347,36 @@ fn a_shared_error_that_grows_with_the_answers_is_carried_by_their_share() {
         median_nees_with_answers(&c, 18, |k, r, rng| {
             let frac = 0.0005 * (1.0 + 19.0 * k as f64 / 399.0);
             let shared = Vector3::new(1.0, -1.0, 1.0) * (0.6 * frac * r.norm());
-            (k % 5 == 0).then(|| (noisy(rng, r, frac * 0.8) + shared, frac * r.norm()))
+            (k % 5 == 0).then(|| (noisy(rng, r, frac * 0.8) + shared, frac * r.norm(), 0.0))
         })
     };
     let (fixed, shared) = (run(0.0005, 0.0), run(0.0, 0.6));
     assert!(fixed > 9.35, "bias a fixed fraction of range: median position NEES {fixed:.1}, expected above the band");
     assert!((0.22..9.35).contains(&shared), "bias a share of the answers' sigma: median position NEES {shared:.2}, expected in [0.22, 9.35]");
+}
+
+#[test]
+fn the_error_a_model_unlike_the_frames_adds_is_carried_by_the_bias_whole() {
+    // Refined answers every fifth frame against a shape model unlike the frames': a
+    // white 0.05 % of range per axis of their own and an error of the view, 0.3 % per
+    // axis, the same for every answer (the same terrain read the same wrong way); each
+    // says so, its sigma the two together and the second its model's part. With the
+    // model's part white like the rest (`refined_model_share` 0; the own share 0 here to
+    // isolate it), the answers average the offset into false confidence (median position
+    // NEES far above the band); with it in the bias whole (1) it stays inside, and with
+    // no model part the key changes nothing, to the bit.
+    let run = |refined_model_share: f64, model_frac: f64| {
+        let c = FilterConfig { refined_model_share, refined_bias_share: 0.0, refined_bias_time_s: 1e6, ..cfg() };
+        median_nees_with_answers(&c, 20, |k, r, rng| {
+            let (own, model) = (0.0005 * r.norm(), model_frac * r.norm());
+            let offset = Vector3::new(1.0, -1.0, 1.0) * model;
+            (k % 5 == 0).then(|| (noisy(rng, r, 0.0005) + offset, own.hypot(model), model))
+        })
+    };
+    let (split, whole) = (run(0.0, 0.003), run(1.0, 0.003));
+    assert!(split > 9.35, "the model's part white: median position NEES {split:.1}, expected above the band");
+    assert!((0.22..9.35).contains(&whole), "the model's part in the bias whole: median position NEES {whole:.2}, expected in [0.22, 9.35]");
+    assert_eq!(run(0.0, 0.0).to_bits(), run(1.0, 0.0).to_bits(), "with no model part the share must change nothing");
 }
 
 #[test]

@@ -158,6 +158,13 @@ impl LaneConfig {
         let sigma = range * self.search.fix_sigma_fraction_at(radius_px, ncc, residual);
         Matrix3::identity() * (sigma * sigma)
     }
+
+    /// The share of [`LaneConfig::covariance`] that a shape model unlike the frames'
+    /// adds, where the reference mismatch is `residual` (0 on the model's own frames).
+    pub fn model_share(&self, residual: f64) -> f64 {
+        let f = self.search.fix_sigma_model_factor(residual);
+        1.0 - 1.0 / (f * f)
+    }
 }
 
 /// What `[refine] shape = ""` is told.
@@ -517,10 +524,12 @@ impl RefineLane {
                     Ok(a) if a.converged => {
                         let z = Vector3::from(a.position_m);
                         // the reference from the answers before this one, then this one joins them
-                        let r = self.cfg.covariance(&z, side, a.ncc, self.mismatch.residual());
+                        let residual = self.mismatch.residual();
+                        let r = self.cfg.covariance(&z, side, a.ncc, residual);
+                        let model = self.cfg.model_share(residual) * r.trace() / 3.0;
                         self.mismatch.push(a.ncc);
                         // a position at its own frame's time, the filter's state moved back to it
-                        let m = filter.refined_update_at(&z, &r, f.t_ns);
+                        let m = filter.refined_update_at(&z, &r, model, f.t_ns);
                         out.fit = (m.gate != Gate::NoFix).then(|| AnswerFit { measurement: m, sigma_m: (r.trace() / 3.0).sqrt() });
                         if m.gate == Gate::Accepted { LaneOutcome::Accepted } else { LaneOutcome::Rejected }
                     }
@@ -817,6 +826,23 @@ mod tests {
             let sigma = c[(0, 0)].sqrt();
             assert!((sigma - px / r * range).abs() < 1e-6 * range, "r {r}, ncc {ncc}: sigma {sigma} m, want {px} px of r");
             assert_eq!(c, Matrix3::identity() * c[(0, 0)], "isotropic");
+        }
+    }
+
+    #[test]
+    fn the_model_s_share_of_an_answer_s_variance_is_what_its_exponent_adds() {
+        // the same answer with the model's factor off (exponent 0) has the variance that
+        // is left when the model's share is taken out; at or below the configured
+        // reference there is no share, and 4x the reference at exponent 0.5 doubles the
+        // sigma: a share of 3/4
+        let cfg = LaneConfig::default();
+        let flat = LaneConfig { search: RefineConfig { fix_sigma_model_exponent: 0.0, ..cfg.search.clone() }, ..cfg.clone() };
+        let floor = cfg.search.fix_sigma_residual;
+        let z = Vector3::new(0.0, 9000.0, 0.0);
+        for (residual, share) in [(0.0, 0.0), (floor, 0.0), (4.0 * floor, 0.75), (15.0 * floor, 1.0 - 1.0 / 15.0)] {
+            assert!((cfg.model_share(residual) - share).abs() < 1e-12, "reference {residual}: share {}, want {share}", cfg.model_share(residual));
+            let (full, own) = (cfg.covariance(&z, 224, 0.97, residual)[(0, 0)], flat.covariance(&z, 224, 0.97, residual)[(0, 0)]);
+            assert!((full * (1.0 - share) - own).abs() < 1e-9 * own, "reference {residual}: {full} m^2 less its share is not {own}");
         }
     }
 

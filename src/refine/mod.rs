@@ -240,12 +240,21 @@ impl RefineConfig {
         let reference = residual.max(self.fix_sigma_residual);
         // a perfect match (1 - ncc = 0) would promise an exact answer: the floor decides
         let mismatch = (1.0 - ncc).max(1e-9) / reference;
-        let model = (reference / self.fix_sigma_residual).powf(self.fix_sigma_model_exponent);
+        let model = self.fix_sigma_model_factor(residual);
         let px = self.fix_sigma_px
             * model
             * (self.fix_sigma_radius_px / r).powf(self.fix_sigma_exponent)
             * mismatch.powf(self.fix_sigma_residual_exponent);
         px.max(self.fix_sigma_min_px) / r
+    }
+
+    /// The factor by which the law's reference answer is worse where the reference
+    /// mismatch is `residual` (>= 1: (residual / `fix_sigma_residual`)^
+    /// `fix_sigma_model_exponent`, 1 at or below the configured reference): the model's
+    /// share of an answer's variance is 1 - 1 / factor^2.
+    pub fn fix_sigma_model_factor(&self, residual: f64) -> f64 {
+        let reference = residual.max(self.fix_sigma_residual);
+        (reference / self.fix_sigma_residual).powf(self.fix_sigma_model_exponent)
     }
 
     /// Renders of the grid (the start's own match at `size` and every direction at
