@@ -157,6 +157,36 @@ fn more_second_searches_never_match_worse() {
     }
 }
 
+/// A limit on how far apart the searches may end changes what is declared, never the
+/// answer: the same position, match and renders, converged only where the limit-free one
+/// is and the nearest other search ended within the limit; below the agreement it is
+/// refused by name.
+#[test]
+fn the_limit_on_where_the_searches_end_only_withdraws_the_declaration() {
+    let a = assets();
+    let (img, t) = frame(&a);
+    let fov = CameraPreset::MapCam.fov_deg();
+    let free = RefineConfig::default();
+    let limit = free.verify_agree_pct;
+    let limited = RefineConfig { verify_max_apart_pct: limit, ..free.clone() };
+    let mut seen = Vec::new();
+    for deg in [2.0, 6.0] {
+        let start = off_by(&t, deg);
+        let one = Refiner::new(&free, a.scene(), &RenderSettings::default(), fov).unwrap().refine(&img, &start).unwrap();
+        let two = Refiner::new(&limited, a.scene(), &RenderSettings::default(), fov).unwrap().refine(&img, &start).unwrap();
+        assert_eq!((one.position_m, one.ncc.to_bits(), one.renders), (two.position_m, two.ncc.to_bits(), two.renders), "the answer moved");
+        let apart = one.verify_pct.expect("a second search ran");
+        assert_eq!(two.converged, one.converged && apart <= limit, "{deg} deg off: apart {apart} %, free {one:?}\nlimited {two:?}");
+        seen.push((one.converged, apart));
+    }
+    // the fixture has both: one answer the thresholds pass with its searches 0.69 % apart
+    // (withdrawn), one they came back to (kept)
+    assert!(seen.iter().any(|&(c, d)| c && d > limit) && seen.iter().any(|&(c, d)| c && d <= limit), "the starts no longer exercise both cases: {seen:?}");
+    let bad = RefineConfig { verify_max_apart_pct: 0.5 * free.verify_agree_pct, ..free };
+    let e = Refiner::new(&bad, a.scene(), &RenderSettings::default(), fov).err().unwrap().to_string();
+    assert!(e.contains("verify_max_apart_pct"), "{e}");
+}
+
 #[test]
 fn a_start_on_the_wrong_side_is_never_a_converged_bad_answer() {
     let a = assets();

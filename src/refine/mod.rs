@@ -126,6 +126,13 @@ pub struct RefineConfig {
     /// it. More searches escape more of the wrong optima a crescent leaves (docs/refine.md
     /// "More second searches"), for their renders.
     pub verify_searches: u32,
+    /// ... and an answer that passed the match thresholds is `converged` only while the
+    /// nearest other search ended within this % of range of it (0: any distance): two
+    /// searches from nearby starts that stop this far apart say the place is not pinned
+    /// down to better than that, whatever the match (the crescent of a high phase:
+    /// docs/refine.md "Where the second search ends"). Not along a tracked arc
+    /// ([`RefineConfig::in_loop`]: the filter's gate tests each answer there).
+    pub verify_max_apart_pct: f64,
     /// Along a tracked arc, `verify_offset_pct` is this instead (0: one search a
     /// refinement, the filter's gate testing each answer). Against a model unlike the
     /// frames', good answers from the filter's start match the detail below
@@ -197,6 +204,7 @@ impl Default for RefineConfig {
             verify_offset_pct: 3.0,
             verify_agree_pct: 0.5,
             verify_searches: 1,
+            verify_max_apart_pct: 0.0,
             loop_verify_offset_pct: 3.0,
             period_s: 600.0,
             max_start_sigma_fraction: 0.07,
@@ -222,6 +230,7 @@ impl RefineConfig {
             min_detail_ncc: self.loop_min_detail_ncc,
             min_detail_peak: self.loop_min_detail_peak,
             verify_offset_pct: self.loop_verify_offset_pct,
+            verify_max_apart_pct: 0.0,
             ..self.clone()
         }
     }
@@ -267,7 +276,7 @@ impl RefineConfig {
     }
 
     pub fn validate(&self) -> Result<(), RefineError> {
-        let checks: [(&'static str, f64, bool, &'static str); 32] = [
+        let checks: [(&'static str, f64, bool, &'static str); 33] = [
             ("grid_radius_deg", self.grid_radius_deg, (0.0..=45.0).contains(&self.grid_radius_deg), "use [0, 45] deg (0: no grid)"),
             ("grid_rings", self.grid_rings as f64, (1..=12).contains(&self.grid_rings), "use 1..=12"),
             ("grid_size", self.grid_size as f64, (16..=1024).contains(&self.grid_size), "use 16..=1024 px"),
@@ -310,6 +319,12 @@ impl RefineConfig {
                 "use [0, 20] % of range (0: off)",
             ),
             ("verify_agree_pct", self.verify_agree_pct, self.verify_agree_pct > 0.0 && self.verify_agree_pct <= 10.0, "use (0, 10] % of range"),
+            (
+                "verify_max_apart_pct",
+                self.verify_max_apart_pct,
+                self.verify_max_apart_pct == 0.0 || (self.verify_max_apart_pct >= self.verify_agree_pct && self.verify_max_apart_pct <= 100.0),
+                "use 0 (off) or [verify_agree_pct, 100] % of range",
+            ),
             ("period_s", self.period_s, self.period_s.is_finite() && self.period_s >= 0.0, "use >= 0 s (0: every frame)"),
             (
                 "max_start_sigma_fraction",
@@ -665,7 +680,8 @@ impl<'a> Refiner<'a> {
         let apart = answers.iter().enumerate().filter(|(k, _)| *k != kb).filter_map(|(_, a)| a.map(|a| apart_of(&a.0))).fold(f64::INFINITY, f64::min);
         let back = done().filter(|(k, a)| *k != kb && apart_of(a) <= self.cfg.verify_agree_pct).count() as u32;
         let agreed = answers[kb].is_some_and(|a| a.1) && back >= self.cfg.verify_searches.div_ceil(2);
-        Ok(Refined { ncc_start: first.ncc_start, renders, verify_pct: Some(apart), converged: better.converged || agreed, ..better })
+        let pinned = self.cfg.verify_max_apart_pct <= 0.0 || apart <= self.cfg.verify_max_apart_pct;
+        Ok(Refined { ncc_start: first.ncc_start, renders, verify_pct: Some(apart), converged: (better.converged && pinned) || agreed, ..better })
     }
 
     /// One search (with the grid when `grid`) from `start` against the frame filled in
