@@ -53,7 +53,8 @@ pub struct FilterConfig {
     /// that successive answers share: it goes to the refined bias whole, not split by
     /// `refined_bias_share`. Against another model an answer's error is the view's (the
     /// same terrain read the same wrong way), so it repeats until the view changes.
-    /// 0: split like the rest.
+    /// 0: split like the rest. 1 (the default) on the 218k arc's train split: NEES in band
+    /// 0.962 / 0.962 against 0.809 / 0.630 (docs/navd.md).
     pub refined_model_share: f64,
     /// Fixes below this confidence have their sigma divided by it (at most 4x).
     pub full_confidence: f32,
@@ -96,7 +97,7 @@ impl Default for FilterConfig {
             refined_bias_fraction: 0.0,
             refined_bias_time_s: 3600.0,
             refined_bias_share: 0.4,
-            refined_model_share: 0.0,
+            refined_model_share: 1.0,
             full_confidence: 0.5,
             gate_chi2: 16.27,
             reinit_after_rejections: 15,

@@ -349,9 +349,9 @@ impl NavFilter {
         // the share of the answer's error the next answers repeat is the bias state's, the
         // rest this answer's own; the bias process is at least that large now, not only
         // after its correlation time (a positive addition to the diagonal: P stays
-        // positive definite), and the gate judges the answer with it
-        // the model's share of it goes to the bias whole (with none, the same bits as
-        // before: sqrt(x * x) is x)
+        // positive definite), and the gate judges the answer with it. The part a model
+        // unlike the frames' adds is the view's, repeated: it goes to the bias whole
+        // (with none, the same bits as without the split: sqrt(x * x) is x)
         let rho2 = self.cfg.refined_bias_share.powi(2);
         let sigma2 = covariance_b.trace() / 3.0;
         let model2 = (self.cfg.refined_model_share * model_m2).clamp(0.0, 0.99 * sigma2);
