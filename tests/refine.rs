@@ -166,7 +166,7 @@ fn the_limit_on_where_the_searches_end_only_withdraws_the_declaration() {
     let a = assets();
     let (img, t) = frame(&a);
     let fov = CameraPreset::MapCam.fov_deg();
-    let free = RefineConfig::default();
+    let free = RefineConfig { verify_max_apart_pct: 0.0, ..RefineConfig::default() };
     let limit = free.verify_agree_pct;
     let limited = RefineConfig { verify_max_apart_pct: limit, ..free.clone() };
     let mut seen = Vec::new();

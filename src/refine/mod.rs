@@ -204,7 +204,7 @@ impl Default for RefineConfig {
             verify_offset_pct: 3.0,
             verify_agree_pct: 0.5,
             verify_searches: 1,
-            verify_max_apart_pct: 0.0,
+            verify_max_apart_pct: 1.5,
             loop_verify_offset_pct: 3.0,
             period_s: 600.0,
             max_start_sigma_fraction: 0.07,
