@@ -181,7 +181,10 @@ fn the_limit_on_where_the_searches_end_only_withdraws_the_declaration() {
     }
     // the fixture has both: one answer the thresholds pass with its searches 0.69 % apart
     // (withdrawn), one they came back to (kept)
-    assert!(seen.iter().any(|&(c, d)| c && d > limit) && seen.iter().any(|&(c, d)| c && d <= limit), "the starts no longer exercise both cases: {seen:?}");
+    assert!(
+        seen.iter().any(|&(c, d)| c && d > limit) && seen.iter().any(|&(c, d)| c && d <= limit),
+        "the starts no longer exercise both cases: {seen:?}"
+    );
     let bad = RefineConfig { verify_max_apart_pct: 0.5 * free.verify_agree_pct, ..free };
     let e = Refiner::new(&bad, a.scene(), &RenderSettings::default(), fov).err().unwrap().to_string();
     assert!(e.contains("verify_max_apart_pct"), "{e}");
