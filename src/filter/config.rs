@@ -96,7 +96,7 @@ impl Default for FilterConfig {
             fix_bias_time_s: 3600.0,
             refined_bias_fraction: 0.0,
             refined_bias_time_s: 3600.0,
-            refined_bias_share: 0.4,
+            refined_bias_share: 0.2,
             refined_model_share: 1.0,
             full_confidence: 0.5,
             gate_chi2: 16.27,
