@@ -159,11 +159,10 @@ pub struct NavFilter {
     collected: heapless::Vec<Collected, MAX_INIT_FIXES>,
     rejected_run: u32,
     counts: FilterCounts,
-    /// Per-axis sigma (m) of the last refined answer's own error (0 before the first):
-    /// sets the refined bias's scale with `refined_bias_share`; and the per-axis variance
-    /// (m^2) its model mismatch shares whole (`refined_model_share`).
-    refined_sigma_m: f64,
-    refined_model_m2: f64,
+    /// Steady per-axis sigma (m) of the refined bias from the last accepted answer (0
+    /// before the first): `refined_bias_share` of its own sigma and its model mismatch's
+    /// part whole (`refined_model_share`), set once an answer, not per frame.
+    refined_bias_m: f64,
 }
 
 impl NavFilter {
@@ -191,8 +190,7 @@ impl NavFilter {
             collected: heapless::Vec::new(),
             rejected_run: 0,
             counts: FilterCounts::default(),
-            refined_sigma_m: 0.0,
-            refined_model_m2: 0.0,
+            refined_bias_m: 0.0,
         })
     }
 
@@ -270,10 +268,7 @@ impl NavFilter {
     fn bias_sigma(&self, source: Source, range: f64) -> f64 {
         match source {
             Source::Fix => range * self.cfg.fix_bias_fraction,
-            Source::Refined => {
-                let own = self.cfg.refined_bias_share * self.refined_sigma_m;
-                (range * self.cfg.refined_bias_fraction).max((own * own + self.refined_model_m2).sqrt())
-            }
+            Source::Refined => (range * self.cfg.refined_bias_fraction).max(self.refined_bias_m),
         }
     }
 
@@ -351,20 +346,19 @@ impl NavFilter {
         // after its correlation time (a positive addition to the diagonal: P stays
         // positive definite), and the gate judges the answer with it. The part a model
         // unlike the frames' adds is the view's, repeated: it goes to the bias whole
-        // (with none, the same bits as without the split: sqrt(x * x) is x)
+        // (with none, the split changes nothing)
         let rho2 = self.cfg.refined_bias_share.powi(2);
         let sigma2 = covariance_b.trace() / 3.0;
         let model2 = (self.cfg.refined_model_share * model_m2).clamp(0.0, 0.99 * sigma2);
-        let sigma = (sigma2 - model2).sqrt();
+        let bias2 = rho2 * (sigma2 - model2) + model2;
         let k = Source::Refined.bias_at();
         let before = [self.p[(k, k)], self.p[(k + 1, k + 1)], self.p[(k + 2, k + 2)]];
         for i in k..k + 3 {
-            self.p[(i, i)] = self.p[(i, i)].max(rho2 * sigma * sigma + model2);
+            self.p[(i, i)] = self.p[(i, i)].max(bias2);
         }
         match self.update_at(position_b, &(covariance_b * ((1.0 - rho2) * (1.0 - model2 / sigma2))), Source::Refined, at_ns) {
             Ok(m) => {
-                self.refined_sigma_m = sigma;
-                self.refined_model_m2 = model2;
+                self.refined_bias_m = bias2.sqrt();
                 m
             }
             Err((nis, nu)) => {

@@ -526,11 +526,12 @@ impl RefineLane {
                         // the reference from the answers before this one, then this one joins them
                         let residual = self.mismatch.residual();
                         let r = self.cfg.covariance(&z, side, a.ncc, residual);
-                        let model = self.cfg.model_share(residual) * r.trace() / 3.0;
+                        let variance = r.trace() / 3.0;
+                        let model = self.cfg.model_share(residual) * variance;
                         self.mismatch.push(a.ncc);
                         // a position at its own frame's time, the filter's state moved back to it
                         let m = filter.refined_update_at(&z, &r, model, f.t_ns);
-                        out.fit = (m.gate != Gate::NoFix).then(|| AnswerFit { measurement: m, sigma_m: (r.trace() / 3.0).sqrt() });
+                        out.fit = (m.gate != Gate::NoFix).then(|| AnswerFit { measurement: m, sigma_m: variance.sqrt() });
                         if m.gate == Gate::Accepted { LaneOutcome::Accepted } else { LaneOutcome::Rejected }
                     }
                     Ok(_) => LaneOutcome::NotConverged,
