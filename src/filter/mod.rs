@@ -349,6 +349,7 @@ impl NavFilter {
         // (with none, the split changes nothing)
         let rho2 = self.cfg.refined_bias_share.powi(2);
         let sigma2 = covariance_b.trace() / 3.0;
+        // at most 99 % of it: the answer keeps a white part, its update a regular R
         let model2 = (self.cfg.refined_model_share * model_m2).clamp(0.0, 0.99 * sigma2);
         let bias2 = rho2 * (sigma2 - model2) + model2;
         let k = Source::Refined.bias_at();
