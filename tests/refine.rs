@@ -166,7 +166,7 @@ fn the_limit_on_where_the_searches_end_only_withdraws_the_declaration() {
     let a = assets();
     let (img, t) = frame(&a);
     let fov = CameraPreset::MapCam.fov_deg();
-    let free = RefineConfig { verify_max_apart_pct: 0.0, ..RefineConfig::default() };
+    let free = RefineConfig { verify_max_apart_pct: 0.0, verify_agree_above_phase_deg: 180.0, ..RefineConfig::default() };
     let limit = free.verify_agree_pct;
     let limited = RefineConfig { verify_max_apart_pct: limit, ..free.clone() };
     let mut seen = Vec::new();
@@ -188,6 +188,43 @@ fn the_limit_on_where_the_searches_end_only_withdraws_the_declaration() {
     let bad = RefineConfig { verify_max_apart_pct: 0.5 * free.verify_agree_pct, ..free };
     let e = Refiner::new(&bad, a.scene(), &RenderSettings::default(), fov).err().unwrap().to_string();
     assert!(e.contains("verify_max_apart_pct"), "{e}");
+}
+
+/// Above the phase limit only an answer the searches came back to is declared, below it
+/// the limit changes nothing; the answer never moves. The frame's phase (the truth's line
+/// of sight against its Sun, 36 deg) is set 10 deg inside and outside the limit, so the
+/// refiner's own phase of its answer must be within 10 deg of it.
+#[test]
+fn above_the_phase_limit_only_an_answer_the_searches_came_back_to_is_declared() {
+    let a = assets();
+    let (img, t) = frame(&a);
+    let fov = CameraPreset::MapCam.fov_deg();
+    let sun_b = LatLon { lat_deg: 5.0, lon_deg: 165.0 }.unit_vector();
+    let phase = t.r.normalize().dot(&sun_b).acos().to_degrees();
+    let free = RefineConfig { verify_max_apart_pct: 0.0, verify_agree_above_phase_deg: 180.0, ..RefineConfig::default() };
+    let agree = free.verify_agree_pct;
+    let above = RefineConfig { verify_agree_above_phase_deg: phase - 10.0, ..free.clone() };
+    let below = RefineConfig { verify_agree_above_phase_deg: phase + 10.0, ..free.clone() };
+    let mut seen = Vec::new();
+    for deg in [2.0, 6.0] {
+        let start = off_by(&t, deg);
+        let run = |cfg: &RefineConfig| Refiner::new(cfg, a.scene(), &RenderSettings::default(), fov).unwrap().refine(&img, &start).unwrap();
+        let (one, crescent, lit) = (run(&free), run(&above), run(&below));
+        for other in [&crescent, &lit] {
+            assert_eq!((one.position_m, one.ncc.to_bits(), one.renders), (other.position_m, other.ncc.to_bits(), other.renders), "the answer moved");
+        }
+        let apart = one.verify_pct.expect("a second search ran");
+        assert_eq!(lit.converged, one.converged, "{deg} deg off, below the limit: {one:?}\n{lit:?}");
+        assert_eq!(crescent.converged, one.converged && apart <= agree, "{deg} deg off, above the limit: apart {apart} %\n{one:?}\n{crescent:?}");
+        seen.push((one.converged, apart));
+    }
+    assert!(
+        seen.iter().any(|&(c, d)| c && d > agree) && seen.iter().any(|&(c, d)| c && d <= agree),
+        "the starts no longer exercise both cases: {seen:?}"
+    );
+    let bad = RefineConfig { verify_agree_above_phase_deg: 190.0, ..free };
+    let e = Refiner::new(&bad, a.scene(), &RenderSettings::default(), fov).err().unwrap().to_string();
+    assert!(e.contains("verify_agree_above_phase_deg"), "{e}");
 }
 
 #[test]

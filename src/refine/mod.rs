@@ -133,6 +133,12 @@ pub struct RefineConfig {
     /// docs/refine.md "Where the second search ends"). Not along a tracked arc
     /// ([`RefineConfig::in_loop`]: the filter's gate tests each answer there).
     pub verify_max_apart_pct: f64,
+    /// ... and above this phase angle (deg, at the answer: the Sun against the line of
+    /// sight) an answer is `converged` only where the searches came back to it (within
+    /// `verify_agree_pct`), the match thresholds alone do not vouch for it: a thin crescent
+    /// matches well at a wrong place (docs/refine.md "Where the second search ends"). 180:
+    /// off. Not along a tracked arc ([`RefineConfig::in_loop`]).
+    pub verify_agree_above_phase_deg: f64,
     /// Along a tracked arc, `verify_offset_pct` is this instead (0: one search a
     /// refinement, the filter's gate testing each answer). Against a model unlike the
     /// frames', good answers from the filter's start match the detail below
@@ -205,6 +211,7 @@ impl Default for RefineConfig {
             verify_agree_pct: 0.5,
             verify_searches: 1,
             verify_max_apart_pct: 1.5,
+            verify_agree_above_phase_deg: 100.0,
             loop_verify_offset_pct: 3.0,
             period_s: 600.0,
             max_start_sigma_fraction: 0.07,
@@ -231,6 +238,7 @@ impl RefineConfig {
             min_detail_peak: self.loop_min_detail_peak,
             verify_offset_pct: self.loop_verify_offset_pct,
             verify_max_apart_pct: 0.0,
+            verify_agree_above_phase_deg: 180.0,
             ..self.clone()
         }
     }
@@ -276,7 +284,7 @@ impl RefineConfig {
     }
 
     pub fn validate(&self) -> Result<(), RefineError> {
-        let checks: [(&'static str, f64, bool, &'static str); 33] = [
+        let checks: [(&'static str, f64, bool, &'static str); 34] = [
             ("grid_radius_deg", self.grid_radius_deg, (0.0..=45.0).contains(&self.grid_radius_deg), "use [0, 45] deg (0: no grid)"),
             ("grid_rings", self.grid_rings as f64, (1..=12).contains(&self.grid_rings), "use 1..=12"),
             ("grid_size", self.grid_size as f64, (16..=1024).contains(&self.grid_size), "use 16..=1024 px"),
@@ -324,6 +332,12 @@ impl RefineConfig {
                 self.verify_max_apart_pct,
                 self.verify_max_apart_pct == 0.0 || (self.verify_max_apart_pct >= self.verify_agree_pct && self.verify_max_apart_pct <= 100.0),
                 "use 0 (off) or [verify_agree_pct, 100] % of range",
+            ),
+            (
+                "verify_agree_above_phase_deg",
+                self.verify_agree_above_phase_deg,
+                (0.0..=180.0).contains(&self.verify_agree_above_phase_deg),
+                "use [0, 180] deg (180: off)",
             ),
             ("period_s", self.period_s, self.period_s.is_finite() && self.period_s >= 0.0, "use >= 0 s (0: every frame)"),
             (
@@ -681,7 +695,25 @@ impl<'a> Refiner<'a> {
         let back = done().filter(|(k, a)| *k != kb && apart_of(a) <= self.cfg.verify_agree_pct).count() as u32;
         let agreed = answers[kb].is_some_and(|a| a.1) && back >= self.cfg.verify_searches.div_ceil(2);
         let pinned = self.cfg.verify_max_apart_pct <= 0.0 || apart <= self.cfg.verify_max_apart_pct;
-        Ok(Refined { ncc_start: first.ncc_start, renders, verify_pct: Some(apart), converged: (better.converged && pinned) || agreed, ..better })
+        let crescent = self.cfg.verify_agree_above_phase_deg < 180.0
+            && self.phase_deg(&at, better.roll_deg, better.shift_px, &start.sun_c)? > self.cfg.verify_agree_above_phase_deg;
+        Ok(Refined {
+            ncc_start: first.ncc_start,
+            renders,
+            verify_pct: Some(apart),
+            converged: (better.converged && pinned && !crescent) || agreed,
+            ..better
+        })
+    }
+
+    /// The phase angle (deg) of the body seen from `position_m` with that roll and shift
+    /// (px of the frame) and the Sun at `sun_c` in the camera frame: the Sun's direction
+    /// in the body frame against the line of sight, as the renderer's.
+    fn phase_deg(&self, position_m: &Vector3<f64>, roll_deg: f64, shift_px: [f64; 2], sun_c: &Vector3<f64>) -> Result<f64, RefineError> {
+        let t = &self.coarse;
+        let r_bc = attitude(position_m, &Pointing { roll_deg, shift_px: [shift_px[0] * t.k, shift_px[1] * t.k] }, &t.camera)?;
+        let sun_b = r_bc * sun_c.normalize();
+        Ok(position_m.normalize().dot(&sun_b).clamp(-1.0, 1.0).acos().to_degrees())
     }
 
     /// One search (with the grid when `grid`) from `start` against the frame filled in
