@@ -111,11 +111,14 @@ pub struct TrackRow {
     pub gate: u8,
     pub nis: f64,
     /// Filtered position error (m), its 3-sigma bound (3 sqrt(trace P_rr)), velocity
-    /// error (m/s), position and full-state NEES; NaN while not tracking.
+    /// error (m/s) and its per-axis sigma (sqrt(trace P_vv / 3)), position, velocity
+    /// (its marginal) and full-state NEES; NaN while not tracking.
     pub filtered_m: f64,
     pub bound_m: f64,
     pub velocity_mps: f64,
+    pub velocity_sigma_mps: f64,
     pub nees_pos: f64,
+    pub nees_vel: f64,
     pub nees: f64,
     /// The frame's refinement: what became of it, its answer's error (m; NaN where none
     /// ran) and its time (ms).
@@ -132,7 +135,9 @@ pub struct TrackRow {
     pub refine_ms: f64,
 }
 
-fn nees_of(e: &FilterOutput, truth_r: &Vector3<f64>, truth_v: &Vector3<f64>) -> (f64, f64) {
+/// The (position, velocity, state) NEES of the estimate against the truth: the position's
+/// and the velocity's each against its own marginal covariance.
+fn nees_of(e: &FilterOutput, truth_r: &Vector3<f64>, truth_v: &Vector3<f64>) -> (f64, f64, f64) {
     let s = &e.estimate;
     let d = Vector6::new(
         s.position_b.x - truth_r.x,
@@ -144,9 +149,12 @@ fn nees_of(e: &FilterOutput, truth_r: &Vector3<f64>, truth_v: &Vector3<f64>) -> 
     );
     let pp: Matrix3<f64> = s.covariance_b.fixed_view::<3, 3>(0, 0).into_owned();
     let dp = Vector3::new(d[0], d[1], d[2]);
+    let pv: Matrix3<f64> = s.covariance_b.fixed_view::<3, 3>(3, 3).into_owned();
+    let dv = Vector3::new(d[3], d[4], d[5]);
     let n3 = pp.try_inverse().map_or(f64::NAN, |i| (dp.transpose() * i * dp)[0]);
+    let n3v = pv.try_inverse().map_or(f64::NAN, |i| (dv.transpose() * i * dv)[0]);
     let n6 = Matrix6::try_inverse(s.covariance_b).map_or(f64::NAN, |i| (d.transpose() * i * d)[0]);
-    (n3, n6)
+    (n3, n3v, n6)
 }
 
 /// The wrong-sector fix of a fault: the estimate turned 180 deg about body +Z.
@@ -169,7 +177,7 @@ impl TrackRow {
         let truth_r = Vector3::from(r.position_m);
         let truth_v = Vector3::from(r.velocity_mps);
         let tracking = f.estimate.status == FilterStatus::Tracking;
-        let (nees_pos, nees) = if tracking { nees_of(f, &truth_r, &truth_v) } else { (f64::NAN, f64::NAN) };
+        let (nees_pos, nees_vel, nees) = if tracking { nees_of(f, &truth_r, &truth_v) } else { (f64::NAN, f64::NAN, f64::NAN) };
         let nan_unless = |v: f64| if tracking { v } else { f64::NAN };
         TrackRow {
             index,
@@ -183,7 +191,9 @@ impl TrackRow {
             filtered_m: nan_unless((f.estimate.position_b - truth_r).norm()),
             bound_m: nan_unless(3.0 * f.estimate.covariance_b.fixed_view::<3, 3>(0, 0).trace().max(0.0).sqrt()),
             velocity_mps: nan_unless((f.estimate.velocity_b - truth_v).norm()),
+            velocity_sigma_mps: nan_unless((f.estimate.covariance_b.fixed_view::<3, 3>(3, 3).trace().max(0.0) / 3.0).sqrt()),
             nees_pos,
+            nees_vel,
             nees,
             refine: refined.map(|s| s.outcome),
             refined_err_b: refined.map_or([f64::NAN; 3], |s| (s.position_m - truth_r).into()),
@@ -208,6 +218,7 @@ pub struct TrackSummary {
     /// Filtered error within the 3-sigma bound (fraction of tracking frames).
     pub within_bound: f64,
     pub nees_pos_in_band: f64,
+    pub nees_vel_in_band: f64,
     pub nees_in_band: f64,
     pub nis_mean_accepted: f64,
     pub accepted: usize,
@@ -263,6 +274,7 @@ pub fn summarise(track: &[TrackRow], faults: &Faults) -> TrackSummary {
         velocity_mps: median_p95(tr.iter().map(|r| r.velocity_mps)),
         within_bound: frac(&|r| r.filtered_m <= r.bound_m),
         nees_pos_in_band: frac(&|r| (NEES3_BAND.0..=NEES3_BAND.1).contains(&r.nees_pos)),
+        nees_vel_in_band: frac(&|r| (NEES3_BAND.0..=NEES3_BAND.1).contains(&r.nees_vel)),
         nees_in_band: frac(&|r| (NEES6_BAND.0..=NEES6_BAND.1).contains(&r.nees)),
         nis_mean_accepted: accepted.iter().map(|r| r.nis).sum::<f64>() / accepted.len().max(1) as f64,
         accepted: accepted.len(),
@@ -295,6 +307,7 @@ pub fn table(columns: &[(&str, &TrackSummary)]) -> String {
     t.line("velocity error m/s (median / p95)", |t| pair(t.velocity_mps, 3));
     t.line("within 3-sigma bound", |t| format!("{:.3}", t.within_bound));
     t.line("NEES in 95 % band: position (3) / state (6)", |t| format!("{:.3} / {:.3}", t.nees_pos_in_band, t.nees_in_band));
+    t.line("NEES in 95 % band: velocity alone (3)", |t| format!("{:.3}", t.nees_vel_in_band));
     t.line("NIS mean of accepted fixes (3 if consistent)", |t| format!("{:.2}", t.nis_mean_accepted));
     t.line("fixes accepted / rejected", |t| format!("{} / {}", t.accepted, t.rejected));
     t.line("(re)initialisations", |t| t.initialisations.to_string());
@@ -311,7 +324,7 @@ pub fn table(columns: &[(&str, &TrackSummary)]) -> String {
     t.finish()
 }
 
-pub const CSV_HEADER: &str = "variant,index,time_s,range_m,raw_err_m,injected,filter_status,gate,nis,filtered_err_m,bound_3sigma_m,velocity_err_mps,nees_pos,nees,refine,refined_err_m,refined_range_err_m,refine_ncc,refine_detail_ncc,refine_detail_peak,refine_ms,refined_dx_m,refined_dy_m,refined_dz_m,refine_nis,refine_nu_x_m,refine_nu_y_m,refine_nu_z_m,refine_sigma_m";
+pub const CSV_HEADER: &str = "variant,index,time_s,range_m,raw_err_m,injected,filter_status,gate,nis,filtered_err_m,bound_3sigma_m,velocity_err_mps,nees_pos,nees,refine,refined_err_m,refined_range_err_m,refine_ncc,refine_detail_ncc,refine_detail_peak,refine_ms,refined_dx_m,refined_dy_m,refined_dz_m,refine_nis,refine_nu_x_m,refine_nu_y_m,refine_nu_z_m,refine_sigma_m,velocity_sigma_mps,nees_vel";
 
 pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
     for r in track {
@@ -319,7 +332,7 @@ pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
             r.refine_fit.map_or((f64::NAN, [f64::NAN; 3], f64::NAN), |f| (f.measurement.nis, f.measurement.innovation_b.into(), f.sigma_m));
         let _ = writeln!(
             out,
-            "{variant},{},{:.3},{:.2},{:.2},{},{},{},{:.4},{:.2},{:.2},{:.5},{:.4},{:.4},{},{:.2},{:.2},{:.4},{:.4},{:.4},{:.0},{:.2},{:.2},{:.2},{:.4},{:.2},{:.2},{:.2},{:.2}",
+            "{variant},{},{:.3},{:.2},{:.2},{},{},{},{:.4},{:.2},{:.2},{:.5},{:.4},{:.4},{},{:.2},{:.2},{:.4},{:.4},{:.4},{:.0},{:.2},{:.2},{:.2},{:.4},{:.2},{:.2},{:.2},{:.2},{:.6},{:.4}",
             r.index,
             r.time_s,
             r.range_m,
@@ -347,7 +360,9 @@ pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
             nu[0],
             nu[1],
             nu[2],
-            sigma
+            sigma,
+            r.velocity_sigma_mps,
+            r.nees_vel
         );
     }
 }
@@ -357,6 +372,34 @@ mod tests {
     use super::*;
     use crate::camera::CameraPreset;
     use crate::refine::lane::fixtures::{filter_off, scene_and_frame};
+
+    /// Each NEES against its own marginal: with a diagonal covariance every one is the sum
+    /// of its squared errors over their variances, and the state's is the two parts' sum;
+    /// a position-velocity correlation moves the state's only.
+    #[test]
+    fn the_velocity_s_nees_is_its_error_against_its_own_covariance() {
+        let mut cov = Matrix6::<f64>::zeros();
+        for (i, v) in [4.0, 9.0, 16.0, 0.01, 0.04, 0.09].into_iter().enumerate() {
+            cov[(i, i)] = v;
+        }
+        let estimate = crate::filter::FilterEstimate {
+            status: FilterStatus::Tracking,
+            position_b: Vector3::new(1002.0, 3.0, -4.0),
+            velocity_b: Vector3::new(0.1, 0.2, 0.3),
+            covariance_b: cov,
+        };
+        let measurement = crate::filter::Measurement { gate: Gate::Accepted, nis: 0.0, innovation_b: Vector3::zeros() };
+        let mut f = FilterOutput { measurement, estimate, rejected_run: 0 };
+        let (truth_r, truth_v) = (Vector3::new(1000.0, 0.0, 0.0), Vector3::new(0.0, 0.0, 0.0));
+        let (p, v, state) = nees_of(&f, &truth_r, &truth_v);
+        let (p_want, v_want) = (4.0 / 4.0 + 9.0 / 9.0 + 16.0 / 16.0, 0.01 / 0.01 + 0.04 / 0.04 + 0.09 / 0.09);
+        assert!((p - p_want).abs() < 1e-9 && (v - v_want).abs() < 1e-9 && (state - (p_want + v_want)).abs() < 1e-9, "{p} {v} {state}");
+        // an error the correlation explains: the marginals stay, the state's falls
+        f.estimate.covariance_b[(0, 3)] = 0.19;
+        f.estimate.covariance_b[(3, 0)] = 0.19;
+        let (p2, v2, state2) = nees_of(&f, &truth_r, &truth_v);
+        assert!((p2 - p).abs() < 1e-9 && (v2 - v).abs() < 1e-9 && state2 < state, "{p2} {v2} {state2}");
+    }
 
     #[test]
     fn a_refinement_seeded_by_the_state_is_accepted_and_pulls_the_state_to_the_frame() {
