@@ -26,6 +26,8 @@ struct Truth {
     roll_deg: f64,
     shift_px: [f64; 2],
     sun_c: Vector3<f64>,
+    /// The phase at the body's centre (deg), from the line of sight and the Sun in B.
+    phase_deg: f64,
 }
 
 /// The frame (224 px, MapCam, brightness 1.3 so that some pixels clip) at a pose, and
@@ -38,7 +40,8 @@ fn frame(a: &SceneAssets) -> (GrayImage, Truth) {
     let sun_b = LatLon { lat_deg: 5.0, lon_deg: 165.0 }.unit_vector();
     let v = View { camera: cam, position_b: r, attitude_bc: att, sun_b, brightness: 1.3 };
     let img = Renderer::new().render(&a.scene(), &v, &RenderSettings::default()).unwrap().image;
-    (img, Truth { r, roll_deg: p.roll_deg, shift_px: p.shift_px, sun_c: att.inverse() * sun_b })
+    let phase_deg = r.normalize().dot(&sun_b).acos().to_degrees();
+    (img, Truth { r, roll_deg: p.roll_deg, shift_px: p.shift_px, sun_c: att.inverse() * sun_b, phase_deg })
 }
 
 fn pct(a: &[f64; 3], b: &Vector3<f64>) -> f64 {
@@ -199,8 +202,7 @@ fn above_the_phase_limit_only_an_answer_the_searches_came_back_to_is_declared() 
     let a = assets();
     let (img, t) = frame(&a);
     let fov = CameraPreset::MapCam.fov_deg();
-    let sun_b = LatLon { lat_deg: 5.0, lon_deg: 165.0 }.unit_vector();
-    let phase = t.r.normalize().dot(&sun_b).acos().to_degrees();
+    let phase = t.phase_deg;
     let free = RefineConfig { verify_max_apart_pct: 0.0, verify_agree_above_phase_deg: 180.0, ..RefineConfig::default() };
     let agree = free.verify_agree_pct;
     let above = RefineConfig { verify_agree_above_phase_deg: phase - 10.0, ..free.clone() };

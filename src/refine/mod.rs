@@ -418,6 +418,14 @@ pub struct Start {
     pub sun_c: Vector3<f64>,
 }
 
+/// The view of a candidate at `position_m` with that roll and shift (px of `camera`) and
+/// the Sun at `sun_c` in the camera frame: what the refiner renders, and whose phase it
+/// judges an answer by.
+fn candidate_view(camera: &Camera, position_m: &Vector3<f64>, roll_deg: f64, shift_px: [f64; 2], sun_c: &Vector3<f64>) -> Result<View, RefineError> {
+    let r_bc: Rotation3<f64> = attitude(position_m, &Pointing { roll_deg, shift_px }, camera)?;
+    Ok(View { camera: *camera, position_b: *position_m, attitude_bc: r_bc, sun_b: r_bc * sun_c, brightness: 1.0 })
+}
+
 /// The refined pose and how it was found.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Refined {
@@ -574,8 +582,7 @@ impl<'a> Refiner<'a> {
         if self.abandon.as_ref().is_some_and(|f| f.load(std::sync::atomic::Ordering::Relaxed)) {
             return Err(RefineError::Abandoned);
         }
-        let r_bc: Rotation3<f64> = attitude(position_m, &Pointing { roll_deg, shift_px }, camera)?;
-        let view = View { camera: *camera, position_b: *position_m, attitude_bc: r_bc, sun_b: r_bc * sun_c, brightness: 1.0 };
+        let view = candidate_view(camera, position_m, roll_deg, shift_px, sun_c)?;
         let t = (self.duty < 1.0).then(std::time::Instant::now);
         self.renderer.render_into(&self.scene, &view, &self.settings, &mut self.candidate)?;
         if let Some(t) = t {
@@ -695,25 +702,16 @@ impl<'a> Refiner<'a> {
         let back = done().filter(|(k, a)| *k != kb && apart_of(a) <= self.cfg.verify_agree_pct).count() as u32;
         let agreed = answers[kb].is_some_and(|a| a.1) && back >= self.cfg.verify_searches.div_ceil(2);
         let pinned = self.cfg.verify_max_apart_pct <= 0.0 || apart <= self.cfg.verify_max_apart_pct;
-        let crescent = self.cfg.verify_agree_above_phase_deg < 180.0
-            && self.phase_deg(&at, better.roll_deg, better.shift_px, &start.sun_c)? > self.cfg.verify_agree_above_phase_deg;
-        Ok(Refined {
-            ncc_start: first.ncc_start,
-            renders,
-            verify_pct: Some(apart),
-            converged: (better.converged && pinned && !crescent) || agreed,
-            ..better
-        })
-    }
-
-    /// The phase angle (deg) of the body seen from `position_m` with that roll and shift
-    /// (px of the frame) and the Sun at `sun_c` in the camera frame: the Sun's direction
-    /// in the body frame against the line of sight, as the renderer's.
-    fn phase_deg(&self, position_m: &Vector3<f64>, roll_deg: f64, shift_px: [f64; 2], sun_c: &Vector3<f64>) -> Result<f64, RefineError> {
-        let t = &self.coarse;
-        let r_bc = attitude(position_m, &Pointing { roll_deg, shift_px: [shift_px[0] * t.k, shift_px[1] * t.k] }, &t.camera)?;
-        let sun_b = r_bc * sun_c.normalize();
-        Ok(position_m.normalize().dot(&sun_b).clamp(-1.0, 1.0).acos().to_degrees())
+        // the thresholds vouch for the answer only where the searches ended near each other
+        // and, above the phase limit, not at all (the answer's own view's phase: asked only
+        // where it decides)
+        let vouched = better.converged && pinned && !agreed && {
+            let limit = self.cfg.verify_agree_above_phase_deg;
+            let k = self.coarse.k;
+            let shift = [better.shift_px[0] * k, better.shift_px[1] * k];
+            limit >= 180.0 || candidate_view(&self.coarse.camera, &at, better.roll_deg, shift, &start.sun_c)?.phase_deg() <= limit
+        };
+        Ok(Refined { ncc_start: first.ncc_start, renders, verify_pct: Some(apart), converged: vouched || agreed, ..better })
     }
 
     /// One search (with the grid when `grid`) from `start` against the frame filled in

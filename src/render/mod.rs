@@ -269,6 +269,13 @@ pub struct View {
     pub brightness: f64,
 }
 
+impl View {
+    /// The phase angle at the body's centre (deg): the Sun against the line of sight.
+    pub fn phase_deg(&self) -> f64 {
+        self.position_b.normalize().dot(&self.sun_b.normalize()).clamp(-1.0, 1.0).acos().to_degrees()
+    }
+}
+
 /// The geometry of one rendered image.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct RenderMeta {
@@ -416,7 +423,7 @@ impl Renderer {
             s: [sun.x as f32, sun.y as f32, sun.z as f32],
             axes: [col(0), col(1), col(2)],
         };
-        let phase_deg = r.normalize().dot(&sun).clamp(-1.0, 1.0).acos().to_degrees();
+        let phase_deg = view.phase_deg();
         let exposure = if settings.phase_compensated_exposure { 1.0 / scene.photometry.phase_function(phase_deg.min(170.0)) } else { 1.0 };
         let gain = settings.reference_level * (view.brightness * exposure) as f32;
         let (pw, ph) = (view.camera.width as usize, view.camera.height as usize);
