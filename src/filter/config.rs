@@ -56,6 +56,17 @@ pub struct FilterConfig {
     /// 0: split like the rest. 1 (the default) on the 218k arc's train split: NEES in band
     /// 0.962 / 0.962 against 0.809 / 0.630 (docs/navd.md).
     pub refined_model_share: f64,
+    /// How fast the refined answers' covariance is re-scaled from their own normalised
+    /// innovations (0: never; the sigma law's covariance as it comes). Each compared
+    /// answer moves the variance scale lambda by `gain * (min(nis, gate_chi2) / 3 - 1)` of
+    /// itself, so lambda settles where the answers' NIS averages its 3 degrees of
+    /// freedom: the sigma law is fitted across arcs and is 0.3-1.0 of the answers' error
+    /// on one (docs/navd.md "Where the state's NEES is lost"). It scales the whole
+    /// answer, its own part and the share that goes to the refined bias alike.
+    pub refined_sigma_adapt_gain: f64,
+    /// The bounds of that scale on the answers' sigma (lambda's square roots).
+    pub refined_sigma_scale_min: f64,
+    pub refined_sigma_scale_max: f64,
     /// Fixes below this confidence have their sigma divided by it (at most 4x).
     pub full_confidence: f32,
     /// Chi-square gate on a fix's normalised innovation squared (3 degrees of
@@ -98,6 +109,9 @@ impl Default for FilterConfig {
             refined_bias_time_s: 3600.0,
             refined_bias_share: 0.2,
             refined_model_share: 1.0,
+            refined_sigma_adapt_gain: 0.0,
+            refined_sigma_scale_min: 0.25,
+            refined_sigma_scale_max: 2.0,
             full_confidence: 0.5,
             gate_chi2: 16.27,
             reinit_after_rejections: 15,
@@ -130,6 +144,9 @@ impl FilterConfig {
             ("refined_bias_time_s", self.refined_bias_time_s, 1e-3, 1e9),
             ("refined_bias_share", self.refined_bias_share, 0.0, 0.99),
             ("refined_model_share", self.refined_model_share, 0.0, 1.0),
+            ("refined_sigma_adapt_gain", self.refined_sigma_adapt_gain, 0.0, 0.5),
+            ("refined_sigma_scale_min", self.refined_sigma_scale_min, 1e-3, 1.0),
+            ("refined_sigma_scale_max", self.refined_sigma_scale_max, 1.0, 1e3),
             ("full_confidence", self.full_confidence as f64, 0.0, 1.0),
             ("gate_chi2", self.gate_chi2, 0.1, 1e6),
             ("init_agree_fraction", self.init_agree_fraction, 1e-4, 10.0),

@@ -163,6 +163,10 @@ pub struct NavFilter {
     /// before the first): `refined_bias_share` of its own sigma and its model mismatch's
     /// part whole (`refined_model_share`), set once an answer, not per frame.
     refined_bias_m: f64,
+    /// The refined answers' variance scale lambda (`refined_sigma_adapt_gain`): 1 until
+    /// answers come, kept through a re-initialisation (it is the answers' calibration,
+    /// not the state's).
+    refined_scale2: f64,
 }
 
 impl NavFilter {
@@ -191,6 +195,7 @@ impl NavFilter {
             rejected_run: 0,
             counts: FilterCounts::default(),
             refined_bias_m: 0.0,
+            refined_scale2: 1.0,
         })
     }
 
@@ -200,6 +205,12 @@ impl NavFilter {
 
     pub fn counts(&self) -> FilterCounts {
         self.counts
+    }
+
+    /// The scale on the refined answers' sigma the next answer enters with (1 unless
+    /// `refined_sigma_adapt_gain` is set).
+    pub fn refined_sigma_scale(&self) -> f64 {
+        self.refined_scale2.sqrt()
     }
 
     /// Rejections in a row since the last accepted fix.
@@ -348,16 +359,24 @@ impl NavFilter {
         // unlike the frames' adds is the view's, repeated: it goes to the bias whole
         // (with none, the split changes nothing)
         let rho2 = self.cfg.refined_bias_share.powi(2);
+        // the answers' covariance as this arc's answers have shown it to be (1: as given)
+        let lambda = self.refined_scale2;
+        let covariance_b = covariance_b * lambda;
         let sigma2 = covariance_b.trace() / 3.0;
         // at most 99 % of it: the answer keeps a white part, its update a regular R
-        let model2 = (self.cfg.refined_model_share * model_m2).clamp(0.0, 0.99 * sigma2);
+        let model2 = (self.cfg.refined_model_share * model_m2 * lambda).clamp(0.0, 0.99 * sigma2);
         let bias2 = rho2 * (sigma2 - model2) + model2;
         let k = Source::Refined.bias_at();
         let before = [self.p[(k, k)], self.p[(k + 1, k + 1)], self.p[(k + 2, k + 2)]];
         for i in k..k + 3 {
             self.p[(i, i)] = self.p[(i, i)].max(bias2);
         }
-        match self.update_at(position_b, &(covariance_b * ((1.0 - rho2) * (1.0 - model2 / sigma2))), Source::Refined, at_ns) {
+        let result = self.update_at(position_b, &(covariance_b * ((1.0 - rho2) * (1.0 - model2 / sigma2))), Source::Refined, at_ns);
+        self.adapt_refined_scale(match result {
+            Ok(m) => m.nis,
+            Err((nis, _)) => nis,
+        });
+        match result {
             Ok(m) => {
                 self.refined_bias_m = bias2.sqrt();
                 m
@@ -371,6 +390,20 @@ impl NavFilter {
                 Measurement { gate: Gate::Rejected, nis, innovation_b: nu }
             }
         }
+    }
+
+    /// One compared answer's NIS moves the answers' variance scale toward where their NIS
+    /// averages 3 (a stochastic approximation: `gain` of the relative miss per answer). A
+    /// rejected answer counts at the gate's value: it widens the next ones, so the scale
+    /// cannot shrink the gate around answers it then refuses.
+    fn adapt_refined_scale(&mut self, nis: f64) {
+        let gain = self.cfg.refined_sigma_adapt_gain;
+        if gain <= 0.0 || nis.is_nan() {
+            return;
+        }
+        let (lo, hi) = (self.cfg.refined_sigma_scale_min.powi(2), self.cfg.refined_sigma_scale_max.powi(2));
+        let step = 1.0 + gain * (nis.min(self.cfg.gate_chi2) / 3.0 - 1.0);
+        self.refined_scale2 = (self.refined_scale2 * step).clamp(lo, hi);
     }
 
     /// The EKF update with a body-frame position `z` of covariance `r` (m^2) from

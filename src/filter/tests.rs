@@ -408,3 +408,49 @@ fn a_rejected_refinement_changes_nothing() {
     };
     assert_eq!(run(true), run(false));
 }
+
+#[test]
+fn the_answers_sigma_is_scaled_to_what_their_innovations_show() {
+    // Refined answers every fifth frame, white, whose true error per axis is `ratio` of
+    // the sigma they declare (0.4 % of range): with `refined_sigma_adapt_gain` the scale
+    // on their sigma settles near that ratio (the mean over the last 200 frames within
+    // 30 % of it, with 0.5 and 1.5 alike), and the median position NEES of the second
+    // half is then inside its band and at least halfway back to a consistent filter's,
+    // where the unscaled one is below (0.5) or above (1.5); with the gain 0 the scale
+    // stays 1.
+    let run = |gain: f64, ratio: f64| {
+        let c = FilterConfig { refined_sigma_adapt_gain: gain, refined_bias_share: 0.0, ..cfg() };
+        let t = truth(400);
+        let mut f = NavFilter::new(&c, None).unwrap();
+        let mut rng = SplitMix64::stream(21, 0);
+        let (mut scales, mut nees) = (Vec::new(), Vec::new());
+        for (k, s) in t.iter().enumerate() {
+            f.time_update(k as u64 * CADENCE_NS);
+            f.measurement_update(Some(&fix(noisy(&mut rng, &s.r, 0.05))));
+            if f.status() == FilterStatus::Tracking && k % 5 == 0 {
+                let sigma = 0.004 * s.r.norm();
+                f.refined_update(&noisy(&mut rng, &s.r, 0.004 * ratio), &(Matrix3::identity() * sigma * sigma));
+            }
+            if k >= 200 {
+                scales.push(f.refined_sigma_scale());
+                let e = f.estimate();
+                let err = e.position_b - s.r;
+                let p = e.covariance_b.fixed_view::<3, 3>(0, 0).into_owned();
+                nees.push((err.transpose() * p.try_inverse().unwrap() * err)[0]);
+            }
+        }
+        (scales.iter().sum::<f64>() / scales.len() as f64, median(nees))
+    };
+    for ratio in [0.5, 1.5] {
+        let (scale, nees) = run(0.1, ratio);
+        assert!((scale / ratio - 1.0).abs() < 0.3, "answers at {ratio} of their sigma: mean scale {scale:.3}");
+        assert!((0.22..9.35).contains(&nees), "answers at {ratio} of their sigma, scaled: median position NEES {nees:.2}, expected in [0.22, 9.35]");
+        let (scale0, nees0) = run(0.0, ratio);
+        assert_eq!(scale0, 1.0, "with the gain 0 the scale must stay 1");
+        // a consistent 3-dof NEES has the median 2.37; answers at r of their sigma move
+        // it by about r^2 (0.25 and 2.25 here), the scale undoes most of that
+        let off = |n: f64| (n / 2.37).ln().abs();
+        assert!(off(nees0) > 1.6f64.ln(), "answers at {ratio} of their sigma, unscaled: median position NEES {nees0:.2}, expected off 2.37 by more than 1.6x");
+        assert!(off(nees) < 0.5 * off(nees0), "scaled median NEES {nees:.2} against unscaled {nees0:.2}: expected at least halfway (in log) to 2.37");
+    }
+}

@@ -253,11 +253,13 @@ pub struct LaneStep {
 
 /// A converged answer against the filter (`LaneStep::fit`): the filter's measurement
 /// (gate, NIS, innovation against the state moved back to the answer's frame) and the
-/// answer's per-axis sigma (m) from its match.
+/// answer's per-axis sigma (m) from its match, and the scale the filter put on it
+/// (`refined_sigma_adapt_gain`; 1 when off).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AnswerFit {
     pub measurement: Measurement,
     pub sigma_m: f64,
+    pub sigma_scale: f64,
 }
 
 /// What the loop knows of a frame beside its pixels (for the refinement's start).
@@ -530,8 +532,9 @@ impl RefineLane {
                         let model = self.cfg.model_share(residual) * variance;
                         self.mismatch.push(a.ncc);
                         // a position at its own frame's time, the filter's state moved back to it
+                        let sigma_scale = filter.refined_sigma_scale();
                         let m = filter.refined_update_at(&z, &r, model, f.t_ns);
-                        out.fit = (m.gate != Gate::NoFix).then(|| AnswerFit { measurement: m, sigma_m: variance.sqrt() });
+                        out.fit = (m.gate != Gate::NoFix).then(|| AnswerFit { measurement: m, sigma_m: variance.sqrt(), sigma_scale });
                         if m.gate == Gate::Accepted { LaneOutcome::Accepted } else { LaneOutcome::Rejected }
                     }
                     Ok(_) => LaneOutcome::NotConverged,
