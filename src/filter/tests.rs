@@ -450,7 +450,10 @@ fn the_answers_sigma_is_scaled_to_what_their_innovations_show() {
         // a consistent 3-dof NEES has the median 2.37; answers at r of their sigma move
         // it by about r^2 (0.25 and 2.25 here), the scale undoes most of that
         let off = |n: f64| (n / 2.37).ln().abs();
-        assert!(off(nees0) > 1.6f64.ln(), "answers at {ratio} of their sigma, unscaled: median position NEES {nees0:.2}, expected off 2.37 by more than 1.6x");
+        assert!(
+            off(nees0) > 1.6f64.ln(),
+            "answers at {ratio} of their sigma, unscaled: median position NEES {nees0:.2}, expected off 2.37 by more than 1.6x"
+        );
         assert!(off(nees) < 0.5 * off(nees0), "scaled median NEES {nees:.2} against unscaled {nees0:.2}: expected at least halfway (in log) to 2.37");
     }
 }
