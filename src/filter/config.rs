@@ -61,8 +61,10 @@ pub struct FilterConfig {
     /// answer moves the variance scale lambda by `gain * (min(nis, gate_chi2) / 3 - 1)` of
     /// itself, so lambda settles where the answers' NIS averages its 3 degrees of
     /// freedom: the sigma law is fitted across arcs and is 0.3-1.0 of the answers' error
-    /// on one (docs/navd.md "Where the state's NEES is lost"). It scales the whole
-    /// answer, its own part and the share that goes to the refined bias alike.
+    /// on one (docs/navd.md "Where the state's NEES is lost"). It scales the answer's
+    /// own part (and the share of it that goes to the refined bias), not its model
+    /// mismatch's (`refined_model_share`), which repeats from view to view: successive
+    /// NIS cannot show it, and scaled by them the 218k arc turned over-confident.
     pub refined_sigma_adapt_gain: f64,
     /// The bounds of that scale on the answers' sigma (lambda's square roots).
     pub refined_sigma_scale_min: f64,

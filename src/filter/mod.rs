@@ -359,12 +359,17 @@ impl NavFilter {
         // unlike the frames' adds is the view's, repeated: it goes to the bias whole
         // (with none, the split changes nothing)
         let rho2 = self.cfg.refined_bias_share.powi(2);
-        // the answers' covariance as this arc's answers have shown it to be (1: as given)
-        let lambda = self.refined_scale2;
-        let covariance_b = covariance_b * lambda;
-        let sigma2 = covariance_b.trace() / 3.0;
         // at most 99 % of it: the answer keeps a white part, its update a regular R
-        let model2 = (self.cfg.refined_model_share * model_m2 * lambda).clamp(0.0, 0.99 * sigma2);
+        let given2 = covariance_b.trace() / 3.0;
+        let model2 = (self.cfg.refined_model_share * model_m2).clamp(0.0, 0.99 * given2);
+        // the answer's own part as this arc's answers have shown it to be (lambda 1: as
+        // given, to the bit); the model's part repeats from view to view, which their
+        // NIS cannot show, and stays as declared
+        let lambda = self.refined_scale2;
+        let scale = if lambda == 1.0 { 1.0 } else { (lambda * (given2 - model2) + model2) / given2 };
+        let covariance_b = covariance_b * scale;
+        let sigma2 = given2 * scale;
+        let model2 = model2.min(0.99 * sigma2);
         let bias2 = rho2 * (sigma2 - model2) + model2;
         let k = Source::Refined.bias_at();
         let before = [self.p[(k, k)], self.p[(k + 1, k + 1)], self.p[(k + 2, k + 2)]];

@@ -292,12 +292,21 @@ fn a_refined_position_of_an_earlier_frame_is_a_measurement_of_the_state_then() {
 fn median_nees_with_answers(
     c: &FilterConfig,
     seed: u64,
-    mut answer: impl FnMut(usize, &Vector3<f64>, &mut SplitMix64) -> Option<(Vector3<f64>, f64, f64)>,
+    answer: impl FnMut(usize, &Vector3<f64>, &mut SplitMix64) -> Option<(Vector3<f64>, f64, f64)>,
 ) -> f64 {
+    nees_and_scale_with_answers(c, seed, answer).0
+}
+
+/// The same, with the mean scale on the answers' sigma over those frames.
+fn nees_and_scale_with_answers(
+    c: &FilterConfig,
+    seed: u64,
+    mut answer: impl FnMut(usize, &Vector3<f64>, &mut SplitMix64) -> Option<(Vector3<f64>, f64, f64)>,
+) -> (f64, f64) {
     let t = truth(400);
     let mut f = NavFilter::new(c, None).unwrap();
     let mut rng = SplitMix64::stream(seed, 0);
-    let mut nees = Vec::new();
+    let (mut nees, mut scales) = (Vec::new(), Vec::new());
     for (k, s) in t.iter().enumerate() {
         f.time_update(k as u64 * CADENCE_NS);
         f.measurement_update(Some(&fix(noisy(&mut rng, &s.r, 0.05))));
@@ -307,13 +316,14 @@ fn median_nees_with_answers(
             f.refined_update_at(&z, &(Matrix3::identity() * sigma * sigma), model * model, k as u64 * CADENCE_NS);
         }
         if k >= 200 {
+            scales.push(f.refined_sigma_scale());
             let e = f.estimate();
             let err = e.position_b - s.r;
             let p = e.covariance_b.fixed_view::<3, 3>(0, 0).into_owned();
             nees.push((err.transpose() * p.try_inverse().unwrap() * err)[0]);
         }
     }
-    median(nees)
+    (median(nees), scales.iter().sum::<f64>() / scales.len() as f64)
 }
 
 #[test]
@@ -420,32 +430,13 @@ fn the_answers_sigma_is_scaled_to_what_their_innovations_show() {
     // stays 1.
     let run = |gain: f64, ratio: f64| {
         let c = FilterConfig { refined_sigma_adapt_gain: gain, refined_bias_share: 0.0, ..cfg() };
-        let t = truth(400);
-        let mut f = NavFilter::new(&c, None).unwrap();
-        let mut rng = SplitMix64::stream(21, 0);
-        let (mut scales, mut nees) = (Vec::new(), Vec::new());
-        for (k, s) in t.iter().enumerate() {
-            f.time_update(k as u64 * CADENCE_NS);
-            f.measurement_update(Some(&fix(noisy(&mut rng, &s.r, 0.05))));
-            if f.status() == FilterStatus::Tracking && k % 5 == 0 {
-                let sigma = 0.004 * s.r.norm();
-                f.refined_update(&noisy(&mut rng, &s.r, 0.004 * ratio), &(Matrix3::identity() * sigma * sigma));
-            }
-            if k >= 200 {
-                scales.push(f.refined_sigma_scale());
-                let e = f.estimate();
-                let err = e.position_b - s.r;
-                let p = e.covariance_b.fixed_view::<3, 3>(0, 0).into_owned();
-                nees.push((err.transpose() * p.try_inverse().unwrap() * err)[0]);
-            }
-        }
-        (scales.iter().sum::<f64>() / scales.len() as f64, median(nees))
+        nees_and_scale_with_answers(&c, 21, |k, r, rng| (k % 5 == 0).then(|| (noisy(rng, r, 0.004 * ratio), 0.004 * r.norm(), 0.0)))
     };
     for ratio in [0.5, 1.5] {
-        let (scale, nees) = run(0.1, ratio);
+        let (nees, scale) = run(0.1, ratio);
         assert!((scale / ratio - 1.0).abs() < 0.3, "answers at {ratio} of their sigma: mean scale {scale:.3}");
         assert!((0.22..9.35).contains(&nees), "answers at {ratio} of their sigma, scaled: median position NEES {nees:.2}, expected in [0.22, 9.35]");
-        let (scale0, nees0) = run(0.0, ratio);
+        let (nees0, scale0) = run(0.0, ratio);
         assert_eq!(scale0, 1.0, "with the gain 0 the scale must stay 1");
         // a consistent 3-dof NEES has the median 2.37; answers at r of their sigma move
         // it by about r^2 (0.25 and 2.25 here), the scale undoes most of that
@@ -456,4 +447,39 @@ fn the_answers_sigma_is_scaled_to_what_their_innovations_show() {
         );
         assert!(off(nees) < 0.5 * off(nees0), "scaled median NEES {nees:.2} against unscaled {nees0:.2}: expected at least halfway (in log) to 2.37");
     }
+}
+
+#[test]
+fn the_scale_leaves_the_models_repeated_part_as_declared() {
+    // Answers every fifth frame at 0.5 of the 0.4 % sigma they declare teach the filter
+    // a scale near 0.5; then one answer declares a model part of 0.3 % per axis (a view
+    // every answer would repeat). It must act as that answer with its own part scaled
+    // and its model's part as declared, given to the same filter with the scale 1:
+    // successive NIS cannot show a repeated error, so the scale is not the model's.
+    let c = FilterConfig { refined_sigma_adapt_gain: 0.1, refined_model_share: 1.0, ..cfg() };
+    let t = truth(200);
+    let mut f = NavFilter::new(&c, None).unwrap();
+    let mut rng = SplitMix64::stream(22, 0);
+    for (k, s) in t.iter().enumerate() {
+        f.time_update(k as u64 * CADENCE_NS);
+        f.measurement_update(Some(&fix(noisy(&mut rng, &s.r, 0.05))));
+        if f.status() == FilterStatus::Tracking && k % 5 == 0 {
+            let sigma = 0.004 * s.r.norm();
+            f.refined_update(&noisy(&mut rng, &s.r, 0.002), &(Matrix3::identity() * sigma * sigma));
+        }
+    }
+    let scale = f.refined_sigma_scale();
+    assert!(scale < 0.75, "answers at half their sigma: scale {scale:.3}, expected below 0.75");
+    let r = t[t.len() - 1].r;
+    let z = noisy(&mut rng, &r, 0.002);
+    let (own2, model2) = ((0.004 * r.norm()).powi(2), (0.003 * r.norm()).powi(2));
+    let mut unscaled = f.clone();
+    unscaled.refined_scale2 = 1.0;
+    unscaled.cfg.refined_sigma_adapt_gain = 0.0;
+    let m = f.refined_update_at(&z, &(Matrix3::identity() * (own2 + model2)), model2, f.time_ns());
+    let w = unscaled.refined_update_at(&z, &(Matrix3::identity() * (scale * scale * own2 + model2)), model2, f.time_ns());
+    assert_eq!(m.gate, Gate::Accepted);
+    assert!((m.nis / w.nis - 1.0).abs() < 1e-9, "NIS {} against {} with the scale applied by hand", m.nis, w.nis);
+    let (a, b) = (f.estimate().covariance_b, unscaled.estimate().covariance_b);
+    assert!((a - b).norm() < 1e-9 * b.norm(), "covariance differs from the hand-scaled answer's by {:.3e} of {:.3e}", (a - b).norm(), b.norm());
 }
