@@ -56,6 +56,11 @@ pub struct FilterConfig {
     /// 0: split like the rest. 1 (the default) on the 218k arc's train split: NEES in band
     /// 0.962 / 0.962 against 0.809 / 0.630 (docs/navd.md).
     pub refined_model_share: f64,
+    /// At an answer the refined bias's variance is raised to at least its floor (the
+    /// share above; false, the default), or by the floor's growth since the last accepted
+    /// answer only (true): the first re-draws the shared error's uncertainty every
+    /// answer, the second keeps what the state has learnt of it (docs/navd.md).
+    pub refined_bias_raise_on_growth: bool,
     /// How fast the refined answers' covariance is re-scaled from their own normalised
     /// innovations (0: never; the sigma law's covariance as it comes). Each compared
     /// answer moves the variance scale lambda by `gain * (min(nis, gate_chi2) / 3 - 1)` of
@@ -111,6 +116,7 @@ impl Default for FilterConfig {
             refined_bias_time_s: 3600.0,
             refined_bias_share: 0.2,
             refined_model_share: 1.0,
+            refined_bias_raise_on_growth: false,
             refined_sigma_adapt_gain: 0.0,
             refined_sigma_scale_min: 0.25,
             refined_sigma_scale_max: 2.0,

@@ -373,8 +373,12 @@ impl NavFilter {
         let bias2 = rho2 * (sigma2 - model2) + model2;
         let k = Source::Refined.bias_at();
         let before = [self.p[(k, k)], self.p[(k + 1, k + 1)], self.p[(k + 2, k + 2)]];
+        // at least the floor at every answer, or raised only by the floor's growth since
+        // the last accepted one (`refined_bias_raise_on_growth`: what the bias state has
+        // learnt of the shared error is kept, a larger one still enters at once)
+        let growth = (bias2 - self.refined_bias_m * self.refined_bias_m).max(0.0);
         for i in k..k + 3 {
-            self.p[(i, i)] = self.p[(i, i)].max(bias2);
+            self.p[(i, i)] = if self.cfg.refined_bias_raise_on_growth { self.p[(i, i)] + growth } else { self.p[(i, i)].max(bias2) };
         }
         let result = self.update_at(position_b, &(covariance_b * ((1.0 - rho2) * (1.0 - model2 / sigma2))), Source::Refined, at_ns);
         self.adapt_refined_scale(match result {
