@@ -363,10 +363,9 @@ impl NavFilter {
         let given2 = covariance_b.trace() / 3.0;
         let model2 = (self.cfg.refined_model_share * model_m2).clamp(0.0, 0.99 * given2);
         // the answer's own part as this arc's answers have shown it to be (lambda 1: as
-        // given, to the bit); the model's part repeats from view to view, which their
-        // NIS cannot show, and stays as declared
-        let lambda = self.refined_scale2;
-        let scale = if lambda == 1.0 { 1.0 } else { (lambda * (given2 - model2) + model2) / given2 };
+        // given, to the bit, the factor exactly 1); the model's part repeats from view to
+        // view, which their NIS cannot show, and stays as declared
+        let scale = 1.0 + (self.refined_scale2 - 1.0) * (given2 - model2) / given2;
         let covariance_b = covariance_b * scale;
         let sigma2 = given2 * scale;
         let model2 = model2.min(0.99 * sigma2);

@@ -483,3 +483,51 @@ fn the_scale_leaves_the_models_repeated_part_as_declared() {
     let (a, b) = (f.estimate().covariance_b, unscaled.estimate().covariance_b);
     assert!((a - b).norm() < 1e-9 * b.norm(), "covariance differs from the hand-scaled answer's by {:.3e} of {:.3e}", (a - b).norm(), b.norm());
 }
+
+#[test]
+fn raised_by_growth_the_refined_bias_takes_only_what_its_floor_grew() {
+    // With `refined_bias_raise_on_growth` an answer raises the refined bias's variance by
+    // its floor's growth since the last accepted answer, not back up to the floor. Against
+    // a hand-made reference (a clone with no share, so no raise of its own, given the
+    // same split of the answer, R = (1 - 0.2^2) of its covariance, and the raise added to
+    // its variance by hand): an answer of the last one's sigma adds nothing, one of twice
+    // it adds three floors (0.2^2 x 3 x its variance). Raised to the floor instead, the
+    // first would move the variance back up to it, which the reference does not.
+    let c = FilterConfig { refined_bias_raise_on_growth: true, refined_bias_share: 0.2, ..cfg() };
+    let t = truth(200);
+    let mut f = NavFilter::new(&c, None).unwrap();
+    let mut rng = SplitMix64::stream(24, 0);
+    let sigma2: f64 = 400.0;
+    for (k, s) in t.iter().enumerate() {
+        f.time_update(k as u64 * CADENCE_NS);
+        f.measurement_update(Some(&fix(noisy(&mut rng, &s.r, 0.05))));
+        if f.status() == FilterStatus::Tracking && k % 5 == 0 {
+            let z = s.r + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * sigma2.sqrt();
+            f.refined_update(&z, &(Matrix3::identity() * sigma2));
+        }
+    }
+    let k = Source::Refined.bias_at();
+    let floor = 0.04 * sigma2;
+    assert!(f.p[(k, k)] < floor, "the bias's variance {:.2} before the check must lie below its floor {floor} (else the rules agree)", f.p[(k, k)]);
+    let r = t[t.len() - 1].r;
+    for (factor2, raise) in [(1.0, 0.0), (4.0, 3.0 * floor)] {
+        let z = r + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 20.0;
+        let cov = Matrix3::identity() * sigma2 * factor2;
+        let mut reference = f.clone();
+        reference.cfg.refined_bias_share = 0.0;
+        for i in k..k + 3 {
+            reference.p[(i, i)] += raise;
+        }
+        let m = f.refined_update(&z, &cov);
+        let w = reference.refined_update(&z, &(cov * 0.96));
+        assert_eq!(m.gate, Gate::Accepted);
+        assert!((m.nis / w.nis - 1.0).abs() < 1e-9, "sigma^2 x {factor2}: NIS {} against the reference's {}", m.nis, w.nis);
+        let (a, b) = (f.estimate().covariance_b, reference.estimate().covariance_b);
+        assert!(
+            (a - b).norm() < 1e-9 * b.norm(),
+            "sigma^2 x {factor2}: covariance off the reference's by {:.3e} of {:.3e}",
+            (a - b).norm(),
+            b.norm()
+        );
+    }
+}
