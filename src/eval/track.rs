@@ -324,16 +324,16 @@ pub fn table(columns: &[(&str, &TrackSummary)]) -> String {
     t.finish()
 }
 
-pub const CSV_HEADER: &str = "variant,index,time_s,range_m,raw_err_m,injected,filter_status,gate,nis,filtered_err_m,bound_3sigma_m,velocity_err_mps,nees_pos,nees,refine,refined_err_m,refined_range_err_m,refine_ncc,refine_detail_ncc,refine_detail_peak,refine_ms,refined_dx_m,refined_dy_m,refined_dz_m,refine_nis,refine_nu_x_m,refine_nu_y_m,refine_nu_z_m,refine_sigma_m,velocity_sigma_mps,nees_vel,refine_sigma_scale";
+pub const CSV_HEADER: &str = "variant,index,time_s,range_m,raw_err_m,injected,filter_status,gate,nis,filtered_err_m,bound_3sigma_m,velocity_err_mps,nees_pos,nees,refine,refined_err_m,refined_range_err_m,refine_ncc,refine_detail_ncc,refine_detail_peak,refine_ms,refined_dx_m,refined_dy_m,refined_dz_m,refine_nis,refine_nu_x_m,refine_nu_y_m,refine_nu_z_m,refine_sigma_m,velocity_sigma_mps,nees_vel,refine_sigma_scale,refine_sigma_scale_radial";
 
 pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
     for r in track {
-        let (nis, nu, sigma, scale) = r.refine_fit.map_or((f64::NAN, [f64::NAN; 3], f64::NAN, f64::NAN), |f| {
-            (f.measurement.nis, f.measurement.innovation_b.into(), f.sigma_m, f.sigma_scale)
+        let (nis, nu, sigma, scale, radial) = r.refine_fit.map_or((f64::NAN, [f64::NAN; 3], f64::NAN, f64::NAN, f64::NAN), |f| {
+            (f.measurement.nis, f.measurement.innovation_b.into(), f.sigma_m, f.sigma_scale, f.sigma_scale_radial)
         });
         let _ = writeln!(
             out,
-            "{variant},{},{:.3},{:.2},{:.2},{},{},{},{:.4},{:.2},{:.2},{:.5},{:.4},{:.4},{},{:.2},{:.2},{:.4},{:.4},{:.4},{:.0},{:.2},{:.2},{:.2},{:.4},{:.2},{:.2},{:.2},{:.2},{:.6},{:.4},{:.4}",
+            "{variant},{},{:.3},{:.2},{:.2},{},{},{},{:.4},{:.2},{:.2},{:.5},{:.4},{:.4},{},{:.2},{:.2},{:.4},{:.4},{:.4},{:.0},{:.2},{:.2},{:.2},{:.4},{:.2},{:.2},{:.2},{:.2},{:.6},{:.4},{:.4},{:.4}",
             r.index,
             r.time_s,
             r.range_m,
@@ -364,7 +364,8 @@ pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
             sigma,
             r.velocity_sigma_mps,
             r.nees_vel,
-            scale
+            scale,
+            radial
         );
     }
 }

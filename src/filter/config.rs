@@ -71,6 +71,12 @@ pub struct FilterConfig {
     /// mismatch's (`refined_model_share`), which repeats from view to view: successive
     /// NIS cannot show it, and scaled by them the 218k arc turned over-confident.
     pub refined_sigma_adapt_gain: f64,
+    /// ... one scale for the whole answer (false, the default), or one along the line of
+    /// sight and one across it (true), each from its own part of the innovation: a
+    /// render-and-compare answer reads the range from the body's apparent size, which
+    /// the arcs' answers got 1.3-4x better than the place on the body (docs/navd.md
+    /// "Along the line of sight and across it").
+    pub refined_sigma_adapt_radial: bool,
     /// The bounds of that scale on the answers' sigma (lambda's square roots).
     pub refined_sigma_scale_min: f64,
     pub refined_sigma_scale_max: f64,
@@ -118,6 +124,7 @@ impl Default for FilterConfig {
             refined_model_share: 1.0,
             refined_bias_raise_on_growth: false,
             refined_sigma_adapt_gain: 0.0,
+            refined_sigma_adapt_radial: false,
             refined_sigma_scale_min: 0.25,
             refined_sigma_scale_max: 2.0,
             full_confidence: 0.5,

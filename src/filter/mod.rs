@@ -167,6 +167,12 @@ pub struct NavFilter {
     /// answers come, kept through a re-initialisation (it is the answers' calibration,
     /// not the state's).
     refined_scale2: f64,
+    /// ... and along the line of sight (`refined_sigma_adapt_radial`; `refined_scale2`
+    /// is then the scale across it).
+    refined_scale2_radial: f64,
+    /// The innovation covariance (m^2) of the last compared update: what the answers'
+    /// scale splits their NIS with.
+    last_s: Matrix3<f64>,
 }
 
 impl NavFilter {
@@ -196,6 +202,8 @@ impl NavFilter {
             counts: FilterCounts::default(),
             refined_bias_m: 0.0,
             refined_scale2: 1.0,
+            refined_scale2_radial: 1.0,
+            last_s: Matrix3::identity(),
         })
     }
 
@@ -211,6 +219,15 @@ impl NavFilter {
     /// `refined_sigma_adapt_gain` is set).
     pub fn refined_sigma_scale(&self) -> f64 {
         self.refined_scale2.sqrt()
+    }
+
+    /// ... along the line of sight (the same as [`NavFilter::refined_sigma_scale`] unless
+    /// `refined_sigma_adapt_radial` is set).
+    pub fn refined_sigma_scale_radial(&self) -> f64 {
+        match self.cfg.refined_sigma_adapt_radial {
+            true => self.refined_scale2_radial.sqrt(),
+            false => self.refined_scale2.sqrt(),
+        }
     }
 
     /// Rejections in a row since the last accepted fix.
@@ -365,9 +382,24 @@ impl NavFilter {
         // the answer's own part as this arc's answers have shown it to be (lambda 1: as
         // given, to the bit, the factor exactly 1); the model's part repeats from view to
         // view, which their NIS cannot show, and stays as declared
-        let scale = 1.0 + (self.refined_scale2 - 1.0) * (given2 - model2) / given2;
-        let covariance_b = covariance_b * scale;
-        let sigma2 = given2 * scale;
+        let own = (given2 - model2) / given2;
+        let scale = 1.0 + (self.refined_scale2 - 1.0) * own;
+        // the line of sight (the answer's own direction from the body's centre)
+        let u = position_b / position_b.norm();
+        let covariance_b = match self.cfg.refined_sigma_adapt_radial {
+            false => covariance_b * scale,
+            true => {
+                // D C D with D = sqrt(scale) across the line of sight, sqrt(radial) along it
+                let radial = 1.0 + (self.refined_scale2_radial - 1.0) * own;
+                let along = u * u.transpose();
+                let d = (Matrix3::identity() - along) * scale.sqrt() + along * radial.sqrt();
+                d * covariance_b * d
+            }
+        };
+        let sigma2 = match self.cfg.refined_sigma_adapt_radial {
+            false => given2 * scale,
+            true => covariance_b.trace() / 3.0,
+        };
         let model2 = model2.min(0.99 * sigma2);
         let bias2 = rho2 * (sigma2 - model2) + model2;
         let k = Source::Refined.bias_at();
@@ -380,10 +412,10 @@ impl NavFilter {
             self.p[(i, i)] = if self.cfg.refined_bias_raise_on_growth { self.p[(i, i)] + growth } else { self.p[(i, i)].max(bias2) };
         }
         let result = self.update_at(position_b, &(covariance_b * ((1.0 - rho2) * (1.0 - model2 / sigma2))), Source::Refined, at_ns);
-        self.adapt_refined_scale(match result {
-            Ok(m) => m.nis,
-            Err((nis, _)) => nis,
-        });
+        match result {
+            Ok(m) => self.adapt_refined_scale(m.nis, &m.innovation_b, &u),
+            Err((nis, nu)) => self.adapt_refined_scale(nis, &nu, &u),
+        }
         match result {
             Ok(m) => {
                 self.refined_bias_m = bias2.sqrt();
@@ -404,14 +436,34 @@ impl NavFilter {
     /// averages 3 (a stochastic approximation: `gain` of the relative miss per answer). A
     /// rejected answer counts at the gate's value: it widens the next ones, so the scale
     /// cannot shrink the gate around answers it then refuses.
-    fn adapt_refined_scale(&mut self, nis: f64) {
+    ///
+    /// With `refined_sigma_adapt_radial` the innovation `nu` is split along the line of
+    /// sight `u` and across it, each part against its own share of the innovation
+    /// covariance (1 and 2 degrees of freedom), each capped at the gate's ratio.
+    fn adapt_refined_scale(&mut self, nis: f64, nu: &Vector3<f64>, u: &Vector3<f64>) {
         let gain = self.cfg.refined_sigma_adapt_gain;
         if gain <= 0.0 || nis.is_nan() {
             return;
         }
         let (lo, hi) = (self.cfg.refined_sigma_scale_min.powi(2), self.cfg.refined_sigma_scale_max.powi(2));
-        let step = 1.0 + gain * (nis.min(self.cfg.gate_chi2) / 3.0 - 1.0);
-        self.refined_scale2 = (self.refined_scale2 * step).clamp(lo, hi);
+        let cap = self.cfg.gate_chi2 / 3.0;
+        let step = |ratio: f64| 1.0 + gain * (ratio.min(cap) - 1.0);
+        if !self.cfg.refined_sigma_adapt_radial {
+            self.refined_scale2 = (self.refined_scale2 * step(nis / 3.0)).clamp(lo, hi);
+            return;
+        }
+        // a rejected answer's innovation can be any size: its ratio is capped like the
+        // whole NIS's (a non-finite one counts at the cap)
+        let s = &self.last_s;
+        let s_along = (u.transpose() * s * u)[0];
+        let s_across = s.trace() - s_along;
+        let nu_along = u.dot(nu);
+        let nu_across2 = (nu.norm_squared() - nu_along * nu_along).max(0.0);
+        let ratio = |r: f64| if r.is_finite() { r } else { cap };
+        if s_along > 0.0 && s_across > 0.0 {
+            self.refined_scale2_radial = (self.refined_scale2_radial * step(ratio(nu_along * nu_along / s_along))).clamp(lo, hi);
+            self.refined_scale2 = (self.refined_scale2 * step(ratio(nu_across2 / s_across))).clamp(lo, hi);
+        }
     }
 
     /// The EKF update with a body-frame position `z` of covariance `r` (m^2) from
@@ -433,6 +485,7 @@ impl NavFilter {
         let ri = Vector3::new(self.x[0], self.x[1], self.x[2]);
         let nu = z - h * self.x - rot * (self.dynamics.accel(&ri) * (0.5 * dt * dt));
         let s = h * self.p * h.transpose() + r;
+        self.last_s = s;
         let Some(s_inv) = s.try_inverse() else {
             return Err((f64::INFINITY, nu));
         };

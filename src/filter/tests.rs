@@ -297,16 +297,17 @@ fn median_nees_with_answers(
     nees_and_scale_with_answers(c, seed, answer).0
 }
 
-/// The same, with the mean scale on the answers' sigma over those frames.
+/// The same, with the mean scale on the answers' sigma over those frames (across the
+/// line of sight and along it).
 fn nees_and_scale_with_answers(
     c: &FilterConfig,
     seed: u64,
     mut answer: impl FnMut(usize, &Vector3<f64>, &mut SplitMix64) -> Option<(Vector3<f64>, f64, f64)>,
-) -> (f64, f64) {
+) -> (f64, f64, f64) {
     let t = truth(400);
     let mut f = NavFilter::new(c, None).unwrap();
     let mut rng = SplitMix64::stream(seed, 0);
-    let (mut nees, mut scales) = (Vec::new(), Vec::new());
+    let (mut nees, mut scales, mut radial) = (Vec::new(), Vec::new(), Vec::new());
     for (k, s) in t.iter().enumerate() {
         f.time_update(k as u64 * CADENCE_NS);
         f.measurement_update(Some(&fix(noisy(&mut rng, &s.r, 0.05))));
@@ -317,13 +318,15 @@ fn nees_and_scale_with_answers(
         }
         if k >= 200 {
             scales.push(f.refined_sigma_scale());
+            radial.push(f.refined_sigma_scale_radial());
             let e = f.estimate();
             let err = e.position_b - s.r;
             let p = e.covariance_b.fixed_view::<3, 3>(0, 0).into_owned();
             nees.push((err.transpose() * p.try_inverse().unwrap() * err)[0]);
         }
     }
-    (median(nees), scales.iter().sum::<f64>() / scales.len() as f64)
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    (median(nees), mean(&scales), mean(&radial))
 }
 
 #[test]
@@ -433,10 +436,10 @@ fn the_answers_sigma_is_scaled_to_what_their_innovations_show() {
         nees_and_scale_with_answers(&c, 21, |k, r, rng| (k % 5 == 0).then(|| (noisy(rng, r, 0.004 * ratio), 0.004 * r.norm(), 0.0)))
     };
     for ratio in [0.5, 1.5] {
-        let (nees, scale) = run(0.1, ratio);
+        let (nees, scale, _) = run(0.1, ratio);
         assert!((scale / ratio - 1.0).abs() < 0.3, "answers at {ratio} of their sigma: mean scale {scale:.3}");
         assert!((0.22..9.35).contains(&nees), "answers at {ratio} of their sigma, scaled: median position NEES {nees:.2}, expected in [0.22, 9.35]");
-        let (nees0, scale0) = run(0.0, ratio);
+        let (nees0, scale0, _) = run(0.0, ratio);
         assert_eq!(scale0, 1.0, "with the gain 0 the scale must stay 1");
         // a consistent 3-dof NEES has the median 2.37; answers at r of their sigma move
         // it by about r^2 (0.25 and 2.25 here), the scale undoes most of that
@@ -447,6 +450,35 @@ fn the_answers_sigma_is_scaled_to_what_their_innovations_show() {
         );
         assert!(off(nees) < 0.5 * off(nees0), "scaled median NEES {nees:.2} against unscaled {nees0:.2}: expected at least halfway (in log) to 2.37");
     }
+}
+
+#[test]
+fn along_the_line_of_sight_and_across_it_each_answer_scale_is_learnt_apart() {
+    // Answers every fifth frame declaring 0.4 % of range per axis, whose true error is
+    // 0.25 of that along the line of sight (the range, from the apparent size) and 0.75
+    // across it (the place on the body). One scale for the whole answer settles between
+    // the two (near their rms, 0.63); with `refined_sigma_adapt_radial` each settles near
+    // its own (within 30 %), and the filter's position NEES stays inside its band. Off,
+    // the radial scale reads as the one scale.
+    let run = |radial: bool| {
+        let c = FilterConfig { refined_sigma_adapt_gain: 0.1, refined_sigma_adapt_radial: radial, refined_bias_share: 0.0, ..cfg() };
+        nees_and_scale_with_answers(&c, 23, |k, r, rng| {
+            (k % 5 == 0).then(|| {
+                let sigma = 0.004 * r.norm();
+                let u = r / r.norm();
+                let n = Vector3::new(rng.normal(), rng.normal(), rng.normal());
+                let along = u * u.dot(&n);
+                (r + along * (0.25 * sigma) + (n - along) * (0.75 * sigma), sigma, 0.0)
+            })
+        })
+    };
+    let (_, one, one_radial) = run(false);
+    assert_eq!(one, one_radial, "off, the radial scale must read as the one scale");
+    assert!((0.35..0.75).contains(&one), "one scale {one:.3}: expected between the two ratios, near their rms 0.63");
+    let (nees, across, along) = run(true);
+    assert!((along / 0.25 - 1.0).abs() < 0.3, "along the line of sight: scale {along:.3}, expected within 30 % of 0.25");
+    assert!((across / 0.75 - 1.0).abs() < 0.3, "across it: scale {across:.3}, expected within 30 % of 0.75");
+    assert!((0.22..9.35).contains(&nees), "scaled apart: median position NEES {nees:.2}, expected in [0.22, 9.35]");
 }
 
 #[test]

@@ -254,12 +254,14 @@ pub struct LaneStep {
 /// A converged answer against the filter (`LaneStep::fit`): the filter's measurement
 /// (gate, NIS, innovation against the state moved back to the answer's frame) and the
 /// answer's per-axis sigma (m) from its match, and the scale the filter put on it
-/// (`refined_sigma_adapt_gain`; 1 when off).
+/// (`refined_sigma_adapt_gain`; 1 when off), across the line of sight and along it
+/// (the same unless `refined_sigma_adapt_radial`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AnswerFit {
     pub measurement: Measurement,
     pub sigma_m: f64,
     pub sigma_scale: f64,
+    pub sigma_scale_radial: f64,
 }
 
 /// What the loop knows of a frame beside its pixels (for the refinement's start).
@@ -532,9 +534,10 @@ impl RefineLane {
                         let model = self.cfg.model_share(residual) * variance;
                         self.mismatch.push(a.ncc);
                         // a position at its own frame's time, the filter's state moved back to it
-                        let sigma_scale = filter.refined_sigma_scale();
+                        let (sigma_scale, sigma_scale_radial) = (filter.refined_sigma_scale(), filter.refined_sigma_scale_radial());
                         let m = filter.refined_update_at(&z, &r, model, f.t_ns);
-                        out.fit = (m.gate != Gate::NoFix).then(|| AnswerFit { measurement: m, sigma_m: variance.sqrt(), sigma_scale });
+                        out.fit =
+                            (m.gate != Gate::NoFix).then(|| AnswerFit { measurement: m, sigma_m: variance.sqrt(), sigma_scale, sigma_scale_radial });
                         if m.gate == Gate::Accepted { LaneOutcome::Accepted } else { LaneOutcome::Rejected }
                     }
                     Ok(_) => LaneOutcome::NotConverged,
