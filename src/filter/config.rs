@@ -77,6 +77,12 @@ pub struct FilterConfig {
     /// the arcs' answers got 1.3-4x better than the place on the body (docs/navd.md
     /// "Along the line of sight and across it").
     pub refined_sigma_adapt_radial: bool,
+    /// ... at a constant gain from the first answer (0, the default), or with the
+    /// declared sigma law counted as this many answers: the (n+1)-th compared answer moves
+    /// the scale by at least 1 / (this + n + 1) of its miss (the running mean of what
+    /// the answers show), never less than the gain. At 0.1 alone the scale needs ~20
+    /// answers (3 h at one per 10 min) to leave the declared law.
+    pub refined_sigma_adapt_prior_answers: u32,
     /// The bounds of that scale on the answers' sigma (lambda's square roots).
     pub refined_sigma_scale_min: f64,
     pub refined_sigma_scale_max: f64,
@@ -125,6 +131,7 @@ impl Default for FilterConfig {
             refined_bias_raise_on_growth: false,
             refined_sigma_adapt_gain: 0.0,
             refined_sigma_adapt_radial: false,
+            refined_sigma_adapt_prior_answers: 0,
             refined_sigma_scale_min: 0.25,
             refined_sigma_scale_max: 2.0,
             full_confidence: 0.5,
@@ -173,6 +180,12 @@ impl FilterConfig {
             if !(v.is_finite() && lo <= v && v <= hi) {
                 return bad(key, format!("{v} is not in [{lo}, {hi}]"));
             }
+        }
+        if self.refined_sigma_adapt_prior_answers > 10_000 {
+            return bad(
+                "refined_sigma_adapt_prior_answers",
+                format!("{} is not in 0..=10000 (0: a constant gain)", self.refined_sigma_adapt_prior_answers),
+            );
         }
         if !(1..=super::MAX_INIT_FIXES as u32).contains(&self.init_fixes) {
             return bad("init_fixes", format!("{} is not in 1..={}", self.init_fixes, super::MAX_INIT_FIXES));

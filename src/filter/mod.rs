@@ -170,6 +170,8 @@ pub struct NavFilter {
     /// ... and along the line of sight (`refined_sigma_adapt_radial`; `refined_scale2`
     /// is then the scale across it).
     refined_scale2_radial: f64,
+    /// Answers compared so far (what `refined_sigma_adapt_prior_answers` counts from).
+    refined_compared: u32,
     /// The innovation covariance (m^2) of the last compared update: what the answers'
     /// scale splits their NIS with.
     last_s: Matrix3<f64>,
@@ -203,6 +205,7 @@ impl NavFilter {
             refined_bias_m: 0.0,
             refined_scale2: 1.0,
             refined_scale2_radial: 1.0,
+            refined_compared: 0,
             last_s: Matrix3::identity(),
         })
     }
@@ -441,10 +444,17 @@ impl NavFilter {
     /// sight `u` and across it, each part against its own share of the innovation
     /// covariance (1 and 2 degrees of freedom), each capped at the gate's ratio.
     fn adapt_refined_scale(&mut self, nis: f64, nu: &Vector3<f64>, u: &Vector3<f64>) {
-        let gain = self.cfg.refined_sigma_adapt_gain;
+        let mut gain = self.cfg.refined_sigma_adapt_gain;
         if gain <= 0.0 || nis.is_nan() {
             return;
         }
+        let prior = self.cfg.refined_sigma_adapt_prior_answers;
+        if prior > 0 {
+            // the running mean of the answers' own estimates, the declared law weighing
+            // `prior` of them, until the constant gain takes over
+            gain = gain.max(1.0 / (prior as f64 + self.refined_compared as f64 + 1.0));
+        }
+        self.refined_compared = self.refined_compared.saturating_add(1);
         let (lo, hi) = (self.cfg.refined_sigma_scale_min.powi(2), self.cfg.refined_sigma_scale_max.powi(2));
         let cap = self.cfg.gate_chi2 / 3.0;
         let step = |ratio: f64| 1.0 + gain * (ratio.min(cap) - 1.0);

@@ -482,6 +482,39 @@ fn along_the_line_of_sight_and_across_it_each_answer_scale_is_learnt_apart() {
 }
 
 #[test]
+fn with_the_law_counted_as_one_answer_the_scale_is_learnt_in_a_few() {
+    // Answers every fifth frame at 0.5 of the 0.4 % sigma they declare. At the constant
+    // gain 0.1 the scale is still above 0.7 after eight compared answers (each moves the
+    // variance about a tenth of its way, (1 - 0.9^8) in all: a sigma scale near 0.75); with `refined_sigma_adapt_prior_answers` 1 (the running mean
+    // of the answers' own estimates, the declared law one of them) it is within 30 % of
+    // 0.5 by then, and after 60 answers both agree within 20 % (the schedule has handed
+    // over to the constant gain).
+    let run = |prior: u32, answers: u32| {
+        let c = FilterConfig { refined_sigma_adapt_gain: 0.1, refined_sigma_adapt_prior_answers: prior, refined_bias_share: 0.0, ..cfg() };
+        let t = truth(400);
+        let mut f = NavFilter::new(&c, None).unwrap();
+        let mut rng = SplitMix64::stream(25, 0);
+        let mut compared = 0;
+        for (k, s) in t.iter().enumerate() {
+            f.time_update(k as u64 * CADENCE_NS);
+            f.measurement_update(Some(&fix(noisy(&mut rng, &s.r, 0.05))));
+            if f.status() == FilterStatus::Tracking && k % 5 == 0 && compared < answers {
+                let sigma = 0.004 * s.r.norm();
+                let m = f.refined_update(&noisy(&mut rng, &s.r, 0.002), &(Matrix3::identity() * sigma * sigma));
+                compared += u32::from(m.gate != Gate::NoFix);
+            }
+        }
+        assert_eq!(compared, answers, "the run must compare {answers} answers");
+        f.refined_sigma_scale()
+    };
+    let (constant, scheduled) = (run(0, 8), run(1, 8));
+    assert!(constant > 0.7, "constant gain, 8 answers: scale {constant:.3}, expected still above 0.7");
+    assert!((scheduled / 0.5 - 1.0).abs() < 0.3, "the law as one answer, 8 answers: scale {scheduled:.3}, expected within 30 % of 0.5");
+    let (constant, scheduled) = (run(0, 60), run(1, 60));
+    assert!((scheduled / constant - 1.0).abs() < 0.2, "after 60 answers: scale {scheduled:.3} scheduled against {constant:.3} constant");
+}
+
+#[test]
 fn the_scale_leaves_the_models_repeated_part_as_declared() {
     // Answers every fifth frame at 0.5 of the 0.4 % sigma they declare teach the filter
     // a scale near 0.5; then one answer declares a model part of 0.3 % per axis (a view
