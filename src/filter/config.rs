@@ -74,8 +74,8 @@ pub struct FilterConfig {
     /// ... one scale for the whole answer (false, the default), or one along the line of
     /// sight and one across it (true), each from its own part of the innovation: a
     /// render-and-compare answer reads the range from the body's apparent size, which
-    /// the arcs' answers got 1.3-4x better than the place on the body (docs/navd.md
-    /// "Along the line of sight and across it").
+    /// the answers of seven arcs of eight got 1.3-5x better than the place on the body
+    /// (docs/navd.md "Along the line of sight and across it").
     pub refined_sigma_adapt_radial: bool,
     /// ... at a constant gain from the first answer (0, the default), or with the
     /// declared sigma law counted as this many answers: the (n+1)-th compared answer moves
