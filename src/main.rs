@@ -1135,9 +1135,11 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
                 bar.set_length(n as u64);
                 bar.set_position(k as u64);
             })?;
+            let mut blocks = None;
             if let Some(track) = track {
                 ev::track::csv_lines(name, &track, &mut track_csv);
                 tracks.push((name.clone(), ev::track::summarise(&track, &faults)));
+                blocks = Some(ev::track::blocks(&track, ev::track::BLOCKS));
             }
             bar.finish_and_clear();
             ev::csv_lines(name, &rows, &mut csv);
@@ -1151,6 +1153,10 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
             let bins = ev::Axis::ALL.map(|axis| (axis, ev::breakdown(&rows, axis)));
             breakdown.push_str(&ev::breakdown_table(name, &bins));
             report.insert(format!("{} {name} breakdown", set.display()), serde_json::to_value(bins)?);
+            if let Some(blocks) = blocks {
+                breakdown.push_str(&ev::track::blocks_table(name, &blocks));
+                report.insert(format!("{} {name} filter by time", set.display()), serde_json::to_value(blocks)?);
+            }
         }
         println!("\n{} ({} split, classifier {:?}):", set.display(), split.as_str(), ecfg.classifier);
         let cols: Vec<(&str, &ev::Summary)> = sums.iter().map(|(n, s)| (n.as_str(), s)).collect();
@@ -1214,7 +1220,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     if !breakdown.is_empty() {
         let p = a.out.join("breakdown.txt");
         ev::write(&p, &breakdown)?;
-        println!("\nwhere the error lives (by phase, range, distance to a sector border): {}", p.display());
+        println!("\nwhere the error lives (by phase, range, distance to a sector border; a tracked arc's filter by time): {}", p.display());
     }
     ev::write(&a.out.join("summary.json"), &serde_json::to_string_pretty(&report)?)?;
     println!("\nwrote {} and summary.json; plots: training/py -m bennunet_train plot-eval {}", csv_path.display(), csv_path.display());

@@ -295,6 +295,113 @@ pub fn summarise(track: &[TrackRow], faults: &Faults) -> TrackSummary {
     }
 }
 
+/// The blocks of equal time breakdown.txt shows a tracked arc in (4 h each on the 24 h arcs).
+pub const BLOCKS: usize = 6;
+
+/// One stretch of a tracked arc (`blocks`): where in time the filter is consistent, and
+/// what the refined answers it took there were worth against their declared sigma.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrackBlock {
+    /// The block's time span, s (from the arc's first frame's time).
+    pub from_s: f64,
+    pub to_s: f64,
+    pub tracking_frames: usize,
+    /// Median NEES, position / velocity alone / state (NaN with no tracking frame).
+    pub nees_median: (f64, f64, f64),
+    /// Tracking frames with each NEES in its 95 % band (position / velocity / state).
+    pub in_band: (f64, f64, f64),
+    /// ... with the state's NEES below its band (conservative) and above it (over-confident).
+    pub state_below: f64,
+    pub state_above: f64,
+    /// Answers the filter compared here, their mean scale across and along the line of
+    /// sight, and their error against their declared sigma (rms per axis: all three
+    /// axes, along the line of sight, across it).
+    pub answers: usize,
+    pub scale: (f64, f64),
+    pub error_per_sigma: (f64, f64, f64),
+}
+
+/// The arc in `n` blocks of equal time (the last one closed).
+pub fn blocks(track: &[TrackRow], n: usize) -> Vec<TrackBlock> {
+    let (Some(first), Some(last)) = (track.first(), track.last()) else { return Vec::new() };
+    let (t0, span) = (first.time_s, last.time_s - first.time_s);
+    let n = n.max(1);
+    (0..n)
+        .map(|b| {
+            let (from, to) = (t0 + span * b as f64 / n as f64, t0 + span * (b + 1) as f64 / n as f64);
+            let rows: Vec<&TrackRow> = track.iter().filter(|r| r.time_s >= from && (r.time_s < to || (b == n - 1 && r.time_s <= to))).collect();
+            let tr: Vec<&&TrackRow> = rows.iter().filter(|r| r.nees.is_finite() && r.nees_pos.is_finite()).collect();
+            let frac =
+                |f: &dyn Fn(&TrackRow) -> bool| if tr.is_empty() { f64::NAN } else { tr.iter().filter(|r| f(r)).count() as f64 / tr.len() as f64 };
+            let median = |f: &dyn Fn(&TrackRow) -> f64| median_p95(tr.iter().map(|r| f(r))).0;
+            let fits: Vec<(&&TrackRow, AnswerFit)> =
+                rows.iter().filter_map(|r| r.refine_fit.map(|f| (r, f))).filter(|(_, f)| f.sigma_m > 0.0).collect();
+            let mean = |v: &mut dyn Iterator<Item = f64>| {
+                let (sum, k) = v.fold((0.0, 0usize), |(s, k), x| (s + x, k + 1));
+                if k == 0 { f64::NAN } else { sum / k as f64 }
+            };
+            // per answer: its squared error over its variance, whole, along and across
+            let parts = |r: &TrackRow, f: &AnswerFit| {
+                let e2 = Vector3::from(r.refined_err_b).norm_squared();
+                let along2 = r.refined_range_m * r.refined_range_m;
+                let s2 = f.sigma_m * f.sigma_m;
+                (e2 / (3.0 * s2), along2 / s2, (e2 - along2).max(0.0) / (2.0 * s2))
+            };
+            TrackBlock {
+                from_s: from - t0,
+                to_s: to - t0,
+                tracking_frames: tr.len(),
+                nees_median: (median(&|r| r.nees_pos), median(&|r| r.nees_vel), median(&|r| r.nees)),
+                in_band: (
+                    frac(&|r| (NEES3_BAND.0..=NEES3_BAND.1).contains(&r.nees_pos)),
+                    frac(&|r| (NEES3_BAND.0..=NEES3_BAND.1).contains(&r.nees_vel)),
+                    frac(&|r| (NEES6_BAND.0..=NEES6_BAND.1).contains(&r.nees)),
+                ),
+                state_below: frac(&|r| r.nees < NEES6_BAND.0),
+                state_above: frac(&|r| r.nees > NEES6_BAND.1),
+                answers: fits.len(),
+                scale: (mean(&mut fits.iter().map(|(_, f)| f.sigma_scale)), mean(&mut fits.iter().map(|(_, f)| f.sigma_scale_radial))),
+                error_per_sigma: (
+                    mean(&mut fits.iter().map(|(r, f)| parts(r, f).0)).sqrt(),
+                    mean(&mut fits.iter().map(|(r, f)| parts(r, f).1)).sqrt(),
+                    mean(&mut fits.iter().map(|(r, f)| parts(r, f).2)).sqrt(),
+                ),
+            }
+        })
+        .collect()
+}
+
+/// The blocks of one variant as text (breakdown.txt).
+pub fn blocks_table(variant: &str, blocks: &[TrackBlock]) -> String {
+    let mut out = format!(
+        "{variant}: the filter by time (NEES median pos / vel / state; in band pos / vel / state; state below / above its band; answers: count, scale across / along, error / declared sigma rms per axis: all / along / across)\n"
+    );
+    for b in blocks {
+        let _ = writeln!(
+            out,
+            "  {:6.2}-{:6.2} h {:5} frames  {:6.2} {:6.2} {:6.2}  {:.3} {:.3} {:.3}  {:.3} / {:.3}  {:4}  {:.3} / {:.3}  {:.2} / {:.2} / {:.2}",
+            b.from_s / 3600.0,
+            b.to_s / 3600.0,
+            b.tracking_frames,
+            b.nees_median.0,
+            b.nees_median.1,
+            b.nees_median.2,
+            b.in_band.0,
+            b.in_band.1,
+            b.in_band.2,
+            b.state_below,
+            b.state_above,
+            b.answers,
+            b.scale.0,
+            b.scale.1,
+            b.error_per_sigma.0,
+            b.error_per_sigma.1,
+            b.error_per_sigma.2
+        );
+    }
+    out
+}
+
 /// The filter table, one column per variant.
 pub fn table(columns: &[(&str, &TrackSummary)]) -> String {
     let mut t = Columns::new("filter", columns, 50, 18);
@@ -402,6 +509,76 @@ mod tests {
         f.estimate.covariance_b[(3, 0)] = 0.19;
         let (p2, v2, state2) = nees_of(&f, &truth_r, &truth_v);
         assert!((p2 - p).abs() < 1e-9 && (v2 - v).abs() < 1e-9 && state2 < state, "{p2} {v2} {state2}");
+    }
+
+    /// A frame of a made-up arc: its time, NEES (position, velocity, state) and maybe an
+    /// answer (error vector, range error, declared sigma, scales).
+    fn row(time_s: f64, nees: (f64, f64, f64), answer: Option<([f64; 3], f64, f64, f64, f64)>) -> TrackRow {
+        let fit = answer.map(|(_, _, sigma_m, sigma_scale, sigma_scale_radial)| AnswerFit {
+            measurement: crate::filter::Measurement { gate: Gate::Accepted, nis: 1.0, innovation_b: Vector3::zeros() },
+            sigma_m,
+            sigma_scale,
+            sigma_scale_radial,
+        });
+        TrackRow {
+            index: 0,
+            time_s,
+            range_m: 1e4,
+            raw_m: f64::NAN,
+            injected: false,
+            status: FilterStatus::Tracking as u8,
+            gate: Gate::Accepted as u8,
+            nis: 1.0,
+            filtered_m: 1.0,
+            bound_m: 3.0,
+            velocity_mps: 0.0,
+            velocity_sigma_mps: 1.0,
+            nees_pos: nees.0,
+            nees_vel: nees.1,
+            nees: nees.2,
+            refine: answer.map(|_| LaneOutcome::Accepted),
+            refined_err_b: answer.map_or([f64::NAN; 3], |a| a.0),
+            refined_range_m: answer.map_or(f64::NAN, |a| a.1),
+            refine_fit: fit,
+            refine_matches: [f64::NAN; 3],
+            refine_ms: f64::NAN,
+        }
+    }
+
+    /// Two blocks of a made-up arc: each frame falls in one (a frame at a block's start in
+    /// that block, the last frame in the last),
+    /// the state's NEES below, inside and above its band count a third each, medians and
+    /// answers' error per sigma are the hand-computed ones (error (3, 4, 0) m, 3 m of it
+    /// along the line of sight, sigma 5 m: all sqrt(25 / 75), along 3 / 5, across
+    /// sqrt(16 / 50)), and a block with no answer says NaN, not 0.
+    #[test]
+    fn the_filter_by_time_counts_each_frame_once_against_its_own_band() {
+        let answer = Some(([3.0, 4.0, 0.0], 3.0, 5.0, 0.5, 0.25));
+        let track = [
+            row(0.0, (0.1, 0.3, 0.5), None),
+            row(60.0, (1.0, 2.0, 5.0), answer),
+            row(119.0, (20.0, 3.0, 20.0), None),
+            row(120.0, (1.0, 1.0, 3.0), None),
+            row(240.0, (2.0, 2.0, 4.0), None),
+        ];
+        let b = blocks(&track, 2);
+        assert_eq!(b.len(), 2);
+        assert_eq!((b[0].tracking_frames, b[1].tracking_frames), (3, 2), "{b:?}");
+        assert_eq!((b[0].from_s, b[0].to_s, b[1].to_s), (0.0, 120.0, 240.0));
+        let third = 1.0 / 3.0;
+        assert_eq!(b[0].in_band, (third, 1.0, third));
+        assert_eq!((b[0].state_below, b[0].state_above), (third, third));
+        assert_eq!(b[0].nees_median, (1.0, 2.0, 5.0));
+        assert_eq!((b[0].answers, b[0].scale), (1, (0.5, 0.25)));
+        let (all, along, across) = b[0].error_per_sigma;
+        assert!(
+            (all - (25.0f64 / 75.0).sqrt()).abs() < 1e-12 && (along - 0.6).abs() < 1e-12 && (across - (16.0f64 / 50.0).sqrt()).abs() < 1e-12,
+            "{:?}",
+            b[0].error_per_sigma
+        );
+        assert_eq!((b[1].in_band, b[1].state_below, b[1].state_above), ((1.0, 1.0, 1.0), 0.0, 0.0));
+        assert_eq!(b[1].answers, 0);
+        assert!(b[1].scale.0.is_nan() && b[1].error_per_sigma.0.is_nan(), "no answer: {:?}", b[1]);
     }
 
     #[test]
