@@ -1,6 +1,6 @@
 """Plots of the navigation filter on a trajectory set: `bennunet eval`'s filter.csv (error
 of the raw fixes and of the filtered state against time, with the filter's 3-sigma
-bound; NEES with its 95 % band; gated fixes), and the arc itself from the set's
+bound; the position's and the state's NEES with their 95 % bands; gated fixes), and the arc itself from the set's
 labels.csv in 3-D. `python -m bennunet_train plot-track out/eval/filter.csv
 [--labels data/trajectories/mapcam_arc_24h/labels.csv] [--out DIR]`."""
 
@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 NEES3_BAND = (0.2158, 9.348)  # two-sided 95 %, chi-square with 3 dof (src/eval/track.rs)
+NEES6_BAND = (1.237, 14.449)  # ... with 6 dof: the state (position and velocity)
 
 
 def _num(v: str) -> float:
@@ -48,9 +49,10 @@ def main(argv=None):
         filt = 100 * np.array([_num(r["filtered_err_m"]) for r in v]) / rng
         bound = 100 * np.array([_num(r["bound_3sigma_m"]) for r in v]) / rng
         nees = np.array([_num(r["nees_pos"]) for r in v])
+        nees6 = np.array([_num(r["nees"]) for r in v])
         gate = np.array([int(r["gate"]) for r in v])
         inj = np.array([r["injected"] == "1" for r in v])
-        fig, ax = plt.subplots(2, 1, figsize=(11, 7.5), sharex=True)
+        fig, ax = plt.subplots(3, 1, figsize=(11, 10), sharex=True)
         ax[0].plot(t, raw, ".", ms=2, color="0.6", label="raw fixes")
         ax[0].plot(t[gate == 2], raw[gate == 2], "x", ms=4, color="tab:red", label="gated (rejected)")
         if inj.any():
@@ -70,13 +72,19 @@ def main(argv=None):
         ax[0].set_ylabel("position error, % of range")
         ax[0].legend(loc="upper right", fontsize=8)
         ax[0].set_title(f"{a.csv.parent.name} ({variant}): raw median {np.nanmedian(raw):.2f} %, filtered {np.nanmedian(filt):.2f} %")
-        ax[1].plot(t, nees, ".", ms=2, color="tab:blue")
-        ax[1].axhspan(*NEES3_BAND, color="tab:green", alpha=0.15, label="95 % band (3 dof)")
-        ax[1].set_yscale("log")
-        ax[1].set_ylabel("position NEES")
-        ax[1].set_xlabel("time, h")
-        inside = np.mean((nees >= NEES3_BAND[0]) & (nees <= NEES3_BAND[1])) if np.isfinite(nees).any() else 0.0
-        ax[1].legend(loc="upper right", fontsize=8, title=f"{100 * inside:.1f} % of frames inside")
+        # Below the band the filter is conservative, above it over-confident; the share
+        # inside is over the tracking frames (NaN elsewhere), as in the eval's table.
+        for k, (n, band, name) in enumerate([(nees, NEES3_BAND, "position NEES"), (nees6, NEES6_BAND, "state NEES (position, velocity)")]):
+            axk = ax[k + 1]
+            axk.plot(t, n, ".", ms=2, color="tab:blue")
+            axk.axhspan(*band, color="tab:green", alpha=0.15, label=f"95 % band ({3 * (k + 1)} dof)")
+            axk.set_yscale("log")
+            axk.set_ylabel(name)
+            tracked = np.isfinite(n)
+            inside = np.mean((n[tracked] >= band[0]) & (n[tracked] <= band[1])) if tracked.any() else 0.0
+            below = np.mean(n[tracked] < band[0]) if tracked.any() else 0.0
+            axk.legend(loc="upper right", fontsize=8, title=f"{100 * inside:.1f} % of tracking frames inside, {100 * below:.1f} % below")
+        ax[2].set_xlabel("time, h")
         fig.tight_layout()
         p = out / f"track_{variant}.png"
         fig.savefig(p, dpi=110)
