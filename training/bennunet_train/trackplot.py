@@ -1,7 +1,7 @@
 """Plots of the navigation filter on a trajectory set: `bennunet eval`'s filter.csv (error
 of the raw fixes and of the filtered state against time, with the filter's 3-sigma
 bound; the position's and the state's NEES with their 95 % bands; gated fixes), and the arc itself from the set's
-labels.csv in 3-D. `python -m bennunet_train plot-track out/eval/filter.csv
+labels.csv in 3-D, with whether the refined answers' errors repeat over the same terrain. `python -m bennunet_train plot-track out/eval/filter.csv
 [--labels data/trajectories/mapcam_arc_24h/labels.csv] [--out DIR]`."""
 
 from __future__ import annotations
@@ -21,6 +21,45 @@ def _num(v: str) -> float:
         return float(v)
     except ValueError:
         return float("nan")
+
+
+TERRAIN_BINS = ((0.0, 10.0, "near (< 10 deg)"), (10.0, 30.0, "mid (10-30 deg)"), (30.0, 180.0, "far (> 30 deg)"))
+
+
+def answers_by_terrain(filter_rows, label_rows, min_apart_h=1.5):
+    """Do the refined answers' errors repeat where the camera sees the same terrain? Over
+    pairs of answers at least `min_apart_h` apart (past the short-lag correlation), the
+    mean dot product of their error-per-declared-sigma vectors (body frame) over its value
+    at lag 0, binned by the angle between the two sub-spacecraft directions (from the
+    labels' true positions, `label_rows` of the filter rows' split in index order).
+    Returns {bin name: (correlation, pairs)}; an empty dict without answers."""
+    ans = []
+    for r in filter_rows:
+        if r.get("refine", "0") == "0":
+            continue
+        s = _num(r["refine_sigma_m"])
+        e = np.array([_num(r[k]) for k in ("refined_dx_m", "refined_dy_m", "refined_dz_m")]) / s
+        if not (np.isfinite(s) and s > 0 and np.isfinite(e).all()):
+            continue
+        lab = label_rows[int(r["index"])]
+        p = np.array([float(lab[k]) for k in ("x_m", "y_m", "z_m")])
+        ans.append((_num(r["time_s"]) / 3600.0, p / np.linalg.norm(p), e))
+    if len(ans) < 2:
+        return {}
+    t = np.array([a[0] for a in ans])
+    u = np.array([a[1] for a in ans])
+    e = np.array([a[2] for a in ans])
+    var = np.mean(np.sum(e * e, axis=1))
+    i, j = np.triu_indices(len(ans), k=1)
+    keep = np.abs(t[j] - t[i]) >= min_apart_h
+    i, j = i[keep], j[keep]
+    ang = np.degrees(np.arccos(np.clip(np.sum(u[i] * u[j], axis=1), -1.0, 1.0)))
+    dot = np.sum(e[i] * e[j], axis=1)
+    out = {}
+    for lo, hi, name in TERRAIN_BINS:
+        m = (ang >= lo) & (ang < hi)
+        out[name] = (float(np.mean(dot[m]) / var) if m.any() else float("nan"), int(m.sum()))
+    return out
 
 
 def main(argv=None):
@@ -94,6 +133,13 @@ def main(argv=None):
         lab = [r for r in csv.DictReader(open(a.labels, newline="")) if r["split"] == a.split]
         if not lab:
             raise SystemExit(f"{a.labels}: no rows of split {a.split}")
+        if len(lab) < len({r["index"] for r in rows}):
+            raise SystemExit(f"{a.labels}: {len(lab)} rows of split {a.split} for {a.csv}'s frames; give the labels of the split that was evaluated (--split)")
+        for variant in sorted({r["variant"] for r in rows}):
+            bins = answers_by_terrain([r for r in rows if r["variant"] == variant], lab)
+            if bins:
+                print(f"{variant}: refined answers' error correlation, pairs >= 1.5 h apart, by the angle between their sub-spacecraft points: "
+                      + ", ".join(f"{name} {c:+.2f} ({n} pairs)" for name, (c, n) in bins.items()))
         pos = np.array([[float(r["x_m"]), float(r["y_m"]), float(r["z_m"])] for r in lab]) / 1000
         ts = np.array([float(r["time_s"]) for r in lab])
         # The inertial view: the body frame turned back by its rotation (the period from

@@ -27,6 +27,32 @@ def _tiny_arc(tmp_path, frames):
     return tmp_path / "data" / "mapcam_arc_24h" / "labels.csv"
 
 
+def test_answers_that_err_by_the_terrain_in_view_correlate_over_it_and_white_ones_do_not():
+    # 200 answers over 20 h, the sub-spacecraft point going round the equator every 4 h:
+    # errors that are a fixed function of the longitude in view correlate ~1 between
+    # answers over the same terrain, hours apart, and below 0 across the body (cos of the
+    # angle); white errors correlate ~0 in every bin.
+    import numpy as np
+    from bennunet_train.trackplot import answers_by_terrain
+
+    rng = np.random.default_rng(7)
+    n = 200
+    t = np.arange(n) * 360.0
+    lon = 2 * np.pi * t / (4 * 3600.0)
+    labels = [{"x_m": 8000 * np.cos(a), "y_m": 8000 * np.sin(a), "z_m": 0.0} for a in lon]
+
+    def rows(err):
+        return [{"index": str(k), "time_s": str(t[k]), "refine": "1", "refine_sigma_m": "10",
+                 "refined_dx_m": str(10 * err[k][0]), "refined_dy_m": str(10 * err[k][1]), "refined_dz_m": str(10 * err[k][2])}
+                for k in range(n)]
+
+    terrain = answers_by_terrain(rows([(np.cos(a), np.sin(a), 0.0) for a in lon]), labels)
+    white = answers_by_terrain(rows(rng.normal(size=(n, 3))), labels)
+    assert terrain["near (< 10 deg)"][0] > 0.95 and terrain["far (> 30 deg)"][0] < 0.5, terrain
+    assert all(abs(c) < 0.1 and k > 100 for c, k in white.values()), white
+    assert answers_by_terrain([], labels) == {}
+
+
 def test_a_trajectory_runs_through_the_filter_with_faults_and_plots(tmp_path):
     labels = _tiny_arc(tmp_path, 40)
     test = [r for r in csv.DictReader(open(labels)) if r["split"] == "test"]
