@@ -34,6 +34,7 @@ pub mod geometry;
 pub mod imaging;
 pub mod nn;
 pub mod orbit;
+pub mod overrides;
 pub mod photometry;
 pub mod refine;
 pub mod render;

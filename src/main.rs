@@ -43,12 +43,35 @@ enum Cmd {
     NnCheck(NnCheckArgs),
     /// Run the estimator over a labelled data set (and the real frames): errors, status counts, latency per stage, int8 vs float.
     Eval(EvalArgs),
+    /// The navigation filter alone again over a recorded arc (filter_inputs.csv of `bennunet eval` on a trajectory set) under another [filter]: seconds where the eval takes minutes.
+    Refilter(RefilterArgs),
     /// Render-and-compare refinement over a labelled set: from the estimator's fixes and/or the truth moved by given errors (the basin of convergence).
     Refine(RefineArgs),
     /// Hardware-in-the-loop replay: publish image files as camera frames to a running navd and report its poses.
     Replay(ReplayArgs),
     /// Print a navd telemetry log (postcard records), or convert it to CSV.
     Telemetry(TelemetryArgs),
+}
+
+#[derive(Args)]
+struct RefilterArgs {
+    /// filter_inputs.csv written by `bennunet eval` on a trajectory set (each frame's fix
+    /// and refined answer as that run gave them, and the truth).
+    inputs: PathBuf,
+    /// navd config whose [filter] runs (default: the project config's navd_config).
+    #[arg(long)]
+    navd_config: Option<PathBuf>,
+    /// Override a key of the navd config: KEY=VALUE with a dotted key and a TOML value,
+    /// e.g. --set filter.refined_bias_share=0.1 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Bundle whose [residuals] give the fixes' sigma (default: the navd config's models,
+    /// as `bennunet eval`).
+    #[arg(long)]
+    models: Option<PathBuf>,
+    /// Output directory for filter.csv, breakdown.txt and summary.json.
+    #[arg(long, default_value = "out/refilter")]
+    out: PathBuf,
 }
 
 #[derive(Args)]
@@ -550,6 +573,7 @@ fn main() -> Result<()> {
         Cmd::Dataset(a) => dataset(&cfg, cli.data_dir.as_deref(), a),
         Cmd::NnCheck(a) => nn_check(a),
         Cmd::Eval(a) => eval(&cfg, cli.data_dir.as_deref(), a),
+        Cmd::Refilter(a) => refilter(&cfg, a),
         Cmd::Refine(a) => refine(&cfg, cli.data_dir.as_deref(), a),
         Cmd::Replay(a) => replay(&cfg, a),
         Cmd::Telemetry(a) => telemetry(a),
@@ -1052,6 +1076,8 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     csv.push('\n');
     let mut track_csv = String::from(ev::track::CSV_HEADER);
     track_csv.push('\n');
+    let mut inputs_csv = String::from(ev::track::INPUTS_HEADER);
+    inputs_csv.push('\n');
     let mut report = serde_json::Map::new();
     let tracking = fcfg.as_ref().map(|cfg| ev::Tracking { cfg, residuals: bundle.residual_fractions(), faults });
     // render-and-compare refinements seeded by the filter (--refine)
@@ -1138,6 +1164,7 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
             let mut blocks = None;
             if let Some(track) = track {
                 ev::track::csv_lines(name, &track, &mut track_csv);
+                ev::track::inputs_csv_lines(name, &track, &mut inputs_csv);
                 tracks.push((name.clone(), ev::track::summarise(&track, &faults)));
                 blocks = Some(ev::track::blocks(&track, ev::track::BLOCKS));
             }
@@ -1180,6 +1207,9 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         let p = a.out.join("filter.csv");
         ev::write(&p, &track_csv)?;
         println!("wrote {}; plots: training/py -m bennunet_train plot-track {}", p.display(), p.display());
+        let p = a.out.join("filter_inputs.csv");
+        ev::write(&p, &inputs_csv)?;
+        println!("wrote {}; the filter alone again under another [filter]: bennunet refilter {}", p.display(), p.display());
     }
     if a.real {
         if !cfg.body.name.eq_ignore_ascii_case("bennu") {
@@ -1224,6 +1254,47 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     }
     ev::write(&a.out.join("summary.json"), &serde_json::to_string_pretty(&report)?)?;
     println!("\nwrote {} and summary.json; plots: training/py -m bennunet_train plot-eval {}", csv_path.display(), csv_path.display());
+    Ok(())
+}
+
+fn refilter(cfg: &ProjectConfig, a: RefilterArgs) -> Result<()> {
+    use bennunet::eval as ev;
+    let navd_config = a.navd_config.clone().unwrap_or_else(|| PathBuf::from(&cfg.navd_config));
+    let navd = bennunet::flight::navd::NavdConfig::load_with(&navd_config, &a.set)?;
+    let models = bundle_dir(a.models.as_ref(), &navd);
+    let bundle = bennunet::bundle::Bundle::load(&models)?;
+    let arcs = ev::track::read_inputs(&a.inputs)?;
+    let mut track_csv = String::from(ev::track::CSV_HEADER);
+    track_csv.push('\n');
+    let mut breakdown = String::new();
+    let mut report = serde_json::Map::new();
+    report.insert("inputs".into(), serde_json::Value::String(a.inputs.display().to_string()));
+    report.insert("navd_config".into(), serde_json::Value::String(navd_config.display().to_string()));
+    report.insert("set".into(), serde_json::to_value(&a.set)?);
+    let overrides = if a.set.is_empty() { String::new() } else { format!(" with {}", a.set.join(" ")) };
+    for (k, (name, arc)) in arcs.iter().enumerate() {
+        let track = ev::track::replay(&navd.filter, bundle.residual_fractions(), arc)?;
+        ev::track::csv_lines(name, &track, &mut track_csv);
+        let faults = ev::track::faults_of(&track);
+        let summary = ev::track::summarise(&track, &faults);
+        let blocks = ev::track::blocks(&track, ev::track::BLOCKS);
+        println!(
+            "\narc {} of {} ({name}, {} frames; faults {faults:?}), the filter of {}{overrides}:",
+            k + 1,
+            arcs.len(),
+            track.len(),
+            navd_config.display()
+        );
+        print!("{}", ev::track::table(&[(name.as_str(), &summary)]));
+        breakdown.push_str(&ev::track::blocks_table(name, &blocks));
+        report.insert(format!("arc {} {name} filter", k + 1), serde_json::to_value(&summary)?);
+        report.insert(format!("arc {} {name} filter by time", k + 1), serde_json::to_value(&blocks)?);
+    }
+    let p = a.out.join("filter.csv");
+    ev::write(&p, &track_csv)?;
+    ev::write(&a.out.join("breakdown.txt"), &breakdown)?;
+    ev::write(&a.out.join("summary.json"), &serde_json::to_string_pretty(&report)?)?;
+    println!("\nwrote {}, breakdown.txt and summary.json; plots: training/py -m bennunet_train plot-track {}", p.display(), p.display());
     Ok(())
 }
 

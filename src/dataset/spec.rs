@@ -252,21 +252,7 @@ impl DatasetSpec {
                 "body_radius_m is the project config's [body] mean_radius_m (bennunet dataset writes it): set it there, not in a spec".into()
             ));
         }
-        for set in sets {
-            let (key, value) = set.split_once('=').ok_or_else(|| bad(format!("--set '{set}': expected KEY=VALUE")))?;
-            let value: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {value}")) {
-                Ok(mut t) => t.remove("v").unwrap_or(toml::Value::String(value.to_string())),
-                Err(_) => toml::Value::String(value.trim().to_string()),
-            };
-            let mut keys: Vec<&str> = key.trim().split('.').collect();
-            let last = keys.pop().filter(|k| !k.is_empty()).ok_or_else(|| bad(format!("--set '{set}': empty key")))?;
-            let mut t = &mut table;
-            for k in keys {
-                let entry = t.entry(k.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
-                t = entry.as_table_mut().ok_or_else(|| bad(format!("--set '{set}': '{k}' is not a table")))?;
-            }
-            t.insert(last.to_string(), value);
-        }
+        crate::overrides::apply(&mut table, sets).map_err(bad)?;
         let spec: DatasetSpec = toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| bad(e.to_string()))?;
         spec.validate(path)?;
         Ok(spec)

@@ -314,7 +314,7 @@ pub fn evaluate_set(
             refined = rf.step(n.filter_mut(), f, known.as_ref(), &frame);
         }
         if let (Some(f), Some(t)) = (filtered, tracked.as_mut()) {
-            t.push(track::TrackRow::of(k, r, &row, &f, injected, refined));
+            t.push(track::TrackRow::of(k, r, &row, &f, injected, refined, t_ns, faults.restart == Some(k)));
         }
         out.push(row);
     }

@@ -7,7 +7,8 @@ use super::{Columns, Row, median_p95};
 use crate::dataset::labels::LabelRow;
 use crate::estimator::Estimate;
 use crate::estimator::frame::Frame;
-use crate::filter::{FilterOutput, FilterStatus, Gate, NavFilter};
+use crate::filter::{FilterConfig, FilterError, FilterOutput, FilterStatus, Fix, Gate, NavFilter, Navigation, RefinedInput};
+use crate::geometry::SECTOR_COUNT;
 use crate::geometry::{LatLon, SectorId};
 use crate::refine::lane::{AnswerFit, Known, LaneAssets, LaneConfig, LaneError, LaneOutcome, RefineLane};
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
@@ -59,6 +60,8 @@ pub(super) struct RefineStep {
     /// What the filter made of it (None: not compared).
     fit: Option<AnswerFit>,
     ms: f64,
+    /// The measurement it gave the filter (a converged answer's).
+    input: Option<RefinedInput>,
 }
 
 impl InLoopRefine {
@@ -94,8 +97,25 @@ impl InLoopRefine {
         f.estimate = filter.estimate();
         let position_m = step.refined.map_or(Vector3::repeat(f64::NAN), |a| Vector3::from(a.position_m));
         let matches = step.refined.map_or([f64::NAN; 3], |a| [a.ncc, a.detail_ncc, a.detail_peak]);
-        Some(RefineStep { outcome, position_m, matches, fit: step.fit, ms: step.worker_us as f64 / 1e3 })
+        Some(RefineStep { outcome, position_m, matches, fit: step.fit, ms: step.worker_us as f64 / 1e3, input: step.input })
     }
+}
+
+/// What the filter took at one frame of an arc, and the truth it is judged against:
+/// enough to run the filter alone again under another `[filter]` ([`replay`], `bennunet
+/// refilter`; a line of filter_inputs.csv, [`inputs_csv_lines`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameInput {
+    pub t_ns: u64,
+    /// A camera restart before this frame.
+    pub restart: bool,
+    /// The frame's fix (an estimate with status ok, as injected).
+    pub fix: Option<Fix>,
+    /// A converged refinement answer due at this frame.
+    pub answer: Option<RefinedInput>,
+    /// The true position (B, m) and velocity (B, relative to the rotating body, m/s).
+    pub truth_r: Vector3<f64>,
+    pub truth_v: Vector3<f64>,
 }
 
 /// One frame of a tracked arc (a line of filter.csv, `csv_lines`).
@@ -133,6 +153,8 @@ pub struct TrackRow {
     /// ... its whole-image and surface-detail match and the detail's peak (`Refined`).
     pub refine_matches: [f64; 3],
     pub refine_ms: f64,
+    /// What the filter took.
+    pub input: FrameInput,
 }
 
 /// The (position, velocity, state) NEES of the estimate against the truth: the position's
@@ -172,37 +194,117 @@ impl TrackRow {
         Vector3::from(self.refined_err_b).norm()
     }
 
-    /// Frame `index` of the arc: its label, the estimator's row and the filter's output.
-    pub(super) fn of(index: usize, r: &LabelRow, row: &Row, f: &FilterOutput, injected: bool, refined: Option<RefineStep>) -> TrackRow {
+    /// Frame `index` of the arc (of time `t_ns`, after a camera restart or not): its
+    /// label, the estimator's row and the filter's output.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn of(
+        index: usize,
+        r: &LabelRow,
+        row: &Row,
+        f: &FilterOutput,
+        injected: bool,
+        refined: Option<RefineStep>,
+        t_ns: u64,
+        restart: bool,
+    ) -> TrackRow {
         let truth_r = Vector3::from(r.position_m);
-        let truth_v = Vector3::from(r.velocity_mps);
-        let tracking = f.estimate.status == FilterStatus::Tracking;
-        let (nees_pos, nees_vel, nees) = if tracking { nees_of(f, &truth_r, &truth_v) } else { (f64::NAN, f64::NAN, f64::NAN) };
-        let nan_unless = |v: f64| if tracking { v } else { f64::NAN };
-        TrackRow {
+        let mut t = TrackRow {
             index,
             time_s: r.time_s,
             range_m: r.range_m,
             raw_m: if row.estimate.status.has_pose() { row.err.position_m } else { f64::NAN },
             injected,
-            status: f.estimate.status as u8,
-            gate: f.measurement.gate as u8,
-            nis: f.measurement.nis,
-            filtered_m: nan_unless((f.estimate.position_b - truth_r).norm()),
-            bound_m: nan_unless(3.0 * f.estimate.covariance_b.fixed_view::<3, 3>(0, 0).trace().max(0.0).sqrt()),
-            velocity_mps: nan_unless((f.estimate.velocity_b - truth_v).norm()),
-            velocity_sigma_mps: nan_unless((f.estimate.covariance_b.fixed_view::<3, 3>(3, 3).trace().max(0.0) / 3.0).sqrt()),
-            nees_pos,
-            nees_vel,
-            nees,
+            status: 0,
+            gate: 0,
+            nis: f64::NAN,
+            filtered_m: f64::NAN,
+            bound_m: f64::NAN,
+            velocity_mps: f64::NAN,
+            velocity_sigma_mps: f64::NAN,
+            nees_pos: f64::NAN,
+            nees_vel: f64::NAN,
+            nees: f64::NAN,
             refine: refined.map(|s| s.outcome),
             refined_err_b: refined.map_or([f64::NAN; 3], |s| (s.position_m - truth_r).into()),
             refined_range_m: refined.map_or(f64::NAN, |s| s.position_m.norm() - truth_r.norm()),
-            refine_fit: refined.and_then(|s| s.fit),
+            refine_fit: None,
             refine_matches: refined.map_or([f64::NAN; 3], |s| s.matches),
             refine_ms: refined.map_or(f64::NAN, |s| s.ms),
-        }
+            input: FrameInput {
+                t_ns,
+                restart,
+                fix: Navigation::fix_of(&row.estimate),
+                answer: refined.and_then(|s| s.input),
+                truth_r,
+                truth_v: Vector3::from(r.velocity_mps),
+            },
+        };
+        t.judge(f, refined.and_then(|s| s.fit));
+        t
     }
+
+    /// The filter's columns from its output after this frame (and what it made of the
+    /// frame's answer), against the truth.
+    fn judge(&mut self, f: &FilterOutput, fit: Option<AnswerFit>) {
+        let (truth_r, truth_v) = (self.input.truth_r, self.input.truth_v);
+        let tracking = f.estimate.status == FilterStatus::Tracking;
+        let (nees_pos, nees_vel, nees) = if tracking { nees_of(f, &truth_r, &truth_v) } else { (f64::NAN, f64::NAN, f64::NAN) };
+        let nan_unless = |v: f64| if tracking { v } else { f64::NAN };
+        self.status = f.estimate.status as u8;
+        self.gate = f.measurement.gate as u8;
+        self.nis = f.measurement.nis;
+        self.filtered_m = nan_unless((f.estimate.position_b - truth_r).norm());
+        self.bound_m = nan_unless(3.0 * f.estimate.covariance_b.fixed_view::<3, 3>(0, 0).trace().max(0.0).sqrt());
+        self.velocity_mps = nan_unless((f.estimate.velocity_b - truth_v).norm());
+        self.velocity_sigma_mps = nan_unless((f.estimate.covariance_b.fixed_view::<3, 3>(3, 3).trace().max(0.0) / 3.0).sqrt());
+        (self.nees_pos, self.nees_vel, self.nees) = (nees_pos, nees_vel, nees);
+        self.refine_fit = fit;
+    }
+}
+
+/// The filter alone over a recorded arc (`arc`: a run's frames, [`read_inputs`]) under
+/// `cfg`: each frame's fix and refined answer as the run gave them, every filter column
+/// judged again. With the run's own `[filter]` it is the run to the bit (test
+/// `a_replayed_arc_is_its_run_to_the_bit`). Under another it is the first-order answer:
+/// the fixes and answers stay the run's, though in flight the filter's prediction is the
+/// classifier's prior and the refinements' start (an answer converges to the same place
+/// from anywhere in its basin, so the fixes, whose sigma is ~100x the answers', are what
+/// moves; a re-initialisation at another frame than the run's can leave an answer the
+/// run dropped as stale).
+pub fn replay(cfg: &FilterConfig, residuals: Option<&[f64; SECTOR_COUNT]>, arc: &[TrackRow]) -> Result<Vec<TrackRow>, FilterError> {
+    let mut filter = NavFilter::new(cfg, residuals)?;
+    let mut out = Vec::with_capacity(arc.len());
+    for r in arc {
+        let i = &r.input;
+        if i.restart {
+            filter.restart();
+        }
+        filter.time_update(i.t_ns);
+        let measurement = filter.measurement_update(i.fix.as_ref());
+        let rejected_run = filter.rejected_run();
+        let mut t = r.clone();
+        let mut fit = None;
+        if let Some(a) = &i.answer {
+            // as the lane hands it over (`refine::lane`): the scales before the answer
+            let (sigma_scale, sigma_scale_radial) = (filter.refined_sigma_scale(), filter.refined_sigma_scale_radial());
+            let tracking = filter.status() == FilterStatus::Tracking;
+            let m = filter.refined_input_update(a);
+            fit = (m.gate != Gate::NoFix).then(|| AnswerFit {
+                measurement: m,
+                sigma_m: (a.covariance_b.trace() / 3.0).sqrt(),
+                sigma_scale,
+                sigma_scale_radial,
+            });
+            t.refine = Some(match m.gate {
+                Gate::Accepted => LaneOutcome::Accepted,
+                _ if !tracking => LaneOutcome::Stale,
+                _ => LaneOutcome::Rejected,
+            });
+        }
+        t.judge(&FilterOutput { measurement, estimate: filter.estimate(), rejected_run }, fit);
+        out.push(t);
+    }
+    Ok(out)
 }
 
 /// What a tracked arc shows.
@@ -477,6 +579,167 @@ pub fn csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
     }
 }
 
+/// The faults a recorded arc ran with, from its frames: the injected wrong fixes (first
+/// and count), the restart, the dropped frames (the first gap in its indices).
+pub fn faults_of(arc: &[TrackRow]) -> Faults {
+    let injected: Vec<usize> = arc.iter().filter(|r| r.injected).map(|r| r.index).collect();
+    Faults {
+        wrong: injected.first().map(|&s| (s, injected.len())),
+        drop: arc.windows(2).find(|w| w[1].index > w[0].index + 1).map(|w| (w[0].index + 1, w[1].index - w[0].index - 1)),
+        restart: arc.iter().find(|r| r.input.restart).map(|r| r.index),
+    }
+}
+
+/// Columns of filter_inputs.csv ([`inputs_csv_lines`], [`read_inputs`]): what the filter
+/// took at each frame, and the truth. Numbers are written in full (Rust's shortest
+/// round-trip form), so a replay reads the run's inputs to the bit.
+pub const INPUTS_HEADER: &str = "variant,index,time_s,range_m,raw_err_m,injected,t_ns,restart,true_x_m,true_y_m,true_z_m,true_vx_mps,true_vy_mps,true_vz_mps,fix,fix_x_m,fix_y_m,fix_z_m,fix_sector,fix_confidence,refine,refined_dx_m,refined_dy_m,refined_dz_m,refined_range_err_m,refine_ncc,refine_detail_ncc,refine_detail_peak,refine_ms,answer,answer_x_m,answer_y_m,answer_z_m,answer_cxx_m2,answer_cxy_m2,answer_cxz_m2,answer_cyy_m2,answer_cyz_m2,answer_czz_m2,answer_model_m2,answer_at_ns";
+
+/// `track`'s lines of filter_inputs.csv (with [`INPUTS_HEADER`]).
+pub fn inputs_csv_lines(variant: &str, track: &[TrackRow], out: &mut String) {
+    for r in track {
+        let i = &r.input;
+        let (tr, tv) = (i.truth_r, i.truth_v);
+        let _ = write!(
+            out,
+            "{variant},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            r.index, r.time_s, r.range_m, r.raw_m, r.injected as u8, i.t_ns, i.restart as u8, tr.x, tr.y, tr.z, tv.x, tv.y, tv.z
+        );
+        match &i.fix {
+            Some(f) => {
+                let _ = write!(out, ",1,{},{},{},{},{}", f.position_b.x, f.position_b.y, f.position_b.z, f.sector, f.confidence);
+            }
+            None => out.push_str(",0,,,,,"),
+        }
+        let [dx, dy, dz] = r.refined_err_b;
+        let [ncc, dncc, peak] = r.refine_matches;
+        let _ = write!(out, ",{},{dx},{dy},{dz},{},{ncc},{dncc},{peak},{}", r.refine.map_or(0, |o| o as u8), r.refined_range_m, r.refine_ms);
+        match &i.answer {
+            Some(a) => {
+                let (z, c) = (a.position_b, a.covariance_b);
+                let _ = writeln!(
+                    out,
+                    ",1,{},{},{},{},{},{},{},{},{},{},{}",
+                    z.x,
+                    z.y,
+                    z.z,
+                    c[(0, 0)],
+                    c[(0, 1)],
+                    c[(0, 2)],
+                    c[(1, 1)],
+                    c[(1, 2)],
+                    c[(2, 2)],
+                    a.model_m2,
+                    a.at_ns
+                );
+            }
+            None => out.push_str(",0,,,,,,,,,,,\n"),
+        }
+    }
+}
+
+/// A line of filter_inputs.csv that cannot be read.
+#[derive(Debug, thiserror::Error)]
+pub enum InputsError {
+    #[error("{path}: {source}")]
+    Read { path: std::path::PathBuf, source: std::io::Error },
+    #[error("{path}: the first line is not filter_inputs.csv's header (write it with `bennunet eval` on a trajectory set)")]
+    Header { path: std::path::PathBuf },
+    #[error("{path}:{line}: column {column}: {value:?} is not a number")]
+    Value { path: std::path::PathBuf, line: usize, column: &'static str, value: String },
+    #[error("{path}:{line}: {got} fields, the header has {want}")]
+    Fields { path: std::path::PathBuf, line: usize, got: usize, want: usize },
+    #[error("{path}: no frame")]
+    Empty { path: std::path::PathBuf },
+}
+
+/// The arcs of a filter_inputs.csv in the file's order (variant, frames): each frame's
+/// filter-independent columns and [`FrameInput`], the filter's columns NaN until
+/// [`replay`] judges them.
+pub fn read_inputs(path: &std::path::Path) -> Result<Vec<(String, Vec<TrackRow>)>, InputsError> {
+    let text = std::fs::read_to_string(path).map_err(|source| InputsError::Read { path: path.to_path_buf(), source })?;
+    let mut lines = text.lines();
+    if lines.next() != Some(INPUTS_HEADER) {
+        return Err(InputsError::Header { path: path.to_path_buf() });
+    }
+    let names: Vec<&'static str> = INPUTS_HEADER.split(',').collect();
+    let mut arcs: Vec<(String, Vec<TrackRow>)> = Vec::new();
+    for (n, line) in lines.enumerate().filter(|(_, l)| !l.is_empty()) {
+        let line_no = n + 2;
+        let v: Vec<&str> = line.split(',').collect();
+        if v.len() != names.len() {
+            return Err(InputsError::Fields { path: path.to_path_buf(), line: line_no, got: v.len(), want: names.len() });
+        }
+        let bad = |k: usize| InputsError::Value { path: path.to_path_buf(), line: line_no, column: names[k], value: v[k].to_string() };
+        let num = |k: usize| v[k].parse::<f64>().map_err(|_| bad(k));
+        let int = |k: usize| v[k].parse::<u64>().map_err(|_| bad(k));
+        let flag = |k: usize| match v[k] {
+            "0" => Ok(false),
+            "1" => Ok(true),
+            _ => Err(bad(k)),
+        };
+        let vec3 = |k: usize| -> Result<Vector3<f64>, InputsError> { Ok(Vector3::new(num(k)?, num(k + 1)?, num(k + 2)?)) };
+        let fix = match flag(14)? {
+            true => Some(Fix {
+                position_b: vec3(15)?,
+                sector: v[18].parse::<u8>().map_err(|_| bad(18))?,
+                confidence: v[19].parse::<f32>().map_err(|_| bad(19))?,
+            }),
+            false => None,
+        };
+        let refine = match int(20)? {
+            0 => None,
+            c => Some(u8::try_from(c).ok().and_then(LaneOutcome::from_code).ok_or_else(|| bad(20))?),
+        };
+        let answer = match flag(29)? {
+            true => {
+                let c = [num(33)?, num(34)?, num(35)?, num(36)?, num(37)?, num(38)?];
+                Some(RefinedInput {
+                    position_b: vec3(30)?,
+                    covariance_b: Matrix3::new(c[0], c[1], c[2], c[1], c[3], c[4], c[2], c[4], c[5]),
+                    model_m2: num(39)?,
+                    at_ns: int(40)?,
+                })
+            }
+            false => None,
+        };
+        let row = TrackRow {
+            index: int(1)? as usize,
+            time_s: num(2)?,
+            range_m: num(3)?,
+            raw_m: num(4)?,
+            injected: flag(5)?,
+            status: 0,
+            gate: 0,
+            nis: f64::NAN,
+            filtered_m: f64::NAN,
+            bound_m: f64::NAN,
+            velocity_mps: f64::NAN,
+            velocity_sigma_mps: f64::NAN,
+            nees_pos: f64::NAN,
+            nees_vel: f64::NAN,
+            nees: f64::NAN,
+            refine,
+            refined_err_b: [num(21)?, num(22)?, num(23)?],
+            refined_range_m: num(24)?,
+            refine_fit: None,
+            refine_matches: [num(25)?, num(26)?, num(27)?],
+            refine_ms: num(28)?,
+            input: FrameInput { t_ns: int(6)?, restart: flag(7)?, fix, answer, truth_r: vec3(8)?, truth_v: vec3(11)? },
+        };
+        // an arc runs on while its variant stays and its frames go forward (an eval of
+        // several sets writes one arc after the other)
+        match arcs.last_mut() {
+            Some((name, arc)) if name == v[0] && arc.last().is_some_and(|l| l.index < row.index) => arc.push(row),
+            _ => arcs.push((v[0].to_string(), vec![row])),
+        }
+    }
+    if arcs.is_empty() {
+        return Err(InputsError::Empty { path: path.to_path_buf() });
+    }
+    Ok(arcs)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -542,7 +805,120 @@ mod tests {
             refine_fit: fit,
             refine_matches: [f64::NAN; 3],
             refine_ms: f64::NAN,
+            input: FrameInput {
+                t_ns: (time_s * 1e9) as u64,
+                restart: false,
+                fix: None,
+                answer: None,
+                truth_r: Vector3::zeros(),
+                truth_v: Vector3::zeros(),
+            },
         }
+    }
+
+    /// A made-up recorded run, the way `evaluate_set` and the lane drive the filter (a
+    /// restart, time update, the frame's fix, a due answer), each frame kept as its row:
+    /// fixes at 5 % of range (none on every seventh frame, ten wrong ones), answers every
+    /// tenth frame at 20 m with a correlated covariance, a camera restart at frame 150.
+    fn recorded_run(cfg: &FilterConfig) -> Vec<TrackRow> {
+        use crate::orbit::{Dynamics, State};
+        use crate::rng::SplitMix64;
+        let d = Dynamics::new(cfg.gm_m3_s2, cfg.rotation_period_h);
+        let mut s = State { r: Vector3::new(8000.0, 1000.0, 3000.0), v: Vector3::new(0.01, 0.02, 0.1) };
+        let mut filter = NavFilter::new(cfg, None).unwrap();
+        let mut rng = SplitMix64::stream(23, 0);
+        let mut noise = |sigma: f64| Vector3::new(rng.normal(), rng.normal(), rng.normal()) * sigma;
+        let mut out = Vec::new();
+        for k in 0..240usize {
+            let t_ns = 1_000_000_000 + k as u64 * 60_000_000_000;
+            let b = d.to_body(&s, k as f64 * 60.0);
+            s = d.propagate(&s, 60.0, 10.0).0;
+            let restart = k == 150;
+            if restart {
+                filter.restart();
+            }
+            filter.time_update(t_ns);
+            let injected = (60..70).contains(&k);
+            let fix = (k % 7 != 3).then(|| Fix {
+                position_b: if injected { Vector3::new(-b.r.x, -b.r.y, b.r.z) } else { b.r + noise(0.05 * b.r.norm()) },
+                sector: 4,
+                confidence: 0.3 + (k % 5) as f32 * 0.1,
+            });
+            let measurement = filter.measurement_update(fix.as_ref());
+            let rejected_run = filter.rejected_run();
+            let answer = (k % 10 == 5).then(|| RefinedInput {
+                position_b: b.r + noise(20.0),
+                covariance_b: Matrix3::new(400.0, 50.0, 0.0, 50.0, 500.0, -30.0, 0.0, -30.0, 300.0),
+                model_m2: if k > 200 { 100.0 } else { 0.0 },
+                at_ns: t_ns,
+            });
+            let fit = answer.and_then(|a| {
+                let scales = (filter.refined_sigma_scale(), filter.refined_sigma_scale_radial());
+                let m = filter.refined_input_update(&a);
+                (m.gate != Gate::NoFix).then(|| AnswerFit {
+                    measurement: m,
+                    sigma_m: (a.covariance_b.trace() / 3.0).sqrt(),
+                    sigma_scale: scales.0,
+                    sigma_scale_radial: scales.1,
+                })
+            });
+            let mut r = row(k as f64 * 60.0, (f64::NAN, f64::NAN, f64::NAN), None);
+            (r.index, r.injected, r.range_m) = (k, injected, b.r.norm());
+            r.input = FrameInput { t_ns, restart, fix, answer, truth_r: b.r, truth_v: b.v };
+            r.refine = fit.map(|f| if f.measurement.gate == Gate::Accepted { LaneOutcome::Accepted } else { LaneOutcome::Rejected });
+            r.judge(&FilterOutput { measurement, estimate: filter.estimate(), rejected_run }, fit);
+            out.push(r);
+        }
+        out
+    }
+
+    /// Every column a replay judges, as bits (NaN included).
+    fn judged_bits(t: &[TrackRow]) -> Vec<[u64; 11]> {
+        t.iter()
+            .map(|r| {
+                let fit = r.refine_fit.map_or([f64::NAN; 2], |f| [f.measurement.nis, f.sigma_scale]);
+                [r.status as f64, r.gate as f64, r.nis, r.filtered_m, r.bound_m, r.velocity_mps, r.nees_pos, r.nees_vel, r.nees, fit[0], fit[1]]
+                    .map(f64::to_bits)
+            })
+            .collect()
+    }
+
+    /// The filter alone over a run's inputs is that run to the bit, read back from
+    /// filter_inputs.csv as well as in memory; under another [filter] it is another run
+    /// (the same inputs, other NEES), and a run's faults come back from its frames.
+    #[test]
+    fn a_replayed_arc_is_its_run_to_the_bit() {
+        let cfg = FilterConfig { refined_sigma_adapt_gain: 0.1, ..FilterConfig::default() };
+        let run = recorded_run(&cfg);
+        let accepted = run.iter().filter(|r| r.refine == Some(LaneOutcome::Accepted)).count();
+        assert!(accepted >= 15 && run.iter().filter(|r| r.gate == Gate::Rejected as u8).count() >= 8, "{accepted} answers accepted");
+        let again = replay(&cfg, None, &run).unwrap();
+        assert_eq!(judged_bits(&again), judged_bits(&run));
+
+        let mut text = String::from(INPUTS_HEADER);
+        text.push('\n');
+        inputs_csv_lines("int8", &run, &mut text);
+        let dir = std::env::temp_dir().join(format!("bennunet_replay_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("filter_inputs.csv");
+        std::fs::write(&path, &text).unwrap();
+        let arcs = read_inputs(&path).unwrap();
+        assert_eq!(arcs.len(), 1);
+        assert_eq!(arcs[0].0, "int8");
+        let read: Vec<FrameInput> = arcs[0].1.iter().map(|r| r.input).collect();
+        assert_eq!(read, run.iter().map(|r| r.input).collect::<Vec<_>>());
+        assert_eq!(judged_bits(&replay(&cfg, None, &arcs[0].1).unwrap()), judged_bits(&run));
+        assert_eq!(faults_of(&arcs[0].1), Faults { wrong: Some((60, 10)), drop: None, restart: Some(150) });
+
+        let other = replay(&FilterConfig { refined_bias_share: 0.05, ..cfg.clone() }, None, &run).unwrap();
+        let moved = other.iter().zip(&run).filter(|(a, b)| a.nees.to_bits() != b.nees.to_bits()).count();
+        assert!(moved > 100, "{moved} frames' NEES moved");
+
+        // a damaged file names its line and column
+        std::fs::write(&path, text.replacen("\nint8,0,", "\nint8,x,", 1)).unwrap();
+        let e = read_inputs(&path).unwrap_err().to_string();
+        assert!(e.contains(":2: column index"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     /// Two blocks of a made-up arc: each frame falls in one (a frame at a block's start in

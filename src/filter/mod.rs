@@ -94,6 +94,20 @@ pub struct Fix {
     pub confidence: f32,
 }
 
+/// A refined position as the filter takes it ([`NavFilter::refined_update_at`]'s
+/// arguments): what navd's refinement lane hands over for a converged answer, and what a
+/// replay of the filter alone (`bennunet refilter`) hands over again.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RefinedInput {
+    pub position_b: Vector3<f64>,
+    /// Its covariance, body frame, m^2.
+    pub covariance_b: Matrix3<f64>,
+    /// The per-axis variance within it that a shape model unlike the frames' adds, m^2.
+    pub model_m2: f64,
+    /// Its own frame's time.
+    pub at_ns: u64,
+}
+
 /// The result of a measurement update: what became of the fix, and its residual.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Measurement {
@@ -360,6 +374,13 @@ impl NavFilter {
     /// unlike the frames' adds (0 on the model's own frames); `refined_model_share` of
     /// it is the bias's whole.
     pub fn refined_update_at(&mut self, position_b: &Vector3<f64>, covariance_b: &Matrix3<f64>, model_m2: f64, at_ns: u64) -> Measurement {
+        self.refined_input_update(&RefinedInput { position_b: *position_b, covariance_b: *covariance_b, model_m2, at_ns })
+    }
+
+    /// [`NavFilter::refined_update_at`] of one [`RefinedInput`].
+    pub fn refined_input_update(&mut self, input: &RefinedInput) -> Measurement {
+        let RefinedInput { position_b, covariance_b, model_m2, at_ns } = input;
+        let (model_m2, at_ns) = (*model_m2, *at_ns);
         if self.status != FilterStatus::Tracking {
             return Measurement::uncompared(Gate::NoFix);
         }

@@ -38,6 +38,15 @@ impl Navigation {
         &mut self.filter
     }
 
+    /// The fix an estimate gives: one with status ok is a fix.
+    pub fn fix_of(e: &Estimate) -> Option<Fix> {
+        (e.status == Status::Ok).then(|| Fix {
+            position_b: Vector3::new(e.position_m[0], e.position_m[1], e.position_m[2]),
+            sector: e.sector,
+            confidence: e.confidence,
+        })
+    }
+
     /// A camera restart: the state is rebuilt from the next fixes.
     pub fn restart(&mut self) {
         self.filter.restart();
@@ -54,11 +63,7 @@ impl Navigation {
     /// After it: an estimate with status ok is a fix (`None`: a frame refused before the
     /// estimator, which the filter only propagates over).
     pub fn after_frame(&mut self, e: Option<&Estimate>) -> FilterOutput {
-        let fix = e.filter(|e| e.status == Status::Ok).map(|e| Fix {
-            position_b: Vector3::new(e.position_m[0], e.position_m[1], e.position_m[2]),
-            sector: e.sector,
-            confidence: e.confidence,
-        });
+        let fix = e.and_then(Navigation::fix_of);
         let measurement = self.filter.measurement_update(fix.as_ref());
         FilterOutput { measurement, estimate: self.filter.estimate(), rejected_run: self.filter.rejected_run() }
     }

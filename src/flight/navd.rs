@@ -167,8 +167,17 @@ impl NavdConfig {
 
     /// Reads and validates a config; errors name the file and the key.
     pub fn load(path: &Path) -> Result<NavdConfig, NavdError> {
+        NavdConfig::load_with(path, &[])
+    }
+
+    /// ... with `KEY=VALUE` overrides applied to its TOML first ([`crate::overrides`]:
+    /// `filter.refined_bias_share=0.1`), validated with them.
+    pub fn load_with(path: &Path, sets: &[String]) -> Result<NavdConfig, NavdError> {
+        let bad = |message: String| NavdError::Config { path: path.to_path_buf(), message };
         let text = std::fs::read_to_string(path).map_err(|source| NavdError::Read { path: path.to_path_buf(), source })?;
-        let c: NavdConfig = toml::from_str(&text).map_err(|e| NavdError::Config { path: path.to_path_buf(), message: e.to_string() })?;
+        let mut table: toml::Table = toml::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        crate::overrides::apply(&mut table, sets).map_err(bad)?;
+        let c: NavdConfig = toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| bad(e.to_string()))?;
         c.validate(path)?;
         Ok(c)
     }

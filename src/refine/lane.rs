@@ -24,7 +24,7 @@
 use super::{MismatchReference, RefineConfig, RefineError, Refiner, Start};
 use crate::albedo::{Albedo, AlbedoError, AlbedoMap};
 use crate::estimator::frame::Frame;
-use crate::filter::{FilterEstimate, FilterStatus, Gate, Measurement, NavFilter};
+use crate::filter::{FilterEstimate, FilterStatus, Gate, Measurement, NavFilter, RefinedInput};
 use crate::imaging::GrayImage;
 use crate::photometry::{PhaseTable, Photometry};
 use crate::render::{RenderModel, RenderSettings, Scene};
@@ -224,6 +224,16 @@ pub enum LaneOutcome {
     Stale = 6,
 }
 
+impl LaneOutcome {
+    pub const ALL: [LaneOutcome; 6] =
+        [LaneOutcome::Accepted, LaneOutcome::Rejected, LaneOutcome::NotConverged, LaneOutcome::Late, LaneOutcome::Failed, LaneOutcome::Stale];
+
+    /// The outcome of a wire / CSV code (None: no such code).
+    pub fn from_code(code: u8) -> Option<LaneOutcome> {
+        LaneOutcome::ALL.into_iter().find(|o| *o as u8 == code)
+    }
+}
+
 /// The lane's counts.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct LaneCounts {
@@ -249,6 +259,9 @@ pub struct LaneStep {
     pub fit: Option<AnswerFit>,
     /// Its time on the worker, us.
     pub worker_us: u64,
+    /// The measurement a converged answer gave the filter (what a replay of the filter
+    /// alone takes again), whatever the filter made of it.
+    pub input: Option<RefinedInput>,
 }
 
 /// A converged answer against the filter (`LaneStep::fit`): the filter's measurement
@@ -535,7 +548,9 @@ impl RefineLane {
                         self.mismatch.push(a.ncc);
                         // a position at its own frame's time, the filter's state moved back to it
                         let (sigma_scale, sigma_scale_radial) = (filter.refined_sigma_scale(), filter.refined_sigma_scale_radial());
-                        let m = filter.refined_update_at(&z, &r, model, f.t_ns);
+                        let input = RefinedInput { position_b: z, covariance_b: r, model_m2: model, at_ns: f.t_ns };
+                        out.input = Some(input);
+                        let m = filter.refined_input_update(&input);
                         out.fit =
                             (m.gate != Gate::NoFix).then(|| AnswerFit { measurement: m, sigma_m: variance.sqrt(), sigma_scale, sigma_scale_radial });
                         if m.gate == Gate::Accepted { LaneOutcome::Accepted } else { LaneOutcome::Rejected }

@@ -71,9 +71,26 @@ def test_a_trajectory_runs_through_the_filter_with_faults_and_plots(tmp_path):
     bad = subprocess.run([str(BIN), "eval", "--data", str(ROOT / "cross" / "frames"), "--precision", "int8", "--inject-restart", "3",
                           "--out", str(tmp_path / "bad")], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode != 0 and "trajectory set" in bad.stderr, bad.stderr
+    _refilter_reproduces(out, tmp_path / "refilter", [])
     plot_track([str(out / "filter.csv"), "--labels", str(labels), "--out", str(tmp_path / "plots")])
     assert (tmp_path / "plots" / "track_int8.png").stat().st_size > 10_000
     assert (tmp_path / "plots" / "trajectory_3d.png").stat().st_size > 10_000
+
+
+def _refilter_reproduces(run, out, args):
+    """`bennunet refilter` of a run's filter_inputs.csv under the run's own [filter] writes
+    the run's filter.csv to the byte; another [filter] (--set) writes another; a key the
+    filter does not have is refused by name."""
+    subprocess.run([str(BIN), "refilter", str(run / "filter_inputs.csv"), *args, "--out", str(out)], check=True, cwd=ROOT,
+                   capture_output=True, text=True)
+    assert (out / "filter.csv").read_text() == (run / "filter.csv").read_text()
+    r = subprocess.run([str(BIN), "refilter", str(run / "filter_inputs.csv"), *args, "--set", "filter.fix_sigma_scale=3",
+                        "--out", str(out / "x3")], check=True, cwd=ROOT, capture_output=True, text=True)
+    assert "filter.fix_sigma_scale=3" in r.stdout, r.stdout
+    assert (out / "x3" / "filter.csv").read_text() != (run / "filter.csv").read_text()
+    bad = subprocess.run([str(BIN), "refilter", str(run / "filter_inputs.csv"), *args, "--set", "filter.no_such_key=1",
+                          "--out", str(out / "bad")], cwd=ROOT, capture_output=True, text=True)
+    assert bad.returncode != 0 and "no_such_key" in bad.stderr, bad.stderr
 
 
 def test_refinements_seeded_by_the_filter_run_at_their_period_and_never_pass_a_bad_answer(tmp_path):
@@ -106,6 +123,8 @@ def test_refinements_seeded_by_the_filter_run_at_their_period_and_never_pass_a_b
         assert x["filter_status"] == "2", x
         err_pct = 100 * float(x["refined_err_m"]) / float(x["range_m"])
         assert x["refine"] != "1" or err_pct <= 5.0, x
+    # the filter alone again over the run's fixes and answers: the run to the byte
+    _refilter_reproduces(out, tmp_path / "refilter", ["--models", "models", "--navd-config", str(navd_copy)])
     # --refine needs the filter: refused with the reason.
     bad = subprocess.run([str(BIN), "eval", "--data", str(arc), "--precision", "int8", "--refine",
                           "--no-filter", "--out", str(tmp_path / "bad")], cwd=ROOT, capture_output=True, text=True)
