@@ -56,8 +56,14 @@ enum Cmd {
 #[derive(Args)]
 struct RefilterArgs {
     /// filter_inputs.csv written by `bennunet eval` on a trajectory set (each frame's fix
-    /// and refined answer as that run gave them, and the truth).
-    inputs: PathBuf,
+    /// and refined answer as that run gave them, and the truth); several: each in turn.
+    #[arg(required = true)]
+    inputs: Vec<PathBuf>,
+    /// One line per arc instead of the tables (for sweeps): filtered median / p95 % of
+    /// range, NEES in band position / velocity / state, the position's and the state's
+    /// share above their bands, the state's below, answers accepted.
+    #[arg(long)]
+    brief: bool,
     /// navd config whose [filter] runs (default: the project config's navd_config).
     #[arg(long)]
     navd_config: Option<PathBuf>,
@@ -1259,36 +1265,51 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
 
 fn refilter(cfg: &ProjectConfig, a: RefilterArgs) -> Result<()> {
     use bennunet::eval as ev;
+    use std::fmt::Write as _;
     let navd_config = a.navd_config.clone().unwrap_or_else(|| PathBuf::from(&cfg.navd_config));
     let navd = bennunet::flight::navd::NavdConfig::load_with(&navd_config, &a.set)?;
     let models = bundle_dir(a.models.as_ref(), &navd);
     let bundle = bennunet::bundle::Bundle::load(&models)?;
-    let arcs = ev::track::read_inputs(&a.inputs)?;
     let mut track_csv = String::from(ev::track::CSV_HEADER);
     track_csv.push('\n');
     let mut breakdown = String::new();
     let mut report = serde_json::Map::new();
-    report.insert("inputs".into(), serde_json::Value::String(a.inputs.display().to_string()));
     report.insert("navd_config".into(), serde_json::Value::String(navd_config.display().to_string()));
     report.insert("set".into(), serde_json::to_value(&a.set)?);
     let overrides = if a.set.is_empty() { String::new() } else { format!(" with {}", a.set.join(" ")) };
-    for (k, (name, arc)) in arcs.iter().enumerate() {
-        let track = ev::track::replay(&navd.filter, bundle.residual_fractions(), arc)?;
-        ev::track::csv_lines(name, &track, &mut track_csv);
-        let faults = ev::track::faults_of(&track);
-        let summary = ev::track::summarise(&track, &faults);
-        let blocks = ev::track::blocks(&track, ev::track::BLOCKS);
-        println!(
-            "\narc {} of {} ({name}, {} frames; faults {faults:?}), the filter of {}{overrides}:",
-            k + 1,
-            arcs.len(),
-            track.len(),
-            navd_config.display()
-        );
-        print!("{}", ev::track::table(&[(name.as_str(), &summary)]));
-        breakdown.push_str(&ev::track::blocks_table(name, &blocks));
-        report.insert(format!("arc {} {name} filter", k + 1), serde_json::to_value(&summary)?);
-        report.insert(format!("arc {} {name} filter by time", k + 1), serde_json::to_value(&blocks)?);
+    for inputs in &a.inputs {
+        let arcs = ev::track::read_inputs(inputs)?;
+        for (k, (name, arc)) in arcs.iter().enumerate() {
+            let track = ev::track::replay(&navd.filter, bundle.residual_fractions(), arc)?;
+            ev::track::csv_lines(name, &track, &mut track_csv);
+            let faults = ev::track::faults_of(&track);
+            let summary = ev::track::summarise(&track, &faults);
+            let blocks = ev::track::blocks(&track, ev::track::BLOCKS);
+            let whole = ev::track::blocks(&track, 1);
+            let tracking: Vec<&ev::track::TrackRow> = track.iter().filter(|r| r.nees_pos.is_finite()).collect();
+            let pos_above = tracking.iter().filter(|r| r.nees_pos > ev::track::NEES3_BAND.1).count() as f64 / tracking.len().max(1) as f64;
+            let label = format!("{} arc {} ({name})", inputs.display(), k + 1);
+            if a.brief {
+                let (below, above) = whole.first().map_or((f64::NAN, f64::NAN), |w| (w.state_below, w.state_above));
+                println!(
+                    "{label}: {:.2} / {:.2} %, in band {:.3} / {:.3} / {:.3}, above pos {pos_above:.3} state {above:.3}, below state {below:.3}, accepted {}{overrides}",
+                    summary.filtered_pct.0,
+                    summary.filtered_pct.1,
+                    summary.nees_pos_in_band,
+                    summary.nees_vel_in_band,
+                    summary.nees_in_band,
+                    summary.refined_accepted
+                );
+            } else {
+                println!("\n{label}, {} frames, faults {faults:?}; the filter of {}{overrides}:", track.len(), navd_config.display());
+                print!("{}", ev::track::table(&[(name.as_str(), &summary)]));
+            }
+            let _ = writeln!(breakdown, "{label}");
+            breakdown.push_str(&ev::track::blocks_table(name, &blocks));
+            report.insert(format!("{label} filter"), serde_json::to_value(&summary)?);
+            report.insert(format!("{label} position above its band"), serde_json::to_value(pos_above)?);
+            report.insert(format!("{label} filter by time"), serde_json::to_value(&blocks)?);
+        }
     }
     let p = a.out.join("filter.csv");
     ev::write(&p, &track_csv)?;
