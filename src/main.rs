@@ -133,6 +133,10 @@ struct OnboardArgs {
     /// true roll plus this Gaussian error as the roll prior (north-up bundles need it).
     #[arg(long, default_value_t = 1.0)]
     roll_prior_sigma_deg: f64,
+    /// Seed of that error's draws (default: the simulator's own): another seed is another
+    /// realisation of the attitude system over the same frames.
+    #[arg(long)]
+    roll_prior_seed: Option<u64>,
     /// Send no roll prior (a north-up bundle then answers every frame no_roll_prior).
     #[arg(long)]
     no_roll_prior: bool,
@@ -148,7 +152,8 @@ impl OnboardArgs {
         if !(sigma_deg.is_finite() && sigma_deg >= 0.0) {
             bail!("--roll-prior-sigma-deg must be a non-negative number of degrees, got {sigma_deg}");
         }
-        Ok((!self.no_roll_prior).then_some(bennunet::attitude::RollPriorSim { sigma_deg, ..Default::default() }))
+        let d = bennunet::attitude::RollPriorSim::default();
+        Ok((!self.no_roll_prior).then_some(bennunet::attitude::RollPriorSim { sigma_deg, seed: self.roll_prior_seed.unwrap_or(d.seed) }))
     }
 
     fn get(&self) -> Result<bennunet::eval::Onboard> {
