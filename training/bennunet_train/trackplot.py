@@ -1,8 +1,10 @@
 """Plots of the navigation filter on a trajectory set: `bennunet eval`'s filter.csv (error
 of the raw fixes and of the filtered state against time, with the filter's 3-sigma
 bound; the position's and the state's NEES with their 95 % bands; gated fixes), and the arc itself from the set's
-labels.csv in 3-D, with whether the refined answers' errors repeat over the same terrain. `python -m bennunet_train plot-track out/eval/filter.csv
-[--labels data/trajectories/mapcam_arc_24h/labels.csv] [--out DIR]`."""
+labels.csv in 3-D, with whether the refined answers' errors repeat over the same terrain,
+follow the state they started from, or (`--compare` another run's filter.csv) agree with
+another run's. `python -m bennunet_train plot-track out/eval/filter.csv
+[--labels data/trajectories/mapcam_arc_24h/labels.csv] [--compare out/other/filter.csv] [--out DIR]`."""
 
 from __future__ import annotations
 
@@ -62,11 +64,62 @@ def answers_by_terrain(filter_rows, label_rows, min_apart_h=1.5):
     return out
 
 
+def _answers(rows):
+    """{frame index: (error vector, innovation vector)} of the refined answers the filter
+    compared (accepted or gated), both in the body frame, m."""
+    out = {}
+    for r in rows:
+        if r.get("refine") not in ("1", "2"):
+            continue
+        e = np.array([_num(r[k]) for k in ("refined_dx_m", "refined_dy_m", "refined_dz_m")])
+        nu = np.array([_num(r[k]) for k in ("refine_nu_x_m", "refine_nu_y_m", "refine_nu_z_m")])
+        if np.isfinite(e).all() and np.isfinite(nu).all():
+            out[int(r["index"])] = (e, nu)
+    return out
+
+
+def _slope(y, x):
+    return float(np.sum(y * x) / np.sum(x * x)) if np.sum(x * x) > 0 else float("nan")
+
+
+def answers_against_start(rows, bulk=0.8):
+    """Does an answer follow the error of the state it started from? The state's error at
+    the answer's frame is the answer's error less its innovation; returns (answers, slope
+    of the answer's error on the start's error per axis, their correlation, the same two
+    over the `bulk` smallest answers), or None with fewer than 3 answers."""
+    a = _answers(rows)
+    if len(a) < 3:
+        return None
+    e = np.array([v[0] for v in a.values()])
+    start = e - np.array([v[1] for v in a.values()])
+    small = np.linalg.norm(e, axis=1) <= np.quantile(np.linalg.norm(e, axis=1), bulk)
+    return (len(a), _slope(e, start), float(np.corrcoef(e.ravel(), start.ravel())[0, 1]),
+            _slope(e[small], start[small]), float(np.corrcoef(e[small].ravel(), start[small].ravel())[0, 1]))
+
+
+def answers_between_runs(rows_a, rows_b, bulk=0.8):
+    """Two runs over the same frames (e.g. two [filter] arms): at the frames both refined,
+    (frames, median |error| of each run's answers and of their difference (m), correlation
+    of their errors per axis, the same over the frames where both are among the `bulk`
+    smallest), or None with fewer than 3 such frames."""
+    a, b = _answers(rows_a), _answers(rows_b)
+    common = sorted(set(a) & set(b))
+    if len(common) < 3:
+        return None
+    ea = np.array([a[k][0] for k in common])
+    eb = np.array([b[k][0] for k in common])
+    na, nb = np.linalg.norm(ea, axis=1), np.linalg.norm(eb, axis=1)
+    small = (na <= np.quantile(na, bulk)) & (nb <= np.quantile(nb, bulk))
+    return (len(common), float(np.median(na)), float(np.median(nb)), float(np.median(np.linalg.norm(ea - eb, axis=1))),
+            float(np.corrcoef(ea.ravel(), eb.ravel())[0, 1]), float(np.corrcoef(ea[small].ravel(), eb[small].ravel())[0, 1]))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="bennunet-plot-track", description=__doc__.splitlines()[0])
     ap.add_argument("csv", type=Path, help="filter.csv written by bennunet eval on a trajectory set")
     ap.add_argument("--labels", type=Path, help="the set's labels.csv: also plot the arc in 3-D")
     ap.add_argument("--split", default="test")
+    ap.add_argument("--compare", type=Path, help="another run's filter.csv over the same frames: how alike the two runs' refined answers are")
     ap.add_argument("--out", type=Path)
     a = ap.parse_args(argv)
     out = a.out or a.csv.parent
@@ -79,9 +132,19 @@ def main(argv=None):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    other = list(csv.DictReader(open(a.compare, newline=""))) if a.compare else None
     written = []
     for variant in sorted({r["variant"] for r in rows}):
         v = [r for r in rows if r["variant"] == variant]
+        st = answers_against_start(v)
+        if st:
+            print(f"{variant}: {st[0]} refined answers against the state they started from: slope {st[1]:.3f}, correlation {st[2]:.3f} "
+                  f"(the 80 % smallest: {st[3]:.3f}, {st[4]:.3f})")
+        if other is not None:
+            both = answers_between_runs(v, [r for r in other if r["variant"] == variant])
+            if both:
+                print(f"{variant}: against {a.compare} at {both[0]} frames both refined: median |error| {both[1]:.1f} and {both[2]:.1f} m, "
+                      f"of their difference {both[3]:.1f} m; errors correlate {both[4]:.3f} (the 80 % smallest: {both[5]:.3f})")
         t = np.array([_num(r["time_s"]) for r in v]) / 3600.0
         rng = np.array([_num(r["range_m"]) for r in v])
         raw = 100 * np.array([_num(r["raw_err_m"]) for r in v]) / rng

@@ -53,6 +53,33 @@ def test_answers_that_err_by_the_terrain_in_view_correlate_over_it_and_white_one
     assert answers_by_terrain([], labels) == {}
 
 
+def test_answers_that_follow_their_start_and_two_runs_that_agree_are_told_apart():
+    # Answers whose error is half their start's plus their own white part: the slope
+    # comes back 0.5; a second run with the same answers agrees to the metre (correlation
+    # 1), one with fresh white answers correlates ~0.
+    import numpy as np
+    from bennunet_train.trackplot import answers_against_start, answers_between_runs
+
+    rng = np.random.default_rng(3)
+    n = 400
+
+    def rows(start, own):
+        err = 0.5 * start + own
+        nu = err - start
+        return [{"index": str(k), "refine": "1", **{f"refined_d{c}_m": str(err[k][i]) for i, c in enumerate("xyz")},
+                 **{f"refine_nu_{c}_m": str(nu[k][i]) for i, c in enumerate("xyz")}} for k in range(n)]
+
+    start = rng.normal(size=(n, 3)) * 10
+    a = rows(start, rng.normal(size=(n, 3)) * 5)
+    st = answers_against_start(a)
+    assert st[0] == n and abs(st[1] - 0.5) < 0.05, st
+    same = answers_between_runs(a, a)
+    assert same[3] == 0.0 and same[4] > 0.999, same
+    fresh = answers_between_runs(rows(np.zeros((n, 3)), rng.normal(size=(n, 3))), rows(np.zeros((n, 3)), rng.normal(size=(n, 3))))
+    assert abs(fresh[4]) < 0.1 and fresh[3] > fresh[1], fresh
+    assert answers_against_start([]) is None and answers_between_runs(a[:2], a[:2]) is None
+
+
 def test_a_trajectory_runs_through_the_filter_with_faults_and_plots(tmp_path):
     labels = _tiny_arc(tmp_path, 40)
     test = [r for r in csv.DictReader(open(labels)) if r["split"] == "test"]
