@@ -1290,12 +1290,12 @@ fn refilter(cfg: &ProjectConfig, a: RefilterArgs) -> Result<()> {
             let faults = ev::track::faults_of(&track);
             let summary = ev::track::summarise(&track, &faults);
             let blocks = ev::track::blocks(&track, ev::track::BLOCKS);
+            // the whole arc as one block: its shares above and below the bands
             let whole = ev::track::blocks(&track, 1);
-            let tracking: Vec<&ev::track::TrackRow> = track.iter().filter(|r| r.nees_pos.is_finite()).collect();
-            let pos_above = tracking.iter().filter(|r| r.nees_pos > ev::track::NEES3_BAND.1).count() as f64 / tracking.len().max(1) as f64;
             let label = format!("{} arc {} ({name})", inputs.display(), k + 1);
             if a.brief {
-                let (below, above) = whole.first().map_or((f64::NAN, f64::NAN), |w| (w.state_below, w.state_above));
+                let (below, above, pos_above) =
+                    whole.first().map_or((f64::NAN, f64::NAN, f64::NAN), |w| (w.state_below, w.state_above, w.position_above));
                 println!(
                     "{label}: {:.2} / {:.2} %, in band {:.3} / {:.3} / {:.3}, above pos {pos_above:.3} state {above:.3}, below state {below:.3}, accepted {}{overrides}",
                     summary.filtered_pct.0,
@@ -1312,7 +1312,6 @@ fn refilter(cfg: &ProjectConfig, a: RefilterArgs) -> Result<()> {
             let _ = writeln!(breakdown, "{label}");
             breakdown.push_str(&ev::track::blocks_table(name, &blocks));
             report.insert(format!("{label} filter"), serde_json::to_value(&summary)?);
-            report.insert(format!("{label} position above its band"), serde_json::to_value(pos_above)?);
             report.insert(format!("{label} filter by time"), serde_json::to_value(&blocks)?);
         }
     }

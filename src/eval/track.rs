@@ -208,12 +208,40 @@ impl TrackRow {
         restart: bool,
     ) -> TrackRow {
         let truth_r = Vector3::from(r.position_m);
+        let input = FrameInput {
+            t_ns,
+            restart,
+            fix: Navigation::fix_of(&row.estimate),
+            answer: refined.and_then(|s| s.input),
+            truth_r,
+            truth_v: Vector3::from(r.velocity_mps),
+        };
         let mut t = TrackRow {
             index,
             time_s: r.time_s,
             range_m: r.range_m,
             raw_m: if row.estimate.status.has_pose() { row.err.position_m } else { f64::NAN },
             injected,
+            refine: refined.map(|s| s.outcome),
+            refined_err_b: refined.map_or([f64::NAN; 3], |s| (s.position_m - truth_r).into()),
+            refined_range_m: refined.map_or(f64::NAN, |s| s.position_m.norm() - truth_r.norm()),
+            refine_matches: refined.map_or([f64::NAN; 3], |s| s.matches),
+            refine_ms: refined.map_or(f64::NAN, |s| s.ms),
+            ..TrackRow::unjudged(input)
+        };
+        t.judge(f, refined.and_then(|s| s.fit));
+        t
+    }
+
+    /// A frame of `input` with nothing recorded and no filter column judged yet (NaN,
+    /// status and gate 0): what [`TrackRow::of`] and [`read_inputs`] fill in.
+    fn unjudged(input: FrameInput) -> TrackRow {
+        TrackRow {
+            index: 0,
+            time_s: f64::NAN,
+            range_m: f64::NAN,
+            raw_m: f64::NAN,
+            injected: false,
             status: 0,
             gate: 0,
             nis: f64::NAN,
@@ -224,23 +252,14 @@ impl TrackRow {
             nees_pos: f64::NAN,
             nees_vel: f64::NAN,
             nees: f64::NAN,
-            refine: refined.map(|s| s.outcome),
-            refined_err_b: refined.map_or([f64::NAN; 3], |s| (s.position_m - truth_r).into()),
-            refined_range_m: refined.map_or(f64::NAN, |s| s.position_m.norm() - truth_r.norm()),
+            refine: None,
+            refined_err_b: [f64::NAN; 3],
+            refined_range_m: f64::NAN,
             refine_fit: None,
-            refine_matches: refined.map_or([f64::NAN; 3], |s| s.matches),
-            refine_ms: refined.map_or(f64::NAN, |s| s.ms),
-            input: FrameInput {
-                t_ns,
-                restart,
-                fix: Navigation::fix_of(&row.estimate),
-                answer: refined.and_then(|s| s.input),
-                truth_r,
-                truth_v: Vector3::from(r.velocity_mps),
-            },
-        };
-        t.judge(f, refined.and_then(|s| s.fit));
-        t
+            refine_matches: [f64::NAN; 3],
+            refine_ms: f64::NAN,
+            input,
+        }
     }
 
     /// The filter's columns from its output after this frame (and what it made of the
@@ -265,12 +284,12 @@ impl TrackRow {
 /// The filter alone over a recorded arc (`arc`: a run's frames, [`read_inputs`]) under
 /// `cfg`: each frame's fix and refined answer as the run gave them, every filter column
 /// judged again. With the run's own `[filter]` it is the run to the bit (test
-/// `a_replayed_arc_is_its_run_to_the_bit`). Under another it is the first-order answer:
-/// the fixes and answers stay the run's, though in flight the filter's prediction is the
-/// classifier's prior and the refinements' start (an answer converges to the same place
-/// from anywhere in its basin, so the fixes, whose sigma is ~100x the answers', are what
-/// moves; a re-initialisation at another frame than the run's can leave an answer the
-/// run dropped as stale).
+/// `a_replayed_arc_is_its_run_to_the_bit`). Under another it is only a guide: the fixes
+/// and answers stay the run's, while in flight the filter's state is the classifier's
+/// prior and each refinement's start, and an answer depends on its start (two runs'
+/// answers at the same frame differ by more than either is off: docs/navd.md "The filter
+/// alone again over a recorded arc"); an answer the filter, re-initialised at other
+/// frames, meets while not tracking is counted stale.
 pub fn replay(cfg: &FilterConfig, residuals: Option<&[f64; SECTOR_COUNT]>, arc: &[TrackRow]) -> Result<Vec<TrackRow>, FilterError> {
     let mut filter = NavFilter::new(cfg, residuals)?;
     let mut out = Vec::with_capacity(arc.len());
@@ -285,16 +304,9 @@ pub fn replay(cfg: &FilterConfig, residuals: Option<&[f64; SECTOR_COUNT]>, arc: 
         let mut t = r.clone();
         let mut fit = None;
         if let Some(a) = &i.answer {
-            // as the lane hands it over (`refine::lane`): the scales before the answer
-            let (sigma_scale, sigma_scale_radial) = (filter.refined_sigma_scale(), filter.refined_sigma_scale_radial());
             let tracking = filter.status() == FilterStatus::Tracking;
-            let m = filter.refined_input_update(a);
-            fit = (m.gate != Gate::NoFix).then(|| AnswerFit {
-                measurement: m,
-                sigma_m: (a.covariance_b.trace() / 3.0).sqrt(),
-                sigma_scale,
-                sigma_scale_radial,
-            });
+            let m;
+            (m, fit) = AnswerFit::apply(&mut filter, a);
             t.refine = Some(match m.gate {
                 Gate::Accepted => LaneOutcome::Accepted,
                 _ if !tracking => LaneOutcome::Stale,
@@ -412,9 +424,11 @@ pub struct TrackBlock {
     pub nees_median: (f64, f64, f64),
     /// Tracking frames with each NEES in its 95 % band (position / velocity / state).
     pub in_band: (f64, f64, f64),
-    /// ... with the state's NEES below its band (conservative) and above it (over-confident).
+    /// ... with the state's NEES below its band (conservative) and above it (over-confident),
+    /// and with the position's above its own.
     pub state_below: f64,
     pub state_above: f64,
+    pub position_above: f64,
     /// Answers the filter compared here, their mean scale across and along the line of
     /// sight, and their error against their declared sigma (rms per axis: all three
     /// axes, along the line of sight, across it).
@@ -461,6 +475,7 @@ pub fn blocks(track: &[TrackRow], n: usize) -> Vec<TrackBlock> {
                 ),
                 state_below: frac(&|r| r.nees < NEES6_BAND.0),
                 state_above: frac(&|r| r.nees > NEES6_BAND.1),
+                position_above: frac(&|r| r.nees_pos > NEES3_BAND.1),
                 answers: fits.len(),
                 scale: (mean(&mut fits.iter().map(|(_, f)| f.sigma_scale)), mean(&mut fits.iter().map(|(_, f)| f.sigma_scale_radial))),
                 error_per_sigma: (
@@ -703,29 +718,19 @@ pub fn read_inputs(path: &std::path::Path) -> Result<Vec<(String, Vec<TrackRow>)
             }
             false => None,
         };
+        let input = FrameInput { t_ns: int(6)?, restart: flag(7)?, fix, answer, truth_r: vec3(8)?, truth_v: vec3(11)? };
         let row = TrackRow {
             index: int(1)? as usize,
             time_s: num(2)?,
             range_m: num(3)?,
             raw_m: num(4)?,
             injected: flag(5)?,
-            status: 0,
-            gate: 0,
-            nis: f64::NAN,
-            filtered_m: f64::NAN,
-            bound_m: f64::NAN,
-            velocity_mps: f64::NAN,
-            velocity_sigma_mps: f64::NAN,
-            nees_pos: f64::NAN,
-            nees_vel: f64::NAN,
-            nees: f64::NAN,
             refine,
             refined_err_b: [num(21)?, num(22)?, num(23)?],
             refined_range_m: num(24)?,
-            refine_fit: None,
             refine_matches: [num(25)?, num(26)?, num(27)?],
             refine_ms: num(28)?,
-            input: FrameInput { t_ns: int(6)?, restart: flag(7)?, fix, answer, truth_r: vec3(8)?, truth_v: vec3(11)? },
+            ..TrackRow::unjudged(input)
         };
         // an arc runs on while its variant stays and its frames go forward (an eval of
         // several sets writes one arc after the other)
@@ -852,16 +857,7 @@ mod tests {
                 model_m2: if k > 200 { 100.0 } else { 0.0 },
                 at_ns: t_ns,
             });
-            let fit = answer.and_then(|a| {
-                let scales = (filter.refined_sigma_scale(), filter.refined_sigma_scale_radial());
-                let m = filter.refined_input_update(&a);
-                (m.gate != Gate::NoFix).then(|| AnswerFit {
-                    measurement: m,
-                    sigma_m: (a.covariance_b.trace() / 3.0).sqrt(),
-                    sigma_scale: scales.0,
-                    sigma_scale_radial: scales.1,
-                })
-            });
+            let fit = answer.and_then(|a| AnswerFit::apply(&mut filter, &a).1);
             let mut r = row(k as f64 * 60.0, (f64::NAN, f64::NAN, f64::NAN), None);
             (r.index, r.injected, r.range_m) = (k, injected, b.r.norm());
             r.input = FrameInput { t_ns, restart, fix, answer, truth_r: b.r, truth_v: b.v };
@@ -944,6 +940,7 @@ mod tests {
         let third = 1.0 / 3.0;
         assert_eq!(b[0].in_band, (third, 1.0, third));
         assert_eq!((b[0].state_below, b[0].state_above), (third, third));
+        assert_eq!(b[0].position_above, third);
         assert_eq!(b[0].nees_median, (1.0, 2.0, 5.0));
         assert_eq!((b[0].answers, b[0].scale), (1, (0.5, 0.25)));
         let (all, along, across) = b[0].error_per_sigma;

@@ -186,9 +186,6 @@ pub struct NavFilter {
     refined_scale2_radial: f64,
     /// Answers compared so far (what `refined_sigma_adapt_prior_answers` counts from).
     refined_compared: u32,
-    /// The innovation covariance (m^2) of the last compared update: what the answers'
-    /// scale splits their NIS with.
-    last_s: Matrix3<f64>,
 }
 
 impl NavFilter {
@@ -220,7 +217,6 @@ impl NavFilter {
             refined_scale2: 1.0,
             refined_scale2_radial: 1.0,
             refined_compared: 0,
-            last_s: Matrix3::identity(),
         })
     }
 
@@ -410,19 +406,16 @@ impl NavFilter {
         let scale = 1.0 + (self.refined_scale2 - 1.0) * own;
         // the line of sight (the answer's own direction from the body's centre)
         let u = position_b / position_b.norm();
-        let covariance_b = match self.cfg.refined_sigma_adapt_radial {
-            false => covariance_b * scale,
+        let (covariance_b, sigma2) = match self.cfg.refined_sigma_adapt_radial {
+            false => (covariance_b * scale, given2 * scale),
             true => {
                 // D C D with D = sqrt(scale) across the line of sight, sqrt(radial) along it
                 let radial = 1.0 + (self.refined_scale2_radial - 1.0) * own;
                 let along = u * u.transpose();
                 let d = (Matrix3::identity() - along) * scale.sqrt() + along * radial.sqrt();
-                d * covariance_b * d
+                let c = d * covariance_b * d;
+                (c, c.trace() / 3.0)
             }
-        };
-        let sigma2 = match self.cfg.refined_sigma_adapt_radial {
-            false => given2 * scale,
-            true => covariance_b.trace() / 3.0,
         };
         let model2 = model2.min(0.99 * sigma2);
         let bias2 = rho2 * (sigma2 - model2) + model2;
@@ -435,10 +428,10 @@ impl NavFilter {
         for i in k..k + 3 {
             self.p[(i, i)] = if self.cfg.refined_bias_raise_on_growth { self.p[(i, i)] + growth } else { self.p[(i, i)].max(bias2) };
         }
-        let result = self.update_at(position_b, &(covariance_b * ((1.0 - rho2) * (1.0 - model2 / sigma2))), Source::Refined, at_ns);
+        let (result, s) = self.update_at(position_b, &(covariance_b * ((1.0 - rho2) * (1.0 - model2 / sigma2))), Source::Refined, at_ns);
         match result {
-            Ok(m) => self.adapt_refined_scale(m.nis, &m.innovation_b, &u),
-            Err((nis, nu)) => self.adapt_refined_scale(nis, &nu, &u),
+            Ok(m) => self.adapt_refined_scale(m.nis, &m.innovation_b, &s, &u),
+            Err((nis, nu)) => self.adapt_refined_scale(nis, &nu, &s, &u),
         }
         match result {
             Ok(m) => {
@@ -463,8 +456,8 @@ impl NavFilter {
     ///
     /// With `refined_sigma_adapt_radial` the innovation `nu` is split along the line of
     /// sight `u` and across it, each part against its own share of the innovation
-    /// covariance (1 and 2 degrees of freedom), each capped at the gate's ratio.
-    fn adapt_refined_scale(&mut self, nis: f64, nu: &Vector3<f64>, u: &Vector3<f64>) {
+    /// covariance `s` (1 and 2 degrees of freedom), each capped at the gate's ratio.
+    fn adapt_refined_scale(&mut self, nis: f64, nu: &Vector3<f64>, s: &Matrix3<f64>, u: &Vector3<f64>) {
         let mut gain = self.cfg.refined_sigma_adapt_gain;
         if gain <= 0.0 || nis.is_nan() {
             return;
@@ -485,7 +478,6 @@ impl NavFilter {
         }
         // a rejected answer's innovation can be any size: its ratio is capped like the
         // whole NIS's (a non-finite one counts at the cap)
-        let s = &self.last_s;
         let s_along = (u.transpose() * s * u)[0];
         let s_across = s.trace() - s_along;
         let nu_along = u.dot(nu);
@@ -500,13 +492,20 @@ impl NavFilter {
     /// The EKF update with a body-frame position `z` of covariance `r` (m^2) from
     /// `source` (whose bias it carries); `Err((nis, innovation))` beyond the gate.
     fn update(&mut self, z: &Vector3<f64>, r: &Matrix3<f64>, source: Source) -> Result<Measurement, (f64, Vector3<f64>)> {
-        self.update_at(z, r, source, self.t_ns)
+        self.update_at(z, r, source, self.t_ns).0
     }
 
     /// ... of a position at `at_ns` (<= the state's time): the state moved back by the
     /// lag dt, inertial r - v dt + a(r) dt^2 / 2, d/dx = [I, -dt I] (the gradient of the
     /// last term left out).
-    fn update_at(&mut self, z: &Vector3<f64>, r: &Matrix3<f64>, source: Source, at_ns: u64) -> Result<Measurement, (f64, Vector3<f64>)> {
+    /// With the result, the innovation covariance it was judged against (m^2).
+    fn update_at(
+        &mut self,
+        z: &Vector3<f64>,
+        r: &Matrix3<f64>,
+        source: Source,
+        at_ns: u64,
+    ) -> (Result<Measurement, (f64, Vector3<f64>)>, Matrix3<f64>) {
         let dt = (self.t_ns as f64 - at_ns as f64) / 1e9;
         let rot = *self.dynamics.body_from_inertial(self.secs(at_ns)).matrix();
         let mut h = SMatrix::<f64, 3, N>::zeros();
@@ -516,20 +515,19 @@ impl NavFilter {
         let ri = Vector3::new(self.x[0], self.x[1], self.x[2]);
         let nu = z - h * self.x - rot * (self.dynamics.accel(&ri) * (0.5 * dt * dt));
         let s = h * self.p * h.transpose() + r;
-        self.last_s = s;
         let Some(s_inv) = s.try_inverse() else {
-            return Err((f64::INFINITY, nu));
+            return (Err((f64::INFINITY, nu)), s);
         };
         let nis = (nu.transpose() * s_inv * nu)[0];
         if !(nis.is_finite() && nis <= self.cfg.gate_chi2) {
-            return Err((nis, nu));
+            return (Err((nis, nu)), s);
         }
         let k = self.p * h.transpose() * s_inv;
         let ikh = StateMatrix::identity() - k * h;
         self.x += k * nu;
         // Joseph form: stays symmetric positive definite whatever the rounding.
         self.p = ikh * self.p * ikh.transpose() + k * r * k.transpose();
-        Ok(Measurement { gate: Gate::Accepted, nis, innovation_b: nu })
+        (Ok(Measurement { gate: Gate::Accepted, nis, innovation_b: nu }), s)
     }
 
     fn reject(&mut self, fix: &Fix, sigma: f64, nis: f64, nu: Vector3<f64>) -> Measurement {

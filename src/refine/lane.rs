@@ -277,6 +277,19 @@ pub struct AnswerFit {
     pub sigma_scale_radial: f64,
 }
 
+impl AnswerFit {
+    /// A converged answer handed to the filter: the one way the lane and a replay of the
+    /// filter alone (`eval::track::replay`) do it. The filter's measurement, and where it
+    /// compared the answer, what it made of it (the scales as they were before it, the
+    /// answer's declared per-axis sigma).
+    pub fn apply(filter: &mut NavFilter, input: &RefinedInput) -> (Measurement, Option<AnswerFit>) {
+        let (sigma_scale, sigma_scale_radial) = (filter.refined_sigma_scale(), filter.refined_sigma_scale_radial());
+        let m = filter.refined_input_update(input);
+        let sigma_m = (input.covariance_b.trace() / 3.0).sqrt();
+        (m, (m.gate != Gate::NoFix).then_some(AnswerFit { measurement: m, sigma_m, sigma_scale, sigma_scale_radial }))
+    }
+}
+
 /// What the loop knows of a frame beside its pixels (for the refinement's start).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Known {
@@ -547,12 +560,10 @@ impl RefineLane {
                         let model = self.cfg.model_share(residual) * variance;
                         self.mismatch.push(a.ncc);
                         // a position at its own frame's time, the filter's state moved back to it
-                        let (sigma_scale, sigma_scale_radial) = (filter.refined_sigma_scale(), filter.refined_sigma_scale_radial());
                         let input = RefinedInput { position_b: z, covariance_b: r, model_m2: model, at_ns: f.t_ns };
                         out.input = Some(input);
-                        let m = filter.refined_input_update(&input);
-                        out.fit =
-                            (m.gate != Gate::NoFix).then(|| AnswerFit { measurement: m, sigma_m: variance.sqrt(), sigma_scale, sigma_scale_radial });
+                        let (m, fit) = AnswerFit::apply(filter, &input);
+                        out.fit = fit;
                         if m.gate == Gate::Accepted { LaneOutcome::Accepted } else { LaneOutcome::Rejected }
                     }
                     Ok(_) => LaneOutcome::NotConverged,
