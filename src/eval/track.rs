@@ -457,11 +457,12 @@ pub fn blocks(track: &[TrackRow], n: usize) -> Vec<TrackBlock> {
                 if k == 0 { f64::NAN } else { sum / k as f64 }
             };
             // per answer: its squared error over its variance, whole, along and across
+            // (each part against its own part of the declared covariance)
             let parts = |r: &TrackRow, f: &AnswerFit| {
                 let e2 = Vector3::from(r.refined_err_b).norm_squared();
                 let along2 = r.refined_range_m * r.refined_range_m;
-                let s2 = f.sigma_m * f.sigma_m;
-                (e2 / (3.0 * s2), along2 / s2, (e2 - along2).max(0.0) / (2.0 * s2))
+                let (s2, a2, c2) = (f.sigma_m * f.sigma_m, f.sigma_along_m * f.sigma_along_m, f.sigma_across_m * f.sigma_across_m);
+                (e2 / (3.0 * s2), along2 / a2, (e2 - along2).max(0.0) / (2.0 * c2))
             };
             TrackBlock {
                 from_s: from - t0,
@@ -491,7 +492,7 @@ pub fn blocks(track: &[TrackRow], n: usize) -> Vec<TrackBlock> {
 /// The blocks of one variant as text (breakdown.txt).
 pub fn blocks_table(variant: &str, blocks: &[TrackBlock]) -> String {
     let mut out = format!(
-        "{variant}: the filter by time (NEES median pos / vel / state; in band pos / vel / state; state below / above its band; answers: count, scale across / along, error / declared sigma rms per axis: all / along / across)\n"
+        "{variant}: the filter by time (NEES median pos / vel / state; in band pos / vel / state; state below / above its band; answers: count, scale across / along, error / declared sigma rms per axis: all / along / across, each against its own part)\n"
     );
     for b in blocks {
         let _ = writeln!(
@@ -785,6 +786,9 @@ mod tests {
         let fit = answer.map(|(_, _, sigma_m, sigma_scale, sigma_scale_radial)| AnswerFit {
             measurement: crate::filter::Measurement { gate: Gate::Accepted, nis: 1.0, innovation_b: Vector3::zeros() },
             sigma_m,
+            // half the rms along the line of sight, the rest across it
+            sigma_along_m: 0.5 * sigma_m,
+            sigma_across_m: sigma_m * ((3.0 - 0.25) / 2.0f64).sqrt(),
             sigma_scale,
             sigma_scale_radial,
         });
@@ -921,8 +925,9 @@ mod tests {
     /// that block, the last frame in the last),
     /// the state's NEES below, inside and above its band count a third each, medians and
     /// answers' error per sigma are the hand-computed ones (error (3, 4, 0) m, 3 m of it
-    /// along the line of sight, sigma 5 m: all sqrt(25 / 75), along 3 / 5, across
-    /// sqrt(16 / 50)), and a block with no answer says NaN, not 0.
+    /// along the line of sight, sigma 5 m rms per axis, 2.5 m of it along: all sqrt(25 /
+    /// 75), along 3 / 2.5, across sqrt(16 / (2 x 34.375))), and a block with no answer
+    /// says NaN, not 0.
     #[test]
     fn the_filter_by_time_counts_each_frame_once_against_its_own_band() {
         let answer = Some(([3.0, 4.0, 0.0], 3.0, 5.0, 0.5, 0.25));
@@ -945,7 +950,7 @@ mod tests {
         assert_eq!((b[0].answers, b[0].scale), (1, (0.5, 0.25)));
         let (all, along, across) = b[0].error_per_sigma;
         assert!(
-            (all - (25.0f64 / 75.0).sqrt()).abs() < 1e-12 && (along - 0.6).abs() < 1e-12 && (across - (16.0f64 / 50.0).sqrt()).abs() < 1e-12,
+            (all - (25.0f64 / 75.0).sqrt()).abs() < 1e-12 && (along - 1.2).abs() < 1e-12 && (across - (16.0f64 / 68.75).sqrt()).abs() < 1e-12,
             "{:?}",
             b[0].error_per_sigma
         );

@@ -150,20 +150,20 @@ impl LaneConfig {
     }
 
     /// The measurement covariance (B, m^2) of a refined position at `position_m` in a
-    /// frame of `size_px`: isotropic, `RefineConfig::fix_sigma_fraction_at` of the range at
-    /// the body's apparent radius, the law's reference answer at mismatch `residual`.
-    pub fn covariance(&self, position_m: &Vector3<f64>, size_px: u32, ncc: f64, residual: f64) -> Matrix3<f64> {
+    /// frame of `size_px`, and the per-axis variance within it that a shape model unlike
+    /// the frames' adds (m^2; 0 on the model's own frames): `RefineConfig::fix_sigma_at`
+    /// of the range at the body's apparent radius, the law's reference answer at mismatch
+    /// `residual`; across the line of sight (the answer's own direction from the body's
+    /// centre) and along it.
+    pub fn covariance(&self, position_m: &Vector3<f64>, size_px: u32, ncc: f64, residual: f64) -> (Matrix3<f64>, f64) {
         let range = position_m.norm();
         let radius_px = (self.body_radius_m / range).atan() / (self.fov_deg.to_radians() / size_px as f64);
-        let sigma = range * self.search.fix_sigma_fraction_at(radius_px, ncc, residual);
-        Matrix3::identity() * (sigma * sigma)
-    }
-
-    /// The share of [`LaneConfig::covariance`] that a shape model unlike the frames'
-    /// adds, where the reference mismatch is `residual` (0 on the model's own frames).
-    pub fn model_share(&self, residual: f64) -> f64 {
-        let f = self.search.fix_sigma_model_factor(residual);
-        1.0 - 1.0 / (f * f)
+        let s = self.search.fix_sigma_at(radius_px, ncc, residual);
+        let u = position_m / range;
+        let along = u * u.transpose();
+        let (across2, along2) = ((range * s.across).powi(2), (range * s.along).powi(2));
+        let c = (Matrix3::identity() - along) * across2 + along * along2;
+        (c, (range * s.model).powi(2))
     }
 }
 
@@ -272,7 +272,11 @@ pub struct LaneStep {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AnswerFit {
     pub measurement: Measurement,
+    /// The answer's declared sigma, m: rms per axis, along its line of sight (its own
+    /// direction from the body's centre) and across it per axis.
     pub sigma_m: f64,
+    pub sigma_along_m: f64,
+    pub sigma_across_m: f64,
     pub sigma_scale: f64,
     pub sigma_scale_radial: f64,
 }
@@ -285,8 +289,12 @@ impl AnswerFit {
     pub fn apply(filter: &mut NavFilter, input: &RefinedInput) -> (Measurement, Option<AnswerFit>) {
         let (sigma_scale, sigma_scale_radial) = (filter.refined_sigma_scale(), filter.refined_sigma_scale_radial());
         let m = filter.refined_input_update(input);
-        let sigma_m = (input.covariance_b.trace() / 3.0).sqrt();
-        (m, (m.gate != Gate::NoFix).then_some(AnswerFit { measurement: m, sigma_m, sigma_scale, sigma_scale_radial }))
+        let c = &input.covariance_b;
+        let u = input.position_b.normalize();
+        let along2 = (u.transpose() * c * u)[0];
+        let (sigma_m, sigma_along_m, sigma_across_m) =
+            ((c.trace() / 3.0).sqrt(), along2.max(0.0).sqrt(), ((c.trace() - along2).max(0.0) / 2.0).sqrt());
+        (m, (m.gate != Gate::NoFix).then_some(AnswerFit { measurement: m, sigma_m, sigma_along_m, sigma_across_m, sigma_scale, sigma_scale_radial }))
     }
 }
 
@@ -555,9 +563,7 @@ impl RefineLane {
                         let z = Vector3::from(a.position_m);
                         // the reference from the answers before this one, then this one joins them
                         let residual = self.mismatch.residual();
-                        let r = self.cfg.covariance(&z, side, a.ncc, residual);
-                        let variance = r.trace() / 3.0;
-                        let model = self.cfg.model_share(residual) * variance;
+                        let (r, model) = self.cfg.covariance(&z, side, a.ncc, residual);
                         self.mismatch.push(a.ncc);
                         // a position at its own frame's time, the filter's state moved back to it
                         let input = RefinedInput { position_b: z, covariance_b: r, model_m2: model, at_ns: f.t_ns };
@@ -730,7 +736,7 @@ mod tests {
         // the first four answers' sigmas use the floor; the fifth the lower quartile of the
         // four mismatches before it (numpy's interpolation, by hand)
         let sigma_at =
-            |a: &crate::refine::Refined, reference: f64| cfg.covariance(&Vector3::from(a.position_m), 224, a.ncc, reference)[(0, 0)].sqrt();
+            |a: &crate::refine::Refined, reference: f64| (cfg.covariance(&Vector3::from(a.position_m), 224, a.ncc, reference).0.trace() / 3.0).sqrt();
         for (a, sigma) in &answers[..4] {
             assert!((sigma - sigma_at(a, 0.0)).abs() <= 1e-9 * sigma, "{sigma} against the floor's {}", sigma_at(a, 0.0));
         }
@@ -842,12 +848,13 @@ mod tests {
             fix_sigma_residual: 0.002,
             fix_sigma_residual_exponent: 1.5,
             fix_sigma_min_px: 0.1,
+            fix_sigma_along_ratio: 0.25,
             ..RefineConfig::default()
         };
         let cfg = LaneConfig { search, ..LaneConfig::default() };
         // the range at which the body's apparent radius is r px of a 224 px frame
         let at = |r: f64| cfg.body_radius_m / (r * cfg.fov_deg.to_radians() / 224.0).tan();
-        // (r px, ncc, the per-axis sigma in px of r, by hand)
+        // (r px, ncc, the per-axis sigma across the line of sight in px of r, by hand)
         for (r, ncc, px) in [
             (70.0, 0.998, 0.5),
             (50.0, 0.998, 0.5 * 1.4 * 1.4),
@@ -855,27 +862,44 @@ mod tests {
             (120.0, 0.9995, 0.1),     // 0.5 (7/12)^2 (1/4)^1.5 = 0.02: the floor
         ] {
             let range = at(r);
-            let c = cfg.covariance(&Vector3::new(0.0, range, 0.0), 224, ncc, 0.0);
-            let sigma = c[(0, 0)].sqrt();
-            assert!((sigma - px / r * range).abs() < 1e-6 * range, "r {r}, ncc {ncc}: sigma {sigma} m, want {px} px of r");
-            assert_eq!(c, Matrix3::identity() * c[(0, 0)], "isotropic");
+            // the line of sight along +y: x and z across it
+            let (c, model) = cfg.covariance(&Vector3::new(0.0, range, 0.0), 224, ncc, 0.0);
+            let (across, along) = (c[(0, 0)].sqrt(), c[(1, 1)].sqrt());
+            assert!((across - px / r * range).abs() < 1e-6 * range, "r {r}, ncc {ncc}: sigma {across} m, want {px} px of r");
+            assert!((along - 0.25 * across).abs() < 1e-9 * range, "r {r}: along {along} m, want a quarter of {across}");
+            assert_eq!((c[(2, 2)], c[(0, 1)], c[(0, 2)], c[(1, 2)], model), (c[(0, 0)], 0.0, 0.0, 0.0, 0.0));
         }
+        // any line of sight: its eigenvalues, the direction the along one's
+        let z = Vector3::new(3000.0, -5000.0, 7000.0);
+        let (c, _) = cfg.covariance(&z, 224, 0.998, 0.0);
+        let u = z / z.norm();
+        let across = c * Vector3::new(7.0, 0.0, -3.0); // a vector across z
+        assert!((c * u - u * (u.transpose() * c * u)[0]).norm() < 1e-9 * c.norm() && across.dot(&u).abs() < 1e-9 * c.norm());
+        assert!(((u.transpose() * c * u)[0] - 0.0625 * (c.trace() - (u.transpose() * c * u)[0]) / 2.0).abs() < 1e-9 * c.norm());
     }
 
     #[test]
-    fn the_model_s_share_of_an_answer_s_variance_is_what_its_exponent_adds() {
-        // the same answer with the model's factor off (exponent 0) has the variance that
-        // is left when the model's share is taken out; at or below the configured
-        // reference there is no share, and 4x the reference at exponent 0.5 doubles the
-        // sigma: a share of 3/4
+    fn the_model_s_part_of_an_answer_s_variance_is_what_its_exponent_adds() {
+        // the same answer with the model's factor off (exponent 0) has the variance that is
+        // left when the model's part is taken out, in every direction; at or below the
+        // configured reference there is none, and 4x the reference at exponent 0.5 doubles
+        // the factor: (2^2 - 1) times the model law's variance, by hand
         let cfg = LaneConfig::default();
         let flat = LaneConfig { search: RefineConfig { fix_sigma_model_exponent: 0.0, ..cfg.search.clone() }, ..cfg.clone() };
         let floor = cfg.search.fix_sigma_residual;
         let z = Vector3::new(0.0, 9000.0, 0.0);
-        for (residual, share) in [(0.0, 0.0), (floor, 0.0), (4.0 * floor, 0.75), (15.0 * floor, 1.0 - 1.0 / 15.0)] {
-            assert!((cfg.model_share(residual) - share).abs() < 1e-12, "reference {residual}: share {}, want {share}", cfg.model_share(residual));
-            let (full, own) = (cfg.covariance(&z, 224, 0.97, residual)[(0, 0)], flat.covariance(&z, 224, 0.97, residual)[(0, 0)]);
-            assert!((full * (1.0 - share) - own).abs() < 1e-9 * own, "reference {residual}: {full} m^2 less its share is not {own}");
+        let r = (cfg.body_radius_m / 9000.0).atan() / (cfg.fov_deg.to_radians() / 224.0);
+        let ncc = 0.97;
+        for (residual, factor2) in [(0.0, 1.0), (floor, 1.0), (4.0 * floor, 4.0), (15.0 * floor, 15.0)] {
+            let reference = residual.max(floor);
+            let law = 0.23 * (70.0 / r) * ((1.0 - ncc) / reference).powf(cfg.search.fix_sigma_residual_exponent) / r * 9000.0;
+            let want = (factor2 - 1.0) * law * law;
+            let ((full, model), (own, none)) = (cfg.covariance(&z, 224, ncc, residual), flat.covariance(&z, 224, ncc, residual));
+            assert!((model - want).abs() <= 1e-9 * want.max(1.0) && none == 0.0, "reference {residual}: model {model} m^2, want {want}");
+            assert!(
+                (full - own - Matrix3::identity() * model).norm() < 1e-9 * full.norm(),
+                "reference {residual}: {full} less {own} is not {model} I"
+            );
         }
     }
 

@@ -151,14 +151,16 @@ pub struct RefineConfig {
     /// ... only while the state's per-axis position sigma is below this fraction of the
     /// range (the start must lie within the basin of convergence, docs/refine.md).
     pub max_start_sigma_fraction: f64,
-    /// A converged refinement's measurement noise in the filter, per axis, in px of the
-    /// body's apparent radius r: `fix_sigma_px` where r is `fix_sigma_radius_px` and the
-    /// answer's whole-image mismatch (1 - ncc) is `fix_sigma_residual`; times
-    /// (`fix_sigma_radius_px` / r)^`fix_sigma_exponent` and (mismatch /
-    /// `fix_sigma_residual`)^`fix_sigma_residual_exponent` elsewhere; as a fraction of the
-    /// range that over r. The answer comes from the surface detail in view (a smaller body,
-    /// a worse one) and is as good as the frame and its render agree: on two train arcs
-    /// the mismatch alone orders the answers' errors 10x (docs/refine.md "Onboard").
+    /// A converged refinement's measurement noise in the filter, per axis across the line
+    /// of sight, in px of the body's apparent radius r: `fix_sigma_px` where r is
+    /// `fix_sigma_radius_px` and the answer's whole-image mismatch (1 - ncc) is
+    /// `fix_sigma_residual`; times (`fix_sigma_radius_px` / r)^`fix_sigma_exponent` and
+    /// (mismatch / `fix_sigma_residual`)^`fix_sigma_residual_exponent` elsewhere; as a
+    /// fraction of the range that over r. The answer comes from the surface detail in view
+    /// (a smaller body, a worse one) and is as good as the frame and its render agree: on
+    /// two train arcs the mismatch alone orders the answers' errors 10x (docs/refine.md
+    /// "Onboard"). Fitted (maximum likelihood) to 719 answers of five train runs of the
+    /// 49k arcs (docs/refine.md "The answers' sigma across and along the line of sight").
     pub fix_sigma_px: f64,
     pub fix_sigma_radius_px: f64,
     pub fix_sigma_exponent: f64,
@@ -166,6 +168,12 @@ pub struct RefineConfig {
     pub fix_sigma_residual_exponent: f64,
     /// ... but never below this, px (the law is fitted to answers of 0.05-2 px).
     pub fix_sigma_min_px: f64,
+    /// ... and along the line of sight (the answer's direction from the body's centre)
+    /// this times that sigma (1: isotropic): the range comes from the body's apparent
+    /// size, the whole limb, and is read 2-4x better than the direction. The pooled fit
+    /// says 0.30, single train runs 0.25-0.46; the widest is kept, since an answer whose
+    /// sigma is too narrow is gated and lost (docs/refine.md "Across and along").
+    pub fix_sigma_along_ratio: f64,
     /// Along a tracked arc, `fix_sigma_residual` is at least the lower quartile of the
     /// mismatches of the last this many converged answers (from 4 of them on; 0: the
     /// configured value alone). A good answer's mismatch is the model's own as much as the
@@ -181,6 +189,27 @@ pub struct RefineConfig {
     /// residual's variance; on the 218k model's train arc 0.5 was the more consistent of
     /// 0.3 and 0.5 (docs/refine.md "The mismatch a good answer has").
     pub fix_sigma_model_exponent: f64,
+    /// That growth is a variance of its own, (factor^2 - 1) times the square of a
+    /// reference sigma with its own law: `fix_sigma_model_px` at `fix_sigma_radius_px`,
+    /// times (`fix_sigma_radius_px` / r)^`fix_sigma_model_radius_exponent` (the mismatch
+    /// as above), isotropic. Fitted on the 218k train arc where the answer's own part was
+    /// (docs/refine.md "The mismatch a good answer has"): a shape model's error in view
+    /// does not shrink with the body's size as the answer's own does.
+    pub fix_sigma_model_px: f64,
+    pub fix_sigma_model_radius_exponent: f64,
+}
+
+/// A converged answer's 1-sigma per axis, as fractions of the range
+/// ([`RefineConfig::fix_sigma_at`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AnswerSigma {
+    /// Across the line of sight, the whole.
+    pub across: f64,
+    /// Along it, the whole.
+    pub along: f64,
+    /// The part a shape model unlike the frames' adds, in every direction (0 on the
+    /// model's own frames: a factor of 1).
+    pub model: f64,
 }
 
 impl Default for RefineConfig {
@@ -215,14 +244,17 @@ impl Default for RefineConfig {
             loop_verify_offset_pct: 3.0,
             period_s: 600.0,
             max_start_sigma_fraction: 0.07,
-            fix_sigma_px: 0.23,
+            fix_sigma_px: 0.174,
             fix_sigma_radius_px: 70.0,
-            fix_sigma_exponent: 1.0,
+            fix_sigma_exponent: 1.65,
             fix_sigma_residual: 0.002,
-            fix_sigma_residual_exponent: 1.75,
+            fix_sigma_residual_exponent: 1.6,
             fix_sigma_min_px: 0.05,
+            fix_sigma_along_ratio: 0.5,
             fix_sigma_residual_answers: 16,
             fix_sigma_model_exponent: 0.5,
+            fix_sigma_model_px: 0.23,
+            fix_sigma_model_radius_exponent: 1.0,
         }
     }
 }
@@ -243,32 +275,32 @@ impl RefineConfig {
         }
     }
 
-    /// A converged refinement's per-axis 1-sigma as a fraction of the range, where the
+    /// A converged refinement's per-axis 1-sigma as fractions of the range, where the
     /// body's apparent radius is `radius_px` (px of the refined frame) and the answer's
     /// whole-image match is `ncc`.
-    pub fn fix_sigma_fraction(&self, radius_px: f64, ncc: f64) -> f64 {
-        self.fix_sigma_fraction_at(radius_px, ncc, self.fix_sigma_residual)
+    pub fn fix_sigma(&self, radius_px: f64, ncc: f64) -> AnswerSigma {
+        self.fix_sigma_at(radius_px, ncc, self.fix_sigma_residual)
     }
 
     /// ... with `residual` as the mismatch of the law's reference answer (at least
     /// `fix_sigma_residual`: [`MismatchReference`]).
-    pub fn fix_sigma_fraction_at(&self, radius_px: f64, ncc: f64, residual: f64) -> f64 {
+    pub fn fix_sigma_at(&self, radius_px: f64, ncc: f64, residual: f64) -> AnswerSigma {
         let r = radius_px.max(1.0);
         let reference = residual.max(self.fix_sigma_residual);
         // a perfect match (1 - ncc = 0) would promise an exact answer: the floor decides
-        let mismatch = (1.0 - ncc).max(1e-9) / reference;
-        let model = self.fix_sigma_model_factor(residual);
-        let px = self.fix_sigma_px
-            * model
-            * (self.fix_sigma_radius_px / r).powf(self.fix_sigma_exponent)
-            * mismatch.powf(self.fix_sigma_residual_exponent);
-        px.max(self.fix_sigma_min_px) / r
+        let mismatch = ((1.0 - ncc).max(1e-9) / reference).powf(self.fix_sigma_residual_exponent);
+        let size = self.fix_sigma_radius_px / r;
+        let own = (self.fix_sigma_px * size.powf(self.fix_sigma_exponent) * mismatch).max(self.fix_sigma_min_px) / r;
+        let f = self.fix_sigma_model_factor(residual);
+        let model = (f * f - 1.0).sqrt() * self.fix_sigma_model_px * size.powf(self.fix_sigma_model_radius_exponent) * mismatch / r;
+        let whole = |own: f64| (own * own + model * model).sqrt();
+        AnswerSigma { across: whole(own), along: whole(self.fix_sigma_along_ratio * own), model }
     }
 
     /// The factor by which the law's reference answer is worse where the reference
     /// mismatch is `residual` (>= 1: (residual / `fix_sigma_residual`)^
     /// `fix_sigma_model_exponent`, 1 at or below the configured reference): the model's
-    /// share of an answer's variance is 1 - 1 / factor^2.
+    /// part of an answer's variance is (factor^2 - 1) times `fix_sigma_model_px`'s law's.
     pub fn fix_sigma_model_factor(&self, residual: f64) -> f64 {
         let reference = residual.max(self.fix_sigma_residual);
         (reference / self.fix_sigma_residual).powf(self.fix_sigma_model_exponent)
@@ -284,7 +316,7 @@ impl RefineConfig {
     }
 
     pub fn validate(&self) -> Result<(), RefineError> {
-        let checks: [(&'static str, f64, bool, &'static str); 34] = [
+        let checks: [(&'static str, f64, bool, &'static str); 37] = [
             ("grid_radius_deg", self.grid_radius_deg, (0.0..=45.0).contains(&self.grid_radius_deg), "use [0, 45] deg (0: no grid)"),
             ("grid_rings", self.grid_rings as f64, (1..=12).contains(&self.grid_rings), "use 1..=12"),
             ("grid_size", self.grid_size as f64, (16..=1024).contains(&self.grid_size), "use 16..=1024 px"),
@@ -362,6 +394,19 @@ impl RefineConfig {
                 "use [0, 4] (0: the match does not matter)",
             ),
             ("fix_sigma_min_px", self.fix_sigma_min_px, (0.0..=100.0).contains(&self.fix_sigma_min_px), "use [0, 100] px"),
+            (
+                "fix_sigma_along_ratio",
+                self.fix_sigma_along_ratio,
+                self.fix_sigma_along_ratio > 0.0 && self.fix_sigma_along_ratio <= 10.0,
+                "use (0, 10] (1: as across the line of sight)",
+            ),
+            ("fix_sigma_model_px", self.fix_sigma_model_px, (0.0..=100.0).contains(&self.fix_sigma_model_px), "use [0, 100] px"),
+            (
+                "fix_sigma_model_radius_exponent",
+                self.fix_sigma_model_radius_exponent,
+                (0.0..=4.0).contains(&self.fix_sigma_model_radius_exponent),
+                "use [0, 4]",
+            ),
             (
                 "fix_sigma_model_exponent",
                 self.fix_sigma_model_exponent,
@@ -1173,14 +1218,17 @@ mod tests {
         }
         assert_eq!(off.residual(), 0.002);
         // the law divides the mismatch by the reference: 15x the mismatch at 15x the
-        // reference is the configured answer's sigma times 15^fix_sigma_model_exponent (0.5)
-        let (a, b) = (cfg.fix_sigma_fraction(70.0, 1.0 - 0.002), cfg.fix_sigma_fraction_at(70.0, 1.0 - 0.03, 0.03));
-        assert!((a - 0.23 / 70.0).abs() < 1e-12, "{a}");
-        assert!((b - a * 15f64.sqrt()).abs() < 1e-12, "{a} {b}");
+        // reference is the configured answer's own sigma, and beside it the model's part,
+        // sqrt(15^(2 x fix_sigma_model_exponent) - 1) = sqrt(14) times fix_sigma_model_px
+        let (a, b) = (cfg.fix_sigma(70.0, 1.0 - 0.002), cfg.fix_sigma_at(70.0, 1.0 - 0.03, 0.03));
+        assert!((a.across - 0.174 / 70.0).abs() < 1e-12 && (a.along - 0.5 * a.across).abs() < 1e-15 && a.model == 0.0, "{a:?}");
+        assert!((b.model - 14f64.sqrt() * 0.23 / 70.0).abs() < 1e-12, "{b:?}");
+        assert!((b.across.powi(2) - (a.across.powi(2) + b.model.powi(2))).abs() < 1e-15, "{a:?} {b:?}");
+        assert!((b.along.powi(2) - (a.along.powi(2) + b.model.powi(2))).abs() < 1e-15, "{a:?} {b:?}");
         let flat = RefineConfig { fix_sigma_model_exponent: 0.0, ..cfg.clone() };
-        assert!((flat.fix_sigma_fraction_at(70.0, 1.0 - 0.03, 0.03) - a).abs() < 1e-15);
+        assert_eq!(flat.fix_sigma_at(70.0, 1.0 - 0.03, 0.03), a, "no model factor: the answer's own sigma alone");
         // a reference below the configured one is the configured one
-        assert_eq!(cfg.fix_sigma_fraction_at(50.0, 0.99, 0.0005), cfg.fix_sigma_fraction(50.0, 0.99));
+        assert_eq!(cfg.fix_sigma_at(50.0, 0.99, 0.0005), cfg.fix_sigma(50.0, 0.99));
         assert!(RefineConfig { fix_sigma_residual_answers: 65, ..cfg }.validate().is_err());
     }
 }

@@ -1,12 +1,12 @@
 """`python -m bennunet_train COMMAND ...`, the console scripts without installing the package:
-train, train-suite, export, quantize, report, plot-eval, plot-replay, plot-track, plot-refine, experiment, results, levers, export-trunk, limb-centre."""
+train, train-suite, export, quantize, report, plot-eval, plot-replay, plot-track, plot-refine, experiment, results, levers, export-trunk, limb-centre, answer-law."""
 
 import sys
 
-from . import evalplot, experiment, levers, limb, refineplot, replayplot, report, results, suite, trackplot, train, trunk
+from . import answerlaw, evalplot, experiment, levers, limb, refineplot, replayplot, report, results, suite, trackplot, train, trunk
 
 COMMANDS = {"train": train.main, "train-suite": suite.main_suite, "export": suite.main_export, "quantize": suite.main_quantize, "report": report.main, "plot-eval": evalplot.main, "plot-replay": replayplot.main, "plot-track": trackplot.main, "plot-refine": refineplot.main,
-            "experiment": experiment.main, "results": results.main, "levers": levers.main, "export-trunk": trunk.main, "limb-centre": limb.main}
+            "experiment": experiment.main, "results": results.main, "levers": levers.main, "export-trunk": trunk.main, "limb-centre": limb.main, "answer-law": answerlaw.main}
 
 
 def main():

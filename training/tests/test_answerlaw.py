@@ -1,0 +1,42 @@
+"""The sigma law's fit (`answer-law --fit`) against answers drawn from a known law, and the
+along / across split of an answer's error against its covariance by hand."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bennunet_train.answerlaw import answers, fit_law
+
+
+def test_the_fit_recovers_the_law_the_answers_were_drawn_from():
+    # 3,000 answers at r 45-115 px and mismatch 0.001-0.004, Gaussian per axis: across
+    # 0.2 (70 / r)^1.5 (mismatch / 0.002)^1.2 px, along 0.4x that
+    rng = np.random.default_rng(11)
+    n = 3000
+    r = rng.uniform(45, 115, n)
+    mis = np.exp(rng.uniform(np.log(0.001), np.log(0.004), n))
+    s = 0.2 * (70 / r) ** 1.5 * (mis / 0.002) ** 1.2
+    across = np.sqrt((rng.normal(0, 1, n) ** 2 + rng.normal(0, 1, n) ** 2) / 2) * s
+    along = rng.normal(0, 1, n) * 0.4 * s
+    p0, a, c, ratio = fit_law(r, mis, along, across)
+    assert abs(p0 - 0.2) < 0.01 and abs(a - 1.5) < 0.15 and abs(c - 1.2) < 0.1 and abs(ratio - 0.4) < 0.02, (p0, a, c, ratio)
+    # an isotropic draw fits a ratio of 1
+    *_, one = fit_law(r, mis, rng.normal(0, 1, n) * s, across)
+    assert abs(one - 1.0) < 0.05, one
+
+
+def test_an_answer_s_error_is_split_along_its_own_line_of_sight():
+    # the truth at (0, 10 km, 0), the answer 30 m farther out and 40 m across (+x); its
+    # covariance 100 m^2 along y and 400 across: along 30 / 10, across rms per axis
+    # 40 / sqrt(2) over 20
+    truth = {"t_ns": "5", "true_x_m": "0", "true_y_m": "10000", "true_z_m": "0", "answer": "0"}
+    ans = {"t_ns": "9", "answer": "1", "answer_at_ns": "5", "answer_x_m": "40", "answer_y_m": "10030", "answer_z_m": "0",
+           "answer_cxx_m2": "400", "answer_cxy_m2": "0", "answer_cxz_m2": "0", "answer_cyy_m2": "100", "answer_cyz_m2": "0",
+           "answer_czz_m2": "400", "answer_model_m2": "0", "refine_ncc": "0.998"}
+    a = answers([truth, ans])
+    u = np.array([40.0, 10030.0, 0.0]) / np.hypot(40.0, 10030.0)
+    e = np.array([40.0, 30.0, 0.0])
+    assert len(a.range_m) == 1 and abs(a.range_m[0] - 10000.0) < 1e-9
+    assert abs(a.err_along[0] - e @ u) < 1e-9 and abs(a.err_along[0] - 30.0) < 0.2
+    assert abs(a.err_across[0] - np.sqrt((e @ e - (e @ u) ** 2) / 2)) < 1e-9
+    assert abs(a.sigma_along[0] - 10.0) < 0.01 and abs(a.sigma_across[0] - 20.0) < 0.01 and abs(a.mismatch[0] - 0.002) < 1e-12
