@@ -61,7 +61,8 @@ struct RefilterArgs {
     inputs: Vec<PathBuf>,
     /// One line per arc instead of the tables (for sweeps): filtered median / p95 % of
     /// range, NEES in band position / velocity / state, the position's and the state's
-    /// share above their bands, the state's below, answers accepted.
+    /// share above their bands, the state's below, the median NEES of the position and of
+    /// the velocity given it, answers accepted.
     #[arg(long)]
     brief: bool,
     /// navd config whose [filter] runs (default: the project config's navd_config).
@@ -1297,12 +1298,14 @@ fn refilter(cfg: &ProjectConfig, a: RefilterArgs) -> Result<()> {
                 let (below, above, pos_above) =
                     whole.first().map_or((f64::NAN, f64::NAN, f64::NAN), |w| (w.state_below, w.state_above, w.position_above));
                 println!(
-                    "{label}: {:.2} / {:.2} %, in band {:.3} / {:.3} / {:.3}, above pos {pos_above:.3} state {above:.3}, below state {below:.3}, accepted {}{overrides}",
+                    "{label}: {:.2} / {:.2} %, in band {:.3} / {:.3} / {:.3}, above pos {pos_above:.3} state {above:.3}, below state {below:.3}, NEES median pos {:.2} vel given pos {:.2}, accepted {}{overrides}",
                     summary.filtered_pct.0,
                     summary.filtered_pct.1,
                     summary.nees_pos_in_band,
                     summary.nees_vel_in_band,
                     summary.nees_in_band,
+                    summary.nees_median_pos_vel_given_pos.0,
+                    summary.nees_median_pos_vel_given_pos.1,
                     summary.refined_accepted
                 );
             } else {

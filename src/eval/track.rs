@@ -334,6 +334,10 @@ pub struct TrackSummary {
     pub nees_pos_in_band: f64,
     pub nees_vel_in_band: f64,
     pub nees_in_band: f64,
+    /// Median NEES of the position and of the velocity given the position (the state's
+    /// less the position's: the part the position's error does not explain, chi-square
+    /// with 3 dof, median 2.37, where the filter is consistent).
+    pub nees_median_pos_vel_given_pos: (f64, f64),
     pub nis_mean_accepted: f64,
     pub accepted: usize,
     pub rejected: usize,
@@ -390,6 +394,10 @@ pub fn summarise(track: &[TrackRow], faults: &Faults) -> TrackSummary {
         nees_pos_in_band: frac(&|r| (NEES3_BAND.0..=NEES3_BAND.1).contains(&r.nees_pos)),
         nees_vel_in_band: frac(&|r| (NEES3_BAND.0..=NEES3_BAND.1).contains(&r.nees_vel)),
         nees_in_band: frac(&|r| (NEES6_BAND.0..=NEES6_BAND.1).contains(&r.nees)),
+        nees_median_pos_vel_given_pos: {
+            let both: Vec<&&TrackRow> = tr.iter().filter(|r| r.nees.is_finite() && r.nees_pos.is_finite()).collect();
+            (median_p95(both.iter().map(|r| r.nees_pos)).0, median_p95(both.iter().map(|r| r.nees - r.nees_pos)).0)
+        },
         nis_mean_accepted: accepted.iter().map(|r| r.nis).sum::<f64>() / accepted.len().max(1) as f64,
         accepted: accepted.len(),
         rejected: track.iter().filter(|r| r.gate == Gate::Rejected as u8).count(),
@@ -533,6 +541,7 @@ pub fn table(columns: &[(&str, &TrackSummary)]) -> String {
     t.line("within 3-sigma bound", |t| format!("{:.3}", t.within_bound));
     t.line("NEES in 95 % band: position (3) / state (6)", |t| format!("{:.3} / {:.3}", t.nees_pos_in_band, t.nees_in_band));
     t.line("NEES in 95 % band: velocity alone (3)", |t| format!("{:.3}", t.nees_vel_in_band));
+    t.line("NEES median: position / velocity given it (2.37)", |t| pair(t.nees_median_pos_vel_given_pos, 2));
     t.line("NIS mean of accepted fixes (3 if consistent)", |t| format!("{:.2}", t.nis_mean_accepted));
     t.line("fixes accepted / rejected", |t| format!("{} / {}", t.accepted, t.rejected));
     t.line("(re)initialisations", |t| t.initialisations.to_string());
@@ -778,6 +787,11 @@ mod tests {
         f.estimate.covariance_b[(3, 0)] = 0.19;
         let (p2, v2, state2) = nees_of(&f, &truth_r, &truth_v);
         assert!((p2 - p).abs() < 1e-9 && (v2 - v).abs() < 1e-9 && state2 < state, "{p2} {v2} {state2}");
+        // the state's less the position's is the velocity's given the position, by hand: vx
+        // given px = 2 m is expected at 0.19 / 4 x 2 = 0.095 m/s with variance 0.01 - 0.19^2
+        // / 4, vy and vz as they were (1 each)
+        let given = 2.0 + (0.1f64 - 0.095).powi(2) / (0.01 - 0.19f64.powi(2) / 4.0);
+        assert!((state2 - p2 - given).abs() < 1e-6, "{} against {given}", state2 - p2);
     }
 
     /// A frame of a made-up arc: its time, NEES (position, velocity, state) and maybe an
