@@ -4,7 +4,9 @@ filter_inputs.csv that `bennunet eval --refine` writes on a trajectory set: per 
 answers' error along the line of sight and across it over their declared sigma there (1:
 honest), by range; and the law's own-part keys fitted by maximum likelihood to the answers
 without a model part (`answer_model_m2` 0: frames of the candidates' own shape model).
-`python -m bennunet_train answer-law out/run/filter_inputs.csv [more ...] [--fit] [--out DIR]`."""
+`python -m bennunet_train answer-law out/run/filter_inputs.csv [more ...] [--fit] [--out DIR] [--oracle-out DIR]`
+(`--oracle-out`: the same inputs with the answers' covariance calibrated by the truth, a bound
+for `bennunet refilter`)."""
 
 from __future__ import annotations
 
@@ -73,6 +75,41 @@ def ratios(a: Answers, mask=None):
             float(np.sqrt(np.mean((a.err_across[m] / a.sigma_across[m]) ** 2))))
 
 
+def oracle_rows(rows, bins_km=RANGE_BINS_KM):
+    """A bound, not a method: `rows` of one variant of filter_inputs.csv with each
+    answer's covariance rescaled along its line of sight and across it by the run's own
+    rms error / declared sigma there in its range band (from the truth), and its
+    model-mismatch variance with it; what `bennunet refilter` makes of such answers is
+    the best any sigma law calibrated per arc, direction and range could give that
+    filter. Returns (new rows, {band: (along scale, across scale)})."""
+    ans = answers(rows)
+    edges = [lo * 1e3 for lo, _ in bins_km[1:]]
+    band = np.searchsorted(edges, ans.range_m, side="right")
+    scales = {}
+    for b in sorted(set(band.tolist())):
+        _, along, across = ratios(ans, band == b)
+        scales[b] = (along, across)
+    out, k = [], 0
+    by_t = {r["t_ns"]: r for r in rows}
+    for r in rows:
+        r = dict(r)
+        if r.get("answer") == "1" and r["answer_at_ns"] in by_t:
+            ka, kc = scales[int(band[k])]
+            k += 1
+            z = np.array([_f(r, q) for q in ("answer_x_m", "answer_y_m", "answer_z_m")])
+            u = z / np.linalg.norm(z)
+            c = [_f(r, f"answer_c{q}_m2") for q in ("xx", "xy", "xz", "yy", "yz", "zz")]
+            cov = np.array([[c[0], c[1], c[2]], [c[1], c[3], c[4]], [c[2], c[4], c[5]]])
+            uu = np.outer(u, u)
+            d = ka * uu + kc * (np.eye(3) - uu)
+            new = d @ cov @ d
+            for q, (i, j) in zip(("xx", "xy", "xz", "yy", "yz", "zz"), ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
+                r[f"answer_c{q}_m2"] = repr(float(new[i, j]))
+            r["answer_model_m2"] = repr(float(_f(r, "answer_model_m2") * np.trace(new) / np.trace(cov)))
+        out.append(r)
+    return out, scales
+
+
 def apparent_radius_px(range_m, body_radius_m=245.0, fov_deg=3.97, size_px=224):
     """The body's apparent radius in px of the refined frame, as `LaneConfig::covariance`."""
     return np.arctan(body_radius_m / range_m) / (np.radians(fov_deg) / size_px)
@@ -108,6 +145,9 @@ def main(argv=None):
     ap.add_argument("--size", type=int, default=224, help="the refined frame's side, px")
     ap.add_argument("--body-radius-m", type=float, default=245.0)
     ap.add_argument("--out", type=Path, help="write answer_law.png here")
+    ap.add_argument("--oracle-out", type=Path,
+                    help="write each input again here (oracle_<run>.csv) with its answers' covariance calibrated by the truth per "
+                         "direction and range band: a bound for `bennunet refilter`, not a method")
     a = ap.parse_args(argv)
     pooled = []
     print("run: answers, rms error / declared sigma along the line of sight / across it (per axis); the same by range")
@@ -126,6 +166,15 @@ def main(argv=None):
         model = np.median(ans.model_m2 / (ans.sigma_across ** 2))
         print(f"{f} ({v}): {n} answers, {al:.2f} / {ac:.2f}; {by}; model share median {model:.2f}")
         pooled.append(ans)
+        if a.oracle_out:
+            a.oracle_out.mkdir(parents=True, exist_ok=True)
+            new, scales = oracle_rows([r for r in rows if r["variant"] == v])
+            dst = a.oracle_out / f"oracle_{f.parent.name}.csv"
+            with open(dst, "w", newline="") as fh:
+                w = csv.DictWriter(fh, fieldnames=list(rows[0].keys()), lineterminator="\n")
+                w.writeheader()
+                w.writerows(new)
+            print(f"  wrote {dst}: scales along / across by band " + ", ".join(f"{b}: {x:.2f} / {y:.2f}" for b, (x, y) in scales.items()))
     if not pooled:
         raise SystemExit("no answers in any file")
     if a.fit:

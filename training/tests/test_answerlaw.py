@@ -40,3 +40,41 @@ def test_an_answer_s_error_is_split_along_its_own_line_of_sight():
     assert abs(a.err_along[0] - e @ u) < 1e-9 and abs(a.err_along[0] - 30.0) < 0.2
     assert abs(a.err_across[0] - np.sqrt((e @ e - (e @ u) ** 2) / 2)) < 1e-9
     assert abs(a.sigma_along[0] - 10.0) < 0.01 and abs(a.sigma_across[0] - 20.0) < 0.01 and abs(a.mismatch[0] - 0.002) < 1e-12
+
+
+def test_the_oracle_calibrates_each_band_and_direction_to_one_sigma():
+    # 40 answers in two range bands, errors drawn at 0.2 (along) and 0.7 (across) of their
+    # isotropic declared sigma near, 0.5 / 1.3 far: after the oracle every band's rms
+    # error over its declared sigma is 1 in both directions, and the model variance
+    # follows the covariance's trace
+    from bennunet_train.answerlaw import oracle_rows, ratios
+
+    rng = np.random.default_rng(3)
+    rows = []
+    for k in range(40):
+        far = k % 2 == 1
+        r_m = 14000.0 if far else 7000.0
+        d = rng.normal(0, 1, 3)
+        d /= np.linalg.norm(d)
+        truth = d * r_m
+        sigma = 10.0
+        ka, kc = (0.5, 1.3) if far else (0.2, 0.7)
+        e_across = rng.normal(0, 1, 3) * kc * sigma
+        e_across -= (e_across @ d) * d
+        z = truth + d * rng.normal(0, 1) * ka * sigma + e_across
+        t = str(1000 + k)
+        rows.append({"t_ns": t, "answer": "0", "true_x_m": repr(float(truth[0])), "true_y_m": repr(float(truth[1])), "true_z_m": repr(float(truth[2]))})
+        rows.append({"t_ns": t + "9", "answer": "1", "answer_at_ns": t, "answer_x_m": repr(float(z[0])), "answer_y_m": repr(float(z[1])),
+                     "answer_z_m": repr(float(z[2])), "answer_cxx_m2": "100", "answer_cxy_m2": "0", "answer_cxz_m2": "0",
+                     "answer_cyy_m2": "100", "answer_cyz_m2": "0", "answer_czz_m2": "100", "answer_model_m2": "30",
+                     "refine_ncc": "0.998"})
+    new, scales = oracle_rows(rows)
+    assert sorted(scales) == [0, 2], scales
+    a = answers(new)
+    for near in (True, False):
+        m = (a.range_m < 9000.0) if near else (a.range_m >= 12000.0)
+        n, along, across = ratios(a, m)
+        assert n == 20 and abs(along - 1.0) < 1e-6 and abs(across - 1.0) < 1e-6, (near, n, along, across)
+    model = np.array([float(r["answer_model_m2"]) for r in new if r["answer"] == "1"])
+    trace = a.sigma_along ** 2 + 2 * a.sigma_across ** 2
+    assert np.allclose(model / trace, 30.0 / 300.0), model / trace
