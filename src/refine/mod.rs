@@ -159,8 +159,9 @@ pub struct RefineConfig {
     /// fraction of the range that over r. The answer comes from the surface detail in view
     /// (a smaller body, a worse one) and is as good as the frame and its render agree: on
     /// two train arcs the mismatch alone orders the answers' errors 10x (docs/refine.md
-    /// "Onboard"). Fitted (maximum likelihood) to 719 answers of five train runs of the
-    /// 49k arcs (docs/refine.md "The answers' sigma across and along the line of sight").
+    /// "Onboard"). `answer-law --fit` refits it (docs/refine.md "Across and along the line
+    /// of sight": 0.174 px, 1.65, 1.6 and an along ratio of 0.3-0.5, measured and not
+    /// adopted).
     pub fix_sigma_px: f64,
     pub fix_sigma_radius_px: f64,
     pub fix_sigma_exponent: f64,
@@ -169,10 +170,10 @@ pub struct RefineConfig {
     /// ... but never below this, px (the law is fitted to answers of 0.05-2 px).
     pub fix_sigma_min_px: f64,
     /// ... and along the line of sight (the answer's direction from the body's centre)
-    /// this times that sigma (1: isotropic): the range comes from the body's apparent
-    /// size, the whole limb, and is read 2-4x better than the direction. The pooled fit
-    /// says 0.30, single train runs 0.25-0.46; the widest is kept, since an answer whose
-    /// sigma is too narrow is gated and lost (docs/refine.md "Across and along").
+    /// this times that sigma (1: isotropic, the default): the range comes from the body's
+    /// apparent size, the whole limb, and at phases below ~50 deg is read 3-6x better
+    /// than the direction, at 55-67 deg hardly better; a fixed ratio fits no set of arcs
+    /// (docs/refine.md "Across and along the line of sight").
     pub fix_sigma_along_ratio: f64,
     /// Along a tracked arc, `fix_sigma_residual` is at least the lower quartile of the
     /// mismatches of the last this many converged answers (from 4 of them on; 0: the
@@ -244,13 +245,13 @@ impl Default for RefineConfig {
             loop_verify_offset_pct: 3.0,
             period_s: 600.0,
             max_start_sigma_fraction: 0.07,
-            fix_sigma_px: 0.174,
+            fix_sigma_px: 0.23,
             fix_sigma_radius_px: 70.0,
-            fix_sigma_exponent: 1.65,
+            fix_sigma_exponent: 1.0,
             fix_sigma_residual: 0.002,
-            fix_sigma_residual_exponent: 1.6,
+            fix_sigma_residual_exponent: 1.75,
             fix_sigma_min_px: 0.05,
-            fix_sigma_along_ratio: 0.5,
+            fix_sigma_along_ratio: 1.0,
             fix_sigma_residual_answers: 16,
             fix_sigma_model_exponent: 0.5,
             fix_sigma_model_px: 0.23,
@@ -1221,7 +1222,9 @@ mod tests {
         // reference is the configured answer's own sigma, and beside it the model's part,
         // sqrt(15^(2 x fix_sigma_model_exponent) - 1) = sqrt(14) times fix_sigma_model_px
         let (a, b) = (cfg.fix_sigma(70.0, 1.0 - 0.002), cfg.fix_sigma_at(70.0, 1.0 - 0.03, 0.03));
-        assert!((a.across - 0.174 / 70.0).abs() < 1e-12 && (a.along - 0.5 * a.across).abs() < 1e-15 && a.model == 0.0, "{a:?}");
+        assert!((a.across - 0.23 / 70.0).abs() < 1e-12 && a.along == a.across && a.model == 0.0, "{a:?}");
+        let narrow = RefineConfig { fix_sigma_along_ratio: 0.5, ..cfg.clone() }.fix_sigma(70.0, 1.0 - 0.002);
+        assert!(narrow.across == a.across && (narrow.along - 0.5 * a.across).abs() < 1e-15, "{narrow:?}");
         assert!((b.model - 14f64.sqrt() * 0.23 / 70.0).abs() < 1e-12, "{b:?}");
         assert!((b.across.powi(2) - (a.across.powi(2) + b.model.powi(2))).abs() < 1e-15, "{a:?} {b:?}");
         assert!((b.along.powi(2) - (a.along.powi(2) + b.model.powi(2))).abs() < 1e-15, "{a:?} {b:?}");
