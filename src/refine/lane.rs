@@ -150,8 +150,9 @@ impl LaneConfig {
     }
 
     /// The measurement covariance (B, m^2) of a refined position at `position_m` in a
-    /// frame of `size_px`, and the per-axis variance within it that a shape model unlike
-    /// the frames' adds (m^2; 0 on the model's own frames): `RefineConfig::fix_sigma_at`
+    /// frame of `size_px`, and the share of it that a shape model unlike the frames' adds
+    /// (0 on the model's own frames; of the variance across, taken of the mean per-axis
+    /// variance by the lane: exact where isotropic): `RefineConfig::fix_sigma_at`
     /// of the range at the body's apparent radius, the law's reference answer at mismatch
     /// `residual`; across the line of sight (the answer's own direction from the body's
     /// centre) and along it.
@@ -161,9 +162,13 @@ impl LaneConfig {
         let s = self.search.fix_sigma_at(radius_px, ncc, residual);
         let u = position_m / range;
         let along = u * u.transpose();
-        let (across2, along2) = ((range * s.across).powi(2), (range * s.along).powi(2));
-        let c = (Matrix3::identity() - along) * across2 + along * along2;
-        (c, (range * s.model).powi(2))
+        let (across, along_m) = (range * s.across, range * s.along);
+        // isotropic where the two agree: the identity's diagonal exactly, not (1 - u u) + u u
+        let c = match s.along == s.across {
+            true => Matrix3::identity() * (across * across),
+            false => (Matrix3::identity() - along) * (across * across) + along * (along_m * along_m),
+        };
+        (c, s.model_share)
     }
 }
 
@@ -563,7 +568,8 @@ impl RefineLane {
                         let z = Vector3::from(a.position_m);
                         // the reference from the answers before this one, then this one joins them
                         let residual = self.mismatch.residual();
-                        let (r, model) = self.cfg.covariance(&z, side, a.ncc, residual);
+                        let (r, share) = self.cfg.covariance(&z, side, a.ncc, residual);
+                        let model = share * (r.trace() / 3.0);
                         self.mismatch.push(a.ncc);
                         // a position at its own frame's time, the filter's state moved back to it
                         let input = RefinedInput { position_b: z, covariance_b: r, model_m2: model, at_ns: f.t_ns };
@@ -880,26 +886,23 @@ mod tests {
 
     #[test]
     fn the_model_s_part_of_an_answer_s_variance_is_what_its_exponent_adds() {
-        // the same answer with the model's factor off (exponent 0) has the variance that is
-        // left when the model's part is taken out, in every direction; at or below the
-        // configured reference there is none, and 4x the reference at exponent 0.5 doubles
-        // the factor: (2^2 - 1) times the model law's variance, by hand
+        // the same answer with the model's factor off (exponent 0) has the variance that
+        // is left when the model's share is taken out; at or below the configured
+        // reference there is no share, and 4x the reference at exponent 0.5 doubles the
+        // sigma: a share of 3/4. With the model's own law twice the answer's
+        // (`fix_sigma_model_px`), its part is 4x: (1 + 3 x 4) the own variance, by hand
         let cfg = LaneConfig::default();
         let flat = LaneConfig { search: RefineConfig { fix_sigma_model_exponent: 0.0, ..cfg.search.clone() }, ..cfg.clone() };
+        let twice = LaneConfig { search: RefineConfig { fix_sigma_model_px: 2.0 * cfg.search.fix_sigma_px, ..cfg.search.clone() }, ..cfg.clone() };
         let floor = cfg.search.fix_sigma_residual;
         let z = Vector3::new(0.0, 9000.0, 0.0);
-        let r = (cfg.body_radius_m / 9000.0).atan() / (cfg.fov_deg.to_radians() / 224.0);
-        let ncc = 0.97;
-        for (residual, factor2) in [(0.0, 1.0), (floor, 1.0), (4.0 * floor, 4.0), (15.0 * floor, 15.0)] {
-            let reference = residual.max(floor);
-            let law = 0.23 * (70.0 / r) * ((1.0 - ncc) / reference).powf(cfg.search.fix_sigma_residual_exponent) / r * 9000.0;
-            let want = (factor2 - 1.0) * law * law;
-            let ((full, model), (own, none)) = (cfg.covariance(&z, 224, ncc, residual), flat.covariance(&z, 224, ncc, residual));
-            assert!((model - want).abs() <= 1e-9 * want.max(1.0) && none == 0.0, "reference {residual}: model {model} m^2, want {want}");
-            assert!(
-                (full - own - Matrix3::identity() * model).norm() < 1e-9 * full.norm(),
-                "reference {residual}: {full} less {own} is not {model} I"
-            );
+        for (residual, share) in [(0.0, 0.0), (floor, 0.0), (4.0 * floor, 0.75), (15.0 * floor, 1.0 - 1.0 / 15.0)] {
+            let ((full, got), (own, none)) = (cfg.covariance(&z, 224, 0.97, residual), flat.covariance(&z, 224, 0.97, residual));
+            assert!((got - share).abs() < 1e-12 && none == 0.0, "reference {residual}: share {got}, want {share}");
+            assert!((full * (1.0 - share) - own).norm() < 1e-9 * own.norm(), "reference {residual}: {full} m^2 less its share is not {own}");
+            let f2 = 1.0 / (1.0 - share);
+            let (more, _) = twice.covariance(&z, 224, 0.97, residual);
+            assert!((more - own * (1.0 + 4.0 * (f2 - 1.0))).norm() < 1e-9 * more.norm(), "reference {residual}: {more} against {own}");
         }
     }
 

@@ -208,9 +208,9 @@ pub struct AnswerSigma {
     pub across: f64,
     /// Along it, the whole.
     pub along: f64,
-    /// The part a shape model unlike the frames' adds, in every direction (0 on the
-    /// model's own frames: a factor of 1).
-    pub model: f64,
+    /// The share of the variance across that a shape model unlike the frames' adds, in
+    /// every direction (0 on the model's own frames: a factor of 1).
+    pub model_share: f64,
 }
 
 impl Default for RefineConfig {
@@ -291,11 +291,22 @@ impl RefineConfig {
         // a perfect match (1 - ncc = 0) would promise an exact answer: the floor decides
         let mismatch = ((1.0 - ncc).max(1e-9) / reference).powf(self.fix_sigma_residual_exponent);
         let size = self.fix_sigma_radius_px / r;
-        let own = (self.fix_sigma_px * size.powf(self.fix_sigma_exponent) * mismatch).max(self.fix_sigma_min_px) / r;
         let f = self.fix_sigma_model_factor(residual);
-        let model = (f * f - 1.0).sqrt() * self.fix_sigma_model_px * size.powf(self.fix_sigma_model_radius_exponent) * mismatch / r;
-        let whole = |own: f64| (own * own + model * model).sqrt();
-        AnswerSigma { across: whole(own), along: whole(self.fix_sigma_along_ratio * own), model }
+        let f2 = f * f;
+        // the model's law against the answer's own (exactly 1 where they are one law)
+        let q = self.fix_sigma_model_px / self.fix_sigma_px * size.powf(self.fix_sigma_model_radius_exponent - self.fix_sigma_exponent);
+        // the whole sigma is the own one times g, g^2 = 1 + (f^2 - 1) q^2 across and
+        // ratio^2 + (f^2 - 1) q^2 along, written from f^2 so that g is f to the bit where
+        // the laws agree and the ratio is 1 (the former law's numbers, bit for bit)
+        let extra = (q * q - 1.0) * (f2 - 1.0);
+        let g_across = (f2 + extra).sqrt();
+        let g_along = (f2 + extra + (self.fix_sigma_along_ratio.powi(2) - 1.0)).max(0.0).sqrt();
+        let px = |g: f64| self.fix_sigma_px * g * size.powf(self.fix_sigma_exponent) * mismatch;
+        AnswerSigma {
+            across: px(g_across).max(self.fix_sigma_min_px) / r,
+            along: px(g_along).max(self.fix_sigma_along_ratio * self.fix_sigma_min_px) / r,
+            model_share: 1.0 - 1.0 / (g_across * g_across),
+        }
     }
 
     /// The factor by which the law's reference answer is worse where the reference
@@ -1222,12 +1233,14 @@ mod tests {
         // reference is the configured answer's own sigma, and beside it the model's part,
         // sqrt(15^(2 x fix_sigma_model_exponent) - 1) = sqrt(14) times fix_sigma_model_px
         let (a, b) = (cfg.fix_sigma(70.0, 1.0 - 0.002), cfg.fix_sigma_at(70.0, 1.0 - 0.03, 0.03));
-        assert!((a.across - 0.23 / 70.0).abs() < 1e-12 && a.along == a.across && a.model == 0.0, "{a:?}");
+        assert!((a.across - 0.23 / 70.0).abs() < 1e-12 && a.along == a.across && a.model_share == 0.0, "{a:?}");
         let narrow = RefineConfig { fix_sigma_along_ratio: 0.5, ..cfg.clone() }.fix_sigma(70.0, 1.0 - 0.002);
         assert!(narrow.across == a.across && (narrow.along - 0.5 * a.across).abs() < 1e-15, "{narrow:?}");
-        assert!((b.model - 14f64.sqrt() * 0.23 / 70.0).abs() < 1e-12, "{b:?}");
-        assert!((b.across.powi(2) - (a.across.powi(2) + b.model.powi(2))).abs() < 1e-15, "{a:?} {b:?}");
-        assert!((b.along.powi(2) - (a.along.powi(2) + b.model.powi(2))).abs() < 1e-15, "{a:?} {b:?}");
+        assert!((b.across - a.across * 15f64.sqrt()).abs() < 1e-12 && b.along == b.across, "{a:?} {b:?}");
+        assert!((b.model_share - 14.0 / 15.0).abs() < 1e-12, "{b:?}");
+        // the model's own law twice the answer's: its part 4x the variance, 1 + 14 x 4
+        let twice = RefineConfig { fix_sigma_model_px: 0.46, ..cfg.clone() }.fix_sigma_at(70.0, 1.0 - 0.03, 0.03);
+        assert!((twice.across - a.across * 57f64.sqrt()).abs() < 1e-12 && (twice.model_share - 56.0 / 57.0).abs() < 1e-12, "{twice:?}");
         let flat = RefineConfig { fix_sigma_model_exponent: 0.0, ..cfg.clone() };
         assert_eq!(flat.fix_sigma_at(70.0, 1.0 - 0.03, 0.03), a, "no model factor: the answer's own sigma alone");
         // a reference below the configured one is the configured one
