@@ -193,9 +193,10 @@ pub struct RefineConfig {
     /// That growth is a variance of its own, (factor^2 - 1) times the square of a
     /// reference sigma with its own law: `fix_sigma_model_px` at `fix_sigma_radius_px`,
     /// times (`fix_sigma_radius_px` / r)^`fix_sigma_model_radius_exponent` (the mismatch
-    /// as above), isotropic. Fitted on the 218k train arc where the answer's own part was
-    /// (docs/refine.md "The mismatch a good answer has"): a shape model's error in view
-    /// does not shrink with the body's size as the answer's own does.
+    /// as above), isotropic. The defaults are the answer's own law (the former single
+    /// law, to the bit); apart, the own part can be refitted without moving the model's
+    /// (with a refitted own exponent applied to both, the 218k train arc went
+    /// over-confident: docs/refine.md "Across and along the line of sight").
     pub fix_sigma_model_px: f64,
     pub fix_sigma_model_radius_exponent: f64,
 }
