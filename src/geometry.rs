@@ -4,7 +4,7 @@
 //! (north), +X the prime meridian, metres. See docs/conventions.md; this module is
 //! the single source of those conventions in code.
 
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -85,6 +85,19 @@ impl LatLon {
         let to_meridian = (lat.to_radians().cos() * dlon.to_radians().sin()).clamp(0.0, 1.0).asin().to_degrees();
         to_parallel.min(to_meridian)
     }
+}
+
+/// A covariance `c` split along the unit direction `u` (a line of sight) and across it:
+/// (the variance along, the variances across summed over their two axes).
+pub fn along_across(c: &Matrix3<f64>, u: &Vector3<f64>) -> (f64, f64) {
+    let along = (u.transpose() * c * u)[0];
+    (along, c.trace() - along)
+}
+
+/// The symmetric matrix that is `across` across the unit direction `u` and `along` along
+/// it: across I + (along - across) u u^T, exactly across I where the two agree.
+pub fn along_across_matrix(u: &Vector3<f64>, across: f64, along: f64) -> Matrix3<f64> {
+    Matrix3::identity() * across + u * u.transpose() * (along - across)
 }
 
 /// Wraps a longitude in degrees into [0, 360).
@@ -210,4 +223,23 @@ impl SectorId {
 /// Bit mask of the extended sectors (bit k = sector k) that contain a direction.
 pub fn extended_sector_mask(ll: LatLon) -> u32 {
     SectorId::all().filter(|s| s.extended_bounds().contains(ll)).fold(0u32, |m, s| m | (1 << s.0))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The split and the matrix are each other's inverse, along and across are its
+    /// eigenvalues, and equal parts give the identity's multiple to the bit (what keeps an
+    /// isotropic answer's covariance the former one).
+    #[test]
+    fn along_and_across_a_line_of_sight_compose_and_split_back() {
+        let u = Vector3::new(3.0, -5.0, 7.0).normalize();
+        let m = along_across_matrix(&u, 4.0, 0.25);
+        let (along, across) = along_across(&m, &u);
+        assert!((along - 0.25).abs() < 1e-12 && (across - 8.0).abs() < 1e-12, "{along} {across}");
+        let w = Vector3::new(7.0, 0.0, -3.0).normalize(); // across u
+        assert!((m * u - u * 0.25).norm() < 1e-12 && (m * w - w * 4.0).norm() < 1e-12);
+        assert_eq!(along_across_matrix(&u, 2.5, 2.5), Matrix3::identity() * 2.5);
+    }
 }

@@ -395,8 +395,8 @@ pub fn summarise(track: &[TrackRow], faults: &Faults) -> TrackSummary {
         nees_vel_in_band: frac(&|r| (NEES3_BAND.0..=NEES3_BAND.1).contains(&r.nees_vel)),
         nees_in_band: frac(&|r| (NEES6_BAND.0..=NEES6_BAND.1).contains(&r.nees)),
         nees_median_pos_vel_given_pos: {
-            let both: Vec<&&TrackRow> = tr.iter().filter(|r| r.nees.is_finite() && r.nees_pos.is_finite()).collect();
-            (median_p95(both.iter().map(|r| r.nees_pos)).0, median_p95(both.iter().map(|r| r.nees - r.nees_pos)).0)
+            let both = || tr.iter().filter(|r| r.nees.is_finite() && r.nees_pos.is_finite());
+            (median_p95(both().map(|r| r.nees_pos)).0, median_p95(both().map(|r| r.nees - r.nees_pos)).0)
         },
         nis_mean_accepted: accepted.iter().map(|r| r.nis).sum::<f64>() / accepted.len().max(1) as f64,
         accepted: accepted.len(),

@@ -22,7 +22,7 @@ mod step;
 pub use config::{FilterConfig, FilterError};
 pub use step::{FilterOutput, Navigation};
 
-use crate::geometry::{LatLon, SECTOR_COUNT, extended_sector_mask};
+use crate::geometry::{LatLon, SECTOR_COUNT, along_across, along_across_matrix, extended_sector_mask};
 use crate::orbit::{Dynamics, State};
 use nalgebra::{Matrix3, Matrix6, SMatrix, SVector, Vector3};
 
@@ -411,8 +411,7 @@ impl NavFilter {
             true => {
                 // D C D with D = sqrt(scale) across the line of sight, sqrt(radial) along it
                 let radial = 1.0 + (self.refined_scale2_radial - 1.0) * own;
-                let along = u * u.transpose();
-                let d = (Matrix3::identity() - along) * scale.sqrt() + along * radial.sqrt();
+                let d = along_across_matrix(&u, scale.sqrt(), radial.sqrt());
                 let c = d * covariance_b * d;
                 (c, c.trace() / 3.0)
             }
@@ -478,8 +477,7 @@ impl NavFilter {
         }
         // a rejected answer's innovation can be any size: its ratio is capped like the
         // whole NIS's (a non-finite one counts at the cap)
-        let s_along = (u.transpose() * s * u)[0];
-        let s_across = s.trace() - s_along;
+        let (s_along, s_across) = along_across(s, u);
         let nu_along = u.dot(nu);
         let nu_across2 = (nu.norm_squared() - nu_along * nu_along).max(0.0);
         let ratio = |r: f64| if r.is_finite() { r } else { cap };

@@ -25,6 +25,7 @@ use super::{MismatchReference, RefineConfig, RefineError, Refiner, Start};
 use crate::albedo::{Albedo, AlbedoError, AlbedoMap};
 use crate::estimator::frame::Frame;
 use crate::filter::{FilterEstimate, FilterStatus, Gate, Measurement, NavFilter, RefinedInput};
+use crate::geometry::{along_across, along_across_matrix};
 use crate::imaging::GrayImage;
 use crate::photometry::{PhaseTable, Photometry};
 use crate::render::{RenderModel, RenderSettings, Scene};
@@ -150,25 +151,19 @@ impl LaneConfig {
     }
 
     /// The measurement covariance (B, m^2) of a refined position at `position_m` in a
-    /// frame of `size_px`, and the share of it that a shape model unlike the frames' adds
-    /// (0 on the model's own frames; of the variance across, taken of the mean per-axis
-    /// variance by the lane: exact where isotropic): `RefineConfig::fix_sigma_at`
-    /// of the range at the body's apparent radius, the law's reference answer at mismatch
-    /// `residual`; across the line of sight (the answer's own direction from the body's
-    /// centre) and along it.
+    /// frame of `size_px`, and the per-axis variance within it that a shape model unlike
+    /// the frames' adds (`RefinedInput::model_m2`, m^2; 0 on the model's own frames; its
+    /// share of the variance across, of the mean per-axis variance: exact where
+    /// isotropic): `RefineConfig::fix_sigma_at` of the range at the body's apparent
+    /// radius, the law's reference answer at mismatch `residual`; across the line of
+    /// sight (the answer's own direction from the body's centre) and along it.
     pub fn covariance(&self, position_m: &Vector3<f64>, size_px: u32, ncc: f64, residual: f64) -> (Matrix3<f64>, f64) {
         let range = position_m.norm();
         let radius_px = (self.body_radius_m / range).atan() / (self.fov_deg.to_radians() / size_px as f64);
         let s = self.search.fix_sigma_at(radius_px, ncc, residual);
-        let u = position_m / range;
-        let along = u * u.transpose();
-        let (across, along_m) = (range * s.across, range * s.along);
-        // isotropic where the two agree: the identity's diagonal exactly, not (1 - u u) + u u
-        let c = match s.along == s.across {
-            true => Matrix3::identity() * (across * across),
-            false => (Matrix3::identity() - along) * (across * across) + along * (along_m * along_m),
-        };
-        (c, s.model_share)
+        let (across, along) = (range * s.across, range * s.along);
+        let c = along_across_matrix(&(position_m / range), across * across, along * along);
+        (c, s.model_share * (c.trace() / 3.0))
     }
 }
 
@@ -295,10 +290,8 @@ impl AnswerFit {
         let (sigma_scale, sigma_scale_radial) = (filter.refined_sigma_scale(), filter.refined_sigma_scale_radial());
         let m = filter.refined_input_update(input);
         let c = &input.covariance_b;
-        let u = input.position_b.normalize();
-        let along2 = (u.transpose() * c * u)[0];
-        let (sigma_m, sigma_along_m, sigma_across_m) =
-            ((c.trace() / 3.0).sqrt(), along2.max(0.0).sqrt(), ((c.trace() - along2).max(0.0) / 2.0).sqrt());
+        let (along2, across2) = along_across(c, &input.position_b.normalize());
+        let (sigma_m, sigma_along_m, sigma_across_m) = ((c.trace() / 3.0).sqrt(), along2.max(0.0).sqrt(), (across2.max(0.0) / 2.0).sqrt());
         (m, (m.gate != Gate::NoFix).then_some(AnswerFit { measurement: m, sigma_m, sigma_along_m, sigma_across_m, sigma_scale, sigma_scale_radial }))
     }
 }
@@ -568,8 +561,7 @@ impl RefineLane {
                         let z = Vector3::from(a.position_m);
                         // the reference from the answers before this one, then this one joins them
                         let residual = self.mismatch.residual();
-                        let (r, share) = self.cfg.covariance(&z, side, a.ncc, residual);
-                        let model = share * (r.trace() / 3.0);
+                        let (r, model) = self.cfg.covariance(&z, side, a.ncc, residual);
                         self.mismatch.push(a.ncc);
                         // a position at its own frame's time, the filter's state moved back to it
                         let input = RefinedInput { position_b: z, covariance_b: r, model_m2: model, at_ns: f.t_ns };
@@ -897,7 +889,8 @@ mod tests {
         let floor = cfg.search.fix_sigma_residual;
         let z = Vector3::new(0.0, 9000.0, 0.0);
         for (residual, share) in [(0.0, 0.0), (floor, 0.0), (4.0 * floor, 0.75), (15.0 * floor, 1.0 - 1.0 / 15.0)] {
-            let ((full, got), (own, none)) = (cfg.covariance(&z, 224, 0.97, residual), flat.covariance(&z, 224, 0.97, residual));
+            let ((full, model), (own, none)) = (cfg.covariance(&z, 224, 0.97, residual), flat.covariance(&z, 224, 0.97, residual));
+            let got = model / (full.trace() / 3.0);
             assert!((got - share).abs() < 1e-12 && none == 0.0, "reference {residual}: share {got}, want {share}");
             assert!((full * (1.0 - share) - own).norm() < 1e-9 * own.norm(), "reference {residual}: {full} m^2 less its share is not {own}");
             let f2 = 1.0 / (1.0 - share);
