@@ -83,6 +83,18 @@ pub struct FilterConfig {
     /// the answers show), never less than the gain. At 0.1 alone the scale needs ~20
     /// answers (3 h at one per 10 min) to leave the declared law.
     pub refined_sigma_adapt_prior_answers: u32,
+    /// The scale on the answers' sigma before any answer (1, the default: the sigma law
+    /// as declared): where the adaptation starts, or, with a gain of 0, a fixed
+    /// calibration of the law on the filter's side. Within the bounds below.
+    pub refined_sigma_scale_initial: f64,
+    /// A correction of the sigma law's growth with range, on the filter's side: each
+    /// answer's own part is scaled by (its range / `refined_sigma_range_ref_m`) to this
+    /// power on its sigma (0, the default: the law as it comes), before the learnt scale.
+    /// The law is fitted across ranges and under-states how fast the answers' error grows
+    /// on one arc (docs/navd.md "A level that holds along the arc"); a scale learnt at 6 km
+    /// would then be too small at 16 km.
+    pub refined_sigma_range_exponent: f64,
+    pub refined_sigma_range_ref_m: f64,
     /// The bounds of that scale on the answers' sigma (lambda's square roots).
     pub refined_sigma_scale_min: f64,
     pub refined_sigma_scale_max: f64,
@@ -132,6 +144,9 @@ impl Default for FilterConfig {
             refined_sigma_adapt_gain: 0.0,
             refined_sigma_adapt_radial: false,
             refined_sigma_adapt_prior_answers: 0,
+            refined_sigma_scale_initial: 1.0,
+            refined_sigma_range_exponent: 0.0,
+            refined_sigma_range_ref_m: 10_000.0,
             refined_sigma_scale_min: 0.25,
             refined_sigma_scale_max: 2.0,
             full_confidence: 0.5,
@@ -167,6 +182,8 @@ impl FilterConfig {
             ("refined_bias_share", self.refined_bias_share, 0.0, 0.99),
             ("refined_model_share", self.refined_model_share, 0.0, 1.0),
             ("refined_sigma_adapt_gain", self.refined_sigma_adapt_gain, 0.0, 0.5),
+            ("refined_sigma_range_exponent", self.refined_sigma_range_exponent, -4.0, 4.0),
+            ("refined_sigma_range_ref_m", self.refined_sigma_range_ref_m, 1.0, 1e9),
             ("refined_sigma_scale_min", self.refined_sigma_scale_min, 1e-3, 1.0),
             ("refined_sigma_scale_max", self.refined_sigma_scale_max, 1.0, 1e3),
             ("full_confidence", self.full_confidence as f64, 0.0, 1.0),
@@ -180,6 +197,14 @@ impl FilterConfig {
             if !(v.is_finite() && lo <= v && v <= hi) {
                 return bad(key, format!("{v} is not in [{lo}, {hi}]"));
             }
+        }
+        let (lo, hi) = (self.refined_sigma_scale_min, self.refined_sigma_scale_max);
+        let initial = self.refined_sigma_scale_initial;
+        if !(initial.is_finite() && lo <= initial && initial <= hi) {
+            return bad(
+                "refined_sigma_scale_initial",
+                format!("{initial} is not within refined_sigma_scale_min..=refined_sigma_scale_max ([{lo}, {hi}])"),
+            );
         }
         if self.refined_sigma_adapt_prior_answers > 10_000 {
             return bad(

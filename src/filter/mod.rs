@@ -177,8 +177,9 @@ pub struct NavFilter {
     /// before the first): `refined_bias_share` of its own sigma and its model mismatch's
     /// part whole (`refined_model_share`), set once an answer, not per frame.
     refined_bias_m: f64,
-    /// The refined answers' variance scale lambda (`refined_sigma_adapt_gain`): 1 until
-    /// answers come, kept through a re-initialisation (it is the answers' calibration,
+    /// The refined answers' variance scale lambda (`refined_sigma_adapt_gain`): the
+    /// square of `refined_sigma_scale_initial` until answers come, kept through a
+    /// re-initialisation (it is the answers' calibration,
     /// not the state's).
     refined_scale2: f64,
     /// ... and along the line of sight (`refined_sigma_adapt_radial`; `refined_scale2`
@@ -214,8 +215,8 @@ impl NavFilter {
             rejected_run: 0,
             counts: FilterCounts::default(),
             refined_bias_m: 0.0,
-            refined_scale2: 1.0,
-            refined_scale2_radial: 1.0,
+            refined_scale2: cfg.refined_sigma_scale_initial.powi(2),
+            refined_scale2_radial: cfg.refined_sigma_scale_initial.powi(2),
             refined_compared: 0,
         })
     }
@@ -403,14 +404,18 @@ impl NavFilter {
         // given, to the bit, the factor exactly 1); the model's part repeats from view to
         // view, which their NIS cannot show, and stays as declared
         let own = (given2 - model2) / given2;
-        let scale = 1.0 + (self.refined_scale2 - 1.0) * own;
+        // ... times the law's range correction (`refined_sigma_range_exponent`; 1 exactly
+        // at the exponent 0), so that the level learnt stays one level along an arc whose
+        // range changes
+        let range2 = self.refined_range_factor2(position_b.norm());
+        let scale = 1.0 + (self.refined_scale2 * range2 - 1.0) * own;
         // the line of sight (the answer's own direction from the body's centre)
         let u = position_b / position_b.norm();
         let (covariance_b, sigma2) = match self.cfg.refined_sigma_adapt_radial {
             false => (covariance_b * scale, given2 * scale),
             true => {
                 // D C D with D = sqrt(scale) across the line of sight, sqrt(radial) along it
-                let radial = 1.0 + (self.refined_scale2_radial - 1.0) * own;
+                let radial = 1.0 + (self.refined_scale2_radial * range2 - 1.0) * own;
                 let d = along_across_matrix(&u, scale.sqrt(), radial.sqrt());
                 let c = d * covariance_b * d;
                 (c, c.trace() / 3.0)
@@ -446,6 +451,17 @@ impl NavFilter {
                 Measurement { gate: Gate::Rejected, nis, innovation_b: nu }
             }
         }
+    }
+
+    /// The square of the range correction on an answer's sigma at `range` (m):
+    /// (range / `refined_sigma_range_ref_m`)^(2 `refined_sigma_range_exponent`), 1 at the
+    /// exponent 0.
+    fn refined_range_factor2(&self, range: f64) -> f64 {
+        let k = self.cfg.refined_sigma_range_exponent;
+        if k == 0.0 {
+            return 1.0;
+        }
+        (range / self.cfg.refined_sigma_range_ref_m).powf(2.0 * k)
     }
 
     /// One compared answer's NIS moves the answers' variance scale toward where their NIS

@@ -161,6 +161,8 @@ fn bad_settings_name_their_key() {
     assert!(e.to_string().contains("gate_chi2"), "{e}");
     let e = NavFilter::new(&FilterConfig { init_min_agree: 9, ..FilterConfig::default() }, None).unwrap_err();
     assert!(e.to_string().contains("init_min_agree"), "{e}");
+    let e = NavFilter::new(&FilterConfig { refined_sigma_scale_initial: 0.1, ..FilterConfig::default() }, None).unwrap_err();
+    assert!(e.to_string().contains("refined_sigma_scale_initial"), "{e}");
 }
 
 #[test]
@@ -595,4 +597,56 @@ fn raised_by_growth_the_refined_bias_takes_only_what_its_floor_grew() {
             b.norm()
         );
     }
+}
+
+#[test]
+fn an_initial_scale_and_a_range_exponent_are_the_answers_covariance_scaled() {
+    // With no adaptation, `refined_sigma_scale_initial` 0.5 must act as every answer
+    // declaring a quarter of its covariance to a filter at the scale 1, and
+    // `refined_sigma_range_exponent` 1.5 as every answer declaring (r / r0)^3 of it (the
+    // share that goes to the refined bias scales with it): the same states to rounding,
+    // answer by answer, and the same gates.
+    let run = |c: FilterConfig, declared: &dyn Fn(f64) -> f64| {
+        let t = truth(240);
+        let mut f = NavFilter::new(&c, None).unwrap();
+        let mut rng = SplitMix64::stream(31, 0);
+        let mut out = Vec::new();
+        for (k, s) in t.iter().enumerate() {
+            f.time_update(k as u64 * CADENCE_NS);
+            f.measurement_update(Some(&fix(noisy(&mut rng, &s.r, 0.05))));
+            if f.status() == FilterStatus::Tracking && k % 5 == 0 {
+                let sigma = 0.004 * s.r.norm();
+                let z = noisy(&mut rng, &s.r, 0.002);
+                let m = f.refined_update(&z, &(Matrix3::identity() * (declared(z.norm()) * sigma * sigma)));
+                let e = f.estimate();
+                out.push((m.gate, e.position_b, e.covariance_b));
+            }
+        }
+        out
+    };
+    let agree = |a: &[(Gate, Vector3<f64>, Matrix6<f64>)], b: &[(Gate, Vector3<f64>, Matrix6<f64>)], what: &str| {
+        assert_eq!(a.len(), b.len(), "{what}");
+        assert!(a.len() > 40, "{what}: {} answers compared", a.len());
+        for (k, ((g1, r1, p1), (g2, r2, p2))) in a.iter().zip(b).enumerate() {
+            assert_eq!(g1, g2, "{what}, answer {k}: gate");
+            assert!((r1 - r2).norm() < 1e-6, "{what}, answer {k}: position {:.3e} m apart", (r1 - r2).norm());
+            assert!((p1 - p2).norm() < 1e-9 * p2.norm(), "{what}, answer {k}: covariance apart by {:.3e}", (p1 - p2).norm() / p2.norm());
+        }
+    };
+    let scaled = run(FilterConfig { refined_sigma_scale_initial: 0.5, ..cfg() }, &|_| 1.0);
+    agree(&scaled, &run(cfg(), &|_| 0.25), "initial scale 0.5");
+    let r0 = 6000.0;
+    let ranged = run(FilterConfig { refined_sigma_range_exponent: 1.5, refined_sigma_range_ref_m: r0, ..cfg() }, &|_| 1.0);
+    agree(&ranged, &run(cfg(), &|r: f64| (r / r0).powi(3)), "range exponent 1.5");
+    // and the scale 1 is a different filter: neither key is ignored
+    let unscaled = run(cfg(), &|_| 1.0);
+    let trace = |v: &[(Gate, Vector3<f64>, Matrix6<f64>)]| v[v.len() - 1].2.fixed_view::<3, 3>(0, 0).trace();
+    let ratio = trace(&scaled) / trace(&unscaled);
+    assert!(ratio < 0.5, "position variance with the scale 0.5 against 1: ratio {ratio:.3}, expected well below 1");
+    let ratio = trace(&ranged) / trace(&unscaled);
+    assert!(
+        ratio > 1.5,
+        "position variance with the exponent 1.5 at ~{:.0} m against {r0} m: ratio {ratio:.3}, expected above 1",
+        unscaled[0].1.norm()
+    );
 }
