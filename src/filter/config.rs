@@ -91,7 +91,7 @@ pub struct FilterConfig {
     /// answer's own part is scaled by (its range / `refined_sigma_range_ref_m`) to this
     /// power on its sigma (0, the default: the law as it comes), before the learnt scale.
     /// The law is fitted across ranges and under-states how fast the answers' error grows
-    /// on one arc (docs/navd.md "A level that holds along the arc"); a scale learnt at 6 km
+    /// on one arc (docs/navd.md "The answers' level learnt in flight"); a scale learnt at 6 km
     /// would then be too small at 16 km.
     pub refined_sigma_range_exponent: f64,
     pub refined_sigma_range_ref_m: f64,
