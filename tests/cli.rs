@@ -161,8 +161,22 @@ fn refine_moves_perturbed_starts_towards_the_truth() {
     // the estimator's fixes where it posed, then the four perturbed truths
     assert!(rows.len() > 4 && rows.len() <= 8, "{rows:?}");
     let mut after: Vec<f64> = basin.iter().map(|r| r[col("err_pct")].parse().unwrap()).collect();
+    // the start's position is the truth (the set's labels) moved by 2 % of its range
+    let labels = std::fs::read_to_string(data.join("sr_rr_br/labels.csv")).unwrap();
+    let mut lines = labels.lines();
+    let lhead: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let lcol = |k: &str| lhead.iter().position(|h| *h == k).unwrap();
+    let truth: std::collections::HashMap<String, [f64; 3]> = lines
+        .map(|l| l.split(',').collect::<Vec<_>>())
+        .map(|f| (f[lcol("file")].to_string(), [f[lcol("x_m")], f[lcol("y_m")], f[lcol("z_m")]].map(|v| v.parse().unwrap())))
+        .collect();
     for r in &basin {
         assert!((r[col("start_err_pct")].parse::<f64>().unwrap() - 2.0).abs() < 1e-3, "{r:?}");
+        let t = truth[&r[col("file")]];
+        let s = ["start_x_m", "start_y_m", "start_z_m"].map(|k| r[col(k)].parse::<f64>().unwrap());
+        let off = (0..3).map(|k| (s[k] - t[k]).powi(2)).sum::<f64>().sqrt();
+        let range = t.iter().map(|v| v * v).sum::<f64>().sqrt();
+        assert!((off / range * 100.0 - 2.0).abs() < 0.01, "start {s:?} is {:.4} % of range from the truth {t:?}", off / range * 100.0);
     }
     after.sort_by(f64::total_cmp);
     assert!(after[2] < 1.5, "refined errors {after:?} % of range from 2 %");

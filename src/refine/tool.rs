@@ -89,6 +89,9 @@ pub struct Outcome {
     pub start: String,
     pub start_err_pct: f64,
     pub err_pct: f64,
+    /// The start's position (B, m): with the answer's and the truth, how much of the
+    /// start's error an answer keeps, per direction.
+    pub start_m: [f64; 3],
     pub refined: Refined,
     pub ms: f64,
 }
@@ -102,6 +105,7 @@ pub fn refine_case(refiner: &mut Refiner, case: &Case, from: StartFrom, start: &
         start: from.name(),
         start_err_pct: case.truth.position_error_pct([p.x, p.y, p.z]),
         err_pct: case.truth.position_error_pct(refined.position_m),
+        start_m: [p.x, p.y, p.z],
         refined,
         ms: t.elapsed().as_secs_f64() * 1e3,
     })
@@ -174,15 +178,14 @@ pub fn table(s: &[Summary]) -> String {
     t
 }
 
-pub const CSV_HEADER: &str =
-    "start,file,start_err_pct,err_pct,ncc_start,ncc,detail_ncc,detail_peak,verify_pct,renders,converged,ms,x_m,y_m,z_m,dx_px,dy_px,roll_deg";
+pub const CSV_HEADER: &str = "start,file,start_err_pct,err_pct,ncc_start,ncc,detail_ncc,detail_peak,verify_pct,renders,converged,ms,x_m,y_m,z_m,dx_px,dy_px,roll_deg,start_x_m,start_y_m,start_z_m";
 
 pub fn csv_lines(o: &[Outcome], out: &mut String) {
     for x in o {
         let r = &x.refined;
         let _ = writeln!(
             out,
-            "{},{},{:.4},{:.4},{:.5},{:.5},{:.5},{:.5},{:.4},{},{},{:.1},{:.2},{:.2},{:.2},{:.3},{:.3},{:.3}",
+            "{},{},{:.4},{:.4},{:.5},{:.5},{:.5},{:.5},{:.4},{},{},{:.1},{:.2},{:.2},{:.2},{:.3},{:.3},{:.3},{:.2},{:.2},{:.2}",
             x.start,
             x.file,
             x.start_err_pct,
@@ -200,7 +203,10 @@ pub fn csv_lines(o: &[Outcome], out: &mut String) {
             r.position_m[2],
             r.shift_px[0],
             r.shift_px[1],
-            r.roll_deg
+            r.roll_deg,
+            x.start_m[0],
+            x.start_m[1],
+            x.start_m[2]
         );
     }
 }
