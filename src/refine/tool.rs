@@ -25,7 +25,16 @@ impl StartFrom {
     pub fn name(&self) -> String {
         match self {
             StartFrom::Estimator => "estimator".into(),
-            StartFrom::Perturbed { fraction } => format!("truth+{:.1}%", 100.0 * fraction),
+            StartFrom::Perturbed { fraction } => {
+                // one decimal where that is the offset (truth+2.0%), more where it is not,
+                // so that 0.05 % and 0.1 % are two starts, not one
+                let pct = 100.0 * fraction;
+                let short = format!("{pct:.1}");
+                match short.parse::<f64>().is_ok_and(|v| (v - pct).abs() <= 1e-9 * pct.abs().max(1.0)) {
+                    true => format!("truth+{short}%"),
+                    false => format!("truth+{}%", format!("{pct:.4}").trim_end_matches('0')),
+                }
+            }
         }
     }
 }
@@ -208,5 +217,20 @@ pub fn csv_lines(o: &[Outcome], out: &mut String) {
             x.start_m[1],
             x.start_m[2]
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::StartFrom;
+
+    #[test]
+    fn each_basin_offset_is_a_start_of_its_own_name() {
+        let name = |pct: f64| StartFrom::Perturbed { fraction: pct / 100.0 }.name();
+        assert_eq!(name(2.0), "truth+2.0%");
+        assert_eq!(name(0.1), "truth+0.1%");
+        assert_eq!(name(0.05), "truth+0.05%");
+        assert_eq!(name(0.125), "truth+0.125%");
+        assert_eq!(StartFrom::Estimator.name(), "estimator");
     }
 }
