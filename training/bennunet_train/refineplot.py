@@ -1,7 +1,9 @@
 """Plots of `bennunet refine`'s refine.csv: the error before and after each refinement,
 the basin of convergence (how often a start that far off ends within 1 % of range) and
 the match score against the final error, where the convergence threshold separates
-right from wrong answers. `python -m bennunet_train plot-refine out/refine/refine.csv`."""
+right from wrong answers. `python -m bennunet_train plot-refine out/refine/refine.csv`.
+With `--labels <set>/labels.csv` it also prints, per start, how much of its start's
+error a converged answer keeps along the line of sight and across it."""
 
 from __future__ import annotations
 
@@ -32,6 +34,48 @@ def basin(by: dict[str, dict[str, np.ndarray]]) -> list[tuple[float, float, floa
             p = float(s[len("truth+"):].rstrip("%"))
             out.append((p, float((v["err_pct"] <= 1.0).mean()), float(v["converged"].mean())))
     return sorted(out)
+
+
+def by_direction(path: Path, labels: Path) -> list[dict]:
+    """Per start offset (the rows' `start_err_pct`, so runs that named two offsets alike
+    still split), over the converged answers: their count of all, the median |error| along
+    the truth's line of sight and across it (% of range), and the least-squares slope of
+    the answer's error on its start's error in each direction (0: the frame decides where
+    the answer ends, 1: it stays at its start)."""
+    with open(labels, newline="") as f:
+        truth = {r["file"]: np.array([float(r[k]) for k in ("x_m", "y_m", "z_m")]) for r in csv.DictReader(f)}
+    with open(path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["start"] != "estimator"]
+    if rows and "start_x_m" not in rows[0]:
+        raise SystemExit(f"{path}: no start_x_m column; rerun `bennunet refine` (since 2026-12-24 refine.csv carries each start)")
+    missing = sorted({r["file"] for r in rows} - truth.keys())
+    if missing:
+        raise SystemExit(f"{labels}: no label for {missing[0]} (and {len(missing) - 1} more) of {path}; pass the labels of the set refined")
+    out = []
+    for pct in sorted({round(float(r["start_err_pct"]), 4) for r in rows}):
+        all_ = [r for r in rows if round(float(r["start_err_pct"]), 4) == pct]
+        conv = [r for r in all_ if r["converged"] == "1"]
+        row = {"start_pct": pct, "frames": len(all_), "converged": len(conv)}
+        if conv:
+            t = np.array([truth[r["file"]] for r in conv])
+            a = np.array([[float(r[k]) for k in ("x_m", "y_m", "z_m")] for r in conv]) - t
+            st = np.array([[float(r[k]) for k in ("start_x_m", "start_y_m", "start_z_m")] for r in conv]) - t
+            rng = np.linalg.norm(t, axis=1)
+            u = t / rng[:, None]
+
+            def split(e):
+                al = (e * u).sum(1)
+                return al / rng * 100, (e - al[:, None] * u) / rng[:, None] * 100
+
+            (a_al, a_ac), (s_al, s_ac) = split(a), split(st)
+            row |= {
+                "along_median_pct": float(np.median(np.abs(a_al))),
+                "across_median_pct": float(np.median(np.linalg.norm(a_ac, axis=1))),
+                "slope_along": float((a_al * s_al).sum() / max((s_al**2).sum(), 1e-300)),
+                "slope_across": float((a_ac * s_ac).sum() / max((s_ac**2).sum(), 1e-300)),
+            }
+        out.append(row)
+    return out
 
 
 def plot(path: Path, out: Path, min_ncc: float | None = None) -> Path:
@@ -77,7 +121,16 @@ def main(argv=None):
     ap.add_argument("csv", type=Path)
     ap.add_argument("--out", type=Path, help="default: the CSV's directory")
     ap.add_argument("--min-ncc", type=float, help="draw the convergence threshold ([refine] min_ncc)")
+    ap.add_argument("--labels", type=Path, help="the refined set's labels.csv: also print what a converged answer keeps of its start, by direction")
     a = ap.parse_args(argv)
+    if a.labels:
+        print("start %  converged  median |error| % along / across  slope on the start along / across")
+        for r in by_direction(a.csv, a.labels):
+            if r["converged"]:
+                print(f"{r['start_pct']:7.4g}  {r['converged']:3d} of {r['frames']:3d}  {r['along_median_pct']:.4f} / {r['across_median_pct']:.4f}"
+                      f"  {r['slope_along']:+.2f} / {r['slope_across']:+.2f}")
+            else:
+                print(f"{r['start_pct']:7.4g}    0 of {r['frames']:3d}  -")
     print(plot(a.csv, a.out or a.csv.parent, a.min_ncc))
 
 
