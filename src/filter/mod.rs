@@ -179,8 +179,7 @@ pub struct NavFilter {
     refined_bias_m: f64,
     /// The refined answers' variance scale lambda (`refined_sigma_adapt_gain`): the
     /// square of `refined_sigma_scale_initial` until answers come, kept through a
-    /// re-initialisation (it is the answers' calibration,
-    /// not the state's).
+    /// re-initialisation (it is the answers' calibration, not the state's).
     refined_scale2: f64,
     /// ... and along the line of sight (`refined_sigma_adapt_radial`; `refined_scale2`
     /// is then the scale across it).
