@@ -280,6 +280,10 @@ struct RefineArgs {
     /// direction (comma-separated): the basin of convergence.
     #[arg(long, value_delimiter = ',')]
     basin_pct: Vec<f64>,
+    /// ... with the true shift moved by this many px (of the frame) in a random direction
+    /// too: the shift net's error the loop's starts carry (0: the true shift)
+    #[arg(long, default_value_t = 0.0)]
+    basin_shift_px: f64,
     /// Do not start from the estimator's fixes (only the --basin-pct starts).
     #[arg(long)]
     no_estimator: bool,
@@ -1340,6 +1344,9 @@ fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
     if let Some(p) = a.basin_pct.iter().find(|p| !(p.is_finite() && **p >= 0.0 && **p <= 100.0)) {
         bail!("--basin-pct values must be in [0, 100] % of range, got {p}");
     }
+    if !(a.basin_shift_px.is_finite() && (0.0..=100.0).contains(&a.basin_shift_px)) {
+        bail!("--basin-shift-px must be in [0, 100] px of the frame, got {}", a.basin_shift_px);
+    }
     let rcfg = RefineConfig { shape: a.shape.clone().unwrap_or_else(|| cfg.refine.shape.clone()), ..cfg.refine.clone() };
     let onboard = a.onboard.get()?;
     let Some(prior) = onboard.roll else { bail!("refine needs the roll about the boresight (the attitude system's): drop --no-roll-prior") };
@@ -1386,8 +1393,8 @@ fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
         starts.push((StartFrom::Estimator, s));
     }
     for &p in &a.basin_pct {
-        let from = StartFrom::Perturbed { fraction: p / 100.0 };
-        starts.push((from, cases.iter().zip(&roll).map(|(c, &rl)| Some(c.perturbed(p / 100.0, rl))).collect()));
+        let from = StartFrom::Perturbed { fraction: p / 100.0, shift_px: a.basin_shift_px };
+        starts.push((from, cases.iter().zip(&roll).map(|(c, &rl)| Some(c.perturbed_shifted(p / 100.0, a.basin_shift_px, rl, 0))).collect()));
     }
     let total: usize = starts.iter().map(|(_, s)| s.iter().flatten().count()).sum();
     eprintln!(
@@ -1487,10 +1494,13 @@ fn refine_real(
         Refiner::new(rcfg, assets.scene(), &cfg.render, fov_deg)?;
         let roll = prior.prior_deg(case.truth.roll_deg, k as u64);
         // the pose itself, then each error in its directions (a 0 % error is the pose's)
-        let pose = StartFrom::Perturbed { fraction: 0.0 };
+        let pose = StartFrom::Perturbed { fraction: 0.0, shift_px: 0.0 };
         let mut groups = vec![(pose, vec![case.perturbed_draw(0.0, roll, 0)])];
         for &p in a.basin_pct.iter().filter(|p| **p > 0.0) {
-            groups.push((StartFrom::Perturbed { fraction: p / 100.0 }, (0..a.directions).map(|d| case.perturbed_draw(p / 100.0, roll, d)).collect()));
+            groups.push((
+                StartFrom::Perturbed { fraction: p / 100.0, shift_px: 0.0 },
+                (0..a.directions).map(|d| case.perturbed_draw(p / 100.0, roll, d)).collect(),
+            ));
         }
         let work: Vec<(StartFrom, &bennunet::refine::Start)> = groups.iter().flat_map(|(from, s)| s.iter().map(move |st| (*from, st))).collect();
         let bar = indicatif::ProgressBar::new(work.len() as u64);

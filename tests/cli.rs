@@ -182,6 +182,7 @@ fn refine_moves_perturbed_starts_towards_the_truth() {
     assert!(after[2] < 1.5, "refined errors {after:?} % of range from 2 %");
     for (args, want) in [
         (vec!["refine", "--data", set, "--basin-pct", "200", "--out", o], "--basin-pct"),
+        (vec!["refine", "--data", set, "--basin-pct", "2", "--basin-shift-px", "200", "--out", o], "--basin-shift-px"),
         (vec!["refine", "--data", set, "--no-estimator", "--out", o], "--no-estimator"),
         (vec!["refine", "--data", set, "--no-roll-prior", "--out", o], "--no-roll-prior"),
         (vec!["refine", "--data", "/nonexistent", "--out", o], "/nonexistent"),

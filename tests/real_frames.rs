@@ -89,7 +89,7 @@ fn the_real_mapcam_frame_refines_back_toward_its_sumfile_pose() {
     let case = Case::of_real(0, c, cfg.refine.fine_size).unwrap();
     let fov = c.camera.fov_deg();
     let mut refiner = Refiner::new(&cfg.refine, assets.scene(), &cfg.render, fov).unwrap();
-    let from = StartFrom::Perturbed { fraction: 0.02 };
+    let from = StartFrom::Perturbed { fraction: 0.02, shift_px: 0.0 };
     let outcomes: Vec<_> =
         (0..4).map(|d| refine_case(&mut refiner, &case, from, &case.perturbed_draw(0.02, case.truth.roll_deg, d)).unwrap()).collect();
     for o in &outcomes {

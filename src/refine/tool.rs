@@ -17,23 +17,27 @@ pub enum StartFrom {
     /// The estimator's fix (its position, shift and roll).
     Estimator,
     /// The true position moved by this fraction of the range in a random direction
-    /// (seeded per frame), the true shift, the roll prior.
-    Perturbed { fraction: f64 },
+    /// (seeded per frame), the true shift moved by `shift_px` (px of the frame) in a
+    /// random direction of its own (0: the true shift), the roll prior.
+    Perturbed { fraction: f64, shift_px: f64 },
 }
 
 impl StartFrom {
     pub fn name(&self) -> String {
         match self {
             StartFrom::Estimator => "estimator".into(),
-            StartFrom::Perturbed { fraction } => {
+            StartFrom::Perturbed { fraction, shift_px } => {
                 // one decimal where that is the offset (truth+2.0%), more where it is not,
                 // so that 0.05 % and 0.1 % are two starts, not one
-                let pct = 100.0 * fraction;
-                let short = format!("{pct:.1}");
-                match short.parse::<f64>().is_ok_and(|v| (v - pct).abs() <= 1e-9 * pct.abs().max(1.0)) {
-                    true => format!("truth+{short}%"),
-                    false => format!("truth+{}%", format!("{pct:.4}").trim_end_matches('0')),
-                }
+                let digits = |v: f64| {
+                    let short = format!("{v:.1}");
+                    match short.parse::<f64>().is_ok_and(|p| (p - v).abs() <= 1e-9 * v.abs().max(1.0)) {
+                        true => short,
+                        false => format!("{v:.4}").trim_end_matches('0').to_string(),
+                    }
+                };
+                let shift = if *shift_px > 0.0 { format!("+{}px", digits(*shift_px)) } else { String::new() };
+                format!("truth+{}%{shift}", digits(100.0 * fraction))
             }
         }
     }
@@ -85,9 +89,21 @@ impl Case {
     /// `perturbed`'s start in the `draw`-th random direction (draw 0 is `perturbed`'s):
     /// several per frame where there are few frames (the real ones).
     pub fn perturbed_draw(&self, fraction: f64, roll_prior_deg: f64, draw: u64) -> Start {
+        self.perturbed_shifted(fraction, 0.0, roll_prior_deg, draw)
+    }
+
+    /// ... with the true shift moved by `shift_px` (px of the frame) in a random direction
+    /// of its own stream, so that the position's direction is `perturbed_draw`'s: what a
+    /// start from the filter's position and the shift net's centre looks like.
+    pub fn perturbed_shifted(&self, fraction: f64, shift_px: f64, roll_prior_deg: f64, draw: u64) -> Start {
         let mut rng = SplitMix64::stream(0x5EF1_4E00 + draw, self.index as u64);
         let d = Vector3::from(rng.unit_vector());
-        self.start_at(Vector3::from(self.truth.position_m) + d * fraction * self.truth.range_m, self.truth.shift_px, roll_prior_deg)
+        let mut shift = self.truth.shift_px;
+        if shift_px > 0.0 {
+            let angle = std::f64::consts::TAU * SplitMix64::stream(0x5EF1_5F00 + draw, self.index as u64).uniform();
+            shift = [shift[0] + shift_px * angle.cos(), shift[1] + shift_px * angle.sin()];
+        }
+        self.start_at(Vector3::from(self.truth.position_m) + d * fraction * self.truth.range_m, shift, roll_prior_deg)
     }
 }
 
@@ -226,11 +242,12 @@ mod tests {
 
     #[test]
     fn each_basin_offset_is_a_start_of_its_own_name() {
-        let name = |pct: f64| StartFrom::Perturbed { fraction: pct / 100.0 }.name();
+        let name = |pct: f64| StartFrom::Perturbed { fraction: pct / 100.0, shift_px: 0.0 }.name();
         assert_eq!(name(2.0), "truth+2.0%");
         assert_eq!(name(0.1), "truth+0.1%");
         assert_eq!(name(0.05), "truth+0.05%");
         assert_eq!(name(0.125), "truth+0.125%");
+        assert_eq!(StartFrom::Perturbed { fraction: 0.0005, shift_px: 6.0 }.name(), "truth+0.05%+6.0px");
         assert_eq!(StartFrom::Estimator.name(), "estimator");
     }
 }

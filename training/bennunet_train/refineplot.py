@@ -31,7 +31,7 @@ def basin(by: dict[str, dict[str, np.ndarray]]) -> list[tuple[float, float, floa
     out = []
     for s, v in by.items():
         if s.startswith("truth+"):
-            p = float(s[len("truth+"):].rstrip("%"))
+            p = float(s[len("truth+"):].split("%")[0])
             out.append((p, float((v["err_pct"] <= 1.0).mean()), float(v["converged"].mean())))
     return sorted(out)
 
