@@ -1394,7 +1394,7 @@ fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
     }
     for &p in &a.basin_pct {
         let from = StartFrom::Perturbed { fraction: p / 100.0, shift_px: a.basin_shift_px };
-        starts.push((from, cases.iter().zip(&roll).map(|(c, &rl)| Some(c.perturbed_shifted(p / 100.0, a.basin_shift_px, rl, 0))).collect()));
+        starts.push((from, cases.iter().zip(&roll).map(|(c, &rl)| Some(c.perturbed(p / 100.0, a.basin_shift_px, rl, 0))).collect()));
     }
     let total: usize = starts.iter().map(|(_, s)| s.iter().flatten().count()).sum();
     eprintln!(
@@ -1495,11 +1495,11 @@ fn refine_real(
         let roll = prior.prior_deg(case.truth.roll_deg, k as u64);
         // the pose itself, then each error in its directions (a 0 % error is the pose's)
         let pose = StartFrom::Perturbed { fraction: 0.0, shift_px: 0.0 };
-        let mut groups = vec![(pose, vec![case.perturbed_draw(0.0, roll, 0)])];
+        let mut groups = vec![(pose, vec![case.perturbed(0.0, 0.0, roll, 0)])];
         for &p in a.basin_pct.iter().filter(|p| **p > 0.0) {
             groups.push((
                 StartFrom::Perturbed { fraction: p / 100.0, shift_px: 0.0 },
-                (0..a.directions).map(|d| case.perturbed_draw(p / 100.0, roll, d)).collect(),
+                (0..a.directions).map(|d| case.perturbed(p / 100.0, 0.0, roll, d)).collect(),
             ));
         }
         let work: Vec<(StartFrom, &bennunet::refine::Start)> = groups.iter().flat_map(|(from, s)| s.iter().map(move |st| (*from, st))).collect();

@@ -162,14 +162,8 @@ fn refine_moves_perturbed_starts_towards_the_truth() {
     assert!(rows.len() > 4 && rows.len() <= 8, "{rows:?}");
     let mut after: Vec<f64> = basin.iter().map(|r| r[col("err_pct")].parse().unwrap()).collect();
     // the start's position is the truth (the set's labels) moved by 2 % of its range
-    let labels = std::fs::read_to_string(data.join("sr_rr_br/labels.csv")).unwrap();
-    let mut lines = labels.lines();
-    let lhead: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let lcol = |k: &str| lhead.iter().position(|h| *h == k).unwrap();
-    let truth: std::collections::HashMap<String, [f64; 3]> = lines
-        .map(|l| l.split(',').collect::<Vec<_>>())
-        .map(|f| (f[lcol("file")].to_string(), [f[lcol("x_m")], f[lcol("y_m")], f[lcol("z_m")]].map(|v| v.parse().unwrap())))
-        .collect();
+    let truth: std::collections::HashMap<String, [f64; 3]> =
+        bennunet::dataset::labels::read(&data.join("sr_rr_br/labels.csv")).unwrap().into_iter().map(|l| (l.file, l.position_m)).collect();
     for r in &basin {
         assert!((r[col("start_err_pct")].parse::<f64>().unwrap() - 2.0).abs() < 1e-3, "{r:?}");
         let t = truth[&r[col("file")]];

@@ -91,7 +91,7 @@ fn the_real_mapcam_frame_refines_back_toward_its_sumfile_pose() {
     let mut refiner = Refiner::new(&cfg.refine, assets.scene(), &cfg.render, fov).unwrap();
     let from = StartFrom::Perturbed { fraction: 0.02, shift_px: 0.0 };
     let outcomes: Vec<_> =
-        (0..4).map(|d| refine_case(&mut refiner, &case, from, &case.perturbed_draw(0.02, case.truth.roll_deg, d)).unwrap()).collect();
+        (0..4).map(|d| refine_case(&mut refiner, &case, from, &case.perturbed(0.02, 0.0, case.truth.roll_deg, d)).unwrap()).collect();
     for o in &outcomes {
         assert!((o.start_err_pct - 2.0).abs() < 1e-6);
         assert!(o.refined.renders <= 2 * cfg.refine.max_renders);

@@ -453,14 +453,10 @@ impl NavFilter {
     }
 
     /// The square of the range correction on an answer's sigma at `range` (m):
-    /// (range / `refined_sigma_range_ref_m`)^(2 `refined_sigma_range_exponent`), 1 at the
-    /// exponent 0.
+    /// (range / `refined_sigma_range_ref_m`)^(2 `refined_sigma_range_exponent`), exactly 1
+    /// at the exponent 0 (x^0 is 1 for every x).
     fn refined_range_factor2(&self, range: f64) -> f64 {
-        let k = self.cfg.refined_sigma_range_exponent;
-        if k == 0.0 {
-            return 1.0;
-        }
-        (range / self.cfg.refined_sigma_range_ref_m).powf(2.0 * k)
+        (range / self.cfg.refined_sigma_range_ref_m).powf(2.0 * self.cfg.refined_sigma_range_exponent)
     }
 
     /// One compared answer's NIS moves the answers' variance scale toward where their NIS

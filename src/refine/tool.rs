@@ -27,14 +27,12 @@ impl StartFrom {
         match self {
             StartFrom::Estimator => "estimator".into(),
             StartFrom::Perturbed { fraction, shift_px } => {
-                // one decimal where that is the offset (truth+2.0%), more where it is not,
-                // so that 0.05 % and 0.1 % are two starts, not one
+                // as many decimals as the offset needs, at least one (truth+2.0%,
+                // truth+0.05%): 0.05 % and 0.1 % are two starts, not one
                 let digits = |v: f64| {
-                    let short = format!("{v:.1}");
-                    match short.parse::<f64>().is_ok_and(|p| (p - v).abs() <= 1e-9 * v.abs().max(1.0)) {
-                        true => short,
-                        false => format!("{v:.4}").trim_end_matches('0').to_string(),
-                    }
+                    let s = format!("{v:.4}");
+                    let s = s.trim_end_matches('0');
+                    if s.ends_with('.') { format!("{s}0") } else { s.to_string() }
                 };
                 let shift = if *shift_px > 0.0 { format!("+{}px", digits(*shift_px)) } else { String::new() };
                 format!("truth+{}%{shift}", digits(100.0 * fraction))
@@ -80,22 +78,12 @@ impl Case {
         Ok(Case { file: c.name.clone(), index, frame: c.image.resize(side, side), truth, sun_c: c.sun_cam })
     }
 
-    /// The basin's start: the true position moved by `fraction` of the range in a random
-    /// direction (seeded per frame), the true shift.
-    pub fn perturbed(&self, fraction: f64, roll_prior_deg: f64) -> Start {
-        self.perturbed_draw(fraction, roll_prior_deg, 0)
-    }
-
-    /// `perturbed`'s start in the `draw`-th random direction (draw 0 is `perturbed`'s):
-    /// several per frame where there are few frames (the real ones).
-    pub fn perturbed_draw(&self, fraction: f64, roll_prior_deg: f64, draw: u64) -> Start {
-        self.perturbed_shifted(fraction, 0.0, roll_prior_deg, draw)
-    }
-
-    /// ... with the true shift moved by `shift_px` (px of the frame) in a random direction
-    /// of its own stream, so that the position's direction is `perturbed_draw`'s: what a
-    /// start from the filter's position and the shift net's centre looks like.
-    pub fn perturbed_shifted(&self, fraction: f64, shift_px: f64, roll_prior_deg: f64, draw: u64) -> Start {
+    /// The basin's start: the true position moved by `fraction` of the range in the
+    /// `draw`-th random direction (seeded per frame; several per frame where there are few
+    /// frames, the real ones), the true shift moved by `shift_px` (px of the frame) in a
+    /// random direction of its own stream (0: the true shift; the position's direction is
+    /// the same either way): a start from the filter's position and the shift net's centre.
+    pub fn perturbed(&self, fraction: f64, shift_px: f64, roll_prior_deg: f64, draw: u64) -> Start {
         let mut rng = SplitMix64::stream(0x5EF1_4E00 + draw, self.index as u64);
         let d = Vector3::from(rng.unit_vector());
         let mut shift = self.truth.shift_px;
