@@ -117,6 +117,32 @@ impl Default for RollPriorSim {
     }
 }
 
+/// The simulated attitude system's camera attitude (issue "Refine": the pointing as a
+/// measurement): the true R_BC turned by a small rotation of a Gaussian angle of
+/// `sigma_deg` about each camera axis (star tracker and the body's rotation knowledge),
+/// the same draw for the same seed and frame index, so runs repeat.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AttitudeSim {
+    pub sigma_deg: f64,
+    pub seed: u64,
+}
+
+impl AttitudeSim {
+    /// The seed the ground tools use unless told another.
+    pub const SEED: u64 = 0x0A77_17DE_5EED;
+
+    /// The attitude the system gives for frame `index` of true attitude `q_bc` (w, x, y, z).
+    pub fn known_bc(&self, q_bc: [f64; 4], index: u64) -> Rotation3<f64> {
+        let truth = quaternion_wxyz(q_bc).to_rotation_matrix();
+        if self.sigma_deg <= 0.0 {
+            return truth;
+        }
+        let mut rng = crate::rng::SplitMix64::stream(self.seed, index);
+        let e = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * self.sigma_deg.to_radians();
+        truth * Rotation3::new(e)
+    }
+}
+
 impl RollPriorSim {
     /// The prior (deg, wrapped to [0, 360)) of frame `index` whose true roll is given.
     pub fn prior_deg(&self, true_roll_deg: f64, index: u64) -> f64 {

@@ -145,6 +145,14 @@ struct OnboardArgs {
     /// with a target no_sun_direction).
     #[arg(long)]
     no_sun: bool,
+    /// Give the refinements the camera attitude too (star tracker and the body's
+    /// rotation), the true one turned by this Gaussian error per axis, deg: they then
+    /// hold the pointing to it instead of searching the shift and roll (default: not given).
+    #[arg(long)]
+    attitude_sigma_deg: Option<f64>,
+    /// Seed of that error's draws (default: the simulator's own).
+    #[arg(long, requires = "attitude_sigma_deg")]
+    attitude_seed: Option<u64>,
 }
 
 impl OnboardArgs {
@@ -158,7 +166,14 @@ impl OnboardArgs {
     }
 
     fn get(&self) -> Result<bennunet::eval::Onboard> {
-        Ok(bennunet::eval::Onboard { roll: self.sim()?, sun: !self.no_sun })
+        let attitude = match self.attitude_sigma_deg {
+            Some(s) if !(s.is_finite() && s >= 0.0) => bail!("--attitude-sigma-deg must be a non-negative number of degrees, got {s}"),
+            Some(sigma_deg) => {
+                Some(bennunet::attitude::AttitudeSim { sigma_deg, seed: self.attitude_seed.unwrap_or(bennunet::attitude::AttitudeSim::SEED) })
+            }
+            None => None,
+        };
+        Ok(bennunet::eval::Onboard { roll: self.sim()?, sun: !self.no_sun, attitude })
     }
 }
 
@@ -1373,7 +1388,7 @@ fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
     for (k, r) in rows.iter().enumerate() {
         let p = data.join(&r.file);
         let img = bennunet::imaging::GrayImage::load(&p)?;
-        cases.push(Case::of_label(k, r, img));
+        cases.push(Case::of_label(k, r, img).with_attitude(onboard.attitude.map(|s| s.known_bc(r.q_bc, k as u64))));
     }
     // the roll the attitude system gives (the same simulated prior as `eval`'s)
     let roll: Vec<f64> = rows.iter().enumerate().map(|(k, r)| prior.prior_deg(r.roll_deg, k as u64)).collect();
@@ -1650,6 +1665,7 @@ fn replay(cfg: &ProjectConfig, a: ReplayArgs) -> Result<()> {
         exposure_us: 1000,
         roll_prior: onboard.roll,
         sun: onboard.sun,
+        attitude: onboard.attitude,
     };
     let bar = indicatif::ProgressBar::new(frames.len() as u64);
     bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames, {per_sec}, eta {eta}")?);

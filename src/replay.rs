@@ -2,7 +2,7 @@
 //! to a running navd, its pose messages collected and compared with the labels when
 //! the directory is a labelled data set. `bennunet replay` is the command.
 
-use crate::attitude::RollPriorSim;
+use crate::attitude::{AttitudeSim, RollPriorSim};
 use crate::dataset::DatasetError;
 use crate::dataset::labels::{self, Split};
 use crate::estimator::Status;
@@ -215,6 +215,9 @@ pub struct ReplayOptions {
     /// Send each labelled frame's Sun direction (the attitude system's, from its label);
     /// unlabelled frames carry none.
     pub sun: bool,
+    /// The attitude system's camera attitude sent with each labelled frame (its true one
+    /// turned by the simulated error); None: headers carry none.
+    pub attitude: Option<AttitudeSim>,
 }
 
 /// What came back.
@@ -297,7 +300,8 @@ pub fn run(
             Some(t) => opt.roll_prior.map(|p| p.prior_deg(t.roll_deg, k as u64)),
             None => f.roll_prior_deg,
         })
-        .with_sun(f.sun_cam.filter(|_| opt.sun));
+        .with_sun(f.sun_cam.filter(|_| opt.sun))
+        .with_attitude(f.truth.as_ref().and_then(|t| opt.attitude.map(|a| a.known_bc(t.q_bc, k as u64))));
         camera.send(h, &f.pixels)?;
         if opt.rate_hz.is_none() {
             let t = Instant::now();

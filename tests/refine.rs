@@ -26,6 +26,8 @@ struct Truth {
     roll_deg: f64,
     shift_px: [f64; 2],
     sun_c: Vector3<f64>,
+    /// The camera attitude R_BC the frame was rendered with.
+    attitude_bc: nalgebra::Rotation3<f64>,
     /// The phase at the body's centre (deg), from the line of sight and the Sun in B.
     phase_deg: f64,
 }
@@ -41,7 +43,7 @@ fn frame(a: &SceneAssets) -> (GrayImage, Truth) {
     let v = View { camera: cam, position_b: r, attitude_bc: att, sun_b, brightness: 1.3 };
     let img = Renderer::new().render(&a.scene(), &v, &RenderSettings::default()).unwrap().image;
     let phase_deg = r.normalize().dot(&sun_b).acos().to_degrees();
-    (img, Truth { r, roll_deg: p.roll_deg, shift_px: p.shift_px, sun_c: att.inverse() * sun_b, phase_deg })
+    (img, Truth { r, roll_deg: p.roll_deg, shift_px: p.shift_px, sun_c: att.inverse() * sun_b, attitude_bc: att, phase_deg })
 }
 
 fn pct(a: &[f64; 3], b: &Vector3<f64>) -> f64 {
@@ -58,7 +60,8 @@ fn a_start_a_few_percent_off_converges_to_the_rendered_pose() {
     let u = t.r.normalize();
     let east = Vector3::z().cross(&u).normalize();
     let off = (u + (east + u.cross(&east)) * (1.5f64.to_radians() / 2f64.sqrt())).normalize() * t.r.norm() * 1.01;
-    let start = Start { position_m: off, roll_deg: t.roll_deg, shift_px: [t.shift_px[0] + 3.0, t.shift_px[1] - 2.0], sun_c: t.sun_c };
+    let start =
+        Start { position_m: off, roll_deg: t.roll_deg, shift_px: [t.shift_px[0] + 3.0, t.shift_px[1] - 2.0], sun_c: t.sun_c, attitude_bc: None };
     let before = pct(&[off.x, off.y, off.z], &t.r);
     let out = refiner.refine(&img, &start).unwrap();
     let after = pct(&out.position_m, &t.r);
@@ -86,13 +89,47 @@ fn a_start_a_few_percent_off_converges_to_the_rendered_pose() {
     assert!(!again.converged, "a detail peak above 2 cannot be reached: {again:?}");
 }
 
+/// With the camera attitude known, the pointing is a measurement: the body's place in the
+/// frame fixes the direction, so a start 1.5 % off across the line of sight (and 0.5 %
+/// long) comes back to the rendered pose, and the answer's shift is the frame's. A known
+/// attitude turned by 0.1 deg about the camera's X axis moves the answer by the range times
+/// 0.1 deg across the line of sight (the body stays where the frame shows it), not along it.
+#[test]
+fn with_the_attitude_known_the_answer_follows_it_across_the_line_of_sight() {
+    let a = assets();
+    let (img, t) = frame(&a);
+    let cfg = RefineConfig::default();
+    let fov = CameraPreset::MapCam.fov_deg();
+    let u = t.r.normalize();
+    let east = Vector3::z().cross(&u).normalize();
+    let off = (u + east * 0.015).normalize() * t.r.norm() * 1.005;
+    // the shift and roll given are wrong on purpose: with an attitude they are unused
+    let start = Start { position_m: off, roll_deg: t.roll_deg + 5.0, shift_px: [0.0, 0.0], sun_c: t.sun_c, attitude_bc: Some(t.attitude_bc) };
+    let mut refiner = Refiner::new(&cfg, a.scene(), &RenderSettings::default(), fov).unwrap();
+    let exact = refiner.refine(&img, &start).unwrap();
+    let err = pct(&exact.position_m, &t.r);
+    assert!(exact.converged && err < 0.2, "refined to {err} % of range: {exact:?}");
+    let shift_err = (exact.shift_px[0] - t.shift_px[0]).hypot(exact.shift_px[1] - t.shift_px[1]);
+    assert!(shift_err < 0.5, "the answer's shift is {shift_err} px off the frame's: {exact:?}");
+    assert!((exact.roll_deg - t.roll_deg).abs() < 0.05, "the answer's roll {} against {}", exact.roll_deg, t.roll_deg);
+    let turn = 0.1f64.to_radians();
+    let turned = Start { attitude_bc: Some(t.attitude_bc * nalgebra::Rotation3::from_axis_angle(&Vector3::x_axis(), turn)), ..start };
+    let moved = refiner.refine(&img, &turned).unwrap();
+    let d = Vector3::from(moved.position_m) - Vector3::from(exact.position_m);
+    let (along, across) = (d.dot(&u), (d - u * d.dot(&u)).norm());
+    let want = t.r.norm() * turn;
+    assert!(moved.converged, "{moved:?}");
+    assert!((across / want - 1.0).abs() < 0.25, "moved {across} m across the line of sight, want {want} m");
+    assert!(along.abs() < 0.25 * want, "moved {along} m along the line of sight");
+}
+
 /// A start `deg` degrees of direction off the truth (north-east), 1 % long in range, the
 /// shift (3, -2) px off.
 fn off_by(t: &Truth, deg: f64) -> Start {
     let u = t.r.normalize();
     let east = Vector3::z().cross(&u).normalize();
     let off = (u + (east + u.cross(&east)) * (deg.to_radians().tan() / 2f64.sqrt())).normalize() * t.r.norm() * 1.01;
-    Start { position_m: off, roll_deg: t.roll_deg, shift_px: [t.shift_px[0] + 3.0, t.shift_px[1] - 2.0], sun_c: t.sun_c }
+    Start { position_m: off, roll_deg: t.roll_deg, shift_px: [t.shift_px[0] + 3.0, t.shift_px[1] - 2.0], sun_c: t.sun_c, attitude_bc: None }
 }
 
 #[test]
@@ -236,7 +273,7 @@ fn a_start_on_the_wrong_side_is_never_a_converged_bad_answer() {
     let cfg = RefineConfig { max_renders: 200, ..RefineConfig::default() };
     let mut refiner = Refiner::new(&cfg, a.scene(), &RenderSettings::default(), CameraPreset::MapCam.fov_deg()).unwrap();
     let wrong = LatLon { lat_deg: -30.0, lon_deg: 300.0 }.at_range(9000.0);
-    let start = Start { position_m: wrong, roll_deg: t.roll_deg, shift_px: t.shift_px, sun_c: t.sun_c };
+    let start = Start { position_m: wrong, roll_deg: t.roll_deg, shift_px: t.shift_px, sun_c: t.sun_c, attitude_bc: None };
     let out = refiner.refine(&img, &start).unwrap();
     let err = pct(&out.position_m, &t.r);
     assert!(err <= 5.0 || !out.converged, "a {err} % answer declared converged: {out:?}");
@@ -257,7 +294,7 @@ fn bad_settings_and_frames_are_refused_with_the_key() {
     let e = Refiner::new(&loose, a.scene(), &RenderSettings::default(), 4.0).err().unwrap().to_string();
     assert!(e.contains("verify_agree_pct") && e.contains("half of verify_offset_pct"), "{e}");
     let mut r = Refiner::new(&RefineConfig::default(), a.scene(), &RenderSettings::default(), 4.0).unwrap();
-    let start = Start { position_m: Vector3::new(9000.0, 0.0, 0.0), roll_deg: 0.0, shift_px: [0.0; 2], sun_c: Vector3::z() };
+    let start = Start { position_m: Vector3::new(9000.0, 0.0, 0.0), roll_deg: 0.0, shift_px: [0.0; 2], sun_c: Vector3::z(), attitude_bc: None };
     let e = r.refine(&GrayImage::new(64, 48), &start).err().unwrap().to_string();
     assert!(e.contains("64 x 48"), "{e}");
     let zero = Start { position_m: Vector3::zeros(), ..start };

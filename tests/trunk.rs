@@ -193,7 +193,7 @@ fn trunk_manifest_errors_name_the_net() {
 fn a_set_of_another_camera_is_refused_by_name() {
     let mut est = Estimator::load(&trunk(), &EstimatorConfig { fov_deg: 20.44, ..EstimatorConfig::default() }).unwrap();
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("cross/frames");
-    let onboard = bennunet::eval::Onboard { roll: Some(bennunet::attitude::RollPriorSim::default()), sun: true };
+    let onboard = bennunet::eval::Onboard { roll: Some(bennunet::attitude::RollPriorSim::default()), sun: true, attitude: None };
     let e = bennunet::eval::evaluate_set(&mut est, &dir, labels::Split::Test, Some(2), onboard, None, None, |_, _| {}).unwrap_err();
     let m = e.to_string();
     assert!(matches!(e, bennunet::eval::EvalError::Camera { .. }) && m.contains("images/") && m.contains("3.97") && m.contains("20.44"), "{m}");

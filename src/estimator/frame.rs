@@ -76,10 +76,12 @@ pub enum FrameFault {
     /// the silhouette they read range and place from is not whole. Status
     /// `low_confidence`: the pose is kept for the record, the filter does not take it.
     SilhouetteCut = 17,
+    /// The camera attitude is malformed (valid flag not 0/1, not a unit quaternion).
+    NoAttitude = 18,
 }
 
 impl FrameFault {
-    pub const ALL: [FrameFault; 16] = [
+    pub const ALL: [FrameFault; 17] = [
         FrameFault::PixelCount,
         FrameFault::Crc,
         FrameFault::Exposure,
@@ -96,6 +98,7 @@ impl FrameFault {
         FrameFault::NoSunDirection,
         FrameFault::UnknownCamera,
         FrameFault::SilhouetteCut,
+        FrameFault::NoAttitude,
     ];
 
     /// The wire code (`PoseMessage::fault`) of an optional fault: 0 for none.
@@ -127,6 +130,7 @@ impl FrameFault {
             FrameFault::NoSunDirection => "no_sun_direction",
             FrameFault::UnknownCamera => "unknown_camera",
             FrameFault::SilhouetteCut => "silhouette_cut",
+            FrameFault::NoAttitude => "no_attitude",
         }
     }
 }

@@ -6,7 +6,7 @@
 
 pub mod track;
 
-use crate::attitude::{RollPriorSim, pointing_of, quaternion_wxyz};
+use crate::attitude::{AttitudeSim, RollPriorSim, pointing_of, quaternion_wxyz};
 use crate::camera::Camera;
 use crate::dataset::DatasetError;
 use crate::dataset::labels::{self, LabelRow, Split};
@@ -201,6 +201,9 @@ pub struct Tracking<'a> {
 pub struct Onboard {
     pub roll: Option<RollPriorSim>,
     pub sun: bool,
+    /// The camera attitude (issue "Refine": the refinements then hold the pointing to it
+    /// instead of searching it; the nets do not read it).
+    pub attitude: Option<AttitudeSim>,
 }
 
 impl Onboard {
@@ -307,10 +310,14 @@ pub fn evaluate_set(
             // The refinement starts from what is known onboard, as in navd: the filter's
             // position, the shift net's centre, the attitude system's roll (the
             // estimator's prior) and the Sun; a frame without a pose is not refined.
-            let known = onboard
-                .roll_prior_deg(r.roll_deg, k as u64)
-                .filter(|_| row.estimate.status.has_pose())
-                .map(|roll_deg| crate::refine::lane::Known { time_s: r.time_s, roll_deg, shift_px: row.est_shift_px, sun_c });
+            let known =
+                onboard.roll_prior_deg(r.roll_deg, k as u64).filter(|_| row.estimate.status.has_pose()).map(|roll_deg| crate::refine::lane::Known {
+                    time_s: r.time_s,
+                    roll_deg,
+                    shift_px: row.est_shift_px,
+                    sun_c,
+                    attitude_bc: onboard.attitude.map(|a| a.known_bc(r.q_bc, k as u64)),
+                });
             refined = rf.step(n.filter_mut(), f, known.as_ref(), &frame);
         }
         if let (Some(f), Some(t)) = (filtered, tracked.as_mut()) {

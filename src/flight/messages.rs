@@ -10,8 +10,8 @@ use serde::{Deserialize, Serialize};
 /// Format version of every message here and of the telemetry records: a reader refuses
 /// another version instead of misreading it (2: the first with a version field; 3: the
 /// frame's mission time and the navigation filter's state in the pose; 4: the Sun
-/// direction in the frame header).
-pub const MESSAGE_FORMAT: u32 = 4;
+/// direction in the frame header; 5: the camera attitude in the frame header).
+pub const MESSAGE_FORMAT: u32 = 5;
 
 /// Largest frame the frame service carries: 1024 x 1024 pixels in 16-bit words.
 pub const MAX_FRAME_PIXELS: usize = 1024 * 1024;
@@ -50,6 +50,12 @@ pub struct FrameHeader {
     /// the attitude system and the ephemeris (`Frame::sun_cam`; a trunk bundle's heads
     /// may take it).
     pub sun_cam_e6: [i32; 3],
+    /// 1 when `q_bc_e9` holds the camera attitude, 0 when there is none.
+    pub attitude_valid: u32,
+    /// The camera attitude at capture, the unit quaternion q_BC (w, x, y, z: camera to
+    /// body frame) in billionths, from the star tracker and the body's rotation model: a
+    /// refinement then holds the pointing to it (`Known::attitude_bc`).
+    pub q_bc_e9: [i32; 4],
 }
 
 impl Default for FrameHeader {
@@ -69,6 +75,8 @@ impl Default for FrameHeader {
             roll_prior_mdeg: 0,
             sun_valid: 0,
             sun_cam_e6: [0; 3],
+            attitude_valid: 0,
+            q_bc_e9: [0; 4],
         }
     }
 }
@@ -82,6 +90,22 @@ impl FrameHeader {
     /// The Sun direction, if the header carries one.
     pub fn sun_cam(&self) -> Option<[f32; 3]> {
         (self.sun_valid == 1).then_some(self.sun_cam_e6.map(|v| v as f32 * 1e-6))
+    }
+
+    /// The camera attitude R_BC, if the header carries one.
+    pub fn attitude_bc(&self) -> Option<nalgebra::Rotation3<f64>> {
+        (self.attitude_valid == 1).then(|| crate::attitude::quaternion_wxyz(self.q_bc_e9.map(|v| v as f64 * 1e-9)).to_rotation_matrix())
+    }
+
+    /// The header with a camera attitude (R_BC) or none.
+    pub fn with_attitude(self, attitude_bc: Option<nalgebra::Rotation3<f64>>) -> FrameHeader {
+        match attitude_bc.map(|r| nalgebra::UnitQuaternion::from_rotation_matrix(&r)).filter(|q| q.coords.iter().all(|v| v.is_finite())) {
+            Some(q) => {
+                let (w, v) = (q.w, q.imag());
+                FrameHeader { attitude_valid: 1, q_bc_e9: [w, v.x, v.y, v.z].map(|c| (c * 1e9).round() as i32), ..self }
+            }
+            None => FrameHeader { attitude_valid: 0, q_bc_e9: [0; 4], ..self },
+        }
     }
 
     /// The header with a Sun direction (normalised) or none (also for a zero or

@@ -382,6 +382,11 @@ impl Processor {
         if h.sun_valid > 1 || (h.sun_valid == 1 && (sun_norm - 1.0).abs() > 1e-3) {
             return Some(FrameFault::NoSunDirection);
         }
+        // a valid attitude is a unit quaternion (to the billionths' rounding)
+        let q_norm = h.q_bc_e9.iter().map(|&v| (v as f64 * 1e-9).powi(2)).sum::<f64>().sqrt();
+        if h.attitude_valid > 1 || (h.attitude_valid == 1 && (q_norm - 1.0).abs() > 1e-6) {
+            return Some(FrameFault::NoAttitude);
+        }
         let (crc, max) = scan_pixels(px);
         if crc != h.crc32 {
             return Some(FrameFault::Crc);
@@ -425,6 +430,8 @@ impl Processor {
                         roll_deg: roll as f64,
                         shift_px: [e.shift_px[0] as f64 * scale, e.shift_px[1] as f64 * scale],
                         sun_c: nalgebra::Vector3::new(sun[0] as f64, sun[1] as f64, sun[2] as f64),
+                        // with the camera attitude the pointing is held to it, else searched
+                        attitude_bc: h.attitude_bc(),
                     }),
                     _ => None,
                 };
@@ -765,6 +772,15 @@ mod tests {
         assert_eq!(h.with_roll_prior(Some(350.25)).roll_prior_deg(), Some(-9.75));
         assert_eq!(h.with_roll_prior(Some(f64::NAN)).roll_prior_deg(), None);
         assert_eq!(check(&FrameHeader { roll_prior_mdeg: 180_001, ..h.with_roll_prior(Some(0.0)) }, &px), Some(F::NoRollPrior));
+        // the camera attitude: carried to the billionths of its quaternion, a malformed one named
+        let r = nalgebra::Rotation3::from_euler_angles(0.3, -1.1, 2.5);
+        let with = h.with_attitude(Some(r));
+        assert_eq!(check(&with, &px), None);
+        let back = with.attitude_bc().unwrap();
+        assert!(back.angle_to(&r) < 1e-8, "{} rad apart", back.angle_to(&r));
+        assert_eq!((h.attitude_bc(), with.with_attitude(None).attitude_bc()), (None, None));
+        assert_eq!(check(&FrameHeader { attitude_valid: 2, ..with }, &px), Some(F::NoAttitude));
+        assert_eq!(check(&FrameHeader { q_bc_e9: [500_000_000, 0, 0, 0], ..with }, &px), Some(F::NoAttitude));
         let mut hot = px;
         hot[3] = 256;
         assert_eq!(check(&header(&hot), &hot), Some(F::PixelRange));

@@ -101,6 +101,15 @@ pub struct LaneConfig {
     /// render), for where the scheduler cannot keep it off the loop: an emulator's
     /// vCPUs sharing host cores, a shared memory bus; 1: no pause.
     pub max_duty: f64,
+    /// Answers refined with the camera attitude held (`Known::attitude_bc`): their sigma
+    /// is the law's times `held_along_scale` along the line of sight (the range: the
+    /// body's apparent size, as for a searched pointing) and times `held_across_scale`
+    /// across it (the body's place in the frame, not the surface detail, now fixes the
+    /// direction: docs/refine.md "The pointing held"), plus across it the range times
+    /// `attitude_sigma_deg`, the attitude system's per-axis error.
+    pub held_along_scale: f64,
+    pub held_across_scale: f64,
+    pub attitude_sigma_deg: f64,
     pub search: RefineConfig,
     /// The candidates' renderer (the data sets' `[render]` of config/bennunet.toml).
     pub render: RenderSettings,
@@ -120,6 +129,9 @@ impl Default for LaneConfig {
             warm_up_range_m: 6000.0,
             idle_priority: true,
             max_duty: 1.0,
+            held_along_scale: 1.0,
+            held_across_scale: 1.0,
+            attitude_sigma_deg: 0.0,
             search: RefineConfig::default(),
             render: RenderSettings::default(),
         }
@@ -147,6 +159,14 @@ impl LaneConfig {
         if !(self.max_duty > 0.0 && self.max_duty <= 1.0) {
             return bad("max_duty", "use (0, 1] (1: no pause between renders)");
         }
+        for (key, v) in [("held_along_scale", self.held_along_scale), ("held_across_scale", self.held_across_scale)] {
+            if !(v > 0.0 && v <= 10.0) {
+                return bad(key, "use (0, 10] (1: the law as for a searched pointing)");
+            }
+        }
+        if !(self.attitude_sigma_deg >= 0.0 && self.attitude_sigma_deg <= 1.0) {
+            return bad("attitude_sigma_deg", "use [0, 1] deg, the attitude system's per-axis error");
+        }
         self.search.validate().map_err(|e| LaneError::Config { key: "search", message: e.to_string() })
     }
 
@@ -156,14 +176,21 @@ impl LaneConfig {
     /// share of the variance across, of the mean per-axis variance: exact where
     /// isotropic): `RefineConfig::fix_sigma_at` of the range at the body's apparent
     /// radius, the law's reference answer at mismatch `residual`; across the line of
-    /// sight (the answer's own direction from the body's centre) and along it.
-    pub fn covariance(&self, position_m: &Vector3<f64>, size_px: u32, ncc: f64, residual: f64) -> (Matrix3<f64>, f64) {
+    /// sight (the answer's own direction from the body's centre) and along it. `held`: an
+    /// answer with the attitude held (`held_along_scale`, `held_across_scale`,
+    /// `attitude_sigma_deg`).
+    pub fn covariance(&self, position_m: &Vector3<f64>, size_px: u32, ncc: f64, residual: f64, held: bool) -> (Matrix3<f64>, f64) {
         let range = position_m.norm();
         let radius_px = (self.body_radius_m / range).atan() / (self.fov_deg.to_radians() / size_px as f64);
         let s = self.search.fix_sigma_at(radius_px, ncc, residual);
-        let (across, along) = (range * s.across, range * s.along);
-        let c = along_across_matrix(&(position_m / range), across * across, along * along);
-        (c, s.model_share * (c.trace() / 3.0))
+        let (ka, kx) = if held { (self.held_along_scale, self.held_across_scale) } else { (1.0, 1.0) };
+        let (across, along) = (kx * range * s.across, ka * range * s.along);
+        let pointing = if held { range * self.attitude_sigma_deg.to_radians() } else { 0.0 };
+        let across2 = across * across + pointing * pointing;
+        let c = along_across_matrix(&(position_m / range), across2, along * along);
+        // the model's share is of the image's part (without an attitude, all of it: the former bits)
+        let image = if held { 2.0 * across * across + along * along } else { c.trace() };
+        (c, s.model_share * (image / 3.0))
     }
 }
 
@@ -305,6 +332,9 @@ pub struct Known {
     /// The shift net's target centre, px of the frame.
     pub shift_px: [f64; 2],
     pub sun_c: Vector3<f64>,
+    /// The camera attitude R_BC of the attitude system, where the pointing is a
+    /// measurement (`Start::attitude_bc`).
+    pub attitude_bc: Option<nalgebra::Rotation3<f64>>,
 }
 
 /// The one job, handed to the worker and back.
@@ -428,7 +458,7 @@ impl RefineLane {
         let side = max_side.max(16);
         let job = Box::new(Job {
             frame: GrayImage::new(side, side),
-            start: Start { position_m: Vector3::zeros(), roll_deg: 0.0, shift_px: [0.0; 2], sun_c: Vector3::z() },
+            start: Start { position_m: Vector3::zeros(), roll_deg: 0.0, shift_px: [0.0; 2], sun_c: Vector3::z(), attitude_bc: None },
             answer: Err(RefineError::Abandoned),
             worker_us: 0,
         });
@@ -512,7 +542,7 @@ impl RefineLane {
         for (i, d) in job.frame.data.iter_mut().enumerate() {
             *d = frame.value(i as u32 % side, i as u32 / side);
         }
-        job.start = Start { position_m: e.position_b, roll_deg: k.roll_deg, shift_px: k.shift_px, sun_c: k.sun_c };
+        job.start = Start { position_m: e.position_b, roll_deg: k.roll_deg, shift_px: k.shift_px, sun_c: k.sun_c, attitude_bc: k.attitude_bc };
         self.abandon.store(false, Ordering::Relaxed);
         match self.to_worker.try_send(job) {
             Ok(()) => {
@@ -546,6 +576,7 @@ impl RefineLane {
                 let answer = std::mem::replace(&mut job.answer, Err(RefineError::Abandoned));
                 out.worker_us = job.worker_us;
                 let side = job.frame.width;
+                let held = job.start.attitude_bc.is_some();
                 self.idle = Some(job);
                 let Some(f) = f else { return };
                 if f.abandoned {
@@ -561,7 +592,7 @@ impl RefineLane {
                         let z = Vector3::from(a.position_m);
                         // the reference from the answers before this one, then this one joins them
                         let residual = self.mismatch.residual();
-                        let (r, model) = self.cfg.covariance(&z, side, a.ncc, residual);
+                        let (r, model) = self.cfg.covariance(&z, side, a.ncc, residual, held);
                         self.mismatch.push(a.ncc);
                         // a position at its own frame's time, the filter's state moved back to it
                         let input = RefinedInput { position_b: z, covariance_b: r, model_m2: model, at_ns: f.t_ns };
@@ -636,7 +667,7 @@ pub(crate) mod fixtures {
         let v = View { camera: cam, position_b: r, attitude_bc: att, sun_b, brightness: 1.0 };
         let scene = Scene { model: &assets.model, albedo: &assets.albedo, photometry: &assets.photometry, phase_table: &assets.table };
         let img = Renderer::new().render(&scene, &v, &RenderSettings::default()).unwrap().image.to_u16();
-        let known = Known { time_s: 0.0, roll_deg: p.roll_deg, shift_px: p.shift_px, sun_c: att.inverse() * sun_b };
+        let known = Known { time_s: 0.0, roll_deg: p.roll_deg, shift_px: p.shift_px, sun_c: att.inverse() * sun_b, attitude_bc: None };
         (assets, img, r, known)
     }
 
@@ -733,8 +764,9 @@ mod tests {
         assert!(answers.iter().all(|(a, _)| a.converged && 1.0 - a.ncc > 1e-6), "{answers:?}");
         // the first four answers' sigmas use the floor; the fifth the lower quartile of the
         // four mismatches before it (numpy's interpolation, by hand)
-        let sigma_at =
-            |a: &crate::refine::Refined, reference: f64| (cfg.covariance(&Vector3::from(a.position_m), 224, a.ncc, reference).0.trace() / 3.0).sqrt();
+        let sigma_at = |a: &crate::refine::Refined, reference: f64| {
+            (cfg.covariance(&Vector3::from(a.position_m), 224, a.ncc, reference, false).0.trace() / 3.0).sqrt()
+        };
         for (a, sigma) in &answers[..4] {
             assert!((sigma - sigma_at(a, 0.0)).abs() <= 1e-9 * sigma, "{sigma} against the floor's {}", sigma_at(a, 0.0));
         }
@@ -861,7 +893,7 @@ mod tests {
         ] {
             let range = at(r);
             // the line of sight along +y: x and z across it
-            let (c, model) = cfg.covariance(&Vector3::new(0.0, range, 0.0), 224, ncc, 0.0);
+            let (c, model) = cfg.covariance(&Vector3::new(0.0, range, 0.0), 224, ncc, 0.0, false);
             let (across, along) = (c[(0, 0)].sqrt(), c[(1, 1)].sqrt());
             assert!((across - px / r * range).abs() < 1e-6 * range, "r {r}, ncc {ncc}: sigma {across} m, want {px} px of r");
             assert!((along - 0.25 * across).abs() < 1e-9 * range, "r {r}: along {along} m, want a quarter of {across}");
@@ -869,11 +901,35 @@ mod tests {
         }
         // any line of sight: its eigenvalues, the direction the along one's
         let z = Vector3::new(3000.0, -5000.0, 7000.0);
-        let (c, _) = cfg.covariance(&z, 224, 0.998, 0.0);
+        let (c, _) = cfg.covariance(&z, 224, 0.998, 0.0, false);
         let u = z / z.norm();
         let across = c * Vector3::new(7.0, 0.0, -3.0); // a vector across z
         assert!((c * u - u * (u.transpose() * c * u)[0]).norm() < 1e-9 * c.norm() && across.dot(&u).abs() < 1e-9 * c.norm());
         assert!(((u.transpose() * c * u)[0] - 0.0625 * (c.trace() - (u.transpose() * c * u)[0]) / 2.0).abs() < 1e-9 * c.norm());
+    }
+
+    #[test]
+    fn a_held_answer_declares_the_law_scaled_and_the_attitude_s_error_across() {
+        let free = LaneConfig::default();
+        let held = LaneConfig { held_along_scale: 0.5, held_across_scale: 0.25, attitude_sigma_deg: 0.01, ..LaneConfig::default() };
+        let z = Vector3::new(0.0, 12_000.0, 0.0);
+        let (c0, m0) = free.covariance(&z, 224, 0.99, 0.004, false);
+        // without an attitude the two keys change nothing
+        assert_eq!(held.covariance(&z, 224, 0.99, 0.004, false), (c0, m0));
+        let (c, m) = held.covariance(&z, 224, 0.99, 0.004, true);
+        // along +y: half the law's sigma; across (x, z): a quarter of the law's, and 12 km x 0.01 deg
+        let att = 12_000.0 * 0.01f64.to_radians();
+        assert!((c[(1, 1)].sqrt() - 0.5 * c0[(1, 1)].sqrt()).abs() < 1e-9, "{c} against {c0}");
+        for i in [0, 2] {
+            let want = (c0[(i, i)] / 16.0 + att * att).sqrt();
+            assert!((c[(i, i)].sqrt() - want).abs() < 1e-9, "axis {i}: {} m, want {want} m", c[(i, i)].sqrt());
+        }
+        // the model's share is of the image's part only: (2 / 16 + 1 / 4) / 3 of the free
+        // answer's (an isotropic law: the default along ratio 1)
+        assert!((m - m0 * (2.0 / 16.0 + 0.25) / 3.0).abs() <= 1e-9 * m0.max(1e-12), "{m} against {m0}");
+        assert!(LaneConfig { held_along_scale: 0.0, ..LaneConfig::default() }.validate().unwrap_err().to_string().contains("held_along_scale"));
+        assert!(LaneConfig { held_across_scale: 11.0, ..LaneConfig::default() }.validate().unwrap_err().to_string().contains("held_across_scale"));
+        assert!(LaneConfig { attitude_sigma_deg: -1.0, ..LaneConfig::default() }.validate().unwrap_err().to_string().contains("attitude_sigma_deg"));
     }
 
     #[test]
@@ -889,12 +945,12 @@ mod tests {
         let floor = cfg.search.fix_sigma_residual;
         let z = Vector3::new(0.0, 9000.0, 0.0);
         for (residual, share) in [(0.0, 0.0), (floor, 0.0), (4.0 * floor, 0.75), (15.0 * floor, 1.0 - 1.0 / 15.0)] {
-            let ((full, model), (own, none)) = (cfg.covariance(&z, 224, 0.97, residual), flat.covariance(&z, 224, 0.97, residual));
+            let ((full, model), (own, none)) = (cfg.covariance(&z, 224, 0.97, residual, false), flat.covariance(&z, 224, 0.97, residual, false));
             let got = model / (full.trace() / 3.0);
             assert!((got - share).abs() < 1e-12 && none == 0.0, "reference {residual}: share {got}, want {share}");
             assert!((full * (1.0 - share) - own).norm() < 1e-9 * own.norm(), "reference {residual}: {full} m^2 less its share is not {own}");
             let f2 = 1.0 / (1.0 - share);
-            let (more, _) = twice.covariance(&z, 224, 0.97, residual);
+            let (more, _) = twice.covariance(&z, 224, 0.97, residual, false);
             assert!((more - own * (1.0 + 4.0 * (f2 - 1.0))).norm() < 1e-9 * more.norm(), "reference {residual}: {more} against {own}");
         }
     }

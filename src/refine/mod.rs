@@ -474,14 +474,28 @@ pub struct Start {
     pub shift_px: [f64; 2],
     /// Direction to the Sun in the camera frame (any length).
     pub sun_c: Vector3<f64>,
+    /// The camera attitude R_BC the attitude system gives, where the pointing is a
+    /// measurement: every candidate is rendered with it, so a candidate's position alone
+    /// places the body in the image (the shift and roll are not searched; the roll and
+    /// shift above are then unused). None: the pointing is searched about the start's.
+    pub attitude_bc: Option<Rotation3<f64>>,
 }
 
-/// The view of a candidate at `position_m` with that roll and shift (px of `camera`) and
-/// the Sun at `sun_c` in the camera frame: what the refiner renders, and whose phase it
-/// judges an answer by.
-fn candidate_view(camera: &Camera, position_m: &Vector3<f64>, roll_deg: f64, shift_px: [f64; 2], sun_c: &Vector3<f64>) -> Result<View, RefineError> {
-    let r_bc: Rotation3<f64> = attitude(position_m, &Pointing { roll_deg, shift_px }, camera)?;
-    Ok(View { camera: *camera, position_b: *position_m, attitude_bc: r_bc, sun_b: r_bc * sun_c, brightness: 1.0 })
+/// The attitude of candidate `p` at `position_m` (its shift unknowns in px of the frame,
+/// `k` px of `camera` each): the start's known attitude, else nadir with the start's roll
+/// and shift plus `p`'s residuals.
+fn candidate_attitude(camera: &Camera, k: f64, start: &Start, position_m: &Vector3<f64>, p: &Params) -> Result<Rotation3<f64>, RefineError> {
+    if let Some(a) = start.attitude_bc {
+        return Ok(a);
+    }
+    let shift_px = [(start.shift_px[0] + p[3]) * k, (start.shift_px[1] + p[4]) * k];
+    Ok(attitude(position_m, &Pointing { roll_deg: start.roll_deg + p[5], shift_px }, camera)?)
+}
+
+/// The view of a candidate at `position_m` with attitude `r_bc` and the Sun at `sun_c` in
+/// the camera frame: what the refiner renders, and whose phase it judges an answer by.
+fn candidate_view(camera: &Camera, position_m: &Vector3<f64>, r_bc: Rotation3<f64>, sun_c: &Vector3<f64>) -> View {
+    View { camera: *camera, position_b: *position_m, attitude_bc: r_bc, sun_b: r_bc * sun_c, brightness: 1.0 }
 }
 
 /// The refined pose and how it was found.
@@ -616,7 +630,8 @@ impl<'a> Refiner<'a> {
         for stage in [Stage::Grid, Stage::Coarse, Stage::Fine] {
             if let Some(t) = self.target(stage) {
                 let camera = t.camera;
-                self.render(&camera, position_m, 0.0, [0.0, 0.0], &sun_c)?;
+                let r_bc = attitude(position_m, &Pointing::default(), &camera)?;
+                self.render(&camera, position_m, r_bc, &sun_c)?;
             }
         }
         Ok(())
@@ -627,20 +642,12 @@ impl<'a> Refiner<'a> {
         self.fov_deg
     }
 
-    /// The rendering at a candidate pose (shift in px of `camera`) into `self.candidate`,
-    /// clamped to full scale.
-    fn render(
-        &mut self,
-        camera: &Camera,
-        position_m: &Vector3<f64>,
-        roll_deg: f64,
-        shift_px: [f64; 2],
-        sun_c: &Vector3<f64>,
-    ) -> Result<(), RefineError> {
+    /// The rendering at a candidate pose into `self.candidate`, clamped to full scale.
+    fn render(&mut self, camera: &Camera, position_m: &Vector3<f64>, r_bc: Rotation3<f64>, sun_c: &Vector3<f64>) -> Result<(), RefineError> {
         if self.abandon.as_ref().is_some_and(|f| f.load(std::sync::atomic::Ordering::Relaxed)) {
             return Err(RefineError::Abandoned);
         }
-        let view = candidate_view(camera, position_m, roll_deg, shift_px, sun_c)?;
+        let view = candidate_view(camera, position_m, r_bc, sun_c);
         let t = (self.duty < 1.0).then(std::time::Instant::now);
         self.renderer.render_into(&self.scene, &view, &self.settings, &mut self.candidate)?;
         if let Some(t) = t {
@@ -663,8 +670,8 @@ impl<'a> Refiner<'a> {
         *renders += 1;
         let t = self.target(stage).unwrap_or(&self.coarse);
         let (camera, k) = (t.camera, t.k);
-        let shift = [(start.shift_px[0] + p[3]) * k, (start.shift_px[1] + p[4]) * k];
-        self.render(&camera, position, start.roll_deg + p[5], shift, &start.sun_c)?;
+        let r_bc = candidate_attitude(&camera, k, start, position, p)?;
+        self.render(&camera, position, r_bc, &start.sun_c)?;
         // the fields by name: the target is read while the scratch is written
         let t = stage_target(stage, &self.coarse, &self.fine, &self.grid).unwrap_or(&self.coarse);
         t.score(&self.candidate, &mut self.detail, &mut self.lit)
@@ -737,7 +744,7 @@ impl<'a> Refiner<'a> {
         answers[0] = Some((first, at_floor));
         for (k, [a, b, c]) in VERIFY_DIRECTIONS.iter().take(self.cfg.verify_searches as usize).enumerate() {
             let d = (east * *a + north * *b + u * *c) / 3f64.sqrt();
-            let again = Start { position_m: r + d * offset * r.norm(), roll_deg: first.roll_deg, shift_px: first.shift_px, sun_c: start.sun_c };
+            let again = Start { position_m: r + d * offset * r.norm(), roll_deg: first.roll_deg, shift_px: first.shift_px, ..*start };
             answers[k + 1] = Some(self.search_from(frame, &again, false)?);
         }
         let renders = answers.iter().flatten().map(|a| a.0.renders).sum();
@@ -765,16 +772,33 @@ impl<'a> Refiner<'a> {
         // where it decides)
         let vouched = better.converged && pinned && !agreed && {
             let limit = self.cfg.verify_agree_above_phase_deg;
-            let k = self.coarse.k;
-            let shift = [better.shift_px[0] * k, better.shift_px[1] * k];
-            limit >= 180.0 || candidate_view(&self.coarse.camera, &at, better.roll_deg, shift, &start.sun_c)?.phase_deg() <= limit
+            let (camera, k) = (self.coarse.camera, self.coarse.k);
+            let s = Start { roll_deg: better.roll_deg, shift_px: better.shift_px, ..*start };
+            limit >= 180.0 || candidate_view(&camera, &at, candidate_attitude(&camera, k, &s, &at, &[0.0; 6])?, &start.sun_c).phase_deg() <= limit
         };
         Ok(Refined { ncc_start: first.ncc_start, renders, verify_pct: Some(apart), converged: vouched || agreed, ..better })
     }
 
     /// One search (with the grid when `grid`) from `start` against the frame filled in
-    /// by `refine`, and whether its coarse stage reached its floor.
+    /// by `refine`, and whether its coarse stage reached its floor. With a known attitude
+    /// two: the pointing searched first (the body's place in the frame is the wide basin:
+    /// held from the start, a start a few per cent off across the line of sight puts the
+    /// rendered body a hundred pixels from the frame's, where the match leads nowhere),
+    /// then from the position that puts the body where that search found it under the
+    /// known attitude (at its range), the attitude held.
     fn search_from(&mut self, frame: &GrayImage, start: &Start, grid: bool) -> Result<(Refined, bool), RefineError> {
+        let Some(a) = start.attitude_bc else { return self.search_once(frame, start, grid, false) };
+        let (found, _) = self.search_once(frame, &Start { attitude_bc: None, ..*start }, grid, false)?;
+        let (camera, k) = (self.coarse.camera, self.coarse.k);
+        let to_body_c = Vector3::new(found.shift_px[0] * k / camera.f_px, found.shift_px[1] * k / camera.f_px, 1.0).normalize();
+        let range = Vector3::from(found.position_m).norm();
+        let placed = Start { position_m: -(a * to_body_c) * range, ..*start };
+        let (held, at_floor) = self.search_once(frame, &placed, false, true)?;
+        Ok((Refined { ncc_start: found.ncc_start, renders: found.renders + held.renders, ..held }, at_floor))
+    }
+
+    /// `polish`: the coarse stage from four times the floors (a start that is close).
+    fn search_once(&mut self, frame: &GrayImage, start: &Start, grid: bool, polish: bool) -> Result<(Refined, bool), RefineError> {
         let r0 = start.position_m;
         let range0 = r0.norm();
         if !(range0.is_finite() && range0 > 0.0) {
@@ -785,16 +809,28 @@ impl<'a> Refiner<'a> {
         let position = |p: &Params| (u0 + east * p[0] + north * p[1]).normalize() * range0 * p[2].exp();
         let c = &self.cfg;
         let px = c.size as f64 / frame.width as f64;
+        // with a known attitude the pointing's three unknowns are held (no steps)
+        let held = if start.attitude_bc.is_some() { 0.0 } else { 1.0 };
         let floor: Params = [
             c.min_step_deg.to_radians(),
             c.min_step_deg.to_radians(),
             c.min_range_step,
-            c.min_shift_step_px / px,
-            c.min_shift_step_px / px,
-            c.min_roll_step_deg,
+            held * c.min_shift_step_px / px,
+            held * c.min_shift_step_px / px,
+            held * c.min_roll_step_deg,
         ];
-        let first: Params =
-            [c.step_deg.to_radians(), c.step_deg.to_radians(), c.range_step, c.shift_step_px / px, c.shift_step_px / px, c.roll_step_deg];
+        let first: Params = if polish {
+            floor.map(|f| 4.0 * f)
+        } else {
+            [
+                c.step_deg.to_radians(),
+                c.step_deg.to_radians(),
+                c.range_step,
+                held * c.shift_step_px / px,
+                held * c.shift_step_px / px,
+                held * c.roll_step_deg,
+            ]
+        };
         let (min_ncc, min_detail_ncc, min_detail_peak) = (c.min_ncc, c.min_detail_ncc, c.min_detail_peak);
         let (mut p, mut renders) = ([0.0f64; 6], 0u32);
         // the start's own match (the search's entry when there is no grid)
@@ -828,10 +864,17 @@ impl<'a> Refiner<'a> {
         }
         let r = position(&p);
         let (ncc, detail) = best;
+        // the answer's pointing: the known attitude's at the answer (shift in px of the frame)
+        let (camera, k) = (self.coarse.camera, self.coarse.k);
+        let aim = match start.attitude_bc {
+            Some(a) => crate::attitude::pointing_of(&r, &a, &camera)?.map(|q| Pointing { shift_px: q.shift_px.map(|v| v / k), ..q }),
+            None => None,
+        }
+        .unwrap_or(Pointing { roll_deg: start.roll_deg + p[5], shift_px: [start.shift_px[0] + p[3], start.shift_px[1] + p[4]] });
         let refined = Refined {
             position_m: [r.x, r.y, r.z],
-            shift_px: [start.shift_px[0] + p[3], start.shift_px[1] + p[4]],
-            roll_deg: start.roll_deg + p[5],
+            shift_px: aim.shift_px,
+            roll_deg: aim.roll_deg,
             ncc_start: at_start.0,
             ncc,
             detail_ncc: detail,
@@ -849,7 +892,11 @@ impl<'a> Refiner<'a> {
     /// direction change the detail alone (the Sun is fixed in the camera frame), so an
     /// answer with the detail aligned and the limb a pixel off lies on a ridge no single
     /// unknown climbs; a shift move with this direction change moves the limb alone.
+    /// With a known attitude there is no shift to move: None.
     fn limb_moves(&self, start: &Start, position: &dyn Fn(&Params) -> Vector3<f64>, p: &Params) -> Option<[[f64; 2]; 2]> {
+        if start.attitude_bc.is_some() {
+            return None;
+        }
         let (camera, k) = (self.coarse.camera, self.coarse.k);
         let anchor = position(p).try_normalize(1e-12)? * self.mean_radius_m;
         let project = |q: &Params| -> Option<[f64; 2]> {
@@ -902,6 +949,10 @@ impl<'a> Refiner<'a> {
             let moves = p.len() + if limb.is_some() { 2 } else { 0 };
             for m in 0..moves {
                 let i = if m < p.len() { m } else { m - 3 };
+                // a held unknown
+                if step[i] == 0.0 {
+                    continue;
+                }
                 for sign in [1.0, -1.0] {
                     if *renders >= budget {
                         return Ok((entry, best, false));
@@ -1141,7 +1192,7 @@ mod tests {
         refiner.coarse.fill(&GrayImage::new(224, 224));
         let d = 9000.0;
         let r0 = LatLon { lat_deg: 25.0, lon_deg: 130.0 }.at_range(d);
-        let start = Start { position_m: r0, roll_deg: 10.0, shift_px: [6.0, -4.0], sun_c: Vector3::z() };
+        let start = Start { position_m: r0, roll_deg: 10.0, shift_px: [6.0, -4.0], sun_c: Vector3::z(), attitude_bc: None };
         let u0 = r0.normalize();
         let east = Vector3::z().cross(&u0).normalize();
         let north = u0.cross(&east);

@@ -52,17 +52,25 @@ pub struct Case {
     /// Direction to the Sun in the camera frame (from the labels' Sun in B and q_BC:
     /// what the attitude system and the ephemeris give onboard).
     pub sun_c: Vector3<f64>,
+    /// The attitude system's camera attitude, where the pointing is a measurement
+    /// (`Start::attitude_bc`; `with_attitude`).
+    pub attitude_bc: Option<nalgebra::Rotation3<f64>>,
 }
 
 impl Case {
     pub fn of_label(index: usize, r: &LabelRow, frame: GrayImage) -> Case {
-        Case { file: r.file.clone(), index, frame, truth: Truth::of_label(r), sun_c: crate::eval::label_sun_cam(r) }
+        Case { file: r.file.clone(), index, frame, truth: Truth::of_label(r), sun_c: crate::eval::label_sun_cam(r), attitude_bc: None }
+    }
+
+    /// The case with the attitude system's camera attitude: its starts hold the pointing to it.
+    pub fn with_attitude(self, attitude_bc: Option<nalgebra::Rotation3<f64>>) -> Case {
+        Case { attitude_bc, ..self }
     }
 
     /// A start at `position_m` with the target at `shift_px` (px of the frame) and the
     /// attitude system's roll.
     pub fn start_at(&self, position_m: Vector3<f64>, shift_px: [f64; 2], roll_prior_deg: f64) -> Start {
-        Start { position_m, roll_deg: roll_prior_deg, shift_px, sun_c: self.sun_c }
+        Start { position_m, roll_deg: roll_prior_deg, shift_px, sun_c: self.sun_c, attitude_bc: self.attitude_bc }
     }
 
     /// A real frame (`eval::real_cases`) area-averaged to `side` px, its SUMFILE or SPICE
@@ -75,7 +83,7 @@ impl Case {
         // the pose's truth with its shift at `side` px
         let k = side as f64 / c.image.width as f64;
         let truth = Truth { shift_px: c.truth.shift_px.map(|v| v * k), ..c.truth.clone() };
-        Ok(Case { file: c.name.clone(), index, frame: c.image.resize(side, side), truth, sun_c: c.sun_cam })
+        Ok(Case { file: c.name.clone(), index, frame: c.image.resize(side, side), truth, sun_c: c.sun_cam, attitude_bc: None })
     }
 
     /// The basin's start: the true position moved by `fraction` of the range in the
