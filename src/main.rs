@@ -1103,6 +1103,13 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
             ),
         }
     }
+    if let Some(at) = onboard.attitude {
+        eprintln!(
+            "each frame carries its camera attitude, the true one turned by N(0, {} deg) per axis: {}",
+            at.sigma_deg,
+            if a.refine { "the refinements hold the pointing to it" } else { "only refinements read it (--refine)" }
+        );
+    }
     let mut csv = String::from(ev::CSV_HEADER);
     csv.push('\n');
     let mut track_csv = String::from(ev::track::CSV_HEADER);

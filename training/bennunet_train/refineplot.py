@@ -41,7 +41,9 @@ def by_direction(path: Path, labels: Path) -> list[dict]:
     still split), over the converged answers: their count of all, the median |error| along
     the truth's line of sight and across it (% of range), and the least-squares slope of
     the answer's error on its start's error in each direction (0: the frame decides where
-    the answer ends, 1: it stays at its start)."""
+    the answer ends, 1: it stays at its start), and in metres the mean and rms error along
+    the line of sight and the rms per axis across it (what a filter's covariance of these
+    answers should say)."""
     with open(labels, newline="") as f:
         truth = {r["file"]: np.array([float(r[k]) for k in ("x_m", "y_m", "z_m")]) for r in csv.DictReader(f)}
     with open(path, newline="") as f:
@@ -68,7 +70,12 @@ def by_direction(path: Path, labels: Path) -> list[dict]:
                 return al / rng * 100, (e - al[:, None] * u) / rng[:, None] * 100
 
             (a_al, a_ac), (s_al, s_ac) = split(a), split(st)
+            al_m = (a * u).sum(1)
+            ac_m = a - al_m[:, None] * u
             row |= {
+                "along_mean_m": float(al_m.mean()),
+                "along_rms_m": float(np.sqrt((al_m**2).mean())),
+                "across_rms_m": float(np.sqrt((ac_m**2).sum(1).mean() / 2)),
                 "along_median_pct": float(np.median(np.abs(a_al))),
                 "across_median_pct": float(np.median(np.linalg.norm(a_ac, axis=1))),
                 "slope_along": float((a_al * s_al).sum() / max((s_al**2).sum(), 1e-300)),
@@ -124,11 +131,11 @@ def main(argv=None):
     ap.add_argument("--labels", type=Path, help="the refined set's labels.csv: also print what a converged answer keeps of its start, by direction")
     a = ap.parse_args(argv)
     if a.labels:
-        print("start %  converged  median |error| % along / across  slope on the start along / across")
+        print("start %  converged  median |error| % along / across  slope on the start along / across  along mean / rms m  across rms per axis m")
         for r in by_direction(a.csv, a.labels):
             if r["converged"]:
                 print(f"{r['start_pct']:7.4g}  {r['converged']:3d} of {r['frames']:3d}  {r['along_median_pct']:.4f} / {r['across_median_pct']:.4f}"
-                      f"  {r['slope_along']:+.2f} / {r['slope_across']:+.2f}")
+                      f"  {r['slope_along']:+.2f} / {r['slope_across']:+.2f}  {r['along_mean_m']:+.2f} / {r['along_rms_m']:.2f}  {r['across_rms_m']:.2f}")
             else:
                 print(f"{r['start_pct']:7.4g}    0 of {r['frames']:3d}  -")
     print(plot(a.csv, a.out or a.csv.parent, a.min_ncc))

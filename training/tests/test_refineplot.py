@@ -19,7 +19,7 @@ def test_an_answer_that_keeps_half_its_start_along_and_none_across_reads_so(tmp_
     # does not converge. Then the slopes are 0.5 and 0, and the medians are by hand.
     rng = np.random.default_rng(3)
     labels, rows = [], []
-    want_along, want_across = [], []
+    want_along, want_across, want_along_m = [], [], []
     for k in range(41):
         d = rng.normal(size=3)
         t = d / np.linalg.norm(d) * rng.uniform(8000, 12000)
@@ -36,6 +36,7 @@ def test_an_answer_that_keeps_half_its_start_along_and_none_across_reads_so(tmp_
         rows.append([f"truth+0.3%", name, "0.3000", "0", "0.99", "0.999", "0.8", "0.05", "0", "700", str(conv), "1000", *a, 0, 0, 0, *s])
         if conv:
             want_along.append(abs(along) / r * 100)
+            want_along_m.append(along)
             want_across.append(0.0)
     with open(tmp_path / "labels.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=["file", "x_m", "y_m", "z_m"])
@@ -47,3 +48,6 @@ def test_an_answer_that_keeps_half_its_start_along_and_none_across_reads_so(tmp_
     assert (row["frames"], row["converged"]) == (41, 40), row
     assert abs(row["slope_along"] - 0.5) < 0.02 and abs(row["slope_across"]) < 1e-9, row
     assert abs(row["along_median_pct"] - np.median(want_along)) < 1e-9 and row["across_median_pct"] < 1e-9, row
+    # in metres: the signed mean and rms along, nothing across
+    assert abs(row["along_mean_m"] - np.mean(want_along_m)) < 1e-6 and abs(row["along_rms_m"] - np.sqrt(np.mean(np.square(want_along_m)))) < 1e-6, row
+    assert row["across_rms_m"] < 1e-6, row
