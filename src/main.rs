@@ -1148,6 +1148,10 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
                 render: cfg.render.clone(),
                 lag_frames: a.refine_lag_frames.unwrap_or(0),
                 warm_up_range_m: navd.refine.warm_up_range_m,
+                // a held answer's covariance as navd declares it
+                held_along_scale: navd.refine.held_along_scale,
+                held_across_scale: navd.refine.held_across_scale,
+                attitude_sigma_deg: navd.refine.attitude_sigma_deg,
                 ..Default::default()
             };
             let assets = bennunet::refine::lane::LaneAssets::new(&assets.mesh, assets.albedo, cfg.photometry.clone());
