@@ -61,6 +61,13 @@ pub struct FilterConfig {
     /// answer only (true): the first re-draws the shared error's uncertainty every
     /// answer, the second keeps what the state has learnt of it (docs/navd.md).
     pub refined_bias_raise_on_growth: bool,
+    /// The refined bias's floor a share of the answer's own covariance in its own shape
+    /// (true: an answer sure across the line of sight and not along it, as with the
+    /// camera attitude held, shares little across), or of its mean per-axis variance on
+    /// every axis alike (false, the default). The floor is then a matrix: the bias's
+    /// covariance is raised by the part of it not yet covered (with
+    /// `refined_bias_raise_on_growth` as without it).
+    pub refined_bias_in_answer_shape: bool,
     /// How fast the refined answers' covariance is re-scaled from their own normalised
     /// innovations (0: never; the sigma law's covariance as it comes). Each compared
     /// answer moves the variance scale lambda by `gain * (min(nis, gate_chi2) / 3 - 1)` of
@@ -141,6 +148,7 @@ impl Default for FilterConfig {
             refined_bias_share: 0.2,
             refined_model_share: 1.0,
             refined_bias_raise_on_growth: false,
+            refined_bias_in_answer_shape: false,
             refined_sigma_adapt_gain: 0.0,
             refined_sigma_adapt_radial: false,
             refined_sigma_adapt_prior_answers: 0,

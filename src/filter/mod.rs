@@ -177,6 +177,9 @@ pub struct NavFilter {
     /// before the first): `refined_bias_share` of its own sigma and its model mismatch's
     /// part whole (`refined_model_share`), set once an answer, not per frame.
     refined_bias_m: f64,
+    /// ... as a matrix (B, m^2) with `refined_bias_in_answer_shape`: the bias's steady
+    /// covariance in the last accepted answer's shape.
+    refined_bias_floor: Matrix3<f64>,
     /// The refined answers' variance scale lambda (`refined_sigma_adapt_gain`): the
     /// square of `refined_sigma_scale_initial` until answers come, kept through a
     /// re-initialisation (it is the answers' calibration, not the state's).
@@ -214,6 +217,7 @@ impl NavFilter {
             rejected_run: 0,
             counts: FilterCounts::default(),
             refined_bias_m: 0.0,
+            refined_bias_floor: Matrix3::zeros(),
             refined_scale2: cfg.refined_sigma_scale_initial.powi(2),
             refined_scale2_radial: cfg.refined_sigma_scale_initial.powi(2),
             refined_compared: 0,
@@ -286,7 +290,12 @@ impl NavFilter {
                 let decay = (-dt / self.bias_time_s(source)).exp();
                 let sb = self.bias_sigma(source, orbit.r.norm());
                 phi.fixed_view_mut::<3, 3>(k, k).copy_from(&(i * decay));
-                qm.fixed_view_mut::<3, 3>(k, k).copy_from(&(i * (sb * sb * (1.0 - decay * decay))));
+                // in the answers' shape: that floor plus the fraction's, isotropic
+                let steady = match (source, self.cfg.refined_bias_in_answer_shape) {
+                    (Source::Refined, true) => self.refined_bias_floor + i * (orbit.r.norm() * self.cfg.refined_bias_fraction).powi(2),
+                    _ => i * (sb * sb),
+                };
+                qm.fixed_view_mut::<3, 3>(k, k).copy_from(&(steady * (1.0 - decay * decay)));
                 x.fixed_rows_mut::<3>(k).copy_from(&(self.bias(source) * decay));
             }
             self.x = x;
@@ -423,13 +432,21 @@ impl NavFilter {
         let model2 = model2.min(0.99 * sigma2);
         let bias2 = rho2 * (sigma2 - model2) + model2;
         let k = Source::Refined.bias_at();
-        let before = [self.p[(k, k)], self.p[(k + 1, k + 1)], self.p[(k + 2, k + 2)]];
+        let before: Matrix3<f64> = self.p.fixed_view::<3, 3>(k, k).into_owned();
+        // in the answer's shape (`refined_bias_in_answer_shape`): the same split as a matrix
+        let floor = covariance_b * (rho2 * (1.0 - model2 / sigma2)) + Matrix3::identity() * model2;
         // at least the floor at every answer, or raised only by the floor's growth since
         // the last accepted one (`refined_bias_raise_on_growth`: what the bias state has
         // learnt of the shared error is kept, a larger one still enters at once)
-        let growth = (bias2 - self.refined_bias_m * self.refined_bias_m).max(0.0);
-        for i in k..k + 3 {
-            self.p[(i, i)] = if self.cfg.refined_bias_raise_on_growth { self.p[(i, i)] + growth } else { self.p[(i, i)].max(bias2) };
+        if self.cfg.refined_bias_in_answer_shape {
+            let short = if self.cfg.refined_bias_raise_on_growth { floor - self.refined_bias_floor } else { floor - before };
+            let raised = before + positive_part(&short);
+            self.p.fixed_view_mut::<3, 3>(k, k).copy_from(&raised);
+        } else {
+            let growth = (bias2 - self.refined_bias_m * self.refined_bias_m).max(0.0);
+            for i in k..k + 3 {
+                self.p[(i, i)] = if self.cfg.refined_bias_raise_on_growth { self.p[(i, i)] + growth } else { self.p[(i, i)].max(bias2) };
+            }
         }
         let (result, s) = self.update_at(position_b, &(covariance_b * ((1.0 - rho2) * (1.0 - model2 / sigma2))), Source::Refined, at_ns);
         match result {
@@ -439,13 +456,12 @@ impl NavFilter {
         match result {
             Ok(m) => {
                 self.refined_bias_m = bias2.sqrt();
+                self.refined_bias_floor = floor;
                 m
             }
             Err((nis, nu)) => {
                 // a rejected answer changes nothing: neither the bias nor its scale
-                for (d, v) in before.into_iter().enumerate() {
-                    self.p[(k + d, k + d)] = v;
-                }
+                self.p.fixed_view_mut::<3, 3>(k, k).copy_from(&before);
                 self.counts.refined_rejected += 1;
                 Measurement { gate: Gate::Rejected, nis, innovation_b: nu }
             }
@@ -684,6 +700,15 @@ impl NavFilter {
         }
         true
     }
+}
+
+/// The positive semi-definite part of a symmetric matrix (its negative eigenvalues set
+/// to 0): what a covariance must gain to cover `m` more.
+fn positive_part(m: &Matrix3<f64>) -> Matrix3<f64> {
+    let e = nalgebra::SymmetricEigen::new((m + m.transpose()) * 0.5);
+    let l = Matrix3::from_diagonal(&e.eigenvalues.map(|v| v.max(0.0)));
+    let p = e.eigenvectors * l * e.eigenvectors.transpose();
+    (p + p.transpose()) * 0.5
 }
 
 #[cfg(test)]

@@ -650,3 +650,37 @@ fn an_initial_scale_and_a_range_exponent_are_the_answers_covariance_scaled() {
         unscaled[0].1.norm()
     );
 }
+
+#[test]
+fn in_the_answer_s_shape_the_refined_bias_shares_only_what_the_answer_is_unsure_of() {
+    // An answer sure across its line of sight (0.5 m) and not along it (20 m), as with
+    // the camera attitude held, after fixes alone. With the bias's floor the answer's
+    // mean variance on every axis (the default) the state across the line of sight keeps
+    // a share of 20 m's class (0.2 of sqrt((400 + 0.5) / 3) = 2.3 m on the bias); in the
+    // answer's shape the floor is 0.2^2 of its covariance, matrix for matrix, and the
+    // state across is the answer's own. Along it both keep the same.
+    let t = truth(40);
+    let run = |shape: bool| {
+        let c = FilterConfig { refined_bias_in_answer_shape: shape, ..cfg() };
+        let mut f = NavFilter::new(&c, None).unwrap();
+        let mut rng = SplitMix64::stream(23, 0);
+        for (k, s) in t.iter().enumerate() {
+            f.time_update(k as u64 * CADENCE_NS);
+            f.measurement_update(Some(&fix(noisy(&mut rng, &s.r, 0.05))));
+        }
+        let r = t[t.len() - 1].r;
+        let u = r / r.norm();
+        let cov = along_across_matrix(&u, 0.25, 400.0);
+        let m = f.refined_update(&r, &cov);
+        assert_eq!(m.gate, Gate::Accepted);
+        let p = f.estimate().covariance_b.fixed_view::<3, 3>(0, 0).into_owned();
+        let (along2, across2) = (u.dot(&(p * u)), (p.trace() - u.dot(&(p * u))) / 2.0);
+        (along2.sqrt(), across2.sqrt(), f.refined_bias_floor, cov)
+    };
+    let (along_iso, across_iso, _, _) = run(false);
+    let (along_shape, across_shape, floor, cov) = run(true);
+    assert!((floor - cov * 0.04).norm() < 1e-9, "the floor {floor} is not 0.2^2 of the answer's covariance");
+    assert!(across_iso > 2.0, "isotropic floor: {across_iso} m across, expected the bias's 2.3 m class");
+    assert!(across_shape < 0.6, "in the answer's shape: {across_shape} m across, expected the answer's 0.5 m");
+    assert!((along_shape / along_iso - 1.0).abs() < 0.05, "along: {along_shape} against {along_iso} m");
+}
