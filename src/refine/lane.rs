@@ -129,9 +129,11 @@ impl Default for LaneConfig {
             warm_up_range_m: 6000.0,
             idle_priority: true,
             max_duty: 1.0,
+            // docs/refine.md "The pointing held": the image's part across ~0.02 of the law's,
+            // a star tracker's few arcseconds
             held_along_scale: 1.0,
-            held_across_scale: 1.0,
-            attitude_sigma_deg: 0.0,
+            held_across_scale: 0.02,
+            attitude_sigma_deg: 0.002,
             search: RefineConfig::default(),
             render: RenderSettings::default(),
         }
