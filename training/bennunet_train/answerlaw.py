@@ -6,7 +6,9 @@ honest), by range; and the law's own-part keys fitted by maximum likelihood to t
 without a model part (`answer_model_m2` 0: frames of the candidates' own shape model).
 `python -m bennunet_train answer-law out/run/filter_inputs.csv [more ...] [--fit] [--out DIR] [--oracle-out DIR]`
 (`--oracle-out`: the same inputs with the answers' covariance calibrated by the truth, a bound
-for `bennunet refilter`)."""
+for `bennunet refilter`; `--held-out DIR --held KA KX DEG`: the same inputs with the answers
+declared as held ones, `[refine] held_along_scale`, `held_across_scale`, `attitude_sigma_deg`
+of config/navd.toml, as the lane would: a sweep of those keys by `bennunet refilter`)."""
 
 from __future__ import annotations
 
@@ -137,6 +139,43 @@ def fit_law(r_px, mismatch, err_along_px, err_across_px, radius_ref_px=70.0, res
     return tuple(float(v) for v in best[1:])
 
 
+def held_rows(rows, along_scale, across_scale, attitude_deg):
+    """`rows` of one variant of filter_inputs.csv with each answer's covariance declared as
+    the refinement lane declares an answer refined with the camera attitude held
+    (`LaneConfig::covariance`): the law's sigma (read along the answer's line of sight: the
+    law is isotropic, so the inputs must come from a run whose held answers had
+    `held_along_scale` 1, or whose answers were not held) times `along_scale` along it, and
+    times `across_scale` across it plus the range times `attitude_deg`. Answers with a
+    model part are refused (its split is the lane's, not rebuilt here)."""
+    out = []
+    for r in rows:
+        r = dict(r)
+        if r.get("answer") == "1":
+            if r.get("answer_model_m2") and _f(r, "answer_model_m2") != 0.0:
+                raise SystemExit(f"answer at t_ns {r['t_ns']} has a model part: --held rebuilds only answers without one")
+            z = np.array([_f(r, q) for q in ("answer_x_m", "answer_y_m", "answer_z_m")])
+            rng = np.linalg.norm(z)
+            u = z / rng
+            c = [_f(r, f"answer_c{q}_m2") for q in ("xx", "xy", "xz", "yy", "yz", "zz")]
+            cov = np.array([[c[0], c[1], c[2]], [c[1], c[3], c[4]], [c[2], c[4], c[5]]])
+            law2 = float(u @ cov @ u)
+            along2 = along_scale**2 * law2
+            across2 = across_scale**2 * law2 + (rng * np.radians(attitude_deg)) ** 2
+            uu = np.outer(u, u)
+            new = across2 * (np.eye(3) - uu) + along2 * uu
+            for q, (i, j) in zip(("xx", "xy", "xz", "yy", "yz", "zz"), ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
+                r[f"answer_c{q}_m2"] = repr(float(new[i, j]))
+        out.append(r)
+    return out
+
+
+def _write(dst, rows, fieldnames):
+    with open(dst, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=fieldnames, lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="bennunet-answer-law", description=__doc__.splitlines()[0])
     ap.add_argument("inputs", type=Path, nargs="+", help="filter_inputs.csv of `bennunet eval --refine` on a trajectory set")
@@ -148,6 +187,9 @@ def main(argv=None):
     ap.add_argument("--oracle-out", type=Path,
                     help="write each input again here (oracle_<run>.csv) with its answers' covariance calibrated by the truth per "
                          "direction and range band: a bound for `bennunet refilter`, not a method")
+    ap.add_argument("--held-out", type=Path, help="write each input again here (held_<run>.csv) with its answers declared as held ones (--held)")
+    ap.add_argument("--held", type=float, nargs=3, metavar=("ALONG", "ACROSS", "DEG"), default=(1.0, 0.02, 0.002),
+                    help="[refine] held_along_scale, held_across_scale, attitude_sigma_deg for --held-out")
     a = ap.parse_args(argv)
     pooled = []
     print("run: answers, rms error / declared sigma along the line of sight / across it (per axis); the same by range")
@@ -170,11 +212,13 @@ def main(argv=None):
             a.oracle_out.mkdir(parents=True, exist_ok=True)
             new, scales = oracle_rows([r for r in rows if r["variant"] == v])
             dst = a.oracle_out / f"oracle_{f.parent.name}.csv"
-            with open(dst, "w", newline="") as fh:
-                w = csv.DictWriter(fh, fieldnames=list(rows[0].keys()), lineterminator="\n")
-                w.writeheader()
-                w.writerows(new)
+            _write(dst, new, list(rows[0].keys()))
             print(f"  wrote {dst}: scales along / across by band " + ", ".join(f"{b}: {x:.2f} / {y:.2f}" for b, (x, y) in scales.items()))
+        if a.held_out:
+            a.held_out.mkdir(parents=True, exist_ok=True)
+            dst = a.held_out / f"held_{f.parent.name}.csv"
+            _write(dst, held_rows([r for r in rows if r["variant"] == v], *a.held), list(rows[0].keys()))
+            print(f"  wrote {dst}: answers declared as held ones, along / across / deg {a.held[0]} / {a.held[1]} / {a.held[2]}")
     if not pooled:
         raise SystemExit("no answers in any file")
     if a.fit:

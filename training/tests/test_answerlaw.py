@@ -78,3 +78,28 @@ def test_the_oracle_calibrates_each_band_and_direction_to_one_sigma():
     model = np.array([float(r["answer_model_m2"]) for r in new if r["answer"] == "1"])
     trace = a.sigma_along ** 2 + 2 * a.sigma_across ** 2
     assert np.allclose(model / trace, 30.0 / 300.0), model / trace
+
+
+def test_a_held_answer_is_declared_as_the_lane_declares_it():
+    # an answer at 12 km with the law's isotropic sigma 20 m: held with (0.5, 0.02, 0.002
+    # deg) it declares 10 m along its line of sight and sqrt(0.4^2 + (12 km x 0.002 deg)^2)
+    # across it, by hand; a row without an answer is left as it was
+    import numpy as np
+
+    from bennunet_train.answerlaw import held_rows
+
+    z = np.array([3000.0, -4000.0, 12000.0 * 0.8])
+    z = z / np.linalg.norm(z) * 12000.0
+    row = {"t_ns": "1", "answer": "1", "answer_x_m": str(z[0]), "answer_y_m": str(z[1]), "answer_z_m": str(z[2]), "answer_model_m2": "0"}
+    for q, v in zip(("xx", "xy", "xz", "yy", "yz", "zz"), (400.0, 0.0, 0.0, 400.0, 0.0, 400.0)):
+        row[f"answer_c{q}_m2"] = str(v)
+    plain = {"t_ns": "2", "answer": "0", "answer_cxx_m2": ""}
+    held, untouched = held_rows([row, plain], 0.5, 0.02, 0.002)
+    assert untouched == plain
+    c = np.array([[float(held[f"answer_c{a}{b}_m2" if a <= b else f"answer_c{b}{a}_m2"]) for b in "xyz"] for a in "xyz"])
+    u = z / 12000.0
+    across = np.sqrt((0.02 * 20.0) ** 2 + (12000.0 * np.radians(0.002)) ** 2)
+    assert abs(np.sqrt(u @ c @ u) - 10.0) < 1e-9
+    assert abs(np.sqrt((np.trace(c) - u @ c @ u) / 2.0) - across) < 1e-9
+    w, _ = np.linalg.eigh(c)
+    assert np.allclose(sorted(w), sorted([across**2, across**2, 100.0]))
