@@ -811,26 +811,12 @@ impl<'a> Refiner<'a> {
         let px = c.size as f64 / frame.width as f64;
         // with a known attitude the pointing's three unknowns are held (no steps)
         let held = if start.attitude_bc.is_some() { 0.0 } else { 1.0 };
-        let floor: Params = [
-            c.min_step_deg.to_radians(),
-            c.min_step_deg.to_radians(),
-            c.min_range_step,
-            held * c.min_shift_step_px / px,
-            held * c.min_shift_step_px / px,
-            held * c.min_roll_step_deg,
-        ];
-        let first: Params = if polish {
-            floor.map(|f| 4.0 * f)
-        } else {
-            [
-                c.step_deg.to_radians(),
-                c.step_deg.to_radians(),
-                c.range_step,
-                held * c.shift_step_px / px,
-                held * c.shift_step_px / px,
-                held * c.roll_step_deg,
-            ]
+        let steps = |deg: f64, range: f64, shift_px: f64, roll_deg: f64| -> Params {
+            let d = deg.to_radians();
+            [d, d, range, held * shift_px / px, held * shift_px / px, held * roll_deg]
         };
+        let floor = steps(c.min_step_deg, c.min_range_step, c.min_shift_step_px, c.min_roll_step_deg);
+        let first = if polish { floor.map(|f| 4.0 * f) } else { steps(c.step_deg, c.range_step, c.shift_step_px, c.roll_step_deg) };
         let (min_ncc, min_detail_ncc, min_detail_peak) = (c.min_ncc, c.min_detail_ncc, c.min_detail_peak);
         let (mut p, mut renders) = ([0.0f64; 6], 0u32);
         // the start's own match (the search's entry when there is no grid)
