@@ -102,6 +102,11 @@ pub fn quaternion_wxyz(q: [f64; 4]) -> UnitQuaternion<f64> {
     UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]))
 }
 
+/// A quaternion in the labels' and messages' order (w, x, y, z): `quaternion_wxyz`'s inverse.
+pub fn wxyz(q: &UnitQuaternion<f64>) -> [f64; 4] {
+    [q.w, q.i, q.j, q.k]
+}
+
 /// The attitude system's roll from north-up as ground runs simulate it (eval, replay):
 /// the true roll plus a Gaussian error of `sigma_deg` (star tracker and spin-axis
 /// knowledge), the same draw for the same seed and frame index, so runs repeat.
@@ -131,15 +136,16 @@ impl AttitudeSim {
     /// The seed the ground tools use unless told another.
     pub const SEED: u64 = 0x0A77_17DE_5EED;
 
-    /// The attitude the system gives for frame `index` of true attitude `q_bc` (w, x, y, z).
-    pub fn known_bc(&self, q_bc: [f64; 4], index: u64) -> Rotation3<f64> {
-        let truth = quaternion_wxyz(q_bc).to_rotation_matrix();
+    /// The attitude q_BC (w, x, y, z, as labels and messages write it) the system gives
+    /// for frame `index` of true attitude `q_bc`.
+    pub fn known_q_bc(&self, q_bc: [f64; 4], index: u64) -> [f64; 4] {
+        let truth = quaternion_wxyz(q_bc);
         if self.sigma_deg <= 0.0 {
-            return truth;
+            return wxyz(&truth);
         }
         let mut rng = crate::rng::SplitMix64::stream(self.seed, index);
         let e = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * self.sigma_deg.to_radians();
-        truth * Rotation3::new(e)
+        wxyz(&(truth * UnitQuaternion::from_scaled_axis(e)))
     }
 }
 

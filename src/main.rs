@@ -1399,7 +1399,8 @@ fn refine(cfg: &ProjectConfig, dd: Option<&Path>, a: RefineArgs) -> Result<()> {
     for (k, r) in rows.iter().enumerate() {
         let p = data.join(&r.file);
         let img = bennunet::imaging::GrayImage::load(&p)?;
-        cases.push(Case::of_label(k, r, img).with_attitude(onboard.attitude.map(|s| s.known_bc(r.q_bc, k as u64))));
+        let attitude = onboard.attitude.map(|s| bennunet::attitude::quaternion_wxyz(s.known_q_bc(r.q_bc, k as u64)).to_rotation_matrix());
+        cases.push(Case::of_label(k, r, img).with_attitude(attitude));
     }
     // the roll the attitude system gives (the same simulated prior as `eval`'s)
     let roll: Vec<f64> = rows.iter().enumerate().map(|(k, r)| prior.prior_deg(r.roll_deg, k as u64)).collect();

@@ -301,7 +301,7 @@ pub fn run(
             None => f.roll_prior_deg,
         })
         .with_sun(f.sun_cam.filter(|_| opt.sun))
-        .with_attitude(f.truth.as_ref().and_then(|t| opt.attitude.map(|a| a.known_bc(t.q_bc, k as u64))));
+        .with_attitude(f.truth.as_ref().and_then(|t| opt.attitude.map(|a| a.known_q_bc(t.q_bc, k as u64))));
         camera.send(h, &f.pixels)?;
         if opt.rate_hz.is_none() {
             let t = Instant::now();

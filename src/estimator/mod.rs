@@ -332,7 +332,7 @@ impl Estimator {
             fault: cut.then_some(FrameFault::SilhouetteCut),
             confidence: conf,
             position_m: [pos.x, pos.y, pos.z],
-            q_bc: [q.w, q.i, q.j, q.k],
+            q_bc: crate::attitude::wxyz(&q),
             shift_px: shift_f,
             roll_deg: roll,
             pitch_deg: pitch,

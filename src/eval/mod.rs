@@ -104,7 +104,7 @@ impl Truth {
         let k = size as f64 / camera.width as f64;
         Some(Truth {
             position_m: [r.x, r.y, r.z],
-            q_bc: [q.w, q.i, q.j, q.k],
+            q_bc: crate::attitude::wxyz(&q),
             shift_px: [p.shift_px[0] * k, p.shift_px[1] * k],
             roll_deg: p.roll_deg,
             sector: SectorId::from_lat_lon(ll).index() as u32,
@@ -316,7 +316,7 @@ pub fn evaluate_set(
                     roll_deg,
                     shift_px: row.est_shift_px,
                     sun_c,
-                    attitude_bc: onboard.attitude.map(|a| a.known_bc(r.q_bc, k as u64)),
+                    q_bc: onboard.attitude.map(|a| a.known_q_bc(r.q_bc, k as u64)),
                 });
             refined = rf.step(n.filter_mut(), f, known.as_ref(), &frame);
         }

@@ -54,7 +54,7 @@ pub struct FrameHeader {
     pub attitude_valid: u32,
     /// The camera attitude at capture, the unit quaternion q_BC (w, x, y, z: camera to
     /// body frame) in billionths, from the star tracker and the body's rotation model: a
-    /// refinement then holds the pointing to it (`Known::attitude_bc`).
+    /// refinement then holds the pointing to it (`Known::q_bc`).
     pub q_bc_e9: [i32; 4],
 }
 
@@ -92,18 +92,17 @@ impl FrameHeader {
         (self.sun_valid == 1).then_some(self.sun_cam_e6.map(|v| v as f32 * 1e-6))
     }
 
-    /// The camera attitude R_BC, if the header carries one.
-    pub fn attitude_bc(&self) -> Option<nalgebra::Rotation3<f64>> {
-        (self.attitude_valid == 1).then(|| crate::attitude::quaternion_wxyz(self.q_bc_e9.map(|v| v as f64 * 1e-9)).to_rotation_matrix())
+    /// The camera attitude q_BC (w, x, y, z), if the header carries one.
+    pub fn q_bc(&self) -> Option<[f64; 4]> {
+        (self.attitude_valid == 1).then(|| self.q_bc_e9.map(|v| v as f64 * 1e-9))
     }
 
-    /// The header with a camera attitude (R_BC) or none.
-    pub fn with_attitude(self, attitude_bc: Option<nalgebra::Rotation3<f64>>) -> FrameHeader {
-        match attitude_bc.map(|r| nalgebra::UnitQuaternion::from_rotation_matrix(&r)).filter(|q| q.coords.iter().all(|v| v.is_finite())) {
-            Some(q) => {
-                let (w, v) = (q.w, q.imag());
-                FrameHeader { attitude_valid: 1, q_bc_e9: [w, v.x, v.y, v.z].map(|c| (c * 1e9).round() as i32), ..self }
-            }
+    /// The header with a camera attitude q_BC (w, x, y, z; normalised) or none (also for
+    /// a zero or non-finite quaternion).
+    pub fn with_attitude(self, q_bc: Option<[f64; 4]>) -> FrameHeader {
+        let unit = q_bc.map(crate::attitude::quaternion_wxyz).map(|q| crate::attitude::wxyz(&q)).filter(|q| q.iter().all(|v| v.is_finite()));
+        match unit {
+            Some(q) => FrameHeader { attitude_valid: 1, q_bc_e9: q.map(|c| (c * 1e9).round() as i32), ..self },
             None => FrameHeader { attitude_valid: 0, q_bc_e9: [0; 4], ..self },
         }
     }

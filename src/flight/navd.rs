@@ -431,7 +431,7 @@ impl Processor {
                         shift_px: [e.shift_px[0] as f64 * scale, e.shift_px[1] as f64 * scale],
                         sun_c: nalgebra::Vector3::new(sun[0] as f64, sun[1] as f64, sun[2] as f64),
                         // with the camera attitude the pointing is held to it, else searched
-                        attitude_bc: h.attitude_bc(),
+                        q_bc: h.q_bc(),
                     }),
                     _ => None,
                 };
@@ -773,12 +773,12 @@ mod tests {
         assert_eq!(h.with_roll_prior(Some(f64::NAN)).roll_prior_deg(), None);
         assert_eq!(check(&FrameHeader { roll_prior_mdeg: 180_001, ..h.with_roll_prior(Some(0.0)) }, &px), Some(F::NoRollPrior));
         // the camera attitude: carried to the billionths of its quaternion, a malformed one named
-        let r = nalgebra::Rotation3::from_euler_angles(0.3, -1.1, 2.5);
-        let with = h.with_attitude(Some(r));
+        let q = nalgebra::UnitQuaternion::from_euler_angles(0.3, -1.1, 2.5);
+        let with = h.with_attitude(Some(crate::attitude::wxyz(&q)));
         assert_eq!(check(&with, &px), None);
-        let back = with.attitude_bc().unwrap();
-        assert!(back.angle_to(&r) < 1e-8, "{} rad apart", back.angle_to(&r));
-        assert_eq!((h.attitude_bc(), with.with_attitude(None).attitude_bc()), (None, None));
+        let back = crate::attitude::quaternion_wxyz(with.q_bc().unwrap());
+        assert!(back.angle_to(&q) < 1e-8, "{} rad apart", back.angle_to(&q));
+        assert_eq!((h.q_bc(), with.with_attitude(None).q_bc(), h.with_attitude(Some([0.0; 4])).q_bc()), (None, None, None));
         assert_eq!(check(&FrameHeader { attitude_valid: 2, ..with }, &px), Some(F::NoAttitude));
         assert_eq!(check(&FrameHeader { q_bc_e9: [500_000_000, 0, 0, 0], ..with }, &px), Some(F::NoAttitude));
         let mut hot = px;

@@ -101,7 +101,7 @@ pub struct LaneConfig {
     /// render), for where the scheduler cannot keep it off the loop: an emulator's
     /// vCPUs sharing host cores, a shared memory bus; 1: no pause.
     pub max_duty: f64,
-    /// Answers refined with the camera attitude held (`Known::attitude_bc`): their sigma
+    /// Answers refined with the camera attitude held (`Known::q_bc`): their sigma
     /// is the law's times `held_along_scale` along the line of sight (the range: the
     /// body's apparent size, as for a searched pointing) and times `held_across_scale`
     /// across it (the body's place in the frame, not the surface detail, now fixes the
@@ -334,9 +334,10 @@ pub struct Known {
     /// The shift net's target centre, px of the frame.
     pub shift_px: [f64; 2],
     pub sun_c: Vector3<f64>,
-    /// The camera attitude R_BC of the attitude system, where the pointing is a
-    /// measurement (`Start::attitude_bc`).
-    pub attitude_bc: Option<nalgebra::Rotation3<f64>>,
+    /// The attitude system's camera attitude q_BC (w, x, y, z, as the frame header
+    /// carries it), where the pointing is a measurement (`Start::attitude_bc`, made of it
+    /// only when a refinement starts).
+    pub q_bc: Option<[f64; 4]>,
 }
 
 /// The one job, handed to the worker and back.
@@ -544,7 +545,8 @@ impl RefineLane {
         for (i, d) in job.frame.data.iter_mut().enumerate() {
             *d = frame.value(i as u32 % side, i as u32 / side);
         }
-        job.start = Start { position_m: e.position_b, roll_deg: k.roll_deg, shift_px: k.shift_px, sun_c: k.sun_c, attitude_bc: k.attitude_bc };
+        let attitude_bc = k.q_bc.map(|q| crate::attitude::quaternion_wxyz(q).to_rotation_matrix());
+        job.start = Start { position_m: e.position_b, roll_deg: k.roll_deg, shift_px: k.shift_px, sun_c: k.sun_c, attitude_bc };
         self.abandon.store(false, Ordering::Relaxed);
         match self.to_worker.try_send(job) {
             Ok(()) => {
@@ -669,7 +671,7 @@ pub(crate) mod fixtures {
         let v = View { camera: cam, position_b: r, attitude_bc: att, sun_b, brightness: 1.0 };
         let scene = Scene { model: &assets.model, albedo: &assets.albedo, photometry: &assets.photometry, phase_table: &assets.table };
         let img = Renderer::new().render(&scene, &v, &RenderSettings::default()).unwrap().image.to_u16();
-        let known = Known { time_s: 0.0, roll_deg: p.roll_deg, shift_px: p.shift_px, sun_c: att.inverse() * sun_b, attitude_bc: None };
+        let known = Known { time_s: 0.0, roll_deg: p.roll_deg, shift_px: p.shift_px, sun_c: att.inverse() * sun_b, q_bc: None };
         (assets, img, r, known)
     }
 

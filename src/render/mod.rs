@@ -520,7 +520,7 @@ impl Renderer {
             lat_deg: ll.lat_deg,
             lon_deg: ll.lon_deg,
             range_m: r.norm(),
-            q_bc_wxyz: [q.w, q.i, q.j, q.k],
+            q_bc_wxyz: crate::attitude::wxyz(&q),
             sun_dir: [c.sun_b.x, c.sun_b.y, c.sun_b.z],
             phase_deg: c.phase_deg,
             origin_px,
