@@ -1141,18 +1141,15 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     // config renders them
     let mut in_loop = refine_assets
         .map(|assets| {
+            // navd's lane (its answers' covariance as navd declares it), with the project
+            // config's search and candidates, the frames' camera and the answer at its frame
             let lane = bennunet::refine::lane::LaneConfig {
                 fov_deg: ecfg.fov_deg,
                 body_radius_m: cfg.body.mean_radius_m,
                 search: rcfg.clone(),
                 render: cfg.render.clone(),
                 lag_frames: a.refine_lag_frames.unwrap_or(0),
-                warm_up_range_m: navd.refine.warm_up_range_m,
-                // a held answer's covariance as navd declares it
-                held_along_scale: navd.refine.held_along_scale,
-                held_across_scale: navd.refine.held_across_scale,
-                attitude_sigma_deg: navd.refine.attitude_sigma_deg,
-                ..Default::default()
+                ..navd.refine.clone()
             };
             let assets = bennunet::refine::lane::LaneAssets::new(&assets.mesh, assets.albedo, cfg.photometry.clone());
             ev::track::InLoopRefine::new(&lane, assets, ecfg.max_frame_side)

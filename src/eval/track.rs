@@ -69,9 +69,9 @@ impl InLoopRefine {
     /// the answer at its own frame, as navd cannot) over `assets`, for frames of at most
     /// `max_side` px.
     pub fn new(cfg: &LaneConfig, assets: LaneAssets, max_side: u32) -> Result<InLoopRefine, LaneError> {
-        // no loop to give way to on the ground: an idle-class worker would only wait
-        // behind whatever else the machine runs
-        let cfg = LaneConfig { wait: true, idle_priority: false, ..cfg.clone() };
+        // no loop to give way to on the ground: an idle-class or pausing worker would only
+        // wait behind whatever else the machine runs
+        let cfg = LaneConfig { wait: true, idle_priority: false, max_duty: 1.0, ..cfg.clone() };
         Ok(InLoopRefine { lane: RefineLane::spawn(&cfg, assets, max_side)? })
     }
 
