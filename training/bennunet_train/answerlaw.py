@@ -42,6 +42,22 @@ def _f(r, k):
     return float(r[k])
 
 
+_COV = ("xx", "xy", "xz", "yy", "yz", "zz")
+_COV_AT = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+def _cov(r) -> np.ndarray:
+    """An answer's covariance (B, m^2) from its row's upper triangle."""
+    c = [_f(r, f"answer_c{q}_m2") for q in _COV]
+    return np.array([[c[0], c[1], c[2]], [c[1], c[3], c[4]], [c[2], c[4], c[5]]])
+
+
+def _set_cov(r, m: np.ndarray) -> None:
+    """The row's answer covariance set to `m` (its upper triangle, written exactly)."""
+    for q, (i, j) in zip(_COV, _COV_AT):
+        r[f"answer_c{q}_m2"] = repr(float(m[i, j]))
+
+
 def answers(rows) -> Answers:
     """The answers of one variant's rows of filter_inputs.csv, each at its own frame's
     truth (`answer_at_ns`); the line of sight is the answer's own direction, as the law's."""
@@ -55,8 +71,7 @@ def answers(rows) -> Answers:
             continue
         truth = np.array([_f(t, k) for k in ("true_x_m", "true_y_m", "true_z_m")])
         z = np.array([_f(r, k) for k in ("answer_x_m", "answer_y_m", "answer_z_m")])
-        c = [_f(r, f"answer_c{k}_m2") for k in ("xx", "xy", "xz", "yy", "yz", "zz")]
-        cov = np.array([[c[0], c[1], c[2]], [c[1], c[3], c[4]], [c[2], c[4], c[5]]])
+        cov = _cov(r)
         u = z / np.linalg.norm(z)
         e = z - truth
         along = float(e @ u)
@@ -100,13 +115,11 @@ def oracle_rows(rows, bins_km=RANGE_BINS_KM):
             k += 1
             z = np.array([_f(r, q) for q in ("answer_x_m", "answer_y_m", "answer_z_m")])
             u = z / np.linalg.norm(z)
-            c = [_f(r, f"answer_c{q}_m2") for q in ("xx", "xy", "xz", "yy", "yz", "zz")]
-            cov = np.array([[c[0], c[1], c[2]], [c[1], c[3], c[4]], [c[2], c[4], c[5]]])
+            cov = _cov(r)
             uu = np.outer(u, u)
             d = ka * uu + kc * (np.eye(3) - uu)
             new = d @ cov @ d
-            for q, (i, j) in zip(("xx", "xy", "xz", "yy", "yz", "zz"), ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
-                r[f"answer_c{q}_m2"] = repr(float(new[i, j]))
+            _set_cov(r, new)
             r["answer_model_m2"] = repr(float(_f(r, "answer_model_m2") * np.trace(new) / np.trace(cov)))
         out.append(r)
     return out, scales
@@ -156,15 +169,11 @@ def held_rows(rows, along_scale, across_scale, attitude_deg):
             z = np.array([_f(r, q) for q in ("answer_x_m", "answer_y_m", "answer_z_m")])
             rng = np.linalg.norm(z)
             u = z / rng
-            c = [_f(r, f"answer_c{q}_m2") for q in ("xx", "xy", "xz", "yy", "yz", "zz")]
-            cov = np.array([[c[0], c[1], c[2]], [c[1], c[3], c[4]], [c[2], c[4], c[5]]])
-            law2 = float(u @ cov @ u)
+            law2 = float(u @ _cov(r) @ u)
             along2 = along_scale**2 * law2
             across2 = across_scale**2 * law2 + (rng * np.radians(attitude_deg)) ** 2
             uu = np.outer(u, u)
-            new = across2 * (np.eye(3) - uu) + along2 * uu
-            for q, (i, j) in zip(("xx", "xy", "xz", "yy", "yz", "zz"), ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
-                r[f"answer_c{q}_m2"] = repr(float(new[i, j]))
+            _set_cov(r, across2 * (np.eye(3) - uu) + along2 * uu)
         out.append(r)
     return out
 
