@@ -54,8 +54,21 @@ pub fn roll_rotation(roll_deg: f64) -> Rotation3<f64> {
 /// minimal rotation between the two, so pitch = atan(dy/f) and yaw = atan(dx/f)
 /// describe it to first order.
 pub fn offpoint_rotation(camera: &Camera, shift_px: [f64; 2]) -> Rotation3<f64> {
-    let d = Vector3::new(shift_px[0] / camera.f_px, shift_px[1] / camera.f_px, 1.0).normalize();
+    let d = target_direction_c(camera, shift_px);
     Rotation3::rotation_between(&d, &Vector3::z()).unwrap_or_else(Rotation3::identity)
+}
+
+/// The camera-frame unit direction of the body origin seen at `shift_px` from the image
+/// centre.
+pub fn target_direction_c(camera: &Camera, shift_px: [f64; 2]) -> Vector3<f64> {
+    Vector3::new(shift_px[0] / camera.f_px, shift_px[1] / camera.f_px, 1.0).normalize()
+}
+
+/// The body-frame unit direction from the body origin to a camera of attitude `r_bc` that
+/// sees the origin at `shift_px`: the line of sight a known attitude and the target's
+/// place in the image fix together, whatever the range.
+pub fn line_of_sight_b(camera: &Camera, r_bc: &Rotation3<f64>, shift_px: [f64; 2]) -> Vector3<f64> {
+    -(r_bc * target_direction_c(camera, shift_px))
 }
 
 /// Full attitude R_BC from position, roll and shift.

@@ -145,9 +145,10 @@ struct OnboardArgs {
     /// with a target no_sun_direction).
     #[arg(long)]
     no_sun: bool,
-    /// Give the refinements the camera attitude too (star tracker and the body's
-    /// rotation), the true one turned by this Gaussian error per axis, deg: they then
-    /// hold the pointing to it instead of searching the shift and roll (default: not given).
+    /// Give each frame the camera attitude too (star tracker and the body's rotation),
+    /// the true one turned by this Gaussian error per axis, deg: refinements then hold
+    /// the pointing to it instead of searching the shift and roll, and the estimator
+    /// takes what its `attitude_use` says (default: not given).
     #[arg(long)]
     attitude_sigma_deg: Option<f64>,
     /// Seed of that error's draws (default: the simulator's own).
@@ -220,6 +221,10 @@ struct EvalArgs {
     /// Where the roll comes from (overrides [estimator] roll_source).
     #[arg(long, value_enum)]
     roll_source: Option<bennunet::estimator::RollSource>,
+    /// What the estimator takes from the frames' camera attitude (overrides [estimator]
+    /// attitude_use; the frames carry one with --attitude-sigma-deg).
+    #[arg(long, value_enum)]
+    attitude_use: Option<bennunet::estimator::AttitudeUse>,
     /// Also evaluate the real frames of the data directory.
     #[arg(long)]
     real: bool,
@@ -1020,6 +1025,9 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
     if let Some(r) = a.roll_source {
         ecfg.roll_source = r;
     }
+    if let Some(u) = a.attitude_use {
+        ecfg.attitude_use = u;
+    }
     if let Some(f) = a.fov_deg {
         ecfg.fov_deg = f;
     }
@@ -1103,11 +1111,19 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
             ),
         }
     }
+    use bennunet::estimator::AttitudeUse;
     if let Some(at) = onboard.attitude {
+        let nets = match ecfg.attitude_use {
+            AttitudeUse::None => "the estimator does not read it (attitude_use = none)",
+            AttitudeUse::Pole => "the estimator takes the line of sight's latitude from it (attitude_use = pole)",
+            AttitudeUse::Full => "the estimator takes the line of sight from it (attitude_use = full)",
+        };
+        let lane = if a.refine { "the refinements hold the pointing to it" } else { "no refinements (--refine)" };
+        eprintln!("each frame carries its camera attitude, the true one turned by N(0, {} deg) per axis: {nets}; {lane}", at.sigma_deg);
+    } else if ecfg.attitude_use != AttitudeUse::None {
         eprintln!(
-            "each frame carries its camera attitude, the true one turned by N(0, {} deg) per axis: {}",
-            at.sigma_deg,
-            if a.refine { "the refinements hold the pointing to it" } else { "only refinements read it (--refine)" }
+            "warning: attitude_use = {:?} but the frames carry no camera attitude (give --attitude-sigma-deg): the nets alone answer",
+            ecfg.attitude_use
         );
     }
     let mut csv = String::from(ev::CSV_HEADER);
@@ -1284,6 +1300,16 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
         }
         report.insert("real".into(), serde_json::Value::Array(real));
     }
+    // the assumption level the figures hold at (issue "Accuracy" lever 4)
+    report.insert(
+        "onboard".into(),
+        serde_json::json!({
+            "roll_prior_sigma_deg": onboard.roll.map(|r| r.sigma_deg),
+            "sun": onboard.sun,
+            "attitude_sigma_deg": onboard.attitude.map(|at| at.sigma_deg),
+            "attitude_use": ecfg.attitude_use,
+        }),
+    );
     let csv_path = a.out.join("eval.csv");
     ev::write(&csv_path, &csv)?;
     if !breakdown.is_empty() {

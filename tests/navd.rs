@@ -429,3 +429,55 @@ fn kill_9_keeps_the_flight_record_and_a_restart_appends_to_it() {
     assert!(log.records.len() > before, "appended: {} records, {before} before", log.records.len());
     assert_eq!(poses_of(&tm).len(), 4);
 }
+
+/// The frame header's camera attitude reaches the estimator through navd's frame path
+/// where `[estimator] attitude_use` takes it: with `full`, each pose's direction is off
+/// the truth by exactly the angle between the shift net's ray and the true one (the
+/// attitude sent is the true one); with `none`, a header with an attitude gives the same
+/// bits as one without.
+#[test]
+fn the_header_s_attitude_places_the_camera_where_navd_takes_it() {
+    use bennunet::estimator::AttitudeUse;
+    let dir = common::temp_dir("navd-attitude");
+    let (_, cfg) = config(&dir, "attitude");
+    let fdir = frames(&dir, 4);
+    let full_cfg = NavdConfig { estimator: EstimatorConfig { attitude_use: AttitudeUse::Full, ..cfg.estimator.clone() }, ..cfg.clone() };
+    let models = root().join("models");
+    let (mut without, mut with) = (Processor::of_config(&cfg, &models, &root()).unwrap(), Processor::of_config(&cfg, &models, &root()).unwrap());
+    let mut full = Processor::of_config(&full_cfg, &models, &root()).unwrap();
+    let camera = *Estimator::load(&models, &cfg.estimator).unwrap().camera();
+    let angle = |a: &nalgebra::Vector3<f64>, b: &nalgebra::Vector3<f64>| a.normalize().dot(&b.normalize()).clamp(-1.0, 1.0).acos();
+    let mut posed = 0;
+    for (k, f) in replay::load_frames(&fdir, Split::Test, None).unwrap().iter().enumerate() {
+        let t = f.truth.as_ref().unwrap();
+        let h = FrameHeader {
+            sequence: k as u64,
+            capture_time_ns: 1_000_000 * k as u64,
+            mission_time_ns: 1_000_000 * k as u64,
+            camera_id: 1,
+            width: f.width,
+            height: f.width,
+            bit_depth: f.bit_depth,
+            exposure_us: 1000,
+            crc32: pixels_crc32(&f.pixels),
+            ..FrameHeader::default()
+        }
+        .with_roll_prior(Some(t.roll_deg))
+        .with_sun(f.sun_cam);
+        let a = without.process(&h, &f.pixels, 0, Instant::now());
+        let b = with.process(&h.with_attitude(Some(t.q_bc)), &f.pixels, 0, Instant::now());
+        assert_eq!(a.pose_bits(), b.pose_bits(), "frame {k}: attitude_use none read the attitude");
+        let p = full.process(&h.with_attitude(Some(t.q_bc)), &f.pixels, 0, Instant::now());
+        if p.status > Status::LowConfidence as u8 {
+            continue;
+        }
+        posed += 1;
+        // the truth's shift is at the frame's scale, the pose's at the bundle's source size
+        let s = camera.width as f64 / f.width as f64;
+        let ray = |d: [f64; 2]| bennunet::attitude::target_direction_c(&camera, d);
+        let centre_err = angle(&ray([p.shift_px[0] as f64, p.shift_px[1] as f64]), &ray([t.shift_px[0] * s, t.shift_px[1] * s]));
+        let dir_err = angle(&p.position_m.into(), &t.position_m.into());
+        assert!((dir_err - centre_err).abs() < 1e-6 * (1.0 + centre_err), "frame {k}: direction {dir_err} rad, the centre's ray {centre_err} rad");
+    }
+    assert!(posed >= 2, "only {posed} of 4 frames posed");
+}

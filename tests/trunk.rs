@@ -321,3 +321,53 @@ fn the_flown_config_serves_each_camera_through_its_bundle() {
         assert_eq!(m.position_m, direct.position_m, "{} through {}", c.name, bundle.display());
     }
 }
+
+/// The camera attitude known (issue "Accuracy" lever 4, `[estimator] attitude_use`): on
+/// the Bennu sample frames with their true attitude, the whole attitude puts the camera
+/// on the line of sight of the shift net's centre, so its direction is off the truth by
+/// exactly the angle between that centre's ray and the true one (a rotation keeps
+/// angles), and the sector is the one it lies in; the pole gives that line of sight's
+/// latitude (and its latitude band's sectors) and leaves the longitude to the nets. `none` does not read
+/// the attitude, and a non-unit quaternion counts as none in every mode (same bits).
+#[test]
+fn a_known_attitude_fixes_the_line_of_sight_and_the_nets_the_range() {
+    use bennunet::estimator::AttitudeUse;
+    let load = |u| Estimator::load(&trunk(), &EstimatorConfig { attitude_use: u, ..EstimatorConfig::default() }).unwrap();
+    let (mut none, mut pole, mut full) = (load(AttitudeUse::None), load(AttitudeUse::Pole), load(AttitudeUse::Full));
+    let camera = *full.camera();
+    let angle = |a: &Vector3<f64>, b: &Vector3<f64>| a.normalize().dot(&b.normalize()).clamp(-1.0, 1.0).acos();
+    let lat = |v: &Vector3<f64>| (v.z / v.norm()).asin().to_degrees();
+    let fs = frames();
+    let mut checked = 0;
+    for (r, px) in fs.iter().filter(|(r, _)| r.body_fraction > 0.05 && r.eraser_sides.is_empty()).take(10) {
+        assert_eq!(r.size as usize, full.source_size(), "the sample frames are at the bundle's source size");
+        let frame = Frame::u8(r.size, r.size, px).with_roll_prior(Some(r.roll_deg as f32)).with_sun(sun(r));
+        let base = none.estimate(&frame);
+        if !base.status.has_pose() {
+            continue;
+        }
+        checked += 1;
+        assert_eq!(none.estimate(&frame.with_attitude(Some(r.q_bc))).pose_bits(), base.pose_bits(), "{}: none read it", r.file);
+        for est in [&mut pole, &mut full] {
+            let e = est.estimate(&frame.with_attitude(Some([2.0, 0.0, 0.0, 0.0])));
+            assert_eq!(e.pose_bits(), base.pose_bits(), "{}: a non-unit attitude was read", r.file);
+        }
+        let truth = Vector3::from(r.position_m);
+        let f = full.estimate(&frame.with_attitude(Some(r.q_bc)));
+        assert!(f.status.has_pose(), "{}: {f:?}", r.file);
+        let fp = Vector3::from(f.position_m);
+        let centre_err = angle(
+            &attitude::target_direction_c(&camera, [f.shift_px[0] as f64, f.shift_px[1] as f64]),
+            &attitude::target_direction_c(&camera, r.shift_px),
+        );
+        let dir_err = angle(&fp, &truth);
+        assert!((dir_err - centre_err).abs() < 1e-6 * (1.0 + centre_err), "{}: direction {dir_err} rad, the centre's ray {centre_err} rad", r.file);
+        let own = LatLon::of(&fp).unwrap().sector();
+        assert_eq!(f.sector as usize, own.index(), "{}: not the line of sight's sector", r.file);
+        let p = pole.estimate(&frame.with_attitude(Some(r.q_bc)));
+        let pp = Vector3::from(p.position_m);
+        assert!((lat(&pp) - lat(&fp)).abs() < 1e-9, "{}: the pole's latitude {} against the line of sight's {}", r.file, lat(&pp), lat(&fp));
+        assert_eq!(p.sector / 8, own.lat_bin(), "{}: sector {} outside the line of sight's latitude band", r.file, p.sector);
+    }
+    assert!(checked >= 5, "only {checked} sample frames had a pose");
+}

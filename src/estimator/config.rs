@@ -50,6 +50,26 @@ pub enum RollSource {
     Prior,
 }
 
+/// What the estimator takes from the camera attitude a frame carries (`Frame::q_bc`,
+/// the attitude system's q_BC: star tracker and the body's rotation model; issue
+/// "Accuracy" lever 4, docs/estimator.md "The attitude known").
+#[cfg_attr(feature = "ground", derive(clap::ValueEnum))]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum AttitudeUse {
+    /// Nothing: the nets alone place the camera.
+    #[default]
+    None,
+    /// The body's spin axis in the camera frame (the vector whose angle about the
+    /// boresight is the roll prior): with the shift net's centre it fixes the line of
+    /// sight's latitude, so the sectors of other latitude bands are ruled out and the
+    /// nets give the longitude and the range.
+    Pole,
+    /// The whole attitude (the body's rotation phase too): with the shift net's centre
+    /// it fixes the line of sight, the sector follows from it and the nets give the range.
+    Full,
+}
+
 /// Which weights fly.
 #[cfg_attr(feature = "ground", derive(clap::ValueEnum))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -101,6 +121,9 @@ pub struct EstimatorConfig {
     /// with the roll from the prior, a border frame's second position net. The estimates
     /// are the same bits either way.
     pub lanes: u8,
+    /// What the estimator takes from a frame's camera attitude, where it carries one (a
+    /// frame without one is answered by the nets alone).
+    pub attitude_use: AttitudeUse,
 }
 
 impl Default for EstimatorConfig {
@@ -121,6 +144,7 @@ impl Default for EstimatorConfig {
             cut_lit_level: 0.12,
             roll_source: RollSource::Auto,
             lanes: 2,
+            attitude_use: AttitudeUse::None,
         }
     }
 }

@@ -29,6 +29,10 @@ pub struct Frame<'a> {
     /// system and the ephemeris; `None` when there is none. A bundle whose heads take
     /// `sun_cam` needs it (`Bundle::needs_sun`), any other ignores it.
     pub sun_cam: Option<[f32; 3]>,
+    /// The camera attitude q_BC (w, x, y, z) at capture, from the attitude system (star
+    /// tracker and the body's rotation model); `None` when there is none. Read only where
+    /// `[estimator] attitude_use` says so; a non-unit or non-finite one counts as none.
+    pub q_bc: Option<[f64; 4]>,
 }
 
 /// Why a frame cannot be used (answered with an invalid-frame status): the one fault
@@ -137,17 +141,17 @@ impl FrameFault {
 
 impl<'a> Frame<'a> {
     pub fn u8(width: u32, height: u32, pixels: &'a [u8]) -> Frame<'a> {
-        Frame { width, height, pixels: Pixels::U8(pixels), roll_prior_deg: None, sun_cam: None }
+        Frame { width, height, pixels: Pixels::U8(pixels), roll_prior_deg: None, sun_cam: None, q_bc: None }
     }
 
     pub fn u16(width: u32, height: u32, pixels: &'a [u16]) -> Frame<'a> {
-        Frame { width, height, pixels: Pixels::U16 { data: pixels, max: u16::MAX }, roll_prior_deg: None, sun_cam: None }
+        Frame { width, height, pixels: Pixels::U16 { data: pixels, max: u16::MAX }, roll_prior_deg: None, sun_cam: None, q_bc: None }
     }
 
     /// `bits`-bit pixels (1..=16) in 16-bit words.
     pub fn u16_bits(width: u32, height: u32, pixels: &'a [u16], bits: u32) -> Frame<'a> {
         let max = ((1u32 << bits.clamp(1, 16)) - 1) as u16;
-        Frame { width, height, pixels: Pixels::U16 { data: pixels, max }, roll_prior_deg: None, sun_cam: None }
+        Frame { width, height, pixels: Pixels::U16 { data: pixels, max }, roll_prior_deg: None, sun_cam: None, q_bc: None }
     }
 
     /// The same frame with the attitude system's roll (deg); the estimator takes a
@@ -160,6 +164,11 @@ impl<'a> Frame<'a> {
     /// estimator normalises it and takes a zero or non-finite one as none).
     pub fn with_sun(self, sun_cam: Option<[f32; 3]>) -> Frame<'a> {
         Frame { sun_cam, ..self }
+    }
+
+    /// The same frame with the camera attitude q_BC (w, x, y, z).
+    pub fn with_attitude(self, q_bc: Option<[f64; 4]>) -> Frame<'a> {
+        Frame { q_bc, ..self }
     }
 
     fn len(&self) -> usize {

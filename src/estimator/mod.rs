@@ -26,15 +26,16 @@ mod testing;
 mod trunk;
 
 pub use classify::MAX_WINDOW;
-pub use config::{Classifier, EstimatorConfig, EstimatorError, Precision, RollSource};
+pub use config::{AttitudeUse, Classifier, EstimatorConfig, EstimatorError, Precision, RollSource};
 pub use estimate::{Estimate, NO_SECTOR, PoseKey, STAGES, StageLatency, Status};
 
-use crate::attitude::{Pointing, attitude, pitch_yaw_deg, quaternion};
+use crate::attitude::{Pointing, attitude, line_of_sight_b, pitch_yaw_deg, quaternion, quaternion_wxyz};
 use crate::bundle::Bundle;
 use crate::camera::Camera;
-use crate::geometry::SECTOR_COUNT;
+use crate::geometry::{LatLon, SECTOR_COUNT, SectorId};
 use classify::{ClassifyStage, top2};
 use frame::{Frame, FrameFault};
+use nalgebra::Vector3;
 use preprocess::Stats;
 use regress::RegressStage;
 use shift::ShiftStage;
@@ -75,6 +76,9 @@ pub struct Estimator {
     sector_prior: Option<[f32; SECTOR_COUNT]>,
     /// The probabilities after the prior (the classifier's own when there is none).
     posterior: [f32; SECTOR_COUNT],
+    /// The sectors the frame's known line of sight allows (1) and rules out (0), where
+    /// `attitude_use` takes one.
+    known_sectors: [f32; SECTOR_COUNT],
 }
 
 fn micros(t: Instant) -> u32 {
@@ -140,6 +144,7 @@ impl Estimator {
             centred_input: InputCache::new(source_size),
             sector_prior: None,
             posterior: [0.0; SECTOR_COUNT],
+            known_sectors: [0.0; SECTOR_COUNT],
         })
     }
 
@@ -219,7 +224,10 @@ impl Estimator {
                 if x * x + y * y < (0.3 * s as f32).powi(2) { (140.0 + 0.3 * x) as u8 } else { 0 }
             })
             .collect();
-        let frame = Frame::u8(s as u32, s as u32, &disc).with_roll_prior(Some(0.0)).with_sun(Some([0.0, 0.0, -1.0]));
+        let frame = Frame::u8(s as u32, s as u32, &disc)
+            .with_roll_prior(Some(0.0))
+            .with_sun(Some([0.0, 0.0, -1.0]))
+            .with_attitude(Some([1.0, 0.0, 0.0, 0.0]));
         // A sequence classifier runs its GRU once its window is full.
         let runs = match &self.nets {
             Nets::Frame { classify, .. } => classify.window_frames(),
@@ -271,6 +279,16 @@ impl Estimator {
             return Ok(e);
         }
 
+        // The line of sight the frame's attitude and that centre fix, where taken.
+        let known = self.known_line_of_sight(frame.q_bc, shift);
+        let known_sectors = match known {
+            Some(u) => {
+                known_sector_weights(self.cfg.attitude_use, &u, &mut self.known_sectors);
+                Some(&self.known_sectors)
+            }
+            None => None,
+        };
+
         // (2) de-shift or de-scale, (3) classify
         let t = Instant::now();
         let shift_f = [shift[0] as f32, shift[1] as f32];
@@ -290,7 +308,9 @@ impl Estimator {
             Nets::Trunk(trunk) => *trunk.classify(&self.src, st.peak_level, shift_f, prior.unwrap_or(0.0), sun)?,
         };
         lat.sector_us = micros(t);
-        let Some((a, b, pa, pb, border)) = choose(&probs, self.sector_prior.as_ref(), &mut self.posterior, self.cfg.border_margin, warm_up) else {
+        let Some((a, b, pa, pb, border)) =
+            choose(&probs, known_sectors, self.sector_prior.as_ref(), &mut self.posterior, self.cfg.border_margin, warm_up)
+        else {
             return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite)));
         };
 
@@ -314,6 +334,10 @@ impl Estimator {
         // (5) compose
         let t = Instant::now();
         let (pos, roll, conf, blended) = compose::compose((ca, a, pa), border.then_some((cb, b, pb)));
+        let pos = match known {
+            Some(u) => known_position(self.cfg.attitude_use, &pos, &u),
+            None => pos,
+        };
         let roll = crate::geometry::wrap_lon(roll);
         let pointing = Pointing { roll_deg: roll, shift_px: shift };
         let q = match attitude(&pos, &pointing, &self.camera) {
@@ -392,6 +416,23 @@ impl Estimator {
         Ok(Source { stats: st, roll, sun, cut })
     }
 
+    /// The body-frame line of sight (body origin to camera) that the frame's attitude
+    /// fixes with the shift net's centre `shift` (px at the source size), where
+    /// `attitude_use` takes it and the frame carries a unit quaternion.
+    fn known_line_of_sight(&self, q_bc: Option<[f64; 4]>, shift: [f64; 2]) -> Option<Vector3<f64>> {
+        if self.cfg.attitude_use == AttitudeUse::None {
+            return None;
+        }
+        let q = q_bc.filter(|q| q.iter().all(|v| v.is_finite()))?;
+        let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+        // the header's billionths are unit to ~1e-9; anything further is not an attitude
+        if (norm - 1.0).abs() > 1e-3 {
+            return None;
+        }
+        let u = line_of_sight_b(&self.camera, &quaternion_wxyz(q).to_rotation_matrix(), shift);
+        u.iter().all(|v| v.is_finite()).then_some(u)
+    }
+
     /// How many nets run in flight (for logs; the lane's copies of the position nets
     /// not counted twice).
     pub fn net_count(&self) -> usize {
@@ -421,12 +462,63 @@ struct Source {
     cut: bool,
 }
 
-/// The sector(s) to regress from the classifier's probabilities and the navigation
-/// filter's prior (written to `posterior`): (top-1, runner-up, their probabilities, a
-/// border frame); `None` for non-finite probabilities. A prior that rules out every
-/// sector the classifier sees is ignored.
+/// The sectors a known line of sight `u` allows (1) and rules out (0): with the whole
+/// attitude, the sector it lies in; with the pole, those of its latitude band. The
+/// classifier then chooses among them, and the nets trained on that region give the
+/// range (and, with the pole, the longitude).
+fn known_sector_weights(use_: AttitudeUse, u: &Vector3<f64>, w: &mut [f32; SECTOR_COUNT]) {
+    let Ok(ll) = LatLon::of(u) else {
+        w.fill(1.0);
+        return;
+    };
+    let own = ll.sector();
+    for s in SectorId::all() {
+        let allowed = match use_ {
+            AttitudeUse::Full => s == own,
+            AttitudeUse::Pole => s.lat_bin() == own.lat_bin(),
+            AttitudeUse::None => true,
+        };
+        w[s.index()] = if allowed { 1.0 } else { 0.0 };
+    }
+}
+
+/// The nets' position `pos` with what the known line of sight `u` fixes: its direction
+/// (the whole attitude) or its latitude (the pole), the nets' range (and longitude) kept.
+fn known_position(use_: AttitudeUse, pos: &Vector3<f64>, u: &Vector3<f64>) -> Vector3<f64> {
+    let range = pos.norm();
+    match use_ {
+        AttitudeUse::Full => u * range,
+        AttitudeUse::Pole => {
+            let lat = u.z.clamp(-1.0, 1.0).asin();
+            let lon = pos.y.atan2(pos.x);
+            Vector3::new(lat.cos() * lon.cos(), lat.cos() * lon.sin(), lat.sin()) * range
+        }
+        AttitudeUse::None => *pos,
+    }
+}
+
+/// `p` times the weights `w`, renormalised; false (and `p` not a distribution) where
+/// the product is zero everywhere.
+fn weigh(p: &mut [f32; SECTOR_COUNT], w: &[f32; SECTOR_COUNT]) -> bool {
+    let mut sum = 0.0;
+    for (p, w) in p.iter_mut().zip(w) {
+        *p *= w;
+        sum += *p;
+    }
+    if sum > 0.0 {
+        p.iter_mut().for_each(|p| *p /= sum);
+    }
+    sum > 0.0
+}
+
+/// The sector(s) to regress from the classifier's probabilities, the sectors a known
+/// line of sight allows and the navigation filter's prior (written to `posterior`):
+/// (top-1, runner-up, their probabilities, a border frame); `None` for non-finite
+/// probabilities. Where the classifier sees none of the allowed sectors they count
+/// evenly; a prior that rules out every sector left is ignored.
 fn choose(
     probs: &[f32; SECTOR_COUNT],
+    known: Option<&[f32; SECTOR_COUNT]>,
     prior: Option<&[f32; SECTOR_COUNT]>,
     posterior: &mut [f32; SECTOR_COUNT],
     border_margin: f32,
@@ -436,16 +528,16 @@ fn choose(
         return None;
     }
     *posterior = *probs;
-    if let Some(w) = prior {
-        let mut sum = 0.0;
-        for (p, w) in posterior.iter_mut().zip(w) {
-            *p *= w;
-            sum += *p;
+    if let Some(k) = known {
+        if !weigh(posterior, k) {
+            *posterior = [1.0; SECTOR_COUNT];
+            weigh(posterior, k);
         }
-        if sum > 0.0 {
-            posterior.iter_mut().for_each(|p| *p /= sum);
-        } else {
-            *posterior = *probs;
+    }
+    if let Some(w) = prior {
+        let before = *posterior;
+        if !weigh(posterior, w) {
+            *posterior = before;
         }
     }
     let (a, b) = top2(posterior);

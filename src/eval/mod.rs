@@ -201,8 +201,9 @@ pub struct Tracking<'a> {
 pub struct Onboard {
     pub roll: Option<RollPriorSim>,
     pub sun: bool,
-    /// The camera attitude (issue "Refine": the refinements then hold the pointing to it
-    /// instead of searching it; the nets do not read it).
+    /// The camera attitude: the refinements then hold the pointing to it instead of
+    /// searching it (issue "Refine"), and the estimator takes what `[estimator]
+    /// attitude_use` says of it (issue "Accuracy").
     pub attitude: Option<AttitudeSim>,
 }
 
@@ -213,11 +214,13 @@ impl Onboard {
         self.roll.map(|p| p.prior_deg(roll_deg, index))
     }
 
-    /// The frame with what the attitude system gives: `index` seeds the roll error.
-    pub fn apply<'a>(&self, frame: Frame<'a>, roll_deg: f64, sun_cam: Vector3<f64>, index: u64) -> Frame<'a> {
+    /// The frame with what the attitude system gives of a frame of true roll `roll_deg`,
+    /// Sun direction `sun_cam` and attitude `q_bc`: `index` seeds the roll's and the
+    /// attitude's errors.
+    pub fn apply<'a>(&self, frame: Frame<'a>, roll_deg: f64, sun_cam: Vector3<f64>, q_bc: [f64; 4], index: u64) -> Frame<'a> {
         let roll = self.roll_prior_deg(roll_deg, index).map(|r| r as f32);
         let sun = self.sun.then(|| [sun_cam.x as f32, sun_cam.y as f32, sun_cam.z as f32]);
-        frame.with_roll_prior(roll).with_sun(sun)
+        frame.with_roll_prior(roll).with_sun(sun).with_attitude(self.attitude.map(|a| a.known_q_bc(q_bc, index)))
     }
 }
 
@@ -295,7 +298,7 @@ pub fn evaluate_set(
             n.before_frame(t_ns, est);
         }
         let sun_c = label_sun_cam(r);
-        let frame = onboard.apply(Frame::u16_bits(img.width, img.height, &img.pixels, img.bits), r.roll_deg, sun_c, k as u64);
+        let frame = onboard.apply(Frame::u16_bits(img.width, img.height, &img.pixels, img.bits), r.roll_deg, sun_c, r.q_bc, k as u64);
         let mut e = est.estimate(&frame);
         let injected = faults.wrong_at(k) && e.status.has_pose();
         if injected {
@@ -506,7 +509,7 @@ pub fn mapcam_20190509(data_dir: &Path) -> Result<RealCase, String> {
 pub fn evaluate_real(est: &mut Estimator, case: &RealCase, onboard: Onboard) -> Row {
     est.reset();
     let px = case.image.to_u16();
-    let e = est.estimate(&onboard.apply(Frame::u16(case.image.width, case.image.height, &px), case.truth.roll_deg, case.sun_cam, 0));
+    let e = est.estimate(&onboard.apply(Frame::u16(case.image.width, case.image.height, &px), case.truth.roll_deg, case.sun_cam, case.truth.q_bc, 0));
     let scale = case.image.width as f64 / est.source_size() as f64;
     compare(&case.name, (-1, 0), case.truth.clone(), e, scale, &case.camera)
 }

@@ -408,7 +408,8 @@ impl Processor {
         if let Some(n) = self.navigation.as_mut() {
             n.before_frame(t, &mut cam.estimator);
         }
-        let frame = Frame::u16_bits(h.width, h.height, px, h.bit_depth).with_roll_prior(h.roll_prior_deg()).with_sun(h.sun_cam());
+        let frame =
+            Frame::u16_bits(h.width, h.height, px, h.bit_depth).with_roll_prior(h.roll_prior_deg()).with_sun(h.sun_cam()).with_attitude(h.q_bc());
         let fault = Processor::check(h, px, self.max_frame_side).or(served.is_none().then_some(FrameFault::UnknownCamera));
         let (mut m, estimate) = match fault {
             Some(f) => (PoseMessage::refused(h, f), None),

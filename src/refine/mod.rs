@@ -31,7 +31,7 @@ pub mod lane;
 #[cfg(feature = "ground")]
 pub mod tool;
 
-use crate::attitude::{Pointing, attitude};
+use crate::attitude::{Pointing, attitude, line_of_sight_b};
 use crate::camera::Camera;
 use crate::geometry::GeometryError;
 use crate::imaging::{GrayImage, ImagingError, metrics};
@@ -790,9 +790,8 @@ impl<'a> Refiner<'a> {
         let Some(a) = start.attitude_bc else { return self.search_once(frame, start, grid, false) };
         let (found, _) = self.search_once(frame, &Start { attitude_bc: None, ..*start }, grid, false)?;
         let (camera, k) = (self.coarse.camera, self.coarse.k);
-        let to_body_c = Vector3::new(found.shift_px[0] * k / camera.f_px, found.shift_px[1] * k / camera.f_px, 1.0).normalize();
         let range = Vector3::from(found.position_m).norm();
-        let placed = Start { position_m: -(a * to_body_c) * range, ..*start };
+        let placed = Start { position_m: line_of_sight_b(&camera, &a, [found.shift_px[0] * k, found.shift_px[1] * k]) * range, ..*start };
         let (held, at_floor) = self.search_once(frame, &placed, false, true)?;
         Ok((Refined { ncc_start: found.ncc_start, renders: found.renders + held.renders, ..held }, at_floor))
     }
