@@ -1,5 +1,6 @@
 //! What the estimator answers per frame: a status, the pose, and the stage times.
 
+use super::AttitudeUse;
 use super::frame::FrameFault;
 use serde::{Deserialize, Serialize};
 
@@ -86,6 +87,9 @@ pub struct Estimate {
     pub blended: bool,
     /// 8-bit peak level of the frame (exposure indicator).
     pub peak_level: u8,
+    /// What of the frame's camera attitude placed the camera (`[estimator]
+    /// attitude_use` where the frame carried one; `None`: the nets alone).
+    pub attitude_used: AttitudeUse,
     pub latency: StageLatency,
 }
 
@@ -106,6 +110,7 @@ impl Estimate {
             second_sector: None,
             blended: false,
             peak_level: 0,
+            attitude_used: AttitudeUse::None,
             latency: StageLatency::default(),
         }
     }

@@ -366,6 +366,7 @@ impl Estimator {
             second_sector: if border { Some(b as u8) } else { None },
             blended,
             peak_level: st.peak_level,
+            attitude_used: if known.is_some() { self.cfg.attitude_use } else { AttitudeUse::None },
             latency: lat,
         })
     }

@@ -2,7 +2,7 @@
 //! size, no pointers, shared by navd, the replay bench and any camera process.
 
 use crate::estimator::frame::FrameFault;
-use crate::estimator::{Estimate, NO_SECTOR, PoseKey, STAGES, Status};
+use crate::estimator::{AttitudeUse, Estimate, NO_SECTOR, PoseKey, STAGES, Status};
 use crate::filter::FilterOutput;
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
@@ -165,6 +165,11 @@ pub mod flags {
     pub const BORDER: u32 = 1 << 2;
     /// The pose blends two sectors.
     pub const BLENDED: u32 = 1 << 3;
+    /// The frame's camera attitude gave the line of sight's latitude (`attitude_use`
+    /// pole or full).
+    pub const LATITUDE_KNOWN: u32 = 1 << 4;
+    /// ... and its longitude: the whole line of sight (`attitude_use` full).
+    pub const LINE_OF_SIGHT_KNOWN: u32 = 1 << 5;
 }
 
 /// The answer to one frame (also the telemetry's pose record).
@@ -264,6 +269,11 @@ impl PoseMessage {
         }
         if e.blended {
             flags |= flags::BLENDED;
+        }
+        match e.attitude_used {
+            AttitudeUse::None => {}
+            AttitudeUse::Pole => flags |= flags::LATITUDE_KNOWN,
+            AttitudeUse::Full => flags |= flags::LATITUDE_KNOWN | flags::LINE_OF_SIGHT_KNOWN,
         }
         PoseMessage {
             format: MESSAGE_FORMAT,
