@@ -433,8 +433,8 @@ fn kill_9_keeps_the_flight_record_and_a_restart_appends_to_it() {
 /// The frame header's camera attitude reaches the estimator through navd's frame path
 /// where `[estimator] attitude_use` takes it: with `full`, each pose's direction is off
 /// the truth by exactly the angle between the shift net's ray and the true one (the
-/// attitude sent is the true one); with `none`, a header with an attitude gives the same
-/// bits as one without.
+/// attitude sent is the true one) and its flags say so; with `none`, a header with an
+/// attitude gives the same bits as one without.
 #[test]
 fn the_header_s_attitude_places_the_camera_where_navd_takes_it() {
     use bennunet::estimator::AttitudeUse;
@@ -472,6 +472,9 @@ fn the_header_s_attitude_places_the_camera_where_navd_takes_it() {
             continue;
         }
         posed += 1;
+        use bennunet::flight::messages::flags;
+        assert_eq!(p.flags & (flags::LATITUDE_KNOWN | flags::LINE_OF_SIGHT_KNOWN), flags::LATITUDE_KNOWN | flags::LINE_OF_SIGHT_KNOWN, "frame {k}");
+        assert_eq!(b.flags & (flags::LATITUDE_KNOWN | flags::LINE_OF_SIGHT_KNOWN), 0, "frame {k}: none took it");
         // the truth's shift is at the frame's scale, the pose's at the bundle's source size
         let s = camera.width as f64 / f.width as f64;
         let ray = |d: [f64; 2]| bennunet::attitude::target_direction_c(&camera, d);
