@@ -6,7 +6,7 @@
 
 use bennunet::bundle::{Bundle, Role};
 use bennunet::estimator::frame::Frame;
-use bennunet::estimator::{Estimator, EstimatorConfig, RollSource, Status};
+use bennunet::estimator::{AttitudeUse, Estimator, EstimatorConfig, RollSource, Status};
 use bennunet::nn::{Net, Session};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::Path;
@@ -73,20 +73,25 @@ fn per_frame_path_allocates_only_inside_tract_and_frees_it_all() {
     // The roll from the prior (the committed north-up bundle's default) and from the nets.
     for roll_source in [RollSource::Auto, RollSource::Nets] {
         for lanes in [1, 2] {
-            check(lanes, roll_source);
+            check(lanes, roll_source, AttitudeUse::None);
         }
+    }
+    // ... and with the frames' camera attitude taken (the known line of sight's sectors and position)
+    for attitude in [AttitudeUse::Pole, AttitudeUse::Full] {
+        check(2, RollSource::Auto, attitude);
     }
 }
 
-fn check(lanes: u8, roll_source: RollSource) {
+fn check(lanes: u8, roll_source: RollSource, attitude_use: AttitudeUse) {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
     let bundle = Bundle::load(&dir).unwrap();
-    let mut est = Estimator::new(&bundle, &EstimatorConfig { lanes, roll_source, ..EstimatorConfig::default() }).unwrap();
+    let mut est = Estimator::new(&bundle, &EstimatorConfig { lanes, roll_source, attitude_use, ..EstimatorConfig::default() }).unwrap();
+    let q_bc = Some([0.5, 0.5, -0.5, 0.5]);
     let frames: Vec<Vec<u8>> = (0..4).map(|k| disc(6.0 * k as f32)).collect();
     // A roll prior on every frame: a north-up bundle needs it, a free-roll one ignores it.
     let prior = Some(12.5f32);
     for f in &frames {
-        est.estimate(&Frame::u8(224, 224, f).with_roll_prior(prior));
+        est.estimate(&Frame::u8(224, 224, f).with_roll_prior(prior).with_attitude(q_bc));
     }
     // Frames answered before any net runs: nothing at all.
     let black = vec![0u8; 224 * 224];
@@ -112,7 +117,7 @@ fn check(lanes: u8, roll_source: RollSource) {
         a
     };
     for f in &frames {
-        let (allocs, live, e) = count(|| est.estimate(&Frame::u8(224, 224, f).with_roll_prior(prior)));
+        let (allocs, live, e) = count(|| est.estimate(&Frame::u8(224, 224, f).with_roll_prior(prior).with_attitude(q_bc)));
         assert!(e.status == Status::Ok || e.status == Status::LowConfidence, "{e:?}");
         assert_eq!(live, 0, "a frame kept {live} bytes");
         let mut want = per_run(Role::Shift, None) + per_run(Role::Sector, None);
@@ -123,6 +128,8 @@ fn check(lanes: u8, roll_source: RollSource) {
             }
         }
         assert_eq!(allocs, want, "the estimator's own code allocated {} times", allocs as i64 - want as i64);
-        eprintln!("lanes {lanes}, roll {roll_source:?}, frame: {allocs} allocations, all inside tract's plan runs, 0 bytes kept");
+        eprintln!(
+            "lanes {lanes}, roll {roll_source:?}, attitude {attitude_use:?}, frame: {allocs} allocations, all inside tract's plan runs, 0 bytes kept"
+        );
     }
 }

@@ -114,6 +114,22 @@ fn replay_cmd(cfg: &Path, frames: &Path, out: &Path) -> Command {
     c
 }
 
+/// The header the replay sends with a frame: MapCam, the capture time as the mission time.
+fn header_of(f: &replay::ReplayFrame, sequence: u64, time_ns: u64) -> FrameHeader {
+    FrameHeader {
+        sequence,
+        capture_time_ns: time_ns,
+        mission_time_ns: time_ns,
+        camera_id: 1,
+        width: f.width,
+        height: f.width,
+        bit_depth: f.bit_depth,
+        exposure_us: 1000,
+        crc32: pixels_crc32(&f.pixels),
+        ..FrameHeader::default()
+    }
+}
+
 fn poses_of(path: &Path) -> Vec<PoseMessage> {
     telemetry::read(path).unwrap().records.iter().filter_map(|r| if let Record::Pose(p) = r { Some(*p) } else { None }).collect()
 }
@@ -135,20 +151,8 @@ fn replay_through_navd_matches_the_estimator_in_process_bit_for_bit() {
         // The roll prior the replay sent (its default simulation of the attitude system).
         let prior = f.truth.as_ref().map(|t| RollPriorSim::default().prior_deg(t.roll_deg, k as u64));
         assert!(prior.is_some(), "labelled frames carry a roll prior");
-        let h = FrameHeader {
-            sequence: p.frame_sequence,
-            capture_time_ns: p.capture_time_ns,
-            // Untimed frames: the replay sends the capture time as the mission time.
-            mission_time_ns: p.capture_time_ns,
-            camera_id: 1,
-            width: f.width,
-            height: f.width,
-            bit_depth: f.bit_depth,
-            exposure_us: 1000,
-            crc32: pixels_crc32(&f.pixels),
-            ..FrameHeader::default()
-        }
-        .with_roll_prior(prior);
+        // Untimed frames: the replay sends the capture time as the mission time.
+        let h = header_of(f, p.frame_sequence, p.capture_time_ns).with_roll_prior(prior);
         let want = proc.process(&h, &f.pixels, 0, Instant::now());
         assert!(p.status <= Status::LowConfidence as u8, "{p:?}");
         assert_eq!(p.pose_bits(), want.pose_bits(), "frame {}", p.frame_sequence);
@@ -450,20 +454,7 @@ fn the_header_s_attitude_places_the_camera_where_navd_takes_it() {
     let mut posed = 0;
     for (k, f) in replay::load_frames(&fdir, Split::Test, None).unwrap().iter().enumerate() {
         let t = f.truth.as_ref().unwrap();
-        let h = FrameHeader {
-            sequence: k as u64,
-            capture_time_ns: 1_000_000 * k as u64,
-            mission_time_ns: 1_000_000 * k as u64,
-            camera_id: 1,
-            width: f.width,
-            height: f.width,
-            bit_depth: f.bit_depth,
-            exposure_us: 1000,
-            crc32: pixels_crc32(&f.pixels),
-            ..FrameHeader::default()
-        }
-        .with_roll_prior(Some(t.roll_deg))
-        .with_sun(f.sun_cam);
+        let h = header_of(f, k as u64, 1_000_000 * k as u64).with_roll_prior(Some(t.roll_deg)).with_sun(f.sun_cam);
         let a = without.process(&h, &f.pixels, 0, Instant::now());
         let b = with.process(&h.with_attitude(Some(t.q_bc)), &f.pixels, 0, Instant::now());
         assert_eq!(a.pose_bits(), b.pose_bits(), "frame {k}: attitude_use none read the attitude");
