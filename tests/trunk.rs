@@ -326,9 +326,10 @@ fn the_flown_config_serves_each_camera_through_its_bundle() {
 /// the Bennu sample frames with their true attitude, the whole attitude puts the camera
 /// on the line of sight of the shift net's centre, so its direction is off the truth by
 /// exactly the angle between that centre's ray and the true one (a rotation keeps
-/// angles), and the sector is the one it lies in; the pole gives that line of sight's
-/// latitude (and its latitude band's sectors) and leaves the longitude to the nets. `none` does not read
-/// the attitude, and a non-unit quaternion counts as none in every mode (same bits).
+/// angles), the sector is the one it lies in and the pose's attitude is the known one;
+/// the pole gives that line of sight's latitude (and its latitude band's sectors) and
+/// leaves the longitude to the nets. `none` does not read the attitude, and a non-unit
+/// quaternion counts as none in every mode (same bits).
 #[test]
 fn a_known_attitude_fixes_the_line_of_sight_and_the_nets_the_range() {
     use bennunet::estimator::AttitudeUse;
@@ -362,6 +363,9 @@ fn a_known_attitude_fixes_the_line_of_sight_and_the_nets_the_range() {
         );
         let dir_err = angle(&fp, &truth);
         assert!((dir_err - centre_err).abs() < 1e-6 * (1.0 + centre_err), "{}: direction {dir_err} rad, the centre's ray {centre_err} rad", r.file);
+        let q = attitude::quaternion_wxyz(r.q_bc);
+        let got = attitude::quaternion_wxyz(f.q_bc);
+        assert!(q.angle_to(&got) < 1e-9, "{}: the pose's attitude is not the known one", r.file);
         let own = LatLon::of(&fp).unwrap().sector();
         assert_eq!(f.sector as usize, own.index(), "{}: not the line of sight's sector", r.file);
         let p = pole.estimate(&frame.with_attitude(Some(r.q_bc)));

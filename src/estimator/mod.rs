@@ -341,6 +341,11 @@ impl Estimator {
         let roll = crate::geometry::wrap_lon(roll);
         let pointing = Pointing { roll_deg: roll, shift_px: shift };
         let q = match attitude(&pos, &pointing, &self.camera) {
+            // the whole attitude known: it is the pose's attitude, not one rebuilt from it
+            Ok(_) if known.is_some() && self.cfg.attitude_use == AttitudeUse::Full => match frame.q_bc {
+                Some(k) => quaternion_wxyz(k),
+                None => return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite))),
+            },
             Ok(r) => quaternion(&r),
             Err(_) => return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite))),
         };
