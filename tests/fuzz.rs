@@ -135,4 +135,29 @@ proptest! {
             prop_assert_eq!(e.status, Status::InvalidFrame);
         }
     }
+
+    /// Whatever attitude a frame carries (not unit, zero, NaN, infinite, or any unit one)
+    /// the estimator that takes it (`attitude_use` pole, full) answers a finite pose, and
+    /// takes it only when it is a unit quaternion.
+    #[test]
+    fn any_attitude_a_frame_carries_gives_a_finite_pose(q in prop::array::uniform4(prop_oneof![-2.0f64..2.0, Just(f64::NAN), Just(f64::INFINITY), Just(0.0)]), pole in any::<bool>(), unit_scale in any::<bool>()) {
+        use bennunet::estimator::AttitudeUse;
+        thread_local!(static EST: std::cell::RefCell<[Estimator; 2]> = std::cell::RefCell::new([AttitudeUse::Pole, AttitudeUse::Full]
+            .map(|attitude_use| Estimator::load(models(), &EstimatorConfig { attitude_use, ..EstimatorConfig::default() }).unwrap())));
+        // a lit disc: a target for the nets
+        let px: Vec<u8> = (0..224 * 224).map(|i| {
+            let (x, y) = ((i % 224) as f32 - 112.0, (i / 224) as f32 - 100.0);
+            if x * x + y * y < 3000.0 { (120.0 + 0.4 * x) as u8 } else { 0 }
+        }).collect();
+        // half the cases scaled to unit length where they can be (a true attitude)
+        let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let q = if unit_scale && n.is_finite() && n > 1e-6 { q.map(|v| v / n) } else { q };
+        let e = EST.with(|est| est.borrow_mut()[!pole as usize].estimate(&Frame::u8(224, 224, &px).with_roll_prior(Some(10.0)).with_attitude(Some(q))));
+        prop_assert!(e.position_m.iter().chain(&e.q_bc).all(|v| v.is_finite()), "{e:?}");
+        prop_assert!((0.0..=1.0).contains(&e.confidence));
+        let unit = q.iter().all(|v| v.is_finite()) && (q.iter().map(|v| v * v).sum::<f64>().sqrt() - 1.0).abs() <= 1e-3;
+        if e.status.has_pose() {
+            prop_assert_eq!(e.attitude_used != AttitudeUse::None, unit, "{:?}", q);
+        }
+    }
 }
