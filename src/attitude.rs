@@ -5,7 +5,8 @@
 //! (columns: camera X, Y, Z axes in B); the pose output is the same as a unit
 //! quaternion q_BC. The composition used everywhere is
 //! R_BC = R_nadir(r) * Rz(roll) * R_off(shift), so the same three numbers label a
-//! rendered image and rebuild the attitude from network outputs.
+//! rendered image and rebuild the attitude from network outputs (unless the attitude
+//! system gives the whole attitude: `[estimator] attitude_use = "full"`).
 
 use crate::camera::Camera;
 use crate::geometry::GeometryError;
@@ -113,6 +114,13 @@ pub fn quaternion(r_bc: &Rotation3<f64>) -> UnitQuaternion<f64> {
 /// A quaternion as the labels and messages write it, (w, x, y, z), normalised.
 pub fn quaternion_wxyz(q: [f64; 4]) -> UnitQuaternion<f64> {
     UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]))
+}
+
+/// `q` (w, x, y, z) as an attitude where it is a unit quaternion to within `tolerance` of
+/// its norm (a frame's attitude: anything else is none).
+pub fn unit_quaternion(q: [f64; 4], tolerance: f64) -> Option<UnitQuaternion<f64>> {
+    let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    (norm.is_finite() && (norm - 1.0).abs() <= tolerance).then(|| quaternion_wxyz(q))
 }
 
 /// A quaternion in the labels' and messages' order (w, x, y, z): `quaternion_wxyz`'s inverse.

@@ -1001,7 +1001,7 @@ fn nn_check(a: NnCheckArgs) -> Result<()> {
 }
 
 fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
-    use bennunet::estimator::{Estimator, Precision};
+    use bennunet::estimator::{AttitudeUse, Estimator, Precision};
     use bennunet::eval as ev;
     use std::fmt::Write as _;
     let split = parse_split(&a.split)?;
@@ -1111,7 +1111,6 @@ fn eval(cfg: &ProjectConfig, dd: Option<&Path>, a: EvalArgs) -> Result<()> {
             ),
         }
     }
-    use bennunet::estimator::AttitudeUse;
     if let Some(at) = onboard.attitude {
         let nets = match ecfg.attitude_use {
             AttitudeUse::None => "the estimator does not read it (attitude_use = none)",

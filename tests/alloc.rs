@@ -119,6 +119,7 @@ fn check(lanes: u8, roll_source: RollSource, attitude_use: AttitudeUse) {
     for f in &frames {
         let (allocs, live, e) = count(|| est.estimate(&Frame::u8(224, 224, f).with_roll_prior(prior).with_attitude(q_bc)));
         assert!(e.status == Status::Ok || e.status == Status::LowConfidence, "{e:?}");
+        assert_eq!(e.attitude_used, attitude_use, "the frames' attitude was not taken as configured");
         assert_eq!(live, 0, "a frame kept {live} bytes");
         let mut want = per_run(Role::Shift, None) + per_run(Role::Sector, None);
         for s in [Some(e.sector), e.second_sector].into_iter().flatten() {

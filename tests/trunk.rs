@@ -366,6 +366,10 @@ fn a_known_attitude_fixes_the_line_of_sight_and_the_nets_the_range() {
         let q = attitude::quaternion_wxyz(r.q_bc);
         let got = attitude::quaternion_wxyz(f.q_bc);
         assert!(q.angle_to(&got) < 1e-9, "{}: the pose's attitude is not the known one", r.file);
+        // ... and its roll the true one (the label's, from north-up at the true position),
+        // not the prior's: only the line of sight's small error moves it
+        let d = (f.roll_deg - r.roll_deg).rem_euclid(360.0);
+        assert!(d.min(360.0 - d) < 0.5, "{}: roll {} against the true {}", r.file, f.roll_deg, r.roll_deg);
         let own = LatLon::of(&fp).unwrap().sector();
         assert_eq!(f.sector as usize, own.index(), "{}: not the line of sight's sector", r.file);
         let p = pole.estimate(&frame.with_attitude(Some(r.q_bc)));

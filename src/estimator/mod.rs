@@ -29,13 +29,13 @@ pub use classify::MAX_WINDOW;
 pub use config::{AttitudeUse, Classifier, EstimatorConfig, EstimatorError, Precision, RollSource};
 pub use estimate::{Estimate, NO_SECTOR, PoseKey, STAGES, StageLatency, Status};
 
-use crate::attitude::{Pointing, attitude, line_of_sight_b, pitch_yaw_deg, quaternion, quaternion_wxyz};
+use crate::attitude::{Pointing, attitude, line_of_sight_b, pitch_yaw_deg, pointing_of, quaternion, unit_quaternion};
 use crate::bundle::Bundle;
 use crate::camera::Camera;
 use crate::geometry::{LatLon, SECTOR_COUNT, SectorId};
 use classify::{ClassifyStage, top2};
 use frame::{Frame, FrameFault};
-use nalgebra::Vector3;
+use nalgebra::{UnitQuaternion, Vector3};
 use preprocess::Stats;
 use regress::RegressStage;
 use shift::ShiftStage;
@@ -281,9 +281,9 @@ impl Estimator {
 
         // The line of sight the frame's attitude and that centre fix, where taken.
         let known = self.known_line_of_sight(frame.q_bc, shift);
-        let known_sectors = match known {
-            Some(u) => {
-                known_sector_weights(self.cfg.attitude_use, &u, &mut self.known_sectors);
+        let known_sectors = match &known {
+            Some(k) => {
+                known_sector_weights(self.cfg.attitude_use, &k.ll, &mut self.known_sectors);
                 Some(&self.known_sectors)
             }
             None => None,
@@ -334,20 +334,22 @@ impl Estimator {
         // (5) compose
         let t = Instant::now();
         let (pos, roll, conf, blended) = compose::compose((ca, a, pa), border.then_some((cb, b, pb)));
-        let pos = match known {
-            Some(u) => known_position(self.cfg.attitude_use, &pos, &u),
+        let pos = match &known {
+            Some(k) => known_position(self.cfg.attitude_use, &pos, k),
             None => pos,
         };
         let roll = crate::geometry::wrap_lon(roll);
-        let pointing = Pointing { roll_deg: roll, shift_px: shift };
-        let q = match attitude(&pos, &pointing, &self.camera) {
-            // the whole attitude known: it is the pose's attitude, not one rebuilt from it
-            Ok(_) if known.is_some() && self.cfg.attitude_use == AttitudeUse::Full => match frame.q_bc {
-                Some(k) => quaternion_wxyz(k),
-                None => return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite))),
+        let (q, roll) = match &known {
+            // the whole attitude known: it is the pose's attitude, and its roll the pose's
+            // (from north-up at the known line of sight; the shift is the net's by construction)
+            Some(k) if self.cfg.attitude_use == AttitudeUse::Full => {
+                let own = pointing_of(&pos, &k.q.to_rotation_matrix(), &self.camera).ok().flatten();
+                (k.q, own.map_or(roll, |p| p.roll_deg))
+            }
+            _ => match attitude(&pos, &Pointing { roll_deg: roll, shift_px: shift }, &self.camera) {
+                Ok(r) => (quaternion(&r), roll),
+                Err(_) => return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite))),
             },
-            Ok(r) => quaternion(&r),
-            Err(_) => return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite))),
         };
         let (pitch, yaw) = pitch_yaw_deg(&self.camera, shift);
         let conf = conf.clamp(0.0, 1.0);
@@ -422,21 +424,15 @@ impl Estimator {
         Ok(Source { stats: st, roll, sun, cut })
     }
 
-    /// The body-frame line of sight (body origin to camera) that the frame's attitude
-    /// fixes with the shift net's centre `shift` (px at the source size), where
-    /// `attitude_use` takes it and the frame carries a unit quaternion.
-    fn known_line_of_sight(&self, q_bc: Option<[f64; 4]>, shift: [f64; 2]) -> Option<Vector3<f64>> {
+    /// What the frame's attitude fixes with the shift net's centre `shift` (px at the
+    /// source size), where `attitude_use` takes it and the frame carries a unit quaternion.
+    fn known_line_of_sight(&self, q_bc: Option<[f64; 4]>, shift: [f64; 2]) -> Option<Known> {
         if self.cfg.attitude_use == AttitudeUse::None {
             return None;
         }
-        let q = q_bc.filter(|q| q.iter().all(|v| v.is_finite()))?;
-        let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-        // the header's billionths are unit to ~1e-9; anything further is not an attitude
-        if (norm - 1.0).abs() > 1e-3 {
-            return None;
-        }
-        let u = line_of_sight_b(&self.camera, &quaternion_wxyz(q).to_rotation_matrix(), shift);
-        u.iter().all(|v| v.is_finite()).then_some(u)
+        let q = unit_quaternion(q_bc?, UNIT_TOLERANCE)?;
+        let u = line_of_sight_b(&self.camera, &q.to_rotation_matrix(), shift);
+        Some(Known { ll: LatLon::of(&u).ok()?, q })
     }
 
     /// How many nets run in flight (for logs; the lane's copies of the position nets
@@ -457,6 +453,17 @@ impl Estimator {
     }
 }
 
+/// A frame attitude further than this from unit norm is none (navd refuses a header's
+/// beyond 1e-6 already; frames from elsewhere, tests and ground tools, may round coarser).
+const UNIT_TOLERANCE: f64 = 1e-3;
+
+/// What a frame's attitude fixes (`attitude_use`): the line of sight's direction (body
+/// origin to camera, in B) and the attitude itself.
+struct Known {
+    ll: LatLon,
+    q: UnitQuaternion<f64>,
+}
+
 /// What the frame checks hand on: the source image's statistics, the roll prior
 /// (north-up bundles) and the Sun direction turned north-up (bundles whose heads take it).
 struct Source {
@@ -468,15 +475,11 @@ struct Source {
     cut: bool,
 }
 
-/// The sectors a known line of sight `u` allows (1) and rules out (0): with the whole
+/// The sectors a known line of sight `ll` allows (1) and rules out (0): with the whole
 /// attitude, the sector it lies in; with the pole, those of its latitude band. The
 /// classifier then chooses among them, and the nets trained on that region give the
 /// range (and, with the pole, the longitude).
-fn known_sector_weights(use_: AttitudeUse, u: &Vector3<f64>, w: &mut [f32; SECTOR_COUNT]) {
-    let Ok(ll) = LatLon::of(u) else {
-        w.fill(1.0);
-        return;
-    };
+fn known_sector_weights(use_: AttitudeUse, ll: &LatLon, w: &mut [f32; SECTOR_COUNT]) {
     let own = ll.sector();
     for s in SectorId::all() {
         let allowed = match use_ {
@@ -488,18 +491,14 @@ fn known_sector_weights(use_: AttitudeUse, u: &Vector3<f64>, w: &mut [f32; SECTO
     }
 }
 
-/// The nets' position `pos` with what the known line of sight `u` fixes: its direction
-/// (the whole attitude) or its latitude (the pole), the nets' range (and longitude) kept.
-fn known_position(use_: AttitudeUse, pos: &Vector3<f64>, u: &Vector3<f64>) -> Vector3<f64> {
+/// The nets' position `pos` with what the known line of sight fixes: its direction (the
+/// whole attitude) or its latitude (the pole), the nets' range (and longitude) kept.
+fn known_position(use_: AttitudeUse, pos: &Vector3<f64>, known: &Known) -> Vector3<f64> {
     let range = pos.norm();
-    match use_ {
-        AttitudeUse::Full => u * range,
-        AttitudeUse::Pole => {
-            let lat = u.z.clamp(-1.0, 1.0).asin();
-            let lon = pos.y.atan2(pos.x);
-            Vector3::new(lat.cos() * lon.cos(), lat.cos() * lon.sin(), lat.sin()) * range
-        }
-        AttitudeUse::None => *pos,
+    match (use_, LatLon::of(pos)) {
+        (AttitudeUse::Full, _) => known.ll.at_range(range),
+        (AttitudeUse::Pole, Ok(nets)) => LatLon { lat_deg: known.ll.lat_deg, lon_deg: nets.lon_deg }.at_range(range),
+        _ => *pos,
     }
 }
 
@@ -549,4 +548,97 @@ fn choose(
     let (a, b) = top2(posterior);
     let (pa, pb) = (posterior[a], posterior[b]);
     Some((a, b, pa, pb, pa - pb < border_margin || warm_up))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::SplitMix64;
+
+    /// The sector choice before the known line of sight existed (the filter's prior
+    /// alone), kept as the reference the default path must match to the bit.
+    fn choose_before(probs: &[f32; SECTOR_COUNT], prior: Option<&[f32; SECTOR_COUNT]>) -> [f32; SECTOR_COUNT] {
+        let mut posterior = *probs;
+        if let Some(w) = prior {
+            let mut sum = 0.0;
+            for (p, w) in posterior.iter_mut().zip(w) {
+                *p *= w;
+                sum += *p;
+            }
+            if sum > 0.0 {
+                posterior.iter_mut().for_each(|p| *p /= sum);
+            } else {
+                posterior = *probs;
+            }
+        }
+        posterior
+    }
+
+    fn random_distribution(rng: &mut SplitMix64) -> [f32; SECTOR_COUNT] {
+        let mut p = [0f32; SECTOR_COUNT];
+        p.iter_mut().for_each(|v| *v = (rng.normal() * 2.0).exp() as f32);
+        let sum: f32 = p.iter().sum();
+        p.map(|v| v / sum)
+    }
+
+    /// Without a known line of sight the posterior is the former one to the bit, with
+    /// and without the filter's prior, also one that rules out every sector.
+    #[test]
+    fn without_a_known_line_of_sight_the_choice_is_the_former_one_to_the_bit() {
+        let mut rng = SplitMix64::new(5);
+        let mut posterior = [0f32; SECTOR_COUNT];
+        for k in 0..200 {
+            let probs = random_distribution(&mut rng);
+            let mut prior = random_distribution(&mut rng).map(|v| if v < 0.02 { 0.0 } else { v });
+            if k % 10 == 0 {
+                prior = [0.0; SECTOR_COUNT];
+            }
+            for p in [None, Some(&prior)] {
+                choose(&probs, None, p, &mut posterior, 0.15, false).unwrap();
+                assert_eq!(posterior.map(f32::to_bits), choose_before(&probs, p).map(f32::to_bits), "case {k}");
+            }
+        }
+    }
+
+    /// The known sectors rule the others out; where the classifier gives them nothing
+    /// they count evenly; a filter prior that rules out every sector left is ignored.
+    #[test]
+    fn the_known_sectors_rule_out_the_others_and_a_contrary_prior_is_ignored() {
+        let ll = LatLon { lat_deg: 30.0, lon_deg: 100.0 };
+        let mut w = [0f32; SECTOR_COUNT];
+        known_sector_weights(AttitudeUse::Full, &ll, &mut w);
+        assert_eq!(w.iter().filter(|v| **v == 1.0).count(), 1);
+        assert_eq!(w[ll.sector().index()], 1.0);
+        known_sector_weights(AttitudeUse::Pole, &ll, &mut w);
+        let band: Vec<usize> = (0..SECTOR_COUNT).filter(|&s| w[s] == 1.0).collect();
+        assert_eq!(band, (8 * ll.sector().lat_bin() as usize..8 * ll.sector().lat_bin() as usize + 8).collect::<Vec<_>>());
+        let mut posterior = [0f32; SECTOR_COUNT];
+        // the classifier sure of a sector outside the band: the band's count evenly
+        let mut probs = [0f32; SECTOR_COUNT];
+        probs[0] = 1.0;
+        let (a, _, pa, _, _) = choose(&probs, Some(&w), None, &mut posterior, 0.15, false).unwrap();
+        assert!(band.contains(&a) && (pa - 0.125).abs() < 1e-6, "{a} {pa}");
+        // a prior with weight only outside the band is ignored: the band's choice stands
+        let probs = random_distribution(&mut SplitMix64::new(9));
+        let mut prior = [0f32; SECTOR_COUNT];
+        prior[0] = 1.0;
+        let (a, ..) = choose(&probs, Some(&w), Some(&prior), &mut posterior, 0.15, false).unwrap();
+        let best = *band.iter().max_by(|x, y| probs[**x].total_cmp(&probs[**y])).unwrap();
+        assert_eq!(a, best);
+    }
+
+    /// The pole takes the latitude and keeps the nets' range and longitude; the whole
+    /// attitude takes the direction and keeps the range.
+    #[test]
+    fn a_known_line_of_sight_replaces_only_what_it_fixes() {
+        let nets = LatLon { lat_deg: -10.0, lon_deg: 200.0 }.at_range(9000.0);
+        let known = Known { ll: LatLon { lat_deg: 35.0, lon_deg: 190.0 }, q: UnitQuaternion::identity() };
+        let p = LatLon::of(&known_position(AttitudeUse::Pole, &nets, &known)).unwrap();
+        let range = known_position(AttitudeUse::Pole, &nets, &known).norm();
+        assert!((p.lat_deg - 35.0).abs() < 1e-9 && (p.lon_deg - 200.0).abs() < 1e-9 && (range - 9000.0).abs() < 1e-6, "{p:?} {range}");
+        let f = known_position(AttitudeUse::Full, &nets, &known);
+        let fl = LatLon::of(&f).unwrap();
+        assert!((fl.lat_deg - 35.0).abs() < 1e-9 && (fl.lon_deg - 190.0).abs() < 1e-9 && (f.norm() - 9000.0).abs() < 1e-6, "{fl:?}");
+        assert_eq!(known_position(AttitudeUse::None, &nets, &known), nets);
+    }
 }

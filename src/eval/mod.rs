@@ -313,14 +313,10 @@ pub fn evaluate_set(
             // The refinement starts from what is known onboard, as in navd: the filter's
             // position, the shift net's centre, the attitude system's roll (the
             // estimator's prior) and the Sun; a frame without a pose is not refined.
-            let known =
-                onboard.roll_prior_deg(r.roll_deg, k as u64).filter(|_| row.estimate.status.has_pose()).map(|roll_deg| crate::refine::lane::Known {
-                    time_s: r.time_s,
-                    roll_deg,
-                    shift_px: row.est_shift_px,
-                    sun_c,
-                    q_bc: onboard.attitude.map(|a| a.known_q_bc(r.q_bc, k as u64)),
-                });
+            let known = onboard
+                .roll_prior_deg(r.roll_deg, k as u64)
+                .filter(|_| row.estimate.status.has_pose())
+                .map(|roll_deg| crate::refine::lane::Known { time_s: r.time_s, roll_deg, shift_px: row.est_shift_px, sun_c, q_bc: frame.q_bc });
             refined = rf.step(n.filter_mut(), f, known.as_ref(), &frame);
         }
         if let (Some(f), Some(t)) = (filtered, tracked.as_mut()) {

@@ -383,8 +383,8 @@ impl Processor {
             return Some(FrameFault::NoSunDirection);
         }
         // a valid attitude is a unit quaternion (to the billionths' rounding)
-        let q_norm = h.q_bc_e9.iter().map(|&v| (v as f64 * 1e-9).powi(2)).sum::<f64>().sqrt();
-        if h.attitude_valid > 1 || (h.attitude_valid == 1 && (q_norm - 1.0).abs() > 1e-6) {
+        let unit = crate::attitude::unit_quaternion(h.q_bc_e9.map(|v| v as f64 * 1e-9), 1e-6).is_some();
+        if h.attitude_valid > 1 || (h.attitude_valid == 1 && !unit) {
             return Some(FrameFault::NoAttitude);
         }
         let (crc, max) = scan_pixels(px);
