@@ -4,6 +4,8 @@
 //! inside a network run (the frame's count equals the sum of its nets' counts, each
 //! measured alone), and that every frame gives back all it took (no growth).
 
+mod common;
+
 use bennunet::bundle::{Bundle, Role};
 use bennunet::estimator::frame::Frame;
 use bennunet::estimator::{AttitudeUse, Estimator, EstimatorConfig, RollSource, Status};
@@ -58,16 +60,6 @@ fn count<R>(f: impl FnOnce() -> R) -> (u64, i64, R) {
     (ALLOCS.load(SeqCst), LIVE.load(SeqCst), r)
 }
 
-/// A frame with a bright disc (a target for the nets) at `offset`.
-fn disc(offset: f32) -> Vec<u8> {
-    (0..224 * 224)
-        .map(|i| {
-            let (x, y) = ((i % 224) as f32 - 112.0 - offset, (i / 224) as f32 - 100.0);
-            if x * x + y * y < 3000.0 { (120.0 + 0.4 * x) as u8 } else { 0 }
-        })
-        .collect()
-}
-
 #[test]
 fn per_frame_path_allocates_only_inside_tract_and_frees_it_all() {
     // The roll from the prior (the committed north-up bundle's default) and from the nets.
@@ -87,7 +79,7 @@ fn check(lanes: u8, roll_source: RollSource, attitude_use: AttitudeUse) {
     let bundle = Bundle::load(&dir).unwrap();
     let mut est = Estimator::new(&bundle, &EstimatorConfig { lanes, roll_source, attitude_use, ..EstimatorConfig::default() }).unwrap();
     let q_bc = Some([0.5, 0.5, -0.5, 0.5]);
-    let frames: Vec<Vec<u8>> = (0..4).map(|k| disc(6.0 * k as f32)).collect();
+    let frames: Vec<Vec<u8>> = (0..4).map(|k| common::lit_disc(6.0 * k as f32)).collect();
     // A roll prior on every frame: a north-up bundle needs it, a free-roll one ignores it.
     let prior = Some(12.5f32);
     for f in &frames {

@@ -61,22 +61,12 @@ fn mutated(base: &'static str) -> impl Strategy<Value = Vec<u8>> {
     })
 }
 
-/// A lit disc: a target for the nets (posed: `the_lit_disc_is_posed_with_its_attitude_taken`).
-fn lit_disc() -> Vec<u8> {
-    (0..224 * 224)
-        .map(|i| {
-            let (x, y) = ((i % 224) as f32 - 112.0, (i / 224) as f32 - 100.0);
-            if x * x + y * y < 3000.0 { (120.0 + 0.4 * x) as u8 } else { 0 }
-        })
-        .collect()
-}
-
 /// The frame of `any_attitude_a_frame_carries_gives_a_finite_pose` gets a pose, so its
 /// check of what is taken is not vacuous.
 #[test]
 fn the_lit_disc_is_posed_with_its_attitude_taken() {
     use bennunet::estimator::AttitudeUse;
-    let px = lit_disc();
+    let px = common::lit_disc(0.0);
     for attitude_use in [AttitudeUse::Pole, AttitudeUse::Full] {
         let mut est = Estimator::load(models(), &EstimatorConfig { attitude_use, ..EstimatorConfig::default() }).unwrap();
         let e = est.estimate(&Frame::u8(224, 224, &px).with_roll_prior(Some(10.0)).with_attitude(Some([0.5, 0.5, -0.5, 0.5])));
@@ -167,7 +157,7 @@ proptest! {
         use bennunet::estimator::AttitudeUse;
         thread_local!(static EST: std::cell::RefCell<[Estimator; 2]> = std::cell::RefCell::new([AttitudeUse::Pole, AttitudeUse::Full]
             .map(|attitude_use| Estimator::load(models(), &EstimatorConfig { attitude_use, ..EstimatorConfig::default() }).unwrap())));
-        let px = lit_disc();
+        let px = common::lit_disc(0.0);
         // half the cases scaled to unit length where they can be (a true attitude)
         let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
         let q = if unit_scale && n.is_finite() && n > 1e-6 { q.map(|v| v / n) } else { q };

@@ -76,9 +76,6 @@ pub struct Estimator {
     sector_prior: Option<[f32; SECTOR_COUNT]>,
     /// The probabilities after the prior (the classifier's own when there is none).
     posterior: [f32; SECTOR_COUNT],
-    /// The sectors the frame's known line of sight allows (1) and rules out (0), where
-    /// `attitude_use` takes one.
-    known_sectors: [f32; SECTOR_COUNT],
 }
 
 fn micros(t: Instant) -> u32 {
@@ -144,7 +141,6 @@ impl Estimator {
             centred_input: InputCache::new(source_size),
             sector_prior: None,
             posterior: [0.0; SECTOR_COUNT],
-            known_sectors: [0.0; SECTOR_COUNT],
         })
     }
 
@@ -281,13 +277,7 @@ impl Estimator {
 
         // The line of sight the frame's attitude and that centre fix, where taken.
         let known = self.known_line_of_sight(frame.q_bc, shift);
-        let known_sectors = match &known {
-            Some(k) => {
-                known_sector_weights(self.cfg.attitude_use, &k.ll, &mut self.known_sectors);
-                Some(&self.known_sectors)
-            }
-            None => None,
-        };
+        let known_sectors = known.as_ref().map(|k| known_sector_weights(self.cfg.attitude_use, &k.ll));
 
         // (2) de-shift or de-scale, (3) classify
         let t = Instant::now();
@@ -309,7 +299,7 @@ impl Estimator {
         };
         lat.sector_us = micros(t);
         let Some((a, b, pa, pb, border)) =
-            choose(&probs, known_sectors, self.sector_prior.as_ref(), &mut self.posterior, self.cfg.border_margin, warm_up)
+            choose(&probs, known_sectors.as_ref(), self.sector_prior.as_ref(), &mut self.posterior, self.cfg.border_margin, warm_up)
         else {
             return Ok(Estimate::empty(Status::InvalidFrame, Some(FrameFault::NonFinite)));
         };
@@ -479,8 +469,9 @@ struct Source {
 /// attitude, the sector it lies in; with the pole, those of its latitude band. The
 /// classifier then chooses among them, and the nets trained on that region give the
 /// range (and, with the pole, the longitude).
-fn known_sector_weights(use_: AttitudeUse, ll: &LatLon, w: &mut [f32; SECTOR_COUNT]) {
+fn known_sector_weights(use_: AttitudeUse, ll: &LatLon) -> [f32; SECTOR_COUNT] {
     let own = ll.sector();
+    let mut w = [0.0; SECTOR_COUNT];
     for s in SectorId::all() {
         let allowed = match use_ {
             AttitudeUse::Full => s == own,
@@ -489,6 +480,7 @@ fn known_sector_weights(use_: AttitudeUse, ll: &LatLon, w: &mut [f32; SECTOR_COU
         };
         w[s.index()] = if allowed { 1.0 } else { 0.0 };
     }
+    w
 }
 
 /// The nets' position `pos` with what the known line of sight fixes: its direction (the
@@ -605,11 +597,10 @@ mod tests {
     #[test]
     fn the_known_sectors_rule_out_the_others_and_a_contrary_prior_is_ignored() {
         let ll = LatLon { lat_deg: 30.0, lon_deg: 100.0 };
-        let mut w = [0f32; SECTOR_COUNT];
-        known_sector_weights(AttitudeUse::Full, &ll, &mut w);
+        let w = known_sector_weights(AttitudeUse::Full, &ll);
         assert_eq!(w.iter().filter(|v| **v == 1.0).count(), 1);
         assert_eq!(w[ll.sector().index()], 1.0);
-        known_sector_weights(AttitudeUse::Pole, &ll, &mut w);
+        let w = known_sector_weights(AttitudeUse::Pole, &ll);
         let band: Vec<usize> = (0..SECTOR_COUNT).filter(|&s| w[s] == 1.0).collect();
         assert_eq!(band, (8 * ll.sector().lat_bin() as usize..8 * ll.sector().lat_bin() as usize + 8).collect::<Vec<_>>());
         let mut posterior = [0f32; SECTOR_COUNT];

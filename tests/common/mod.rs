@@ -6,6 +6,16 @@ use bennunet::shape::procedural::{self, ProceduralSpec};
 use nalgebra::Vector3;
 use std::path::PathBuf;
 
+/// A 224 px frame with a lit disc (a target for the nets) `offset` px right of centre.
+pub fn lit_disc(offset: f32) -> Vec<u8> {
+    (0..224 * 224)
+        .map(|i| {
+            let (x, y) = ((i % 224) as f32 - 112.0 - offset, (i / 224) as f32 - 100.0);
+            if x * x + y * y < 3000.0 { (120.0 + 0.4 * x) as u8 } else { 0 }
+        })
+        .collect()
+}
+
 /// The data directory (BENNUNET_DATA or ../shared/data). Tests that need the real data
 /// fail when it is missing, unless BENNUNET_SKIP_DATA_TESTS=1 says to skip them.
 pub fn data_dir() -> Option<PathBuf> {
