@@ -184,6 +184,20 @@ pub struct Descale {
     /// the bundles exported before 2026-12-18, all trained on MapCam frames.
     #[serde(default = "mapcam_fov_deg")]
     pub fov_deg: f64,
+    /// The Gaussian blur (sigma, px of the crop) applied to the crop before the trunk:
+    /// the nets see the body's shape and large features, not the facets' fine shading,
+    /// which differs from one shape model to the next (docs/models.md "The blurred
+    /// crop"). 0 (absent in the bundles exported before 2026-12-24): none.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub blur_sigma_px: f32,
+}
+
+/// The widest crop blur a manifest may ask for (px of the crop): its kernel, 3 sigma each
+/// side, stays a few per cent of the trunk's 112 px input.
+pub const MAX_BLUR_SIGMA_PX: f32 = 4.0;
+
+fn is_zero(x: &f32) -> bool {
+    *x == 0.0
 }
 
 fn mapcam_fov_deg() -> f64 {
@@ -285,10 +299,11 @@ impl Bundle {
                     && d.range_k_m_px > 0.0
                     && d.range_k_m_px.is_finite()
                     && d.fov_deg > 0.0
-                    && d.fov_deg < 170.0)
+                    && d.fov_deg < 170.0
+                    && (0.0..=MAX_BLUR_SIGMA_PX).contains(&d.blur_sigma_px))
             {
                 return Err(bad(format!(
-                    "descale {d:?}: threshold must be in (0, 1), margin, radius_ref_px, range_k_m_px positive and fov_deg in (0, 170)"
+                    "descale {d:?}: threshold must be in (0, 1), margin, radius_ref_px, range_k_m_px positive, fov_deg in (0, 170) and blur_sigma_px in [0, {MAX_BLUR_SIGMA_PX}]"
                 )));
             }
             if let Some(bad_in) = n.role.of_trunk().then(|| n.inputs.iter().skip(1).find(|i| !HEAD_AUX.iter().any(|(a, _)| a == i))).flatten() {

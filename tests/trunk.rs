@@ -180,11 +180,77 @@ fn trunk_manifest_errors_name_the_net() {
     std::fs::write(d.join("manifest.toml"), &bad_aux).unwrap();
     let e = Bundle::load(&d).unwrap_err().to_string();
     assert!(e.contains("moon_cam"), "{e}");
+    for bad in ["-0.5", "9.0", "nan"] {
+        let blurred = with_blur(&manifest, bad);
+        std::fs::write(d.join("manifest.toml"), &blurred).unwrap();
+        let e = Bundle::load(&d).unwrap_err().to_string();
+        assert!(e.contains("blur_sigma_px"), "blur {bad}: {e}");
+    }
     let no_head = manifest.replacen("role = \"position_head\"\nfile = \"position_head_s07", "role = \"roll\"\nfile = \"position_head_s07", 1);
     assert_ne!(no_head, manifest);
     std::fs::write(d.join("manifest.toml"), &no_head).unwrap();
     let e = Bundle::load(&d).unwrap_err().to_string();
     assert!(e.contains("position_head_s07") && e.contains("mixes"), "{e}");
+}
+
+/// The trunk bundle's manifest with `descale.blur_sigma_px = sigma` (TOML text), in
+/// place of the committed value.
+fn with_blur(manifest: &str, sigma: &str) -> String {
+    let out: String = manifest
+        .lines()
+        .map(|l| {
+            if l.starts_with("descale = {") {
+                let keep = l.trim_end().trim_end_matches('}').trim_end();
+                let keep = keep.split(", blur_sigma_px").next().unwrap_or(keep);
+                format!("{keep}, blur_sigma_px = {sigma} }}\n")
+            } else {
+                format!("{l}\n")
+            }
+        })
+        .collect();
+    assert!(out.lines().filter(|l| l.contains("blur_sigma_px")).count() == 1, "one descale table");
+    out
+}
+
+/// A bundle whose manifest asks for a crop blur hands its trunk the crop of a bundle
+/// without one, convolved with that Gaussian (written here as a plain 2-D sum with zeros
+/// beyond the crop's edges); the apparent radius is the same.
+#[test]
+fn the_trunk_sees_the_crop_blurred_as_its_manifest_says() {
+    let (plain_dir, d) = (common::bundle_copy(&trunk(), "trunk-no-blur"), common::bundle_copy(&trunk(), "trunk-blur"));
+    let manifest = std::fs::read_to_string(d.join("manifest.toml")).unwrap();
+    let sigma = 0.8f64;
+    std::fs::write(plain_dir.join("manifest.toml"), with_blur(&manifest, "0")).unwrap();
+    std::fs::write(d.join("manifest.toml"), with_blur(&manifest, "0.8")).unwrap();
+    let fs = frames();
+    let (r, px) = fs.iter().find(|(r, _)| r.body_fraction > 0.05 && r.eraser_sides.is_empty()).unwrap();
+    let frame = Frame::u8(r.size, r.size, px).with_roll_prior(Some(r.roll_deg as f32)).with_sun(sun(r));
+    let mut plain = Estimator::load(&plain_dir, &EstimatorConfig::default()).unwrap();
+    let mut blurred = Estimator::load(&d, &EstimatorConfig::default()).unwrap();
+    assert!(plain.estimate(&frame).status.has_pose() && blurred.estimate(&frame).status.has_pose());
+    let ((a, ra), (b, rb)) = (plain.descaled().unwrap(), blurred.descaled().unwrap());
+    assert_eq!(ra, rb);
+    let n = 112i64;
+    let k = (3.0 * sigma).ceil() as i64;
+    let g = |t: i64| (-(t * t) as f64 / (2.0 * sigma * sigma)).exp();
+    let z: f64 = (-k..=k).map(g).sum();
+    let mut worst = 0f64;
+    for j in 0..n {
+        for i in 0..n {
+            let mut want = 0.0;
+            for dy in -k..=k {
+                for dx in -k..=k {
+                    let (x, y) = (i + dx, j + dy);
+                    if (0..n).contains(&x) && (0..n).contains(&y) {
+                        want += g(dx) * g(dy) / (z * z) * a[(y * n + x) as usize] as f64;
+                    }
+                }
+            }
+            worst = worst.max((b[(j * n + i) as usize] as f64 - want).abs());
+        }
+    }
+    assert!(worst < 1e-5, "the blurred crop is off the Gaussian of the plain one by {worst}");
+    assert!(a.iter().zip(b).any(|(x, y)| (x - y).abs() > 0.01), "the blur changed nothing");
 }
 
 /// A set whose frames come from another camera than the estimator's is refused, naming

@@ -22,6 +22,24 @@ pub(super) struct Descaler {
     eroded: Vec<bool>,
     /// The crop, the trunk's input (n^2).
     crop: Vec<f32>,
+    /// The crop blur's normalised Gaussian taps (2R + 1; empty: no blur) and the
+    /// horizontal pass's output (n^2).
+    taps: Vec<f32>,
+    pass: Vec<f32>,
+}
+
+/// The crop blur's taps for sigma (px): `exp(-k^2 / (2 sigma^2))` for k in -R..=R, R =
+/// ceil(3 sigma), normalised to sum 1 (in f64, then f32); empty for sigma <= 0. The
+/// training side's `levers.gaussian_taps` is the same rule.
+pub(super) fn gaussian_taps(sigma: f32) -> Vec<f32> {
+    if sigma.is_nan() || sigma <= 0.0 {
+        return Vec::new();
+    }
+    let s = sigma as f64;
+    let r = (3.0 * s).ceil() as i64;
+    let w: Vec<f64> = (-r..=r).map(|k| (-((k * k) as f64) / (2.0 * s * s)).exp()).collect();
+    let sum: f64 = w.iter().sum();
+    w.iter().map(|v| (v / sum) as f32).collect()
 }
 
 impl Descaler {
@@ -35,6 +53,8 @@ impl Descaler {
             lit: vec![false; h * h],
             eroded: vec![false; h * h],
             crop: vec![0.0; crop_size * crop_size],
+            taps: gaussian_taps(spec.blur_sigma_px),
+            pass: vec![0.0; if spec.blur_sigma_px > 0.0 { crop_size * crop_size } else { 0 }],
         }
     }
 
@@ -93,7 +113,18 @@ impl Descaler {
         let r = r2.sqrt();
         let radius_px = if r > 4.0 { r } else { s as f32 / 4.0 };
         self.crop_into(centre, self.spec.margin * radius_px, roll_deg);
+        self.blur_crop();
         radius_px
+    }
+
+    /// The separable Gaussian of `taps` over the crop, rows then columns, zeros beyond
+    /// its edges (the training side's two `conv2d` passes with zero padding).
+    fn blur_crop(&mut self) {
+        if self.taps.is_empty() {
+            return;
+        }
+        convolve(&self.crop, &mut self.pass, self.n, &self.taps, 1);
+        convolve(&self.pass, &mut self.crop, self.n, &self.taps, self.n);
     }
 
     /// Bilinear resample of the square of half-side `half` around `centre`, rotated by
@@ -124,6 +155,23 @@ impl Descaler {
     }
 }
 
+/// One pass of the crop blur over an n x n image: `dst` at each pixel is the sum of
+/// `taps` times `src` along one axis (`step` 1: along a row; n: down a column), zeros
+/// beyond the image.
+fn convolve(src: &[f32], dst: &mut [f32], n: usize, taps: &[f32], step: usize) {
+    let r = taps.len() / 2;
+    for (k, out) in dst.iter_mut().enumerate() {
+        // the pixel's index along the pass's axis
+        let at = if step == 1 { k % n } else { k / n };
+        let mut acc = 0f32;
+        for (t, w) in taps.iter().enumerate() {
+            let Some(q) = (at + t).checked_sub(r).filter(|&q| q < n) else { continue };
+            acc += w * src[k - at * step + q * step];
+        }
+        *out = acc;
+    }
+}
+
 /// The Sun direction of the camera frame in the de-rotated (north-up) frame the trunk
 /// sees: the image rotation q = R(roll) p of `preprocess::derotate_into` applied to the
 /// vector's image-plane components; normalised; `None` for a zero or non-finite one.
@@ -145,7 +193,7 @@ mod tests {
     use nalgebra::Vector3;
 
     fn spec() -> Descale {
-        Descale { threshold: 0.12, margin: 1.15, radius_ref_px: 64.0, range_k_m_px: 1.0, fov_deg: 3.97 }
+        Descale { threshold: 0.12, margin: 1.15, radius_ref_px: 64.0, range_k_m_px: 1.0, fov_deg: 3.97, blur_sigma_px: 0.0 }
     }
 
     /// A lit disc of radius `r` around (cx, cy) (pixel-centre coordinates, pixel k's
@@ -157,6 +205,36 @@ mod tests {
                 if x * x + y * y <= r * r { (150.0 + 0.5 * x).clamp(0.0, 255.0) as u8 } else { 3 }
             })
             .collect()
+    }
+
+    /// The crop blur spreads one lit crop pixel as the outer product of a Gaussian's
+    /// taps (written here from its formula, not from `gaussian_taps`), keeps the crop's
+    /// sum away from its edges, and loses to the zero padding what falls beyond them.
+    #[test]
+    fn the_crop_blur_spreads_a_point_as_a_gaussian() {
+        let n = 112;
+        for sigma in [0.5f32, 0.8, 1.7] {
+            let mut d = Descaler::new(Descale { blur_sigma_px: sigma, ..spec() }, 224, n);
+            let r = (3.0 * sigma as f64).ceil() as i64;
+            let z: f64 = (-r..=r).map(|k| (-(k * k) as f64 / (2.0 * (sigma as f64).powi(2))).exp()).sum();
+            let g = |k: i64| if k.abs() > r { 0.0 } else { (-(k * k) as f64 / (2.0 * (sigma as f64).powi(2))).exp() / z };
+            for (px, py) in [(56usize, 40usize), (1, 60)] {
+                d.crop.iter_mut().for_each(|v| *v = 0.0);
+                d.crop[py * n + px] = 1.0;
+                d.blur_crop();
+                for j in 0..n {
+                    for i in 0..n {
+                        let want = g(i as i64 - px as i64) * g(j as i64 - py as i64);
+                        let got = d.crop[j * n + i] as f64;
+                        assert!((got - want).abs() < 1e-6, "sigma {sigma}, point ({px}, {py}): at ({i}, {j}) {got}, want {want}");
+                    }
+                }
+                let sum: f64 = d.crop.iter().map(|&v| v as f64).sum();
+                let inside: f64 = (-r..=r).filter(|k| px as i64 + k >= 0).map(g).sum();
+                assert!((sum - inside).abs() < 1e-5, "sigma {sigma}, point ({px}, {py}): sum {sum}, want {inside}");
+            }
+        }
+        assert!(gaussian_taps(0.0).is_empty() && gaussian_taps(f32::NAN).is_empty());
     }
 
     /// The apparent radius is the disc's (to the half-size mask's 2 px and the

@@ -1,12 +1,12 @@
 """`python -m bennunet_train COMMAND ...`, the console scripts without installing the package:
-train, train-suite, export, quantize, report, plot-eval, plot-replay, plot-track, plot-refine, plot-levels, experiment, results, levers, export-trunk, limb-centre, answer-law."""
+train, train-suite, export, quantize, report, plot-eval, plot-replay, plot-track, plot-refine, plot-levels, plot-crops, experiment, results, levers, export-trunk, recover-trunk, limb-centre, answer-law."""
 
 import sys
 
-from . import answerlaw, evalplot, experiment, levelsplot, levers, limb, refineplot, replayplot, report, results, suite, trackplot, train, trunk
+from . import answerlaw, cropplot, evalplot, experiment, levelsplot, levers, limb, recover, refineplot, replayplot, report, results, suite, trackplot, train, trunk
 
-COMMANDS = {"train": train.main, "train-suite": suite.main_suite, "export": suite.main_export, "quantize": suite.main_quantize, "report": report.main, "plot-eval": evalplot.main, "plot-replay": replayplot.main, "plot-track": trackplot.main, "plot-refine": refineplot.main, "plot-levels": levelsplot.main,
-            "experiment": experiment.main, "results": results.main, "levers": levers.main, "export-trunk": trunk.main, "limb-centre": limb.main, "answer-law": answerlaw.main}
+COMMANDS = {"train": train.main, "train-suite": suite.main_suite, "export": suite.main_export, "quantize": suite.main_quantize, "report": report.main, "plot-eval": evalplot.main, "plot-replay": replayplot.main, "plot-track": trackplot.main, "plot-refine": refineplot.main, "plot-levels": levelsplot.main, "plot-crops": cropplot.main,
+            "experiment": experiment.main, "results": results.main, "levers": levers.main, "export-trunk": trunk.main, "recover-trunk": recover.main, "limb-centre": limb.main, "answer-law": answerlaw.main}
 
 
 def main():

@@ -240,6 +240,25 @@ class SectorHeadNet(nn.Module):
         return torch.bmm(h[:, None, :], self.w2[sector])[:, 0] + self.b2[sector]
 
 
+def gaussian_taps(sigma: float) -> np.ndarray:
+    """The crop blur's taps (float32): exp(-k^2 / (2 sigma^2)) for k in -R..R, R =
+    ceil(3 sigma), normalised to sum 1 in float64; the flight side's
+    `descale::gaussian_taps` is the same rule."""
+    r = math.ceil(3.0 * sigma)
+    k = np.arange(-r, r + 1, dtype=np.float64)
+    w = np.exp(-k * k / (2.0 * sigma * sigma))
+    return (w / w.sum()).astype(np.float32)
+
+
+def blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
+    """The separable Gaussian of `gaussian_taps(sigma)` over (B, 1, H, W), rows then
+    columns, zeros beyond the edges (as the flight side's `Descaler::blur_crop`)."""
+    w = torch.from_numpy(gaussian_taps(sigma)).to(x.device)
+    r = len(w) // 2
+    x = F.conv2d(x, w.view(1, 1, 1, -1), padding=(0, r))
+    return F.conv2d(x, w.view(1, 1, -1, 1), padding=(r, 0))
+
+
 def overlap_sector(direction: np.ndarray, margin_deg: float, rng: np.random.Generator | None) -> np.ndarray:
     """The head a training frame teaches: the sector of its direction moved by up to
     `margin_deg` in latitude and (great-circle) longitude, so each sector's head also
@@ -257,7 +276,7 @@ def overlap_sector(direction: np.ndarray, margin_deg: float, rng: np.random.Gene
 
 class Arm:
     KEYS = {"label", "slug", "input", "sun", "width", "epochs", "lr", "batch_size", "centre_jitter_px", "seed", "w_dir", "w_range", "w_sector",
-            "online_noise", "heads", "sector_overlap_deg", "init", "centre"}
+            "online_noise", "heads", "sector_overlap_deg", "init", "centre", "crop_blur_px", "freeze_bn"}
 
     def __init__(self, cfg: dict, defaults: dict):
         c = {**defaults, **cfg}
@@ -293,6 +312,18 @@ class Arm:
         self.centre = c.get("centre", "labels")
         if self.centre not in ("labels", "flight"):
             raise ValueError(f"arm '{self.label}': centre must be 'labels' or 'flight', not '{self.centre}'")
+        # crop_blur_px: the Gaussian (sigma, px of the crop) over the de-scaled crop, here
+        # and in flight (the manifest's `descale.blur_sigma_px`): the nets learn the body's
+        # shape and large features, not the facets' fine shading, which differs between
+        # shape models (docs/models.md "The blurred crop").
+        self.blur = float(c.get("crop_blur_px", 0.0))
+        if not 0.0 <= self.blur <= 4.0:
+            raise ValueError(f"arm '{self.label}': crop_blur_px must be in [0, 4], not {self.blur}")
+        if self.blur and self.input != "descale":
+            raise ValueError(f"arm '{self.label}': crop_blur_px needs input = 'descale'")
+        # freeze_bn: batch norms in eval mode while training (an arm that starts from a
+        # recovered bundle, `recover-trunk`, whose norms are the folded identity).
+        self.freeze_bn = bool(c.get("freeze_bn", False))
         if self.overlap and self.heads != "sector":
             raise ValueError(f"arm '{self.label}': sector_overlap_deg needs heads = 'sector'")
 
@@ -320,6 +351,8 @@ class Arm:
         if self.input == "descale":
             r = apparent_radius(torch.from_numpy(fs.mask[idx]).to(DEVICE), centre, s)
             x = crop(x, centre, 1.15 * r)
+            if self.blur > 0:
+                x = blur(x, self.blur)
             aux.append(torch.log(r / 64.0)[:, None])
             base = torch.log(torch.from_numpy((k_range * fs.k_scale[idx]).astype(np.float32)).to(DEVICE) / r)
         else:
@@ -422,6 +455,10 @@ def train_arm(arm: Arm, train: FrameSet, val: FrameSet, test: FrameSet, out: Pat
         log(f"  {arm.slug}: resumed at epoch {start}")
     for ep in range(start, arm.epochs):
         model.train()
+        if arm.freeze_bn:
+            for m in model.modules():
+                if isinstance(m, nn.BatchNorm2d):
+                    m.eval()
         t0, tot, n = time.time(), 0.0, 0
         perm = rng.permutation(len(train))
         for b in range(0, len(perm) - arm.batch + 1, arm.batch):

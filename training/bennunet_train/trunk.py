@@ -158,7 +158,7 @@ def export_trunk(config: Path, slug: str, root: Path, base: Path, out: Path, cal
 
     emit("trunk", "trunk", trunk, torch.zeros(1, 1, SIZE, SIZE), ["descaled_crop"], ["features"], xc, xt,
          extra={"descale": {"threshold": THRESHOLD, "margin": MARGIN, "radius_ref_px": RADIUS_REF, "range_k_m_px": k_range,
-                             "fov_deg": K_FOV_DEG}})
+                             "fov_deg": K_FOV_DEG, **({"blur_sigma_px": arm.blur} if arm.blur else {})}})
     sector_head = nn.Sequential(folded.fc1, nn.ReLU(), folded.head).eval()
     la, lb = emit("sector_head", "sector_head", sector_head, torch.zeros(1, fc.shape[1]), ["features", *aux_names], ["logits"], fc, ft)
     truth = test.sector[idx]

@@ -141,3 +141,70 @@ def test_one_range_constant_reads_every_camera(tmp_path):
     mapcam = both.fov_deg < 10.0
     assert mapcam.any() and (~mapcam).any()
     assert np.median(err[mapcam]) < 0.05 and np.median(err[~mapcam]) < 0.05, (np.median(err[mapcam]), np.median(err[~mapcam]))
+
+
+def test_the_crop_blur_is_the_gaussian_of_its_taps():
+    """levers.blur (the flight side's `Descaler::blur_crop` rule): a lit point spreads as
+    the outer product of a Gaussian written from its formula, R = ceil(3 sigma) taps each
+    side, summing to 1 away from the edges; the zero padding loses what falls beyond."""
+    import math
+
+    from bennunet_train.levers import blur, gaussian_taps
+
+    for sigma in (0.5, 0.8, 1.7):
+        r = math.ceil(3 * sigma)
+        g = np.exp(-np.arange(-r, r + 1) ** 2 / (2 * sigma * sigma))
+        g /= g.sum()
+        assert len(gaussian_taps(sigma)) == 2 * r + 1
+        x = torch.zeros(1, 1, 112, 112)
+        x[0, 0, 40, 56] = 1.0
+        x[0, 0, 60, 1] = 1.0
+        y = blur(x, sigma)[0, 0].numpy()
+        want = np.zeros((112, 112))
+        for (py, px) in ((40, 56), (60, 1)):
+            for dy in range(-r, r + 1):
+                for dx in range(-r, r + 1):
+                    if 0 <= px + dx < 112:
+                        want[py + dy, px + dx] += g[dy + r] * g[dx + r]
+        assert np.abs(y - want).max() < 1e-6, sigma
+        assert abs(y.sum() - (1.0 + g[r - 1:].sum())) < 1e-5, sigma
+
+
+def test_a_recovered_bundle_computes_what_its_int8_graphs_do():
+    """recover-trunk on the committed trunk bundle: the float SectorHeadNet it writes
+    gives the int8 graphs' own outputs (onnxruntime, the reference) to their quantisation
+    error, features, sector logits and a position head alike, on crops of a lit disc."""
+    from pathlib import Path
+
+    import onnxruntime as ort
+
+    from bennunet_train.recover import recover
+
+    bundle = Path(__file__).resolve().parents[2] / "models" / "trunk"
+    model, trunk = recover(bundle)
+    assert trunk["descale"]["range_k_m_px"] > 0
+    rng = np.random.default_rng(3)
+    yy, xx = np.mgrid[0:112, 0:112] + 0.5
+    crops, auxs = [], []
+    for _ in range(16):
+        cx, cy, r = 56 + rng.uniform(-4, 4), 56 + rng.uniform(-4, 4), rng.uniform(40, 48)
+        d = np.hypot(xx - cx, yy - cy)
+        img = np.where(d < r, 0.4 + 0.5 * (xx - cx) / r * rng.uniform(-1, 1) + 0.1 * rng.standard_normal((112, 112)), 0.0)
+        crops.append(np.clip(img, 0, 1).astype(np.float32)[None])
+        s = rng.standard_normal(3)
+        auxs.append(np.concatenate([[rng.uniform(-0.7, 0.7)], s / np.linalg.norm(s)]).astype(np.float32))
+    x, aux = torch.from_numpy(np.stack(crops)), torch.from_numpy(np.stack(auxs))
+    with torch.no_grad():
+        f, logits = model.trunk(x, aux)
+        pos = model.regress(f, torch.full((16,), 13))
+
+    def run(name, inp):
+        sess = ort.InferenceSession(str(bundle / f"{name}.int8.onnx"))
+        return np.concatenate([sess.run(None, {sess.get_inputs()[0].name: inp[i:i + 1]})[0] for i in range(len(inp))])
+
+    feats = run("trunk", x.numpy())
+    rel = lambda a, b: np.abs(a - b).mean() / np.abs(a).mean()
+    assert rel(feats, f[:, :feats.shape[1]].numpy()) < 0.10
+    fa = np.concatenate([feats, aux.numpy()], 1)
+    assert rel(run("sector_head", fa), logits.numpy()) < 0.10
+    assert rel(run("position_head_s13", fa), pos.numpy()) < 0.10
