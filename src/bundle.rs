@@ -189,14 +189,14 @@ pub struct Descale {
     /// which differs from one shape model to the next (docs/models.md "The blurred
     /// crop"). 0 (absent in the bundles exported before 2026-12-24): none.
     #[serde(default, skip_serializing_if = "is_zero")]
-    pub blur_sigma_px: f32,
+    pub blur_sigma_px: f64,
 }
 
 /// The widest crop blur a manifest may ask for (px of the crop): its kernel, 3 sigma each
 /// side, stays a few per cent of the trunk's 112 px input.
-pub const MAX_BLUR_SIGMA_PX: f32 = 4.0;
+pub const MAX_BLUR_SIGMA_PX: f64 = 4.0;
 
-fn is_zero(x: &f32) -> bool {
+fn is_zero(x: &f64) -> bool {
     *x == 0.0
 }
 

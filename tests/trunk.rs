@@ -184,7 +184,9 @@ fn trunk_manifest_errors_name_the_net() {
         let blurred = with_blur(&manifest, bad);
         std::fs::write(d.join("manifest.toml"), &blurred).unwrap();
         let e = Bundle::load(&d).unwrap_err().to_string();
-        assert!(e.contains("blur_sigma_px"), "blur {bad}: {e}");
+        // the refusal shows the value at fault (the rest of the table is the committed one)
+        let shown = if bad == "nan" { "NaN" } else { bad };
+        assert!(e.contains(&format!("blur_sigma_px: {shown}")) && e.contains("blur_sigma_px in [0, 4]"), "blur {bad}: {e}");
     }
     let no_head = manifest.replacen("role = \"position_head\"\nfile = \"position_head_s07", "role = \"roll\"\nfile = \"position_head_s07", 1);
     assert_ne!(no_head, manifest);

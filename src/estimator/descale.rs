@@ -31,11 +31,11 @@ pub(super) struct Descaler {
 /// The crop blur's taps for sigma (px): `exp(-k^2 / (2 sigma^2))` for k in -R..=R, R =
 /// ceil(3 sigma), normalised to sum 1 (in f64, then f32); empty for sigma <= 0. The
 /// training side's `levers.gaussian_taps` is the same rule.
-pub(super) fn gaussian_taps(sigma: f32) -> Vec<f32> {
+pub(super) fn gaussian_taps(sigma: f64) -> Vec<f32> {
     if sigma.is_nan() || sigma <= 0.0 {
         return Vec::new();
     }
-    let s = sigma as f64;
+    let s = sigma;
     let r = (3.0 * s).ceil() as i64;
     let w: Vec<f64> = (-r..=r).map(|k| (-((k * k) as f64) / (2.0 * s * s)).exp()).collect();
     let sum: f64 = w.iter().sum();
@@ -45,6 +45,9 @@ pub(super) fn gaussian_taps(sigma: f32) -> Vec<f32> {
 impl Descaler {
     pub(super) fn new(spec: Descale, source_size: usize, crop_size: usize) -> Descaler {
         let h = source_size / 2;
+        let taps = gaussian_taps(spec.blur_sigma_px);
+        // the blur's second buffer exactly when there is a blur
+        let pass = vec![0.0; if taps.is_empty() { 0 } else { crop_size * crop_size }];
         Descaler {
             spec,
             s: source_size,
@@ -53,8 +56,8 @@ impl Descaler {
             lit: vec![false; h * h],
             eroded: vec![false; h * h],
             crop: vec![0.0; crop_size * crop_size],
-            taps: gaussian_taps(spec.blur_sigma_px),
-            pass: vec![0.0; if spec.blur_sigma_px > 0.0 { crop_size * crop_size } else { 0 }],
+            taps,
+            pass,
         }
     }
 
@@ -213,11 +216,11 @@ mod tests {
     #[test]
     fn the_crop_blur_spreads_a_point_as_a_gaussian() {
         let n = 112;
-        for sigma in [0.5f32, 0.8, 1.7] {
+        for sigma in [0.5f64, 0.8, 1.7] {
             let mut d = Descaler::new(Descale { blur_sigma_px: sigma, ..spec() }, 224, n);
-            let r = (3.0 * sigma as f64).ceil() as i64;
-            let z: f64 = (-r..=r).map(|k| (-(k * k) as f64 / (2.0 * (sigma as f64).powi(2))).exp()).sum();
-            let g = |k: i64| if k.abs() > r { 0.0 } else { (-(k * k) as f64 / (2.0 * (sigma as f64).powi(2))).exp() / z };
+            let r = (3.0 * sigma).ceil() as i64;
+            let z: f64 = (-r..=r).map(|k| (-(k * k) as f64 / (2.0 * sigma.powi(2))).exp()).sum();
+            let g = |k: i64| if k.abs() > r { 0.0 } else { (-(k * k) as f64 / (2.0 * sigma.powi(2))).exp() / z };
             for (px, py) in [(56usize, 40usize), (1, 60)] {
                 d.crop.iter_mut().for_each(|v| *v = 0.0);
                 d.crop[py * n + px] = 1.0;
@@ -234,7 +237,7 @@ mod tests {
                 assert!((sum - inside).abs() < 1e-5, "sigma {sigma}, point ({px}, {py}): sum {sum}, want {inside}");
             }
         }
-        assert!(gaussian_taps(0.0).is_empty() && gaussian_taps(f32::NAN).is_empty());
+        assert!(gaussian_taps(0.0).is_empty() && gaussian_taps(f64::NAN).is_empty());
     }
 
     /// The apparent radius is the disc's (to the half-size mask's 2 px and the

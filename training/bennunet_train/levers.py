@@ -438,8 +438,11 @@ def train_arm(arm: Arm, train: FrameSet, val: FrameSet, test: FrameSet, out: Pat
             if not (src / f).exists():
                 raise ValueError(f"arm '{arm.slug}': init = '{arm.init}' has no {src / f}; train that arm first")
         model.load_state_dict(torch.load(src / "best.pt", map_location=DEVICE))
-        k_range = float(json.loads((src / "result.json").read_text())["k_range"])
+        init_res = json.loads((src / "result.json").read_text())
+        k_range = float(init_res["k_range"])
         log(f"  {arm.slug}: starts from {src} (K = {k_range:.0f} m px)")
+        if abs(float(init_res.get("crop_blur_px", 0.0)) - arm.blur) > 1e-9:
+            log(f"  warning: {arm.slug} trains on a crop blur of {arm.blur} px, {src} was trained on {init_res.get('crop_blur_px', 0.0)} px")
     else:
         k_range = fit_k(arm, train)
     opt = torch.optim.AdamW(model.parameters(), lr=arm.lr, weight_decay=1e-4)
@@ -479,7 +482,7 @@ def train_arm(arm: Arm, train: FrameSet, val: FrameSet, test: FrameSet, out: Pat
         log(f"  {arm.slug} epoch {ep + 1}/{arm.epochs}: loss {tot / n:.4f}, val median {v['position_median_pct']:.2f} % of range, "
             f"top-1 {v['sector_top1']:.3f}, direction {v['direction_median_deg']:.2f} deg, range {v['range_median_pct']:.2f} % ({time.time() - t0:.0f} s)")
     model.load_state_dict(torch.load(out / "best.pt", map_location=DEVICE))
-    res = {"label": arm.label, "k_range": k_range, "curves": curves, "test": evaluate(model, arm, test, k_range)}
+    res = {"label": arm.label, "k_range": k_range, "crop_blur_px": arm.blur, "curves": curves, "test": evaluate(model, arm, test, k_range)}
     done.write_text(json.dumps(res))
     return res
 

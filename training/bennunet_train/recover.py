@@ -10,7 +10,9 @@ keeps its batch norms frozen (`freeze_bn = true`), i.e. trains them as the affin
 they are. Written as `<out>/best.pt` and `<out>/result.json` (its range constant K from the
 manifest), which an arm names with `init`:
 
-    training/py -m bennunet_train recover-trunk models/trunk --out data/experiments/recovered/bundle10
+    training/py -m bennunet_train recover-trunk models/trunk --out data/experiments/recovered/<name>
+
+(a bundle of an earlier commit: `git archive <rev> models/trunk | tar -x -C <dir>` first).
 """
 
 from __future__ import annotations
@@ -70,6 +72,8 @@ def dense_layers(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
     for n in m.graph.node:
         if n.op_type == "QLinearMatMul":
             _a, _as, _az, b, bs, bz, _ys, _yz = n.input
+            if init[bs].size != 1:
+                raise ValueError(f"{path}: per-channel weight scales on '{b}'; recover-trunk reads per-tensor heads only")
             mats.append(_deq(init, b, bs, bz))
         elif n.op_type == "Add":
             biases.append(next(init[i] for i in n.input if i in init).astype(np.float64))
@@ -122,8 +126,10 @@ def main(argv=None):
     a.out.mkdir(parents=True, exist_ok=True)
     torch.save(model.state_dict(), a.out / "best.pt")
     d = trunk["descale"]
+    # the crop blur it was trained on: an arm that starts here with another is warned
     (a.out / "result.json").write_text(json.dumps({"label": f"recovered from {a.bundle}", "k_range": float(d["range_k_m_px"]),
-                                                    "width": int(trunk["width"]), "recovered_from": str(a.bundle)}))
+                                                    "width": int(trunk["width"]), "crop_blur_px": float(d.get("blur_sigma_px", 0.0)),
+                                                    "recovered_from": str(a.bundle)}))
     print(f"{a.bundle}: width-{trunk['width']} trunk, 32 heads -> {a.out / 'best.pt'} (K = {d['range_k_m_px']:.0f} m px)")
 
 

@@ -196,7 +196,6 @@ def test_a_recovered_bundle_computes_what_its_int8_graphs_do():
     x, aux = torch.from_numpy(np.stack(crops)), torch.from_numpy(np.stack(auxs))
     with torch.no_grad():
         f, logits = model.trunk(x, aux)
-        pos = model.regress(f, torch.full((16,), 13))
 
     def run(name, inp):
         sess = ort.InferenceSession(str(bundle / f"{name}.int8.onnx"))
@@ -207,4 +206,7 @@ def test_a_recovered_bundle_computes_what_its_int8_graphs_do():
     assert rel(feats, f[:, :feats.shape[1]].numpy()) < 0.10
     fa = np.concatenate([feats, aux.numpy()], 1)
     assert rel(run("sector_head", fa), logits.numpy()) < 0.10
-    assert rel(run("position_head_s13", fa), pos.numpy()) < 0.10
+    for s in (0, 13, 31):
+        with torch.no_grad():
+            pos = model.regress(f, torch.full((16,), s))
+        assert rel(run(f"position_head_s{s:02d}", fa), pos.numpy()) < 0.10, s
