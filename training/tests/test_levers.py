@@ -170,30 +170,33 @@ def test_the_crop_blur_is_the_gaussian_of_its_taps():
         assert abs(y.sum() - (1.0 + g[r - 1:].sum())) < 1e-5, sigma
 
 
-def test_a_recovered_bundle_computes_what_its_int8_graphs_do():
+def test_a_recovered_bundle_computes_what_its_int8_graphs_do(tmp_path):
     """recover-trunk on the committed trunk bundle: the float SectorHeadNet it writes
     gives the int8 graphs' own outputs (onnxruntime, the reference) to their quantisation
-    error, features, sector logits and a position head alike, on crops of a lit disc."""
+    error, features, sector logits and three position heads alike, on the crops the
+    bundle's de-scale makes of the committed sample frames (cross/frames, with the
+    manifest's crop blur); another sector's head is far off."""
+    import json
+    import shutil
     from pathlib import Path
 
     import onnxruntime as ort
 
+    from bennunet_train.levers import Arm, FrameSet
     from bennunet_train.recover import recover
 
-    bundle = Path(__file__).resolve().parents[2] / "models" / "trunk"
+    root = Path(__file__).resolve().parents[2]
+    bundle = root / "models" / "trunk"
     model, trunk = recover(bundle)
-    assert trunk["descale"]["range_k_m_px"] > 0
-    rng = np.random.default_rng(3)
-    yy, xx = np.mgrid[0:112, 0:112] + 0.5
-    crops, auxs = [], []
-    for _ in range(16):
-        cx, cy, r = 56 + rng.uniform(-4, 4), 56 + rng.uniform(-4, 4), rng.uniform(40, 48)
-        d = np.hypot(xx - cx, yy - cy)
-        img = np.where(d < r, 0.4 + 0.5 * (xx - cx) / r * rng.uniform(-1, 1) + 0.1 * rng.standard_normal((112, 112)), 0.0)
-        crops.append(np.clip(img, 0, 1).astype(np.float32)[None])
-        s = rng.standard_normal(3)
-        auxs.append(np.concatenate([[rng.uniform(-0.7, 0.7)], s / np.linalg.norm(s)]).astype(np.float32))
-    x, aux = torch.from_numpy(np.stack(crops)), torch.from_numpy(np.stack(auxs))
+    d = trunk["descale"]
+    # the sample as a set: its labels and images, and a manifest that says it is complete
+    frames = tmp_path / "frames"
+    shutil.copytree(root / "cross" / "frames", frames)
+    (frames / "manifest.json").write_text(json.dumps({"format": 1, "status": "complete"}))
+    fs = FrameSet(frames, ("train", "val", "test"), 32, log=lambda *_: None)
+    arm = Arm({"label": "r", "input": "descale", "sun": True, "heads": "sector", "crop_blur_px": d.get("blur_sigma_px", 0.0)}, {})
+    x, aux, _ = arm.prepare(fs, np.arange(len(fs)), float(d["range_k_m_px"]), None, noise=False)
+    n = len(fs)
     with torch.no_grad():
         f, logits = model.trunk(x, aux)
 
@@ -201,12 +204,15 @@ def test_a_recovered_bundle_computes_what_its_int8_graphs_do():
         sess = ort.InferenceSession(str(bundle / f"{name}.int8.onnx"))
         return np.concatenate([sess.run(None, {sess.get_inputs()[0].name: inp[i:i + 1]})[0] for i in range(len(inp))])
 
-    feats = run("trunk", x.numpy())
     rel = lambda a, b: np.abs(a - b).mean() / np.abs(a).mean()
+    feats = run("trunk", x.numpy())
     assert rel(feats, f[:, :feats.shape[1]].numpy()) < 0.10
     fa = np.concatenate([feats, aux.numpy()], 1)
     assert rel(run("sector_head", fa), logits.numpy()) < 0.10
     for s in (0, 13, 31):
         with torch.no_grad():
-            pos = model.regress(f, torch.full((16,), s))
+            pos = model.regress(f, torch.full((n,), s))
         assert rel(run(f"position_head_s{s:02d}", fa), pos.numpy()) < 0.10, s
+    with torch.no_grad():
+        other = model.regress(f, torch.full((n,), 12))
+    assert rel(run("position_head_s13", fa), other.numpy()) > 0.3
