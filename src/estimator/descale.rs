@@ -126,8 +126,8 @@ impl Descaler {
         if self.taps.is_empty() {
             return;
         }
-        convolve(&self.crop, &mut self.pass, self.n, &self.taps, 1);
-        convolve(&self.pass, &mut self.crop, self.n, &self.taps, self.n);
+        convolve_rows(&self.crop, &mut self.pass, self.n, &self.taps);
+        convolve_columns(&self.pass, &mut self.crop, self.n, &self.taps);
     }
 
     /// Bilinear resample of the square of half-side `half` around `centre`, rotated by
@@ -158,20 +158,43 @@ impl Descaler {
     }
 }
 
-/// One pass of the crop blur over an n x n image: `dst` at each pixel is the sum of
-/// `taps` times `src` along one axis (`step` 1: along a row; n: down a column), zeros
-/// beyond the image.
-fn convolve(src: &[f32], dst: &mut [f32], n: usize, taps: &[f32], step: usize) {
+/// The crop blur along rows: `dst` at each pixel is the sum over t of `taps[t]` times the
+/// pixel t - R along its row of `src`, zeros beyond the row, added in the order of t.
+fn convolve_rows(src: &[f32], dst: &mut [f32], n: usize, taps: &[f32]) {
     let r = taps.len() / 2;
-    for (k, out) in dst.iter_mut().enumerate() {
-        // the pixel's index along the pass's axis
-        let at = if step == 1 { k % n } else { k / n };
-        let mut acc = 0f32;
-        for (t, w) in taps.iter().enumerate() {
-            let Some(q) = (at + t).checked_sub(r).filter(|&q| q < n) else { continue };
-            acc += w * src[k - at * step + q * step];
+    for (row, out) in src.chunks_exact(n).zip(dst.chunks_exact_mut(n)) {
+        for (i, o) in out.iter_mut().enumerate() {
+            let mut acc = 0f32;
+            if i >= r && i + r < n {
+                // inside: every tap lands on the row (no bounds to test)
+                for (w, v) in taps.iter().zip(&row[i - r..=i + r]) {
+                    acc += w * v;
+                }
+            } else {
+                for (t, w) in taps.iter().enumerate() {
+                    if let Some(v) = (i + t).checked_sub(r).and_then(|x| row.get(x)) {
+                        acc += w * v;
+                    }
+                }
+            }
+            *o = acc;
         }
-        *out = acc;
+    }
+}
+
+/// The crop blur down columns, as `convolve_rows` across: each output row is the sum
+/// over t of `taps[t]` times the source row t - R away (zeros beyond the image), added in
+/// the order of t, a whole row at a time.
+fn convolve_columns(src: &[f32], dst: &mut [f32], n: usize, taps: &[f32]) {
+    let r = taps.len() / 2;
+    for (j, out) in dst.chunks_exact_mut(n).enumerate() {
+        out.iter_mut().for_each(|o| *o = 0.0);
+        for (t, w) in taps.iter().enumerate() {
+            let Some(y) = (j + t).checked_sub(r).filter(|&y| y < n) else { continue };
+            for (o, v) in out.iter_mut().zip(&src[y * n..(y + 1) * n]) {
+                *o += w * v;
+            }
+        }
     }
 }
 
