@@ -31,13 +31,12 @@ pub(super) struct Descaler {
 /// The crop blur's taps for sigma (px): `exp(-k^2 / (2 sigma^2))` for k in -R..=R, R =
 /// ceil(3 sigma), normalised to sum 1 (in f64, then f32); empty for sigma <= 0. The
 /// training side's `levers.gaussian_taps` is the same rule.
-pub(super) fn gaussian_taps(sigma: f64) -> Vec<f32> {
+fn gaussian_taps(sigma: f64) -> Vec<f32> {
     if sigma.is_nan() || sigma <= 0.0 {
         return Vec::new();
     }
-    let s = sigma;
-    let r = (3.0 * s).ceil() as i64;
-    let w: Vec<f64> = (-r..=r).map(|k| (-((k * k) as f64) / (2.0 * s * s)).exp()).collect();
+    let r = (3.0 * sigma).ceil() as i64;
+    let w: Vec<f64> = (-r..=r).map(|k| (-((k * k) as f64) / (2.0 * sigma * sigma)).exp()).collect();
     let sum: f64 = w.iter().sum();
     w.iter().map(|v| (v / sum) as f32).collect()
 }
@@ -159,25 +158,21 @@ impl Descaler {
 }
 
 /// The crop blur along rows: `dst` at each pixel is the sum over t of `taps[t]` times the
-/// pixel t - R along its row of `src`, zeros beyond the row, added in the order of t.
+/// pixel t - R along its row of `src`, zeros beyond the row, added in the order of t (tap
+/// t moves the whole row by t - R, over the pixels it lands on).
 fn convolve_rows(src: &[f32], dst: &mut [f32], n: usize, taps: &[f32]) {
     let r = taps.len() / 2;
     for (row, out) in src.chunks_exact(n).zip(dst.chunks_exact_mut(n)) {
-        for (i, o) in out.iter_mut().enumerate() {
-            let mut acc = 0f32;
-            if i >= r && i + r < n {
-                // inside: every tap lands on the row (no bounds to test)
-                for (w, v) in taps.iter().zip(&row[i - r..=i + r]) {
-                    acc += w * v;
-                }
-            } else {
-                for (t, w) in taps.iter().enumerate() {
-                    if let Some(v) = (i + t).checked_sub(r).and_then(|x| row.get(x)) {
-                        acc += w * v;
-                    }
-                }
+        out.iter_mut().for_each(|o| *o = 0.0);
+        for (t, w) in taps.iter().enumerate() {
+            // out[i] takes row[i + t - r] for i in lo..hi
+            let (lo, hi) = (r.saturating_sub(t), (n + r).saturating_sub(t).min(n));
+            if lo >= hi {
+                continue;
             }
-            *o = acc;
+            for (o, v) in out[lo..hi].iter_mut().zip(&row[lo + t - r..hi + t - r]) {
+                *o += w * v;
+            }
         }
     }
 }

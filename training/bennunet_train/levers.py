@@ -240,6 +240,11 @@ class SectorHeadNet(nn.Module):
         return torch.bmm(h[:, None, :], self.w2[sector])[:, 0] + self.b2[sector]
 
 
+# The widest crop blur a bundle may carry (px of the crop): the flight side refuses a
+# manifest beyond `bundle::MAX_BLUR_SIGMA_PX`, so an arm may not train on one.
+MAX_CROP_BLUR_PX = 4.0
+
+
 def gaussian_taps(sigma: float) -> np.ndarray:
     """The crop blur's taps (float32): exp(-k^2 / (2 sigma^2)) for k in -R..R, R =
     ceil(3 sigma), normalised to sum 1 in float64; the flight side's
@@ -317,8 +322,8 @@ class Arm:
         # shape and large features, not the facets' fine shading, which differs between
         # shape models (docs/models.md "The blurred crop").
         self.blur = float(c.get("crop_blur_px", 0.0))
-        if not 0.0 <= self.blur <= 4.0:
-            raise ValueError(f"arm '{self.label}': crop_blur_px must be in [0, 4], not {self.blur}")
+        if not 0.0 <= self.blur <= MAX_CROP_BLUR_PX:
+            raise ValueError(f"arm '{self.label}': crop_blur_px must be in [0, {MAX_CROP_BLUR_PX:g}], not {self.blur}")
         if self.blur and self.input != "descale":
             raise ValueError(f"arm '{self.label}': crop_blur_px needs input = 'descale'")
         # freeze_bn: batch norms in eval mode while training (an arm that starts from a

@@ -180,10 +180,9 @@ def test_a_recovered_bundle_computes_what_its_int8_graphs_do(tmp_path):
     import shutil
     from pathlib import Path
 
-    import onnxruntime as ort
-
     from bennunet_train.levers import Arm, FrameSet
     from bennunet_train.recover import recover
+    from bennunet_train.trunk import run_onnx
 
     root = Path(__file__).resolve().parents[2]
     bundle = root / "models" / "trunk"
@@ -200,10 +199,8 @@ def test_a_recovered_bundle_computes_what_its_int8_graphs_do(tmp_path):
     with torch.no_grad():
         f, logits = model.trunk(x, aux)
 
-    def run(name, inp):
-        sess = ort.InferenceSession(str(bundle / f"{name}.int8.onnx"))
-        return np.concatenate([sess.run(None, {sess.get_inputs()[0].name: inp[i:i + 1]})[0] for i in range(len(inp))])
-
+    # the graphs' input names are export-trunk's: the crop, then the heads' features + aux
+    run = lambda name, inp: run_onnx(bundle / f"{name}.int8.onnx", "features" if "head" in name else "descaled_crop", inp)
     rel = lambda a, b: np.abs(a - b).mean() / np.abs(a).mean()
     feats = run("trunk", x.numpy())
     assert rel(feats, f[:, :feats.shape[1]].numpy()) < 0.10
